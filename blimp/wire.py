@@ -1,0 +1,264 @@
+"""The wire contract: every message that crosses a process boundary, its version and its zenoh key.
+
+Encoding (one on the wire and in the log): UTF-8 JSON objects, compact separators, with two
+envelope fields ``"_type"`` (class name) and ``"_v"`` (version). Floats that are NaN ("not
+measured" / "not commanded") are written as ``null``. JSON was chosen because Foxglove and
+MCAP read it with a JSON schema and no code generation, it is debuggable with any zenoh client,
+and at this vehicle's rates (a few hundred messages per second) its cost is negligible; see
+docs/architecture.md.
+
+Key expressions: one key space per vehicle, ``blimp/<vehicle_id>/<topic>``, so a fleet shares one
+router and ``blimp/<vehicle_id>/**`` records one vehicle.
+
+Frames and units follow ``blimp.frames``: world NED and body FRD, SI units, stamps in ns.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import itertools
+import json
+import math
+import types
+import typing
+from dataclasses import dataclass
+from typing import Any, ClassVar
+
+Vec3 = tuple[float, float, float]
+
+KEY_PREFIX = "blimp"
+
+
+class WireError(ValueError):
+    """A payload that does not decode to a valid message; the text says what was wrong."""
+
+
+def key(vehicle_id: str, topic: str) -> str:
+    """Zenoh key expression for ``topic`` of ``vehicle_id`` (e.g. ``blimp/b1/sensor/vicon``)."""
+    if not vehicle_id or any(ch in vehicle_id for ch in "/*$?#"):
+        raise ValueError(f"invalid vehicle id {vehicle_id!r}: must be non-empty without / * $ ? #")
+    return f"{KEY_PREFIX}/{vehicle_id}/{topic}"
+
+
+@dataclass(frozen=True)
+class ViconMarkers:
+    """Marker positions as a VICON DataStream bridge publishes them (pose is recovered by the consumer)."""
+
+    TOPIC: ClassVar[str] = "sensor/vicon"
+    VERSION: ClassVar[int] = 1
+    stamp_ns: int
+    """Time the frame was captured, ns (simulated time in lockstep runs)."""
+    frame_number: int
+    """VICON frame counter, increments by one per camera frame."""
+    marker_names: tuple[str, ...]
+    """Names of the markers, in the order of ``positions_ned_m``."""
+    positions_ned_m: tuple[Vec3, ...]
+    """Marker positions, world NED, m; NaN components mean the marker is occluded this frame.
+    (The VICON bridge converts from VICON's z-up millimetres.)"""
+
+
+@dataclass(frozen=True)
+class ImuSample:
+    """One IMU reading (gyro and accelerometer), body FRD."""
+
+    TOPIC: ClassVar[str] = "sensor/imu"
+    VERSION: ClassVar[int] = 1
+    stamp_ns: int
+    """Time of the reading, ns."""
+    gyro_frd_rad_s: Vec3
+    """Angular rate, body FRD, rad/s (with bias and noise)."""
+    accel_frd_m_s2: Vec3
+    """Specific force, body FRD, m/s² (reads −g on z when level and still; with bias and noise)."""
+
+
+@dataclass(frozen=True)
+class GpsFix:
+    """One GPS fix, as the receiver reports it (after its latency)."""
+
+    TOPIC: ClassVar[str] = "sensor/gps"
+    VERSION: ClassVar[int] = 1
+    stamp_ns: int
+    """Time the fix was output by the receiver, ns."""
+    valid_at_ns: int
+    """Time the fix refers to, ns (``stamp_ns`` minus the receiver latency)."""
+    fix_type: int
+    """0-1 no fix, 2 2-D, 3 3-D (MAVLink GPS_FIX_TYPE)."""
+    lat_deg: float
+    """Latitude, degrees (WGS-84)."""
+    lon_deg: float
+    """Longitude, degrees (WGS-84)."""
+    alt_m: float
+    """Altitude above mean sea level, m."""
+    vel_ned_m_s: Vec3
+    """Ground velocity, world NED, m/s."""
+    eph_m: float
+    """Horizontal position accuracy (1σ), m."""
+    epv_m: float
+    """Vertical position accuracy (1σ), m."""
+    satellites: int
+    """Satellites used."""
+
+
+@dataclass(frozen=True)
+class AltimeterSample:
+    """Ultrasonic range to the ground, along the body z axis."""
+
+    TOPIC: ClassVar[str] = "sensor/altimeter"
+    VERSION: ClassVar[int] = 1
+    stamp_ns: int
+    """Time of the reading, ns."""
+    distance_m: float
+    """Measured range, m; NaN when out of range or no echo."""
+    min_distance_m: float
+    """Shortest range the sensor reports, m."""
+    max_distance_m: float
+    """Longest range the sensor reports, m."""
+
+
+SensorMessage = ViconMarkers | ImuSample | GpsFix | AltimeterSample
+MESSAGE_TYPES: dict[str, type] = {cls.__name__: cls for cls in (ViconMarkers, ImuSample, GpsFix, AltimeterSample)}
+
+
+# ----------------------------------------------------------------------------------------------
+# Codec
+
+
+def _to_json(value: Any) -> Any:
+    if isinstance(value, float):
+        return value if math.isfinite(value) else (None if math.isnan(value) else _inf_error(value))
+    if isinstance(value, tuple | list):
+        return [_to_json(v) for v in value]
+    return value
+
+
+def _inf_error(value: float) -> None:
+    raise WireError(f"cannot encode infinite float {value!r}")
+
+
+def encode(msg: Any) -> bytes:
+    """Serialise a message of this module to its wire bytes."""
+    if type(msg).__name__ not in MESSAGE_TYPES:
+        raise WireError(f"not a wire message: {type(msg).__name__}")
+    body: dict[str, Any] = {"_type": type(msg).__name__, "_v": msg.VERSION}
+    for f in dataclasses.fields(msg):
+        body[f.name] = _to_json(getattr(msg, f.name))
+    return json.dumps(body, separators=(",", ":"), allow_nan=False).encode()
+
+
+def _from_json(value: Any, tp: Any, where: str) -> Any:
+    origin = typing.get_origin(tp)
+    if tp is float:
+        if value is None:
+            return math.nan
+        if isinstance(value, bool) or not isinstance(value, int | float):
+            raise WireError(f"{where}: expected a number, got {type(value).__name__}")
+        return float(value)
+    if tp is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise WireError(f"{where}: expected an integer, got {type(value).__name__}")
+        return value
+    if tp is str:
+        if not isinstance(value, str):
+            raise WireError(f"{where}: expected a string, got {type(value).__name__}")
+        return value
+    if tp is bool:
+        if not isinstance(value, bool):
+            raise WireError(f"{where}: expected true/false, got {type(value).__name__}")
+        return value
+    if origin is tuple:
+        args = typing.get_args(tp)
+        if not isinstance(value, list):
+            raise WireError(f"{where}: expected a list, got {type(value).__name__}")
+        if len(args) == 2 and args[1] is Ellipsis:
+            if len(value) > 10_000:
+                raise WireError(f"{where}: list of {len(value)} items is too long")
+            return tuple(_from_json(v, args[0], f"{where}[{i}]") for i, v in enumerate(value))
+        if len(value) != len(args):
+            raise WireError(f"{where}: expected {len(args)} items, got {len(value)}")
+        return tuple(_from_json(v, a, f"{where}[{i}]") for i, (v, a) in enumerate(zip(value, args, strict=True)))
+    if origin in (typing.Union, types.UnionType):
+        raise WireError(f"{where}: union fields are not supported by the codec")
+    raise WireError(f"{where}: unsupported field type {tp!r}")
+
+
+_HINTS: dict[type, dict[str, Any]] = {}
+
+
+def decode(payload: bytes | bytearray | memoryview, expected: type | None = None) -> Any:
+    """Parse wire bytes into a message; raise :class:`WireError` saying what was wrong."""
+    if len(payload) > 1_000_000:
+        raise WireError(f"payload of {len(payload)} bytes exceeds the 1 MB limit")
+    try:
+        body = json.loads(bytes(payload))
+    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise WireError(f"payload is not JSON: {exc}") from None
+    if not isinstance(body, dict):
+        raise WireError("payload is not a JSON object")
+    type_name = body.get("_type")
+    cls = MESSAGE_TYPES.get(type_name) if isinstance(type_name, str) else None
+    if cls is None:
+        raise WireError(f"unknown message type {type_name!r}")
+    if expected is not None and cls is not expected:
+        raise WireError(f"expected {expected.__name__}, got {type_name}")
+    version = body.get("_v")
+    if version != cls.VERSION:  # type: ignore[attr-defined]
+        raise WireError(f"{type_name}: unsupported version {version!r} (this build speaks {cls.VERSION})")  # type: ignore[attr-defined]
+    hints = _HINTS.get(cls)
+    if hints is None:
+        hints = _HINTS[cls] = typing.get_type_hints(cls)
+    kwargs = {}
+    for f in dataclasses.fields(cls):
+        if f.name not in body:
+            raise WireError(f"{type_name}: missing field {f.name!r}")
+        kwargs[f.name] = _from_json(body[f.name], hints[f.name], f"{type_name}.{f.name}")
+    unknown = set(body) - {f.name for f in dataclasses.fields(cls)} - {"_type", "_v"}
+    if unknown:
+        raise WireError(f"{type_name}: unknown fields {sorted(unknown)}")
+    return cls(**kwargs)
+
+
+def json_schema(cls: type) -> dict[str, Any]:
+    """JSON schema of a message type (registered with each MCAP channel), built from the dataclass."""
+    hints = typing.get_type_hints(cls)
+
+    def schema_of(tp: Any) -> dict[str, Any]:
+        if tp is float:
+            return {"type": ["number", "null"]}
+        if tp is int:
+            return {"type": "integer"}
+        if tp is str:
+            return {"type": "string"}
+        if tp is bool:
+            return {"type": "boolean"}
+        if typing.get_origin(tp) is tuple:
+            args = typing.get_args(tp)
+            if len(args) == 2 and args[1] is Ellipsis:
+                return {"type": "array", "items": schema_of(args[0])}
+            return {"type": "array", "prefixItems": [schema_of(a) for a in args], "minItems": len(args),
+                    "maxItems": len(args)}
+        raise TypeError(tp)
+
+    docs = _field_docs(cls)
+    props: dict[str, Any] = {"_type": {"const": cls.__name__}, "_v": {"const": cls.VERSION}}  # type: ignore[attr-defined]
+    for f in dataclasses.fields(cls):
+        props[f.name] = {**schema_of(hints[f.name]), "description": docs.get(f.name, "")}
+    return {"title": cls.__name__, "description": (cls.__doc__ or "").strip(), "type": "object",
+            "properties": props, "required": list(props)}
+
+
+def _field_docs(cls: type) -> dict[str, str]:
+    """Field docstrings (the string literal after each field) from the class source."""
+    import ast
+    import inspect
+
+    try:
+        tree = ast.parse(inspect.getsource(cls))
+    except (OSError, TypeError):
+        return {}
+    body = tree.body[0].body  # type: ignore[attr-defined]
+    docs = {}
+    for a, b in itertools.pairwise(body):
+        if (isinstance(a, ast.AnnAssign) and isinstance(a.target, ast.Name) and isinstance(b, ast.Expr)
+                and isinstance(b.value, ast.Constant) and isinstance(b.value.value, str)):
+            docs[a.target.id] = " ".join(b.value.value.split())
+    return docs
