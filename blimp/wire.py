@@ -115,8 +115,77 @@ class AltimeterSample:
     """Longest range the sensor reports, m."""
 
 
+@dataclass(frozen=True)
+class StateEstimate:
+    """The ground station's estimate of the vehicle state (what controllers and the UI see)."""
+
+    TOPIC: ClassVar[str] = "gcs/estimate"
+    VERSION: ClassVar[int] = 1
+    stamp_ns: int
+    """Time the estimate refers to, ns."""
+    position_ned_m: Vec3
+    """Centre-of-volume position, world NED, m."""
+    velocity_ned_m_s: Vec3
+    """Ground velocity, world NED, m/s."""
+    attitude_rpy_rad: Vec3
+    """ZYX Euler angles (roll, pitch, yaw), rad."""
+    rates_frd_rad_s: Vec3
+    """Body angular rates, body FRD, rad/s."""
+    wind_ned_m_s: Vec3
+    """Estimated wind, world NED, m/s (NaN: not estimated, treated as still air)."""
+    position_std_m: Vec3
+    """One-sigma position uncertainty per NED axis, m."""
+    healthy: bool
+    """False when the estimator has lost its sensors or diverged: do not fly on it."""
+    source: str
+    """What the estimate is built from: "vicon", "gps_imu", "truth" (simulation only)."""
+
+
+@dataclass(frozen=True)
+class Reference:
+    """What the controller should track now (from guidance). NaN fields are not commanded."""
+
+    TOPIC: ClassVar[str] = "gcs/reference"
+    VERSION: ClassVar[int] = 1
+    stamp_ns: int
+    """Time the reference applies to, ns."""
+    mode: str
+    """"speed": the thesis's [u, east, altitude]; "position": [north, east, altitude] with heading."""
+    u_m_s: float
+    """Forward air speed along the body x axis, m/s (speed mode)."""
+    north_m: float
+    """Target north position, world NED, m (position mode)."""
+    east_m: float
+    """Target east position, world NED, m (the thesis's py)."""
+    altitude_m: float
+    """Target altitude above home, m (the thesis's pz; = -down)."""
+    yaw_rad: float
+    """Target heading, rad from north (NaN: the controller chooses, e.g. nose into the wind)."""
+    velocity_ned_m_s: Vec3
+    """Feed-forward ground velocity of the reference path, world NED, m/s (NaN: none)."""
+
+
+@dataclass(frozen=True)
+class ForceCommand:
+    """The force the ground station commands (sent to the vehicle over MAVLink by the bridge)."""
+
+    TOPIC: ClassVar[str] = "gcs/force_cmd"
+    VERSION: ClassVar[int] = 1
+    stamp_ns: int
+    """Time the command was computed for, ns."""
+    force_body_n: Vec3
+    """Propulsive force, body FRD, N (main propeller Fx, Fz; tail Fy)."""
+    controller: str
+    """Name of the controller that produced it."""
+    ok: bool
+    """False when the controller could not produce a valid command (the supervisor then holds or stops)."""
+
+
 SensorMessage = ViconMarkers | ImuSample | GpsFix | AltimeterSample
-MESSAGE_TYPES: dict[str, type] = {cls.__name__: cls for cls in (ViconMarkers, ImuSample, GpsFix, AltimeterSample)}
+MESSAGE_TYPES: dict[str, type] = {
+    cls.__name__: cls
+    for cls in (ViconMarkers, ImuSample, GpsFix, AltimeterSample, StateEstimate, Reference, ForceCommand)
+}
 
 
 # ----------------------------------------------------------------------------------------------

@@ -165,7 +165,8 @@ def format_report(r: dict[str, Any]) -> str:
         f"batch of {r['batch']['vehicles']}: "
         f"{r['batch']['vehicle_seconds_per_second']:.0f} vehicle-seconds per second",
         f"linearisation: {r['linearization_ms']['median'] * 1e3:.1f} us median, "
-        f"{r['linearization_ms']['p99'] * 1e3:.1f} us p99; with ZOH {r['linearization_ms']['with_zoh_median'] * 1e3:.1f} us; "
+        f"{r['linearization_ms']['p99'] * 1e3:.1f} us p99; "
+        f"with ZOH {r['linearization_ms']['with_zoh_median'] * 1e3:.1f} us; "
         f"interpreted peer {r['linearization_ms']['interpreted_peer_median']:.2f} ms "
         f"({r['linearization_ms']['ratio']:.0f}x); thesis: >= 2 s",
         "targets: " + ", ".join(f"{k} {'PASS' if v else 'MISS'}" for k, v in r["targets"].items()),
