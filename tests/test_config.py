@@ -61,3 +61,12 @@ def test_toml_file_errors(tmp_path: Path) -> None:
     assert load_toml(Outer, good, "x").inner.rate_hz == 4.5
     with pytest.raises(ConfigError, match=r"no \[y\] table"):
         load_toml(Outer, good, "y")
+
+
+def test_shipped_emulator_config_loads() -> None:
+    from plant_emulator.config import EmulatorConfig
+
+    cfg = load_toml(EmulatorConfig, Path(__file__).resolve().parents[1] / "config" / "emulator.toml", "emulator")
+    assert cfg.vehicle_id == "blimp1" and cfg.command_timeout_s == 0.5
+    assert cfg.airship.force_limit_n == (5.0, 5.0, 5.0)
+    assert cfg.plant.home.lat_deg == 47.397742

@@ -1,0 +1,169 @@
+"""``blimp hover``: a scripted hover over MAVLink, with live telemetry printed.
+
+A stand-in for the ground station until ``gcs`` has its estimator, guidance and controllers: it
+talks to the vehicle (emulator or real) exactly as the ground station will, over UDP MAVLink 2:
+waits for the vehicle's heartbeat, arms it, then sends force setpoints (``blimp.vehicle_link``)
+at 10 Hz from a PD hover law with the trim force as feed-forward, and prints one telemetry line
+per second. It lands (disarms) at the end of ``--duration``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import os
+import select
+import socket
+import time
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from blimp.frames import FloatArray, R_body_world
+
+
+@dataclass(frozen=True)
+class HoverGains:
+    """PD gains of the scripted hover (world NED), chosen for the thesis blimp."""
+
+    kp_xy_n_m: float = 0.4
+    kd_xy_n_s_m: float = 1.2
+    kp_z_n_m: float = 1.5
+    kd_z_n_s_m: float = 2.5
+    force_limit_n: float = 5.0
+
+
+def hover_force_body_n(position_ned_m: FloatArray, velocity_ned_m_s: FloatArray, roll_rad: float,
+                       pitch_rad: float, yaw_rad: float, target_ned_m: FloatArray, net_weight_n: float,
+                       gains: HoverGains = HoverGains()) -> FloatArray:
+    """Pure PD law: world force toward the target plus the net weight, rotated into body FRD."""
+    err = np.asarray(target_ned_m) - np.asarray(position_ned_m)
+    vel = np.asarray(velocity_ned_m_s)
+    f_world = np.array([
+        gains.kp_xy_n_m * err[0] - gains.kd_xy_n_s_m * vel[0],
+        gains.kp_xy_n_m * err[1] - gains.kd_xy_n_s_m * vel[1],
+        gains.kp_z_n_m * err[2] - gains.kd_z_n_s_m * vel[2] - net_weight_n,
+    ])
+    f_body = R_body_world(roll_rad, pitch_rad, yaw_rad) @ f_world
+    return np.clip(f_body, -gains.force_limit_n, gains.force_limit_n)
+
+
+def _parse_udpin(url: str) -> tuple[str, int]:
+    scheme, _, rest = url.partition(":")
+    host, _, port = rest.rpartition(":")
+    if scheme != "udpin" or not host or not port.isdigit():
+        raise ValueError(f"link must look like udpin:HOST:PORT (we listen, the vehicle sends to us), got {url!r}")
+    return host, int(port)
+
+
+def run_hover(link_url: str, altitude_m: float, duration_s: float, print_fn: Any = print) -> dict[str, Any]:
+    """Fly the scripted hover; returns a summary (final altitude, max error, counts)."""
+    from pymavlink.dialects.v20 import common as mavlink2
+
+    from blimp.model import AirshipModel
+    from blimp.vehicle_link import encode_force_setpoint
+
+    net_weight = AirshipModel().params.net_weight_n
+    host, port = _parse_udpin(link_url)
+    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    sock.bind((host, port))
+    sock.setblocking(False)
+    mav = mavlink2.MAVLink(None, srcSystem=255, srcComponent=190)
+    vehicle_addr: tuple[str, int] | None = None
+    target = np.array([0.0, 0.0, -altitude_m])
+    pos = np.zeros(3)
+    vel = np.zeros(3)
+    roll = pitch = yaw = 0.0
+    armed = False
+    status = 0
+    t_boot_ms = 0
+    start = time.monotonic()
+    next_cmd = start
+    next_print = start
+    next_hb = start
+    arm_sent = 0.0
+    errors: list[float] = []
+    summary: dict[str, Any] = {"received": 0}
+
+    def send(msg: Any) -> None:
+        if vehicle_addr is not None:
+            sock.sendto(msg.pack(mav), vehicle_addr)
+
+    try:
+        while True:
+            now = time.monotonic()
+            if now - start > duration_s:
+                break
+            ready, _, _ = select.select([sock], [], [], max(0.0, min(next_cmd, next_print) - now))
+            if ready:
+                while True:
+                    try:
+                        data, addr = sock.recvfrom(65535)
+                    except BlockingIOError:
+                        break
+                    vehicle_addr = addr
+                    for msg in mav.parse_buffer(data) or []:
+                        summary["received"] += 1
+                        kind = msg.get_type()
+                        if kind == "HEARTBEAT" and msg.get_srcComponent() == 1:
+                            armed = bool(msg.base_mode & mavlink2.MAV_MODE_FLAG_SAFETY_ARMED)
+                            status = msg.system_status
+                        elif kind == "LOCAL_POSITION_NED":
+                            pos = np.array([msg.x, msg.y, msg.z])
+                            vel = np.array([msg.vx, msg.vy, msg.vz])
+                            t_boot_ms = msg.time_boot_ms
+                        elif kind == "ATTITUDE":
+                            roll, pitch, yaw = msg.roll, msg.pitch, msg.yaw
+            now = time.monotonic()
+            if vehicle_addr is None:
+                continue
+            if now >= next_hb:
+                send(mav.heartbeat_encode(mavlink2.MAV_TYPE_GCS, mavlink2.MAV_AUTOPILOT_INVALID, 0, 0, 0))
+                next_hb = now + 1.0
+            if not armed and now - arm_sent > 1.0:
+                send(mav.command_long_encode(1, 1, mavlink2.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0, 0, 0, 0))
+                arm_sent = now
+            if now >= next_cmd:
+                force = hover_force_body_n(pos, vel, roll, pitch, yaw, target, net_weight)
+                sock.sendto(encode_force_setpoint(mav, t_boot_ms, 1, 1, force.tolist()).pack(mav), vehicle_addr)
+                next_cmd += 0.1
+                if armed:
+                    errors.append(float(np.linalg.norm(target - pos)))
+            if now >= next_print:
+                print_fn(
+                    f"t={t_boot_ms / 1000:7.1f}s {'ARMED' if armed else 'disarmed'} status={status} "
+                    f"alt={-pos[2]:6.2f}m n={pos[0]:6.2f} e={pos[1]:6.2f} "
+                    f"roll={math.degrees(roll):6.1f} pitch={math.degrees(pitch):6.1f} "
+                    f"yaw={math.degrees(yaw):6.1f}deg"
+                )
+                next_print += 1.0
+        if vehicle_addr is not None:
+            send(mav.command_long_encode(1, 1, mavlink2.MAV_CMD_COMPONENT_ARM_DISARM, 0, 0, 0, 0, 0, 0, 0, 0))
+    finally:
+        sock.close()
+    summary.update(final_altitude_m=float(-pos[2]), armed=armed,
+                   max_error_last_10s_m=max(errors[-100:]) if errors else math.nan)
+    return summary
+
+
+def add_parser(subparsers: Any) -> None:
+    p = subparsers.add_parser(
+        "hover",
+        help="scripted hover over MAVLink with live telemetry (stand-in ground station)",
+        description="Listen for a vehicle (the emulator or the real blimp) on a UDP MAVLink link, arm it, "
+        "hold a hover at the given altitude with a PD law plus trim feed-forward, and print telemetry "
+        "once per second.",
+    )
+    p.add_argument("--link", default=os.environ.get("BLIMP_GCS_LINK", "udpin:127.0.0.1:14540"),
+                   help="where to listen for the vehicle (default udpin:127.0.0.1:14540, PX4 SITL layout)")
+    p.add_argument("--altitude", type=float, default=2.0, help="hover altitude above home, m (default 2)")
+    p.add_argument("--duration", type=float, default=math.inf,
+                   help="stop after this many seconds (default: until Ctrl-C)")
+
+
+def run(args: argparse.Namespace) -> int:
+    summary = run_hover(args.link, args.altitude, args.duration)
+    print(f"hover finished: final altitude {summary['final_altitude_m']:.2f} m, "  # noqa: T201
+          f"max position error over the last 10 s {summary['max_error_last_10s_m']:.2f} m")
+    return 0

@@ -1,0 +1,152 @@
+"""``blimp emulator``: the thesis blimp as a live MAVLink 2 vehicle (see ``--help``)."""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import logging
+import sys
+from typing import Any
+
+log = logging.getLogger("plant_emulator")
+
+DESCRIPTION = """\
+Run the emulated blimp as a MAVLink 2 vehicle, the way its firmware would appear on the network:
+HEARTBEAT as MAV_TYPE_AIRSHIP from component 1, SYS_STATUS, attitude, local and global position,
+HIGHRES_IMU, GPS_RAW_INT, DISTANCE_SENSOR, parameters (BLMP_* model, FS_* failsafe), COMMAND_ACK,
+arming, and body-frame force setpoints in (SET_POSITION_TARGET_LOCAL_NED, MAV_FRAME_BODY_FRD, FORCE_SET
+mask; see blimp/vehicle_link.py). Without a fresh setpoint for FS_CMD_TMO (0.5 s) while armed it enters
+failsafe: zero thrust, status CRITICAL. The VICON markers are published on zenoh as
+blimp/<vehicle-id>/sensor/vicon.
+
+Default layout (PX4 SITL): the vehicle sends to udpout:127.0.0.1:14540, where a ground station or
+MAVSDK listens (udpin://127.0.0.1:14540). With --link udpin:HOST:PORT the vehicle listens instead and
+answers whoever sends to it.
+
+Clocks: 'realtime' paces the physics to the wall clock (for operators); 'lockstep' advances one control
+period (0.1 s) per force setpoint, so hardware-in-the-loop tests are deterministic and faster than real
+time (a silent GCS is waited for at most lockstep_wall_timeout_s, then time moves on)."""
+
+EPILOG = """\
+examples:
+  blimp emulator                                   # real time, sends to 127.0.0.1:14540
+  blimp emulator --link udpin:0.0.0.0:14550        # listen; QGroundControl / MAVProxy connect to it
+  blimp emulator --clock lockstep --duration 60 --seed 3 --no-zenoh
+  blimp emulator --config emulator.toml --zenoh-connect tcp/127.0.0.1:7447"""
+
+
+def add_parser(subparsers: Any) -> argparse.ArgumentParser:
+    p: argparse.ArgumentParser = subparsers.add_parser(
+        "emulator", help="the blimp as a MAVLink 2 vehicle (plant emulator)", description=DESCRIPTION,
+        epilog=EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--config", metavar="FILE", help="TOML file with the emulator config (an [emulator] table "
+                   "or top-level keys of plant_emulator.config.EmulatorConfig)")
+    p.add_argument("--link", metavar="URL", help="udpout:HOST:PORT (default udpout:127.0.0.1:14540) or "
+                   "udpin:HOST:PORT")
+    p.add_argument("--clock", choices=("realtime", "lockstep"), help="physics clock (default realtime)")
+    p.add_argument("--seed", type=int, help="seed of wind and sensor noise")
+    p.add_argument("--duration", type=float, metavar="S", help="stop after S simulated seconds")
+    p.add_argument("--system-id", type=int, metavar="N", help="MAVLink system id (default 1)")
+    p.add_argument("--vehicle-id", metavar="ID", help="zenoh key space blimp/ID/... (default blimp1)")
+    p.add_argument("--zenoh-connect", action="append", metavar="ENDPOINT", default=None,
+                   help="zenoh endpoint to connect to, e.g. tcp/127.0.0.1:7447 (repeatable)")
+    p.add_argument("--zenoh-listen", action="append", metavar="ENDPOINT", default=None,
+                   help="zenoh endpoint to listen on (repeatable)")
+    p.add_argument("--zenoh-mode", choices=("peer", "client", "router"), help="zenoh session mode (default peer)")
+    p.add_argument("--no-zenoh", action="store_true", help="do not open a zenoh session")
+    p.add_argument("--signing-key", metavar="FILE", help="MAVLink 2 signing key file (32 raw bytes or 64 hex "
+                   "digits): sign everything sent, reject unsigned or wrongly signed messages")
+    p.add_argument("--lockstep-timeout", type=float, metavar="S",
+                   help="lockstep: wall seconds to wait for a setpoint before advancing anyway")
+    p.add_argument("-v", "--verbose", dest="sub_verbose", action="count", default=0,
+                   help="more log output (-vv: debug)")
+    return p
+
+
+def build_config(args: argparse.Namespace) -> Any:
+    """The EmulatorConfig from ``--config`` with the command-line overrides applied (validated)."""
+    import tomllib
+    from pathlib import Path
+
+    from blimp.config import ConfigError, load
+    from plant_emulator.config import EmulatorConfig
+
+    data: dict[str, Any] = {}
+    if args.config:
+        path = Path(args.config)
+        try:
+            doc = tomllib.loads(path.read_text())
+        except FileNotFoundError:
+            raise ConfigError(f"config file {path} does not exist") from None
+        except tomllib.TOMLDecodeError as exc:
+            raise ConfigError(f"config file {path} is not valid TOML: {exc}") from None
+        data = doc["emulator"] if isinstance(doc.get("emulator"), dict) else doc
+    cfg = load(EmulatorConfig, data)
+    changes: dict[str, Any] = {}
+    if args.link is not None:
+        changes["link_url"] = args.link
+    if args.clock is not None:
+        changes["clock"] = args.clock
+    if args.duration is not None:
+        changes["duration_s"] = args.duration
+    if args.system_id is not None:
+        changes["system_id"] = args.system_id
+    if args.vehicle_id is not None:
+        changes["vehicle_id"] = args.vehicle_id
+    if args.zenoh_connect is not None:
+        changes["zenoh_connect"] = tuple(args.zenoh_connect)
+    if args.zenoh_listen is not None:
+        changes["zenoh_listen"] = tuple(args.zenoh_listen)
+    if args.zenoh_mode is not None:
+        changes["zenoh_mode"] = args.zenoh_mode
+    if args.no_zenoh:
+        changes["zenoh_enabled"] = False
+    if args.signing_key is not None:
+        changes["signing_key_file"] = args.signing_key
+    if args.lockstep_timeout is not None:
+        changes["lockstep_wall_timeout_s"] = args.lockstep_timeout
+    if args.seed is not None:
+        changes["plant"] = dataclasses.replace(cfg.plant, seed=args.seed)
+    cfg = dataclasses.replace(cfg, **changes)
+    try:
+        cfg.validate()
+    except ValueError as exc:
+        raise ConfigError(str(exc)) from None
+    return cfg
+
+
+def run(args: argparse.Namespace) -> int:
+    from blimp.config import ConfigError
+    from plant_emulator.process import run_emulator
+
+    if logging.getLogger().getEffectiveLevel() > logging.DEBUG:
+        logging.getLogger("pymavlink").setLevel(logging.WARNING)  # its signing code logs every new stream at INFO
+    try:
+        cfg = build_config(args)
+    except (ConfigError, ValueError) as exc:
+        log.error("bad configuration: %s", exc)
+        return 2
+    try:
+        return run_emulator(cfg)
+    except (OSError, ValueError) as exc:  # socket in use, unreadable or malformed signing key
+        log.error("cannot start: %s", exc)
+        return 1
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Stand-alone entry (``python -m plant_emulator.cli``), same options as ``blimp emulator``."""
+    parser = argparse.ArgumentParser(prog="blimp")
+    parser.add_argument("-v", "--verbose", action="count", default=0)
+    sub = parser.add_subparsers(dest="command", required=True)
+    add_parser(sub)
+    args = parser.parse_args(["emulator", *(sys.argv[1:] if argv is None else argv)])
+    level = logging.INFO - 10 * (args.verbose + args.sub_verbose)
+    logging.basicConfig(level=max(level, logging.DEBUG), format="%(asctime)s %(name)s %(levelname)s %(message)s")
+    try:
+        return run(args)
+    except KeyboardInterrupt:
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,173 @@
+"""The emulator's configuration: one frozen, validated dataclass, loadable from TOML.
+
+``blimp.config.load_toml(EmulatorConfig, "emulator.toml")`` (or with ``section="emulator"``) reads
+it; every field has a default, so an empty file is the default emulator: the thesis blimp as
+system 1 sending to ``udpout:127.0.0.1:14540`` (PX4 SITL's layout, where MAVSDK listens with
+``udpin://127.0.0.1:14540``), real-time clock, VICON markers on zenoh as ``blimp/blimp1/sensor/vicon``.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+from blimp.config import require
+from blimp.params import THESIS_BLIMP, AirshipParams
+from blimp.vehicle_link import DEFAULT_MAX_ABS_FORCE_N
+from plant_emulator.sim import PlantConfig
+from plant_emulator.vehicle import DEFAULT_RATES_HZ
+
+CLOCKS = ("realtime", "lockstep")
+ZENOH_MODES = ("peer", "client", "router")
+
+
+@dataclass(frozen=True)
+class LinkAddress:
+    """A parsed link URL."""
+
+    mode: str
+    """``udpout``: send to HOST:PORT (and answer whoever writes back); ``udpin``: listen on HOST:PORT
+    and send to every peer heard from in the last few seconds."""
+    host: str
+    port: int
+
+
+def parse_link_url(url: str) -> LinkAddress:
+    """Parse ``udpout:HOST:PORT`` or ``udpin:HOST:PORT`` (``//`` after the colon is allowed)."""
+    scheme, sep, rest = url.partition(":")
+    if not sep or scheme not in ("udpout", "udpin"):
+        raise ValueError(f"link URL {url!r}: expected udpout:HOST:PORT or udpin:HOST:PORT")
+    rest = rest.removeprefix("//")
+    host, sep, port_text = rest.rpartition(":")
+    if not sep or not host:
+        raise ValueError(f"link URL {url!r}: expected udpout:HOST:PORT or udpin:HOST:PORT")
+    try:
+        port = int(port_text)
+    except ValueError:
+        raise ValueError(f"link URL {url!r}: port {port_text!r} is not a number") from None
+    if not 0 < port < 65536 and not (scheme == "udpin" and port == 0):
+        raise ValueError(f"link URL {url!r}: port must be in [1, 65535]")
+    return LinkAddress(scheme, host.strip("[]"), port)
+
+
+@dataclass(frozen=True)
+class TelemetryRatesConfig:
+    """Default rate of each telemetry stream, Hz (0: off); the GCS can change them with SET_MESSAGE_INTERVAL."""
+
+    heartbeat_hz: float = DEFAULT_RATES_HZ["HEARTBEAT"]
+    sys_status_hz: float = DEFAULT_RATES_HZ["SYS_STATUS"]
+    extended_sys_state_hz: float = DEFAULT_RATES_HZ["EXTENDED_SYS_STATE"]
+    system_time_hz: float = DEFAULT_RATES_HZ["SYSTEM_TIME"]
+    attitude_hz: float = DEFAULT_RATES_HZ["ATTITUDE"]
+    attitude_quaternion_hz: float = DEFAULT_RATES_HZ["ATTITUDE_QUATERNION"]
+    local_position_ned_hz: float = DEFAULT_RATES_HZ["LOCAL_POSITION_NED"]
+    global_position_int_hz: float = DEFAULT_RATES_HZ["GLOBAL_POSITION_INT"]
+    highres_imu_hz: float = DEFAULT_RATES_HZ["HIGHRES_IMU"]
+    """Sends each new IMU sample, at most at this rate."""
+    gps_raw_int_hz: float = DEFAULT_RATES_HZ["GPS_RAW_INT"]
+    """Sends each new GPS fix, at most at this rate (keep it >= the GPS rate)."""
+    distance_sensor_hz: float = DEFAULT_RATES_HZ["DISTANCE_SENSOR"]
+    """Sends each new altimeter sample, at most at this rate."""
+
+    def as_rates(self) -> dict[str, float]:
+        """Rates keyed by MAVLink message name."""
+        return {name.removesuffix("_hz").upper(): float(getattr(self, name)) for name in self.__dataclass_fields__}
+
+    def validate(self) -> None:
+        for name, hz in self.as_rates().items():
+            require(math.isfinite(hz) and 0.0 <= hz <= 1000.0, f"{name.lower()}_hz must be in [0, 1000], got {hz}")
+
+
+@dataclass(frozen=True)
+class EmulatorConfig:
+    """The ``blimp emulator`` process: the plant, its MAVLink endpoint, its clock and its zenoh output."""
+
+    plant: PlantConfig = field(default_factory=PlantConfig)
+    """Physics rate, seed, wind, sensors, home, start state."""
+    airship: AirshipParams = THESIS_BLIMP
+    """The airframe the emulator flies (model parameters; also settable live as BLMP_* parameters)."""
+    link_url: str = "udpout:127.0.0.1:14540"
+    """MAVLink link: ``udpout:HOST:PORT`` sends to a GCS listening there (PX4 SITL layout);
+    ``udpin:HOST:PORT`` listens there and answers whoever sends."""
+    system_id: int = 1
+    """MAVLink system id of the vehicle."""
+    component_id: int = 1
+    """MAVLink component id (MAVSDK discovers autopilots on component 1 only)."""
+    clock: str = "realtime"
+    """``realtime``: physics paced to the wall clock; ``lockstep``: each control period waits for the
+    period's force setpoint (deterministic, faster than real time)."""
+    control_period_s: float = 0.1
+    """Lockstep control period, s: physics advances this much per force setpoint (a whole number of
+    physics steps)."""
+    lockstep_wall_timeout_s: float = 0.25
+    """Lockstep: advance anyway when no setpoint arrives within this wall time, so a silent GCS cannot
+    hang the emulator and the (simulated-time) command-loss failsafe still fires."""
+    command_timeout_s: float = 0.5
+    """Command-loss failsafe timeout, s (parameter FS_CMD_TMO)."""
+    recover_setpoints: int = 5
+    """Consecutive valid setpoints that end a failsafe (parameter FS_RECOVER_N)."""
+    max_abs_force_n: float = DEFAULT_MAX_ABS_FORCE_N
+    """Setpoints beyond this force on an axis are rejected as garbage, N (parameter FS_FORCE_MAX)."""
+    signing_key_file: str | None = None
+    """File with the MAVLink 2 signing key (32 raw bytes or 64 hex digits); none: no signing."""
+    signing_link_id: int = 0
+    """Link id put in the vehicle's signatures."""
+    vehicle_id: str = "blimp1"
+    """Zenoh key space of this vehicle: ``blimp/<vehicle_id>/...``."""
+    zenoh_enabled: bool = True
+    """Publish the VICON markers on zenoh."""
+    zenoh_mode: str = "peer"
+    """Zenoh session mode: peer, client or router."""
+    zenoh_connect: tuple[str, ...] = ()
+    """Zenoh endpoints to connect to (e.g. ``tcp/127.0.0.1:7447``). Multicast scouting is always off."""
+    zenoh_listen: tuple[str, ...] = ()
+    """Zenoh endpoints to listen on."""
+    zenoh_publish_sensors: bool = False
+    """Also publish IMU, GPS and altimeter samples on zenoh (normally the bridge does that from MAVLink)."""
+    telemetry: TelemetryRatesConfig = field(default_factory=TelemetryRatesConfig)
+    duration_s: float | None = None
+    """Stop after this much simulated time, s (none: run until SIGINT/SIGTERM)."""
+    status_period_s: float = 1.0
+    """Wall-clock period of the one-line INFO status log, s (0: off)."""
+
+    @property
+    def link(self) -> LinkAddress:
+        return parse_link_url(self.link_url)
+
+    @property
+    def steps_per_control_period(self) -> int:
+        return round(self.control_period_s * self.plant.physics_rate_hz)
+
+    def validate(self) -> None:
+        parse_link_url(self.link_url)
+        require(1 <= self.system_id <= 255, f"system_id must be in [1, 255], got {self.system_id}")
+        require(1 <= self.component_id <= 255, f"component_id must be in [1, 255], got {self.component_id}")
+        require(self.clock in CLOCKS, f"clock must be one of {', '.join(CLOCKS)}, got {self.clock!r}")
+        require(math.isfinite(self.control_period_s) and self.control_period_s > 0,
+                f"control_period_s must be > 0, got {self.control_period_s}")
+        steps = self.control_period_s * self.plant.physics_rate_hz
+        require(steps >= 1 and abs(steps - round(steps)) < 1e-6,
+                f"control_period_s ({self.control_period_s}) must be a whole number of physics steps "
+                f"(1/{self.plant.physics_rate_hz} s)")
+        require(math.isfinite(self.lockstep_wall_timeout_s) and 0.001 <= self.lockstep_wall_timeout_s <= 60,
+                f"lockstep_wall_timeout_s must be in [0.001, 60], got {self.lockstep_wall_timeout_s}")
+        require(0.05 <= self.command_timeout_s <= 10.0,
+                f"command_timeout_s must be in [0.05, 10], got {self.command_timeout_s}")
+        require(1 <= self.recover_setpoints <= 100,
+                f"recover_setpoints must be in [1, 100], got {self.recover_setpoints}")
+        require(1.0 <= self.max_abs_force_n <= 1000.0,
+                f"max_abs_force_n must be in [1, 1000], got {self.max_abs_force_n}")
+        require(0 <= self.signing_link_id <= 255, f"signing_link_id must be in [0, 255], got {self.signing_link_id}")
+        require(bool(self.vehicle_id) and not any(c in self.vehicle_id for c in "/*$?# "),
+                f"vehicle_id must be non-empty without / * $ ? # or spaces, got {self.vehicle_id!r}")
+        require(self.zenoh_mode in ZENOH_MODES, f"zenoh_mode must be one of {', '.join(ZENOH_MODES)}, "
+                f"got {self.zenoh_mode!r}")
+        for ep in (*self.zenoh_connect, *self.zenoh_listen):
+            require("/" in ep, f"zenoh endpoint {ep!r} must look like tcp/HOST:PORT")
+        require(self.duration_s is None or (math.isfinite(self.duration_s) and self.duration_s > 0),
+                f"duration_s must be > 0, got {self.duration_s}")
+        require(math.isfinite(self.status_period_s) and self.status_period_s >= 0,
+                f"status_period_s must be >= 0, got {self.status_period_s}")
+        self.plant.validate()
+        self.airship.validate()
+        self.telemetry.validate()

@@ -1,0 +1,372 @@
+"""The emulator process: the thin I/O loop around the pure plant and the sans-I/O vehicle.
+
+One UDP socket (non-blocking, ``select`` with a deadline), one :class:`PlantSimulator`, one
+:class:`Vehicle`, optionally one zenoh session that publishes the VICON markers
+(``blimp.wire.key(vehicle_id, ViconMarkers.TOPIC)``, ``blimp.wire.encode``) the way a VICON bridge
+would. IMU, GPS and altimeter go over MAVLink (HIGHRES_IMU, GPS_RAW_INT, DISTANCE_SENSOR).
+
+Clocks:
+
+* ``realtime``: physics is paced to ``time.monotonic``; a datagram is handled when it arrives,
+  stamped with the current simulated time, and a new setpoint applies from the next physics step.
+  If the loop falls more than 0.5 s behind, it drops the lag (counted as ``realtime_overruns``).
+* ``lockstep``: at ``t = 0`` and after every control period the emulator has sent all telemetry of
+  the period, ending with a LOCAL_POSITION_NED stamped with the period's end (time_boot_ms =
+  k · period), and waits for the next force setpoint addressed to it (armed or not) or
+  ``lockstep_wall_timeout_s`` of wall time; then it holds that command for one control period of
+  physics. Everything the vehicle sees is stamped in simulated time, so a GCS that answers every
+  period gets identical telemetry run after run, as fast as both sides can compute.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import errno
+import json
+import logging
+import math
+import select
+import signal
+import socket
+import time
+from collections.abc import Callable, Iterable
+from types import FrameType
+from typing import Any
+
+import numpy as np
+
+from blimp import vehicle_link as vl
+from blimp import wire
+from blimp.model import AirshipModel
+from plant_emulator.config import EmulatorConfig, LinkAddress
+from plant_emulator.sim import PlantSimulator, SimChunk
+from plant_emulator.vehicle import Vehicle, VehicleSettings
+
+log = logging.getLogger(__name__)
+
+PEER_TIMEOUT_S = 10.0
+"""A peer that has not sent for this long no longer receives telemetry (udpin and udpout)."""
+MAX_REALTIME_LAG_S = 0.5
+MAX_DATAGRAM = 65535
+LOCAL_POSITION_NED_ID = 32
+
+
+class UdpLink:
+    """The vehicle's UDP socket: sends every datagram to the target (udpout) and to recent peers."""
+
+    def __init__(self, address: LinkAddress, clock: Callable[[], float] = time.monotonic) -> None:
+        self.address = address
+        self._clock = clock
+        family = socket.AF_INET6 if ":" in address.host else socket.AF_INET
+        self.sock = socket.socket(family, socket.SOCK_DGRAM)
+        self.sock.setblocking(False)
+        self.target: tuple[str, int] | None = None
+        if address.mode == "udpin":
+            self.sock.bind((address.host, address.port))
+        else:
+            self.sock.bind(("::" if family == socket.AF_INET6 else "0.0.0.0", 0))
+            resolved = socket.getaddrinfo(address.host, address.port, family, socket.SOCK_DGRAM)[0][4]
+            self.target = (str(resolved[0]), int(resolved[1]))
+        self.peers: dict[Any, float] = {}
+        self.send_errors = 0
+
+    @property
+    def local_address(self) -> tuple[str, int]:
+        host, port = self.sock.getsockname()[:2]
+        return str(host), int(port)
+
+    def fileno(self) -> int:
+        return self.sock.fileno()
+
+    def wait_readable(self, timeout_s: float) -> bool:
+        readable, _, _ = select.select([self.sock], [], [], max(0.0, timeout_s))
+        return bool(readable)
+
+    def receive_all(self) -> list[bytes]:
+        """Every datagram waiting now (never blocks)."""
+        out: list[bytes] = []
+        while True:
+            try:
+                data, addr = self.sock.recvfrom(MAX_DATAGRAM)
+            except (BlockingIOError, InterruptedError):
+                return out
+            except ConnectionRefusedError:  # ICMP port unreachable from an earlier send
+                continue
+            except OSError as exc:
+                log.debug("recvfrom: %s", exc)
+                return out
+            self.peers[addr] = self._clock()
+            out.append(data)
+
+    def destinations(self) -> list[Any]:
+        now = self._clock()
+        for addr in [a for a, t in self.peers.items() if now - t > PEER_TIMEOUT_S]:
+            del self.peers[addr]
+        dests: list[Any] = [] if self.target is None else [self.target]
+        dests.extend(a for a in self.peers if self.target is None or a[:2] != self.target)
+        return dests
+
+    def send(self, datagrams: Iterable[bytes]) -> None:
+        datagrams = list(datagrams)
+        if not datagrams:
+            return
+        for dest in self.destinations():
+            for d in datagrams:
+                try:
+                    self.sock.sendto(d, dest)
+                except (BlockingIOError, ConnectionRefusedError, InterruptedError):
+                    self.send_errors += 1
+                except OSError as exc:
+                    self.send_errors += 1
+                    if exc.errno not in (errno.ENETUNREACH, errno.EHOSTUNREACH):
+                        log.debug("sendto %s: %s", dest, exc)
+
+    def close(self) -> None:
+        self.sock.close()
+
+
+class ZenohPublisher:
+    """Publishes wire messages on ``blimp/<vehicle_id>/<topic>``; multicast scouting off."""
+
+    def __init__(self, vehicle_id: str, mode: str, connect: Iterable[str], listen: Iterable[str]) -> None:
+        import zenoh
+
+        conf = zenoh.Config()
+        conf.insert_json5("mode", json.dumps(mode))
+        conf.insert_json5("scouting/multicast/enabled", "false")
+        connect, listen = list(connect), list(listen)
+        if connect:
+            conf.insert_json5("connect/endpoints", json.dumps(connect))
+        if listen:
+            conf.insert_json5("listen/endpoints", json.dumps(listen))
+        self.vehicle_id = vehicle_id
+        self.session = zenoh.open(conf)
+        self._publishers: dict[str, Any] = {}
+        self.published = 0
+
+    def publish(self, msg: Any) -> None:
+        topic = msg.TOPIC
+        pub = self._publishers.get(topic)
+        if pub is None:
+            pub = self._publishers[topic] = self.session.declare_publisher(wire.key(self.vehicle_id, topic))
+        pub.put(wire.encode(msg))
+        self.published += 1
+
+    def close(self) -> None:
+        for pub in self._publishers.values():
+            with contextlib.suppress(Exception):
+                pub.undeclare()
+        self._publishers.clear()
+        self.session.close()
+
+
+def vehicle_settings(config: EmulatorConfig, signing_key: bytes | None, wall_unix_ns: int) -> VehicleSettings:
+    """The vehicle's boot settings from the emulator config (``wall_unix_ns``: UNIX time at sim t = 0)."""
+    home = config.plant.home
+    return VehicleSettings(
+        system_id=config.system_id, component_id=config.component_id, airship=config.airship,
+        command_timeout_s=config.command_timeout_s, recover_setpoints=config.recover_setpoints,
+        max_abs_force_n=config.max_abs_force_n, home_lat_deg=home.lat_deg, home_lon_deg=home.lon_deg,
+        home_alt_m=home.alt_m, rates_hz=config.telemetry.as_rates(), signing_key=signing_key,
+        signing_link_id=config.signing_link_id, signing_timestamp0=vl.signing_timestamp(wall_unix_ns),
+        unix_time_offset_ns=wall_unix_ns,
+    )
+
+
+class Emulator:
+    """Wires the plant, the vehicle, the socket and zenoh together; :meth:`run` is the loop."""
+
+    def __init__(self, config: EmulatorConfig, link: UdpLink, publisher: ZenohPublisher | None = None,
+                 signing_key: bytes | None = None, clock: Callable[[], float] = time.monotonic) -> None:
+        config.validate()
+        self.config = config
+        self.link = link
+        self.publisher = publisher
+        self.clock = clock
+        self.sim = PlantSimulator(config.plant, config.airship)
+        self.vehicle = Vehicle(vehicle_settings(config, signing_key, time.time_ns()))
+        self._model_revision = self.vehicle.model_revision
+        self.vehicle.update_plant(self.sim.t_ns, self.sim.state, np.zeros(3), self.sim.motor_force_body_n,
+                                  self.sim.ground_contact)
+        self._stop = False
+        self.counters: dict[str, int] = {"lockstep_timeouts": 0, "realtime_overruns": 0, "zenoh_errors": 0}
+        self._publish_all = config.zenoh_publish_sensors
+        self._next_status = 0.0
+
+    def stop(self) -> None:
+        """Ask the loop to end (safe from a signal handler)."""
+        self._stop = True
+
+    # -- the loop
+
+    def run(self) -> int:
+        c = self.config
+        log.info("emulator: system %d/%d on %s (local %s:%d), clock %s, physics %g Hz, zenoh %s",
+                 c.system_id, c.component_id, c.link_url, *self.link.local_address, c.clock,
+                 c.plant.physics_rate_hz,
+                 "off" if self.publisher is None else f"on as {wire.key(c.vehicle_id, wire.ViconMarkers.TOPIC)}")
+        self._next_status = self.clock()
+        if c.clock == "lockstep":
+            self._run_lockstep()
+        else:
+            self._run_realtime()
+        self._status_line()
+        log.info("emulator stopped at t=%.2f s", self.sim.t_s)
+        return 0
+
+    def _done(self) -> bool:
+        d = self.config.duration_s
+        return self._stop or (d is not None and self.sim.t_s >= d - 1e-9)
+
+    def _run_realtime(self) -> None:
+        dt = self.sim.dt_s
+        self.link.send(self.vehicle.poll(self.sim.t_ns))
+        t0 = self.clock() - self.sim.step_index * dt
+        while not self._done():
+            now = self.clock()
+            due = int((now - t0) / dt) - self.sim.step_index
+            if due * dt > MAX_REALTIME_LAG_S:
+                self.counters["realtime_overruns"] += 1
+                log.warning("emulator is %.2f s behind real time; dropping the lag", due * dt)
+                t0 = now - self.sim.step_index * dt
+                due = 1
+            if due > 0:
+                self._advance(due)
+            self._maybe_status()
+            deadline = t0 + (self.sim.step_index + 1) * dt
+            self._service_until(deadline)
+
+    def _run_lockstep(self) -> None:
+        n = self.config.steps_per_control_period
+        t_ns = self.sim.t_ns
+        self.link.send(self.vehicle.poll(t_ns, exclude=(LOCAL_POSITION_NED_ID,))
+                       + self.vehicle.emit(LOCAL_POSITION_NED_ID, t_ns))
+        while not self._done():
+            self._wait_for_setpoint()
+            if self._stop:
+                break
+            self._advance(n, period_marker=True)
+            self._maybe_status()
+
+    def _wait_for_setpoint(self) -> None:
+        before = self.vehicle.setpoint_count
+        deadline = self.clock() + self.config.lockstep_wall_timeout_s
+        while self.vehicle.setpoint_count == before and not self._stop:
+            if self.clock() >= deadline:
+                self.counters["lockstep_timeouts"] += 1
+                return
+            self._service_until(deadline, stop_on_setpoint=True)
+
+    def _service_until(self, deadline: float, stop_on_setpoint: bool = False) -> None:
+        """Handle datagrams until the wall-clock deadline (or the first setpoint if asked)."""
+        before = self.vehicle.setpoint_count
+        while not self._stop:
+            remaining = deadline - self.clock()
+            if remaining <= 0:
+                return
+            if not self.link.wait_readable(remaining):
+                return
+            for datagram in self.link.receive_all():
+                self.link.send(self.vehicle.receive(datagram, self.sim.t_ns))
+            if stop_on_setpoint and self.vehicle.setpoint_count != before:
+                return
+
+    def _advance(self, n_steps: int, period_marker: bool = False) -> None:
+        """Hold the vehicle's force command for ``n_steps`` physics steps; feed, poll and publish per step.
+
+        With ``period_marker`` the last message sent is a LOCAL_POSITION_NED stamped with the end time.
+        """
+        if self.vehicle.model_revision != self._model_revision:
+            self.sim.model = AirshipModel(self.vehicle.airship)
+            self._model_revision = self.vehicle.model_revision
+            log.info("model parameters changed: plant rebuilt (revision %d)", self._model_revision)
+        k0 = self.sim.step_index
+        cmd = np.asarray(self.vehicle.force_command_body_n(self.sim.t_ns))
+        chunk = self.sim.advance(cmd, n_steps)
+        self._feed(chunk, k0, n_steps, period_marker)
+
+    def _feed(self, chunk: SimChunk, k0: int, n_steps: int, period_marker: bool) -> None:
+        dt = self.sim.dt_s
+        msgs = chunk.messages
+        j = 0
+        out: list[bytes] = []
+        for i in range(n_steps):
+            t_ns = round((k0 + i + 1) * dt * 1e9)
+            start = j
+            while j < len(msgs) and msgs[j].stamp_ns <= t_ns:
+                j += 1
+            step_msgs = msgs[start:j] if i < n_steps - 1 else msgs[start:]
+            last = i == n_steps - 1
+            ground = self.sim.ground_contact if last else bool(chunk.x[i, 8] >= 0.0)
+            self.vehicle.update_plant(t_ns, chunk.x[i], chunk.wind_ned_m_s[i], chunk.force_body_n[i], ground,
+                                      step_msgs)
+            if last and period_marker:
+                out.extend(self.vehicle.poll(t_ns, exclude=(LOCAL_POSITION_NED_ID,)))
+                out.extend(self.vehicle.emit(LOCAL_POSITION_NED_ID, t_ns))
+            else:
+                out.extend(self.vehicle.poll(t_ns))
+            self._publish(step_msgs)
+        self.link.send(out)
+
+    def _publish(self, msgs: Iterable[Any]) -> None:
+        if self.publisher is None:
+            return
+        for m in msgs:
+            if isinstance(m, wire.ViconMarkers) or self._publish_all:
+                try:
+                    self.publisher.publish(m)
+                except Exception as exc:  # zenoh errors must not stop the vehicle
+                    self.counters["zenoh_errors"] += 1
+                    if self.counters["zenoh_errors"] == 1:
+                        log.warning("zenoh publish failed: %s (further ones are only counted)", exc)
+
+    # -- status
+
+    def _maybe_status(self) -> None:
+        period = self.config.status_period_s
+        if period <= 0:
+            return
+        now = self.clock()
+        if now >= self._next_status:
+            self._next_status = now + period
+            self._status_line()
+
+    def _status_line(self) -> None:
+        v, x = self.vehicle, self.sim.state
+        cmd = v.force_command_body_n(self.sim.t_ns)
+        interesting = {k: n for k, n in v.counters.items()
+                       if k not in ("rx_messages", "rx_datagrams", "tx_messages", "rx_heartbeats", "commands",
+                                    "setpoints_accepted")}
+        interesting.update({k: n for k, n in self.counters.items() if n})
+        log.info("t=%.1fs %s%s pos NED=(%.2f, %.2f, %.2f) m yaw=%.0f° cmd=(%.1f, %.1f, %.1f) N rx=%d tx=%d "
+                 "peers=%d %s", self.sim.t_s, "ARMED" if v.armed else "disarmed",
+                 " FAILSAFE" if v.failsafe else "", x[6], x[7], x[8], math.degrees(x[11]), *cmd,
+                 v.counters["rx_messages"], v.counters["tx_messages"], len(self.link.peers),
+                 " ".join(f"{k}={n}" for k, n in sorted(interesting.items())))
+
+
+def run_emulator(config: EmulatorConfig) -> int:
+    """Open the socket and zenoh, run until the duration or SIGINT/SIGTERM, close everything."""
+    config.validate()
+    key = None if config.signing_key_file is None else vl.load_signing_key(config.signing_key_file)
+    link = UdpLink(config.link)
+    publisher = None
+    try:
+        if config.zenoh_enabled:
+            publisher = ZenohPublisher(config.vehicle_id, config.zenoh_mode, config.zenoh_connect, config.zenoh_listen)
+        emulator = Emulator(config, link, publisher, signing_key=key)
+
+        def on_signal(signum: int, frame: FrameType | None) -> None:
+            log.info("signal %d: stopping", signum)
+            emulator.stop()
+
+        old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+        try:
+            return emulator.run()
+        finally:
+            for s, h in old.items():
+                signal.signal(s, h)
+    finally:
+        if publisher is not None:
+            publisher.close()
+        link.close()

@@ -1,0 +1,119 @@
+"""Shared fixtures: free ports on 127.0.0.1, processes that are always killed, waiting with deadlines."""
+
+from __future__ import annotations
+
+import os
+import shutil
+import signal
+import socket
+import subprocess
+import sys
+import time
+from collections.abc import Callable, Iterator, Sequence
+from pathlib import Path
+from typing import Any, TypeVar
+
+import pytest
+
+T = TypeVar("T")
+REPO_ROOT = Path(__file__).resolve().parents[1]
+
+
+def free_udp_port() -> int:
+    """A UDP port on 127.0.0.1 that nobody is bound to right now."""
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def free_tcp_port() -> int:
+    """A TCP port on 127.0.0.1 that nobody listens on right now."""
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def wait_for(condition: Callable[[], T], timeout_s: float, what: str = "condition", poll_s: float = 0.01) -> T:
+    """Call ``condition`` until it returns something truthy (returned) or the deadline passes (AssertionError)."""
+    deadline = time.monotonic() + timeout_s
+    while True:
+        value = condition()
+        if value:
+            return value
+        if time.monotonic() >= deadline:
+            raise AssertionError(f"timed out after {timeout_s} s waiting for {what}")
+        time.sleep(poll_s)
+
+
+def blimp_command() -> list[str]:
+    """The ``blimp`` console entry point of this environment (or ``python -m blimp.cli``)."""
+    exe = Path(sys.executable).with_name("blimp")
+    if exe.exists():
+        return [str(exe)]
+    found = shutil.which("blimp")
+    return [found] if found else [sys.executable, "-m", "blimp.cli"]
+
+
+class Processes:
+    """Starts subprocesses with logs in a temp dir; :meth:`kill_all` ends each one by its PID."""
+
+    def __init__(self, log_dir: Path) -> None:
+        self.log_dir = log_dir
+        self.procs: list[tuple[subprocess.Popen[bytes], Path]] = []
+
+    def start(self, argv: Sequence[str], name: str = "proc", env: dict[str, str] | None = None,
+              **kwargs: Any) -> subprocess.Popen[bytes]:
+        log_path = self.log_dir / f"{name}-{len(self.procs)}.log"
+        full_env = {**os.environ, "PYTHONUNBUFFERED": "1", **(env or {})}
+        with open(log_path, "wb") as log:
+            proc = subprocess.Popen(list(argv), stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
+                                    cwd=kwargs.pop("cwd", REPO_ROOT), env=full_env, **kwargs)
+        self.procs.append((proc, log_path))
+        return proc
+
+    def log_text(self, proc: subprocess.Popen[bytes]) -> str:
+        for p, path in self.procs:
+            if p is proc:
+                return path.read_text(errors="replace")
+        raise KeyError(proc)
+
+    @staticmethod
+    def stop(proc: subprocess.Popen[bytes], timeout_s: float = 5.0) -> int:
+        """SIGTERM by PID, then SIGKILL if it does not exit within ``timeout_s``; return the exit code."""
+        if proc.poll() is None:
+            try:
+                os.kill(proc.pid, signal.SIGTERM)
+                return proc.wait(timeout=timeout_s)
+            except subprocess.TimeoutExpired:
+                os.kill(proc.pid, signal.SIGKILL)
+            except ProcessLookupError:
+                pass
+        return proc.wait(timeout=timeout_s)
+
+    def kill_all(self) -> None:
+        for proc, _ in self.procs:
+            try:
+                self.stop(proc)
+            except Exception:  # teardown must reach every process
+                if proc.poll() is None:
+                    os.kill(proc.pid, signal.SIGKILL)
+
+
+@pytest.fixture
+def processes(tmp_path: Path) -> Iterator[Processes]:
+    """Start subprocesses with ``processes.start(argv)``; every one is killed by PID at teardown."""
+    procs = Processes(tmp_path)
+    try:
+        yield procs
+    finally:
+        procs.kill_all()
+
+
+@pytest.fixture
+def udp_port() -> int:
+    return free_udp_port()
+
+
+@pytest.fixture
+def tcp_port() -> int:
+    return free_tcp_port()
