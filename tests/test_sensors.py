@@ -5,6 +5,7 @@ from __future__ import annotations
 import dataclasses
 import itertools
 import math
+from typing import TypeVar
 
 import numpy as np
 import pytest
@@ -64,7 +65,10 @@ def synthetic_truth(n: int, k0: int = 0) -> tuple[np.ndarray, ...]:
     return k, x, x_dot, sf, wind
 
 
-def of_type(messages: list, cls: type) -> list:
+T = TypeVar("T")
+
+
+def of_type(messages: list, cls: type[T]) -> list[T]:
     return [m for m in messages if isinstance(m, cls)]
 
 
@@ -133,7 +137,7 @@ def test_imu_without_errors_reads_the_truth_of_a_simulated_flight() -> None:
     traj = model.simulate(x0, cmd, DT)
     imu = ImuSensor(QUIET.imu, DT, np.random.SeedSequence(0))
     k = np.arange(500, dtype=np.int64)
-    msgs = imu.sample(k, traj.x, traj.x_dot, traj.specific_force_body_m_s2, np.zeros((500, 3)))
+    msgs = of_type(imu.sample(k, traj.x, traj.x_dot, traj.specific_force_body_m_s2, np.zeros((500, 3))), ImuSample)
     np.testing.assert_array_equal([m.gyro_frd_rad_s for m in msgs], traj.x[:, 3:6])
     np.testing.assert_array_equal([m.accel_frd_m_s2 for m in msgs], traj.specific_force_body_m_s2)
     # the blimp is about 1.85 N heavy: it starts sinking, so the z specific force is a little above -g
@@ -177,7 +181,7 @@ def test_imu_rate_must_be_100_to_200_hz() -> None:
 def test_vicon_markers_without_noise_are_the_rotated_body_points() -> None:
     cfg = QUIET.vicon
     k, x, x_dot, sf, wind = synthetic_truth(3000)
-    msgs = ViconSensor(cfg, DT, np.random.SeedSequence(0)).sample(k, x, x_dot, sf, wind)
+    msgs = of_type(ViconSensor(cfg, DT, np.random.SeedSequence(0)).sample(k, x, x_dot, sf, wind), ViconMarkers)
     p_body = np.asarray(cfg.marker_positions_frd_m)
     assert msgs[0].marker_names == ("front", "left", "right")
     for m, xi in zip(msgs[::37], x[::37], strict=True):
@@ -218,8 +222,8 @@ def test_vicon_occlusions_happen_at_the_configured_rate_and_give_nan() -> None:
     assert occluded.sum() / starts.sum() == pytest.approx(mean_frames, rel=0.2)
     assert np.isfinite(pos[~occluded]).all()
     # in the messages, occluded markers are NaN triples
-    msgs = ViconSensor(cfg, DT, np.random.SeedSequence(5)).sample(k[:6000], x[:6000], x_dot[:6000],
-                                                                 sf[:6000], wind[:6000])
+    msgs = of_type(ViconSensor(cfg, DT, np.random.SeedSequence(5)).sample(k[:6000], x[:6000], x_dot[:6000],
+                                                                         sf[:6000], wind[:6000]), ViconMarkers)
     lost = [(i, j) for i, m in enumerate(msgs) for j, q in enumerate(m.positions_ned_m) if math.isnan(q[0])]
     assert lost and all(all(math.isnan(c) for c in msgs[i].positions_ned_m[j]) for i, j in lost)
     assert len(lost) == occluded[:6000].sum()
@@ -236,7 +240,7 @@ def test_gps_latency_and_fix_reflects_the_position_at_valid_at() -> None:
     traj = model.simulate(x0, np.tile([4.0, 2.0, -2.5], (1000, 1)), DT)
     k = np.arange(1000, dtype=np.int64)
     gps = GpsSensor(QUIET.gps, HOME, DT, np.random.SeedSequence(0))
-    fixes = gps.sample(k, traj.x, traj.x_dot, traj.specific_force_body_m_s2, np.zeros((1000, 3)))
+    fixes = of_type(gps.sample(k, traj.x, traj.x_dot, traj.specific_force_body_m_s2, np.zeros((1000, 3))), GpsFix)
     assert len(fixes) == 49  # 50 measured in 10 s, the last one still in the receiver
     for fix in fixes:
         assert isinstance(fix, GpsFix)
@@ -315,9 +319,9 @@ def test_altimeter_noise_and_dropouts() -> None:
     assert np.isnan(r).mean() == pytest.approx(0.05, abs=0.01)
     assert good.std() == pytest.approx(0.01, rel=0.1)
     assert good.mean() == pytest.approx(3.0, abs=0.001)
-    msgs = Altimeter(cfg, DT, np.random.SeedSequence(1)).sample(
+    msgs = of_type(Altimeter(cfg, DT, np.random.SeedSequence(1)).sample(
         np.arange(100, dtype=np.int64), _level_states(np.full(100, -3.0)), np.zeros((100, 12)),
-        np.zeros((100, 3)), np.zeros((100, 3)))
+        np.zeros((100, 3)), np.zeros((100, 3))), AltimeterSample)
     assert len(msgs) == 10
     assert all(m.min_distance_m == 0.2 and m.max_distance_m == 7.0 for m in msgs)
 
