@@ -14,25 +14,33 @@ Randomness. The seed is mixed with a domain constant (so the wind and the sensor
 streams for one seed) and split with ``numpy.random.SeedSequence.spawn``: one child per sensor
 (always in the order VICON, IMU, GPS, altimeter, enabled or not, so enabling one sensor does not
 change another's noise), and inside a sensor one generator per kind of draw (Gaussian noise,
-event uniforms, ...). Every generator draws a fixed number of values per measurement, in order,
-so the output does not depend on how time is cut into chunks.
+event uniforms, ...). Every generator draws a fixed number of values per measurement (the VICON
+occlusion lengths: one per occlusion), in order, so the output does not depend on how time is cut
+into chunks.
 
-Vectorised over a chunk: the only Python loops build the output messages and walk VICON
-occlusion events (a few per minute).
+Implementation. The per-measurement arithmetic of each sensor (marker rotation, noise, bias
+random walks, Gauss-Markov errors, occlusion runs, dropouts) is one numba-compiled kernel per
+chunk, and the random values are drawn in blocks and read in order
+(``plant_emulator.kernel_support.DrawStream``), which yields the same values as drawing them per
+measurement. Python builds the output messages and merges them by stamp. :meth:`SensorSuite.sample`
+and the sensors' ``sample`` check their input; ``sample_steps`` is the unchecked fast path that
+:class:`plant_emulator.sim.PlantSimulator` calls once per chunk.
 """
 
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from operator import attrgetter
 
+import numba as nb
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
-from scipy import signal
 
 from blimp.config import require
 from blimp.frames import FloatArray, ned_to_geodetic
 from blimp.wire import AltimeterSample, GpsFix, ImuSample, SensorMessage, ViconMarkers
+from plant_emulator.kernel_support import dot3, geometric_stream, normal_stream, uniform_stream
 
 IntArray = NDArray[np.int64]
 
@@ -75,12 +83,6 @@ def _positive(value: float, name: str) -> None:
 
 def _probability(value: float, name: str) -> None:
     require(math.isfinite(value) and 0.0 <= value < 1.0, f"{name} must be in [0, 1), got {value}")
-
-
-def _columns_to_tuples(a: FloatArray) -> list[tuple[float, float, float]]:
-    """(M, 3) array → list of M 3-tuples of Python floats (fast path for message building)."""
-    c0, c1, c2 = a.T.tolist()
-    return list(zip(c0, c1, c2, strict=True))
 
 
 # ----------------------------------------------------------------------------------------------
@@ -257,7 +259,143 @@ class SensorsConfig:
 
 
 # ----------------------------------------------------------------------------------------------
+# Compiled kernels: one per sensor, over the measurement rows row0, row0 + stride, ... of a chunk.
+# Each reads its random values in order from blocks (``DrawStream``) at the given positions and
+# keeps the operation order of the vectorised numpy formulation it replaced (same results).
+
+
+@nb.njit(cache=True)
+def _vicon_into(x, row0, stride, p_body, noise_m, noise, noise_pos, u_start, start_pos, p_start,
+                durations, duration_pos, first_frame, until, out):  # pragma: no cover - compiled
+    """Marker positions (M, K, 3) into ``out``: ``R_world_body p + position + noise``, NaN while occluded.
+
+    Per frame and marker (frame-major): one uniform from ``u_start``; if it is below ``p_start`` and
+    the marker is visible, an occlusion of ``durations[...]`` frames starts (``until`` holds, per
+    marker, the first frame at which it is visible again, carried across chunks). Returns the
+    number of durations used.
+    """
+    n_markers = p_body.shape[0]
+    used = 0
+    for i in range(out.shape[0]):
+        r = row0 + i * stride
+        cf, sf = math.cos(x[r, 9]), math.sin(x[r, 9])
+        ct, st = math.cos(x[r, 10]), math.sin(x[r, 10])
+        cp, sp = math.cos(x[r, 11]), math.sin(x[r, 11])
+        # R_world_body (as R_world_body_batch)
+        r00, r01, r02 = ct * cp, st * cp * sf - cf * sp, st * cp * cf + sf * sp
+        r10, r11, r12 = ct * sp, st * sp * sf + cf * cp, st * sp * cf - sf * cp
+        r20, r21, r22 = -st, ct * sf, ct * cf
+        frame = first_frame + i
+        for j in range(n_markers):
+            p0, p1, p2 = p_body[j, 0], p_body[j, 1], p_body[j, 2]
+            q = noise_pos + 3 * (i * n_markers + j)
+            out[i, j, 0] = dot3(r00, r01, r02, p0, p1, p2) + x[r, 6] + noise_m * noise[q]
+            out[i, j, 1] = dot3(r10, r11, r12, p0, p1, p2) + x[r, 7] + noise_m * noise[q + 1]
+            out[i, j, 2] = dot3(r20, r21, r22, p0, p1, p2) + x[r, 8] + noise_m * noise[q + 2]
+            if u_start[start_pos + i * n_markers + j] < p_start and frame >= until[j]:
+                until[j] = frame + durations[duration_pos + used]
+                used += 1
+            if frame < until[j]:
+                out[i, j, 0] = math.nan
+                out[i, j, 1] = math.nan
+                out[i, j, 2] = math.nan
+    return used
+
+
+@nb.njit(cache=True)
+def _imu_into(x, sf, row0, stride, draws, pos, scale, bias, out):  # pragma: no cover - compiled
+    """Gyro (``out[:, 0:3]``) and accelerometer (``out[:, 3:6]``): truth + bias + white noise.
+
+    Per measurement 12 normals, times ``scale``: gyro noise, accel noise, gyro and accel bias
+    increments; the bias (6, gyro then accel) is a running sum carried across chunks.
+    """
+    for i in range(out.shape[0]):
+        r = row0 + i * stride
+        q = pos + 12 * i
+        for a in range(3):
+            bias[a] = bias[a] + draws[q + 6 + a] * scale[6 + a]
+            bias[3 + a] = bias[3 + a] + draws[q + 9 + a] * scale[9 + a]
+            out[i, a] = x[r, 3 + a] + bias[a] + draws[q + a] * scale[a]
+            out[i, 3 + a] = sf[r, a] + bias[3 + a] + draws[q + 3 + a] * scale[3 + a]
+
+
+@nb.njit(cache=True)
+def _gps_into(x, x_dot, row0, stride, draws, pos, white, gm_sigma, gm_b, gm_a1, velocity_noise, gm_zi,
+              u_drop, drop_pos, p_drop, out, kept):  # pragma: no cover - compiled
+    """NED position (``out[:, 0:3]``) with white and Gauss-Markov errors, ground velocity
+    (``out[:, 3:6]``) with white noise, and survival of the dropout (``kept``).
+
+    Per fix 9 normals (position white, Gauss-Markov drive, velocity) and one uniform. The
+    Gauss-Markov error is ``lfilter([gm_b], [1, gm_a1])`` with carried state ``gm_zi`` (3).
+    """
+    for i in range(out.shape[0]):
+        r = row0 + i * stride
+        q = pos + 9 * i
+        for a in range(3):
+            drive = draws[q + 3 + a] * gm_sigma[a]
+            gm = gm_zi[a] + gm_b * drive
+            gm_zi[a] = drive * 0.0 - gm * gm_a1
+            out[i, a] = x[r, 6 + a] + draws[q + a] * white[a] + gm
+            out[i, 3 + a] = x_dot[r, 6 + a] + velocity_noise * draws[q + 6 + a]
+        kept[i] = u_drop[drop_pos + i] >= p_drop
+
+
+@nb.njit(cache=True, error_model="numpy")
+def _altimeter_into(x, row0, stride, noise, pos, u_drop, drop_pos, noise_m, p_drop, cos_max_tilt, min_range,
+                    max_range, out):  # pragma: no cover - compiled
+    """Range along body +z to the ground plane plus noise; NaN if tilted, dropped or out of range."""
+    for i in range(out.shape[0]):
+        r = row0 + i * stride
+        cos_tilt = math.cos(x[r, 9]) * math.cos(x[r, 10])
+        distance = -x[r, 8] / cos_tilt + noise_m * noise[pos + i]
+        dropped = u_drop[drop_pos + i] < p_drop
+        if cos_tilt < cos_max_tilt or dropped or not distance >= min_range or not distance <= max_range:
+            distance = math.nan
+        out[i] = distance
+
+
+# ----------------------------------------------------------------------------------------------
 # Sensors
+
+
+_WIDTHS = {"x": 12, "x_dot": 12, "specific_force_body_m_s2": 3, "wind_ned_m_s": 3}
+_stamp_of = attrgetter("stamp_ns")
+
+
+def _check_shapes(n_rows: int, x: FloatArray, x_dot: FloatArray, sf: FloatArray, wind: FloatArray) -> None:
+    if x.shape == x_dot.shape == (n_rows, 12) and sf.shape == wind.shape == (n_rows, 3):
+        return
+    for label, arr in zip(_WIDTHS, (x, x_dot, sf, wind), strict=True):
+        if arr.shape != (n_rows, _WIDTHS[label]):
+            raise ValueError(f"{label} must have shape ({n_rows}, {_WIDTHS[label]}), got {arr.shape}")
+
+
+def _as_rows(label: str, a: ArrayLike, width: int, n_rows: int | None = None) -> FloatArray:
+    """``a`` as a C-contiguous float64 (n_rows, width) array (the kernels do not check bounds)."""
+    arr = np.ascontiguousarray(a, dtype=float)
+    rows = arr.shape[0] if n_rows is None and arr.ndim == 2 else n_rows
+    if arr.shape != (rows, width):
+        raise ValueError(f"{label} must have shape ({'M' if rows is None else rows}, {width}), got {arr.shape}")
+    return arr
+
+
+def _check_chunk(step_index: ArrayLike, x: ArrayLike, x_dot: ArrayLike, sf: ArrayLike, wind: ArrayLike
+                 ) -> tuple[IntArray, FloatArray, FloatArray, FloatArray, FloatArray]:
+    """Validate a chunk given as arrays (shapes, consecutive steps); return them as contiguous float64."""
+    k = np.asarray(step_index, dtype=np.int64)
+    n = k.shape[0] if k.ndim == 1 else -1
+    require(k.ndim == 1, f"step_index must have shape ({n},), got {k.shape}")
+    arrays = [np.ascontiguousarray(a, dtype=float) for a in (x, x_dot, sf, wind)]
+    _check_shapes(n, *arrays)
+    require(n <= 1 or bool(np.all(np.diff(k) == 1)), "step_index must be consecutive physics steps")
+    return k, arrays[0], arrays[1], arrays[2], arrays[3]
+
+
+def _step_stamps(first_step: int, n_steps: int, dt_s: float) -> list[int]:
+    """:func:`step_stamp_ns` of the steps ``first_step ..`` as a list of Python ints (the same values)."""
+    if n_steps <= 64:  # Python's round is half to even, as np.rint; k * dt_s * 1e9 is the same float
+        return [round(k * dt_s * 1e9) for k in range(first_step, first_step + n_steps)]
+    return step_stamp_ns(np.arange(first_step, first_step + n_steps, dtype=np.int64), dt_s).tolist()
 
 
 class _Sensor:
@@ -284,36 +422,29 @@ class _Sensor:
                        specific_force_body_m_s2: ArrayLike, wind_ned_m_s: ArrayLike
                        ) -> tuple[IntArray, list[SensorMessage]]:
         """Like :meth:`sample`, also returning the messages' ``stamp_ns`` as an array (for merging)."""
+        k, xa, x_dot_a, sf, _ = _check_chunk(step_index, x, x_dot, specific_force_body_m_s2, wind_ned_m_s)
+        if k.shape[0] == 0:
+            return np.zeros(0, dtype=np.int64), []
+        first = int(k[0])
+        messages = self.sample_steps(first, xa, x_dot_a, sf, _step_stamps(first, k.shape[0], self.physics_dt_s))
+        return np.array([m.stamp_ns for m in messages], dtype=np.int64), messages
+
+    def sample_steps(self, first_step: int, x: FloatArray, x_dot: FloatArray, specific_force_body_m_s2: FloatArray,
+                     stamps_ns: list[int]) -> list[SensorMessage]:
+        """Messages of the chunk of steps ``first_step, first_step + 1, ...`` (one row of the
+        C-contiguous float64 arrays per step, at least one, shapes already checked) whose step stamps
+        are ``stamps_ns``: the unchecked fast path behind :meth:`sample` and :meth:`SensorSuite.sample`."""
         raise NotImplementedError
 
-    def _measurement_rows(self, step_index: IntArray, n_rows: int, arrays: dict[str, FloatArray]) -> IntArray:
-        """Check the chunk (consecutive steps, shapes) and return the rows where this sensor measures."""
-        k = np.asarray(step_index)
-        require(k.ndim == 1 and k.shape[0] == n_rows, f"step_index must have shape ({n_rows},), got {k.shape}")
-        for label, arr in arrays.items():
-            require(arr.shape == (n_rows, _WIDTHS[label]),
-                    f"{label} must have shape ({n_rows}, {_WIDTHS[label]}), got {arr.shape}")
-        if n_rows == 0:
-            return np.zeros(0, dtype=np.int64)
-        first = int(k[0])
-        require(n_rows == 1 or bool(np.all(np.diff(k) == 1)), "step_index must be consecutive physics steps")
-        require(self._next_step is None or first == self._next_step,
-                f"step_index must continue the previous chunk: expected {self._next_step}, got {first}")
-        self._next_step = int(k[-1]) + 1
-        offset = (-first) % self.decimation
-        return np.arange(offset, n_rows, self.decimation, dtype=np.int64)
-
-
-_WIDTHS = {"x": 12, "x_dot": 12, "specific_force_body_m_s2": 3, "wind_ned_m_s": 3}
-
-
-def _as_arrays(x: ArrayLike, x_dot: ArrayLike, sf: ArrayLike, wind: ArrayLike) -> dict[str, FloatArray]:
-    return {
-        "x": np.asarray(x, dtype=float),
-        "x_dot": np.asarray(x_dot, dtype=float),
-        "specific_force_body_m_s2": np.asarray(sf, dtype=float),
-        "wind_ned_m_s": np.asarray(wind, dtype=float),
-    }
+    def _start_chunk(self, first_step: int, n_steps: int) -> tuple[int, int]:
+        """Check that the chunk continues the previous one; return the first row at which this
+        sensor measures and the number of measurements in the chunk."""
+        require(self._next_step is None or first_step == self._next_step,
+                f"step_index must continue the previous chunk: expected {self._next_step}, got {first_step}")
+        self._next_step = first_step + n_steps
+        offset = (-first_step) % self.decimation
+        count = 0 if offset >= n_steps else (n_steps - 1 - offset) // self.decimation + 1
+        return offset, count
 
 
 class ViconSensor(_Sensor):
@@ -323,56 +454,53 @@ class ViconSensor(_Sensor):
         config.validate()
         super().__init__("vicon", config.rate_hz, physics_dt_s)
         self.config = config
-        self._p_body = np.asarray(config.marker_positions_frd_m, dtype=float)
+        self._p_body = np.ascontiguousarray(config.marker_positions_frd_m, dtype=float)
         noise_seq, start_seq, duration_seq = seed_seq.spawn(3)
-        self._noise_rng = np.random.default_rng(noise_seq)
-        self._start_rng = np.random.default_rng(start_seq)
-        self._duration_rng = np.random.default_rng(duration_seq)
         mean_frames = config.occlusion_mean_duration_s * config.rate_hz
         self._end_probability = min(1.0, 1.0 / mean_frames)
+        self._noise = normal_stream(np.random.default_rng(noise_seq))
+        self._starts = uniform_stream(np.random.default_rng(start_seq))
+        self._durations = geometric_stream(np.random.default_rng(duration_seq), self._end_probability, block=256)
         self._occluded_until = np.zeros(len(config.marker_names), dtype=np.int64)
         """Per marker, the first frame number at which it is visible again."""
 
-    def sample_stamped(self, step_index: ArrayLike, x: ArrayLike, x_dot: ArrayLike,
-                       specific_force_body_m_s2: ArrayLike, wind_ned_m_s: ArrayLike
-                       ) -> tuple[IntArray, list[SensorMessage]]:
-        """VICON frames in this chunk (see :class:`SensorSuite.sample` for the arguments)."""
-        k = np.asarray(step_index, dtype=np.int64)
-        arrays = _as_arrays(x, x_dot, specific_force_body_m_s2, wind_ned_m_s)
-        rows = self._measurement_rows(k, k.shape[0], arrays)
-        positions, frames = self.measure(k[rows], arrays["x"][rows])
-        stamps = step_stamp_ns(k[rows], self.physics_dt_s)
+    def sample_steps(self, first_step: int, x: FloatArray, x_dot: FloatArray, specific_force_body_m_s2: FloatArray,
+                     stamps_ns: list[int]) -> list[SensorMessage]:
+        """VICON frames in this chunk (see :meth:`_Sensor.sample_steps`)."""
+        offset, count = self._start_chunk(first_step, x.shape[0])
+        if count == 0:
+            return []
+        first_frame = (first_step + offset) // self.decimation
+        positions = self._measure(x, offset, self.decimation, count, first_frame)
         names = self.config.marker_names
-        # (K, 3, M) nested lists → per frame a tuple of K (x, y, z) tuples, without per-value Python work
-        per_marker = [zip(*axes, strict=True) for axes in np.ascontiguousarray(positions.transpose(1, 2, 0)).tolist()]
-        return stamps, [ViconMarkers(s, f, names, p) for s, f, p in
-                        zip(stamps.tolist(), frames.tolist(), zip(*per_marker, strict=True), strict=True)]
+        # flat list of M·K·3 floats → (x, y, z) tuples → per frame a tuple of K of them (zip over
+        # one shared iterator groups consecutive items), without per-value Python work
+        values = iter(positions.ravel().tolist())
+        triples = iter(zip(values, values, values, strict=True))
+        per_frame = zip(*[triples] * len(names), strict=True)
+        return [ViconMarkers(s, f, names, p) for s, f, p in
+                zip(stamps_ns[offset::self.decimation], range(first_frame, first_frame + count), per_frame,
+                    strict=True)]
 
     def measure(self, steps: IntArray, x: FloatArray) -> tuple[FloatArray, IntArray]:
         """Marker positions (M, K, 3), world NED (NaN where occluded), and frame numbers (M,) at ``steps``."""
-        m, n_markers = x.shape[0], self._p_body.shape[0]
-        R = R_world_body_batch(x[:, 9], x[:, 10], x[:, 11])
-        positions = (R.reshape(-1, 3) @ self._p_body.T).reshape(m, 3, n_markers).transpose(0, 2, 1) + x[:, None, 6:9]
-        noise = self._noise_rng.standard_normal((m, n_markers, 3))
-        positions += self.config.noise_m * noise
-        frames = steps // self.decimation
-        starts = self._start_rng.random((m, n_markers)) < self.config.occlusion_start_probability
-        occluded = np.zeros((m, n_markers), dtype=bool)
-        if m:
-            first = int(frames[0])
-            until = self._occluded_until
-            for j in range(n_markers):  # runs carried over from the previous chunk
-                if until[j] > first:
-                    occluded[: until[j] - first, j] = True
-            for row, j in zip(*np.nonzero(starts), strict=True):  # frame-major order: chunk invariant
-                frame = first + int(row)
-                if frame < until[j]:
-                    continue
-                length = int(self._duration_rng.geometric(self._end_probability))
-                until[j] = frame + length
-                occluded[row: row + length, j] = True
-        positions[occluded] = np.nan
-        return positions, frames
+        frames = np.asarray(steps, dtype=np.int64) // self.decimation
+        xa = _as_rows("x", x, 12, frames.shape[0])
+        return self._measure(xa, 0, 1, xa.shape[0], int(frames[0]) if frames.shape[0] else 0), frames
+
+    def _measure(self, x: FloatArray, row0: int, stride: int, count: int, first_frame: int) -> FloatArray:
+        """Positions (count, K, 3) measured at the rows ``row0 + i * stride`` of ``x``; frames from ``first_frame``."""
+        n_markers = self._p_body.shape[0]
+        n_noise, n_starts = 3 * n_markers * count, n_markers * count
+        out = np.empty((count, n_markers, 3))
+        noise, noise_pos = self._noise.claim(n_noise)
+        u_start, start_pos = self._starts.claim(n_starts)
+        durations = self._durations.reserve(n_starts)  # at most one occlusion per frame and marker
+        used = _vicon_into(x, row0, stride, self._p_body, self.config.noise_m, noise, noise_pos,
+                           u_start, start_pos, self.config.occlusion_start_probability,
+                           durations, self._durations.pos, first_frame, self._occluded_until, out)
+        self._durations.consume(used)
+        return out
 
 
 class ImuSensor(_Sensor):
@@ -382,42 +510,50 @@ class ImuSensor(_Sensor):
         config.validate()
         super().__init__("imu", config.rate_hz, physics_dt_s)
         self.config = config
-        self._rng = np.random.default_rng(seed_seq)
+        rng = np.random.default_rng(seed_seq)
         c = config
-        initial = self._rng.standard_normal(6)
-        self.gyro_bias_rad_s: FloatArray = c.gyro_bias_rad_s * initial[:3]
-        """Current gyro bias, body FRD, rad/s (truth, for tests and estimator evaluation)."""
-        self.accel_bias_m_s2: FloatArray = c.accel_bias_m_s2 * initial[3:]
-        """Current accelerometer bias, body FRD, m/s²."""
+        initial = rng.standard_normal(6)
+        self._bias = np.concatenate([c.gyro_bias_rad_s * initial[:3], c.accel_bias_m_s2 * initial[3:]])
+        """Gyro then accelerometer bias, carried across chunks."""
+        self._draws = normal_stream(rng)
         sqrt_dt = math.sqrt(self.decimation * self.physics_dt_s)
         self._scale = np.repeat([c.gyro_noise_rad_s, c.accel_noise_m_s2, c.gyro_bias_walk_rad_s2_sqrt_hz * sqrt_dt,
                                  c.accel_bias_walk_m_s3_sqrt_hz * sqrt_dt], 3)
 
-    def sample_stamped(self, step_index: ArrayLike, x: ArrayLike, x_dot: ArrayLike,
-                       specific_force_body_m_s2: ArrayLike, wind_ned_m_s: ArrayLike
-                       ) -> tuple[IntArray, list[SensorMessage]]:
-        """IMU samples in this chunk (see :class:`SensorSuite.sample` for the arguments)."""
-        k = np.asarray(step_index, dtype=np.int64)
-        arrays = _as_arrays(x, x_dot, specific_force_body_m_s2, wind_ned_m_s)
-        rows = self._measurement_rows(k, k.shape[0], arrays)
-        gyro, accel = self.measure(arrays["x"][rows], arrays["specific_force_body_m_s2"][rows])
-        stamps = step_stamp_ns(k[rows], self.physics_dt_s)
-        return stamps, [ImuSample(s, g, a) for s, g, a in
-                        zip(stamps.tolist(), _columns_to_tuples(gyro), _columns_to_tuples(accel), strict=True)]
+    @property
+    def gyro_bias_rad_s(self) -> FloatArray:
+        """Current gyro bias, body FRD, rad/s (truth, for tests and estimator evaluation)."""
+        return self._bias[:3].copy()
+
+    @property
+    def accel_bias_m_s2(self) -> FloatArray:
+        """Current accelerometer bias, body FRD, m/s²."""
+        return self._bias[3:].copy()
+
+    def sample_steps(self, first_step: int, x: FloatArray, x_dot: FloatArray, specific_force_body_m_s2: FloatArray,
+                     stamps_ns: list[int]) -> list[SensorMessage]:
+        """IMU samples in this chunk (see :meth:`_Sensor.sample_steps`)."""
+        offset, count = self._start_chunk(first_step, x.shape[0])
+        if count == 0:
+            return []
+        values = iter(self._measure(x, specific_force_body_m_s2, offset, self.decimation, count).ravel().tolist())
+        triples = iter(zip(values, values, values, strict=True))  # per row: gyro, then accel
+        return [ImuSample(s, g, a) for s, g, a in
+                zip(stamps_ns[offset::self.decimation], triples, triples, strict=True)]
 
     def measure(self, x: FloatArray, specific_force_body_m_s2: FloatArray) -> tuple[FloatArray, FloatArray]:
         """Gyro (M, 3) rad/s and accelerometer (M, 3) m/s², body FRD, advancing the biases."""
-        draws = self._rng.standard_normal((x.shape[0], 12)) * self._scale
-        # running sums started from the carried bias (not bias + cumsum): the same additions in the
-        # same order however the chunks are cut, so the output is bit-for-bit chunk invariant
-        gyro_bias = np.cumsum(np.vstack([self.gyro_bias_rad_s, draws[:, 6:9]]), axis=0)[1:]
-        accel_bias = np.cumsum(np.vstack([self.accel_bias_m_s2, draws[:, 9:12]]), axis=0)[1:]
-        if x.shape[0]:
-            self.gyro_bias_rad_s = gyro_bias[-1].copy()
-            self.accel_bias_m_s2 = accel_bias[-1].copy()
-        gyro = x[:, 3:6] + gyro_bias + draws[:, 0:3]
-        accel = specific_force_body_m_s2 + accel_bias + draws[:, 3:6]
-        return gyro, accel
+        xa = _as_rows("x", x, 12)
+        sf = _as_rows("specific_force_body_m_s2", specific_force_body_m_s2, 3, xa.shape[0])
+        out = self._measure(xa, sf, 0, 1, xa.shape[0])
+        return out[:, :3], out[:, 3:]
+
+    def _measure(self, x: FloatArray, sf: FloatArray, row0: int, stride: int, count: int) -> FloatArray:
+        """Gyro and accelerometer (count, 6) from the rows ``row0 + i * stride``."""
+        out = np.empty((count, 6))
+        draws, pos = self._draws.claim(12 * count)
+        _imu_into(x, sf, row0, stride, draws, pos, self._scale, self._bias, out)
+        return out
 
 
 class GpsSensor(_Sensor):
@@ -431,8 +567,7 @@ class GpsSensor(_Sensor):
         self.config = config
         self.home = home
         noise_seq, dropout_seq = seed_seq.spawn(2)
-        self._rng = np.random.default_rng(noise_seq)
-        self._dropout_rng = np.random.default_rng(dropout_seq)
+        rng = np.random.default_rng(noise_seq)
         c = config
         period = self.decimation * self.physics_dt_s
         self._gm_a = math.exp(-period / c.correlation_time_s)
@@ -440,8 +575,11 @@ class GpsSensor(_Sensor):
         self._gm_sigma = np.array([c.horizontal_correlated_sigma_m, c.horizontal_correlated_sigma_m,
                                    c.vertical_correlated_sigma_m])
         self._white = np.array([c.horizontal_noise_m, c.horizontal_noise_m, c.vertical_noise_m])
-        gm0 = self._gm_sigma * self._rng.standard_normal(3)  # start in the stationary distribution
-        self._gm_zi = (self._gm_a * gm0).reshape(1, 3)
+        gm0 = self._gm_sigma * rng.standard_normal(3)  # start in the stationary distribution
+        self._gm_zi = self._gm_a * gm0
+        """State of the Gauss-Markov filter (lfilter's ``zi``), per NED axis."""
+        self._draws = normal_stream(rng)
+        self._dropouts = uniform_stream(np.random.default_rng(dropout_seq))
         self.latency_ns = round(c.latency_s * 1e9)
         self.eph_m = math.hypot(c.horizontal_noise_m, c.horizontal_correlated_sigma_m)
         self.epv_m = math.hypot(c.vertical_noise_m, c.vertical_correlated_sigma_m)
@@ -450,47 +588,53 @@ class GpsSensor(_Sensor):
     @property
     def correlated_error_ned_m(self) -> FloatArray:
         """Current Gauss-Markov position error, NED, m (truth, for tests)."""
-        return self._gm_zi[0] / self._gm_a
+        return self._gm_zi / self._gm_a
 
-    def sample_stamped(self, step_index: ArrayLike, x: ArrayLike, x_dot: ArrayLike,
-                       specific_force_body_m_s2: ArrayLike, wind_ned_m_s: ArrayLike
-                       ) -> tuple[IntArray, list[SensorMessage]]:
+    def sample_steps(self, first_step: int, x: FloatArray, x_dot: FloatArray, specific_force_body_m_s2: FloatArray,
+                     stamps_ns: list[int]) -> list[SensorMessage]:
         """Fixes whose output stamp falls in this chunk, including ones measured in earlier chunks."""
-        k = np.asarray(step_index, dtype=np.int64)
-        arrays = _as_arrays(x, x_dot, specific_force_body_m_s2, wind_ned_m_s)
-        rows = self._measurement_rows(k, k.shape[0], arrays)
-        if k.shape[0] == 0:
-            return np.zeros(0, dtype=np.int64), []
-        pos_ned, vel_ned, kept = self.measure(arrays["x"][rows], arrays["x_dot"][rows])
-        valid_at = step_stamp_ns(k[rows][kept], self.physics_dt_s).tolist()
-        h = self.home
-        c = self.config
-        lat_ns = self.latency_ns
-        for t_ns, (north, east, down), vel in zip(valid_at, pos_ned[kept].tolist(),
-                                                   _columns_to_tuples(vel_ned[kept]), strict=True):
-            lat, lon, alt = ned_to_geodetic(north, east, down, h.lat_deg, h.lon_deg, h.alt_m)
-            self._pending.append(GpsFix(t_ns + lat_ns, t_ns, 3, lat, lon, alt, vel, self.eph_m, self.epv_m,
-                                        c.satellites))
-        end_ns = int(step_stamp_ns(k[-1:], self.physics_dt_s)[0])
-        n_out = 0
-        while n_out < len(self._pending) and self._pending[n_out].stamp_ns <= end_ns:
+        offset, count = self._start_chunk(first_step, x.shape[0])
+        if count:
+            out, kept = self._measure(x, x_dot, offset, self.decimation, count)
+            h = self.home
+            c = self.config
+            lat_ns = self.latency_ns
+            for t_ns, (north, east, down, *vel), keep in zip(stamps_ns[offset::self.decimation], out.tolist(),
+                                                              kept.tolist(), strict=True):
+                if keep:
+                    lat, lon, alt = ned_to_geodetic(north, east, down, h.lat_deg, h.lon_deg, h.alt_m)
+                    self._pending.append(GpsFix(t_ns + lat_ns, t_ns, 3, lat, lon, alt, tuple(vel), self.eph_m,
+                                                self.epv_m, c.satellites))
+        pending = self._pending
+        if not pending or pending[0].stamp_ns > stamps_ns[-1]:
+            return []
+        end_ns = stamps_ns[-1]
+        n_out = 1
+        while n_out < len(pending) and pending[n_out].stamp_ns <= end_ns:
             n_out += 1
-        out: list[SensorMessage] = list(self._pending[:n_out])
-        del self._pending[:n_out]
-        return np.array([m.stamp_ns for m in out], dtype=np.int64), out
+        out_msgs: list[SensorMessage] = list(pending[:n_out])
+        del pending[:n_out]
+        return out_msgs
 
     def measure(self, x: FloatArray, x_dot: FloatArray) -> tuple[FloatArray, FloatArray, NDArray[np.bool_]]:
         """Measured NED position (M, 3), ground velocity (M, 3) and which fixes survive dropout (M,)."""
-        m = x.shape[0]
-        draws = self._rng.standard_normal((m, 9))
-        if m == 0:  # lfilter returns a wrong final state for empty input: keep ours
-            return np.zeros((0, 3)), np.zeros((0, 3)), np.zeros(0, dtype=bool)
-        gm, self._gm_zi = signal.lfilter([self._gm_b], [1.0, -self._gm_a], draws[:, 3:6] * self._gm_sigma,
-                                         axis=0, zi=self._gm_zi)
-        pos = x[:, 6:9] + draws[:, 0:3] * self._white + gm
-        vel = x_dot[:, 6:9] + self.config.velocity_noise_m_s * draws[:, 6:9]
-        kept: NDArray[np.bool_] = np.greater_equal(self._dropout_rng.random(m), self.config.dropout_probability)
-        return pos, vel, kept
+        xa = _as_rows("x", x, 12)
+        out, kept = self._measure(xa, _as_rows("x_dot", x_dot, 12, xa.shape[0]), 0, 1, xa.shape[0])
+        return out[:, :3], out[:, 3:], kept
+
+    def _measure(self, x: FloatArray, x_dot: FloatArray, row0: int, stride: int, count: int
+                 ) -> tuple[FloatArray, NDArray[np.bool_]]:
+        """Position and velocity (count, 6) and survival (count,) from the rows ``row0 + i * stride``."""
+        out = np.empty((count, 6))
+        kept = np.empty(count, dtype=np.bool_)
+        if count == 0:
+            return out, kept
+        c = self.config
+        draws, pos = self._draws.claim(9 * count)
+        u_drop, drop_pos = self._dropouts.claim(count)
+        _gps_into(x, x_dot, row0, stride, draws, pos, self._white, self._gm_sigma, self._gm_b, -self._gm_a,
+                  c.velocity_noise_m_s, self._gm_zi, u_drop, drop_pos, c.dropout_probability, out, kept)
+        return out, kept
 
 
 class Altimeter(_Sensor):
@@ -501,35 +645,35 @@ class Altimeter(_Sensor):
         super().__init__("altimeter", config.rate_hz, physics_dt_s)
         self.config = config
         noise_seq, dropout_seq = seed_seq.spawn(2)
-        self._rng = np.random.default_rng(noise_seq)
-        self._dropout_rng = np.random.default_rng(dropout_seq)
+        self._noise = normal_stream(np.random.default_rng(noise_seq))
+        self._dropouts = uniform_stream(np.random.default_rng(dropout_seq))
         self._cos_max_tilt = math.cos(math.radians(config.max_tilt_deg))
 
-    def sample_stamped(self, step_index: ArrayLike, x: ArrayLike, x_dot: ArrayLike,
-                       specific_force_body_m_s2: ArrayLike, wind_ned_m_s: ArrayLike
-                       ) -> tuple[IntArray, list[SensorMessage]]:
+    def sample_steps(self, first_step: int, x: FloatArray, x_dot: FloatArray, specific_force_body_m_s2: FloatArray,
+                     stamps_ns: list[int]) -> list[SensorMessage]:
         """Range readings in this chunk (NaN: out of range, tilted or no echo)."""
-        k = np.asarray(step_index, dtype=np.int64)
-        arrays = _as_arrays(x, x_dot, specific_force_body_m_s2, wind_ned_m_s)
-        rows = self._measurement_rows(k, k.shape[0], arrays)
-        distance = self.measure(arrays["x"][rows])
-        stamps = step_stamp_ns(k[rows], self.physics_dt_s)
+        offset, count = self._start_chunk(first_step, x.shape[0])
+        if count == 0:
+            return []
+        distance = self._measure(x, offset, self.decimation, count)
         lo, hi = self.config.min_range_m, self.config.max_range_m
-        return stamps, [AltimeterSample(s, d, lo, hi) for s, d in zip(stamps.tolist(), distance.tolist(), strict=True)]
+        return [AltimeterSample(s, d, lo, hi) for s, d in
+                zip(stamps_ns[offset::self.decimation], distance.tolist(), strict=True)]
 
     def measure(self, x: FloatArray) -> FloatArray:
         """Measured range (M,), m; NaN when out of range, tilted beyond ``max_tilt_deg`` or dropped out."""
+        xa = _as_rows("x", x, 12)
+        return self._measure(xa, 0, 1, xa.shape[0])
+
+    def _measure(self, x: FloatArray, row0: int, stride: int, count: int) -> FloatArray:
+        """Ranges (count,) from the rows ``row0 + i * stride``."""
         c = self.config
-        m = x.shape[0]
-        noise = self._rng.standard_normal(m)
-        dropped = self._dropout_rng.random(m) < c.dropout_probability
-        cos_tilt = np.cos(x[:, 9]) * np.cos(x[:, 10])
-        tilted = cos_tilt < self._cos_max_tilt
-        with np.errstate(divide="ignore", invalid="ignore"):
-            distance = -x[:, 8] / cos_tilt + c.noise_m * noise
-        bad = tilted | dropped | ~(distance >= c.min_range_m) | ~(distance <= c.max_range_m)
-        distance[bad] = np.nan
-        return distance
+        out = np.empty(count)
+        noise, pos = self._noise.claim(count)
+        u_drop, drop_pos = self._dropouts.claim(count)
+        _altimeter_into(x, row0, stride, noise, pos, u_drop, drop_pos, c.noise_m, c.dropout_probability,
+                        self._cos_max_tilt, c.min_range_m, c.max_range_m, out)
+        return out
 
 
 class SensorSuite:
@@ -540,6 +684,7 @@ class SensorSuite:
         home.validate()
         require(seed >= 0, f"seed must be >= 0, got {seed}")
         self.config = config
+        self.physics_dt_s = float(physics_dt_s)
         vicon_seq, imu_seq, gps_seq, alt_seq = np.random.SeedSequence([seed, _SENSOR_SEED_DOMAIN]).spawn(4)
         self.vicon = ViconSensor(config.vicon, physics_dt_s, vicon_seq) if config.vicon.enabled else None
         self.imu = ImuSensor(config.imu, physics_dt_s, imu_seq) if config.imu.enabled else None
@@ -556,12 +701,23 @@ class SensorSuite:
         (stamp = round(k*dt*1e9) for the measurement instant, plus latency for GPS; ties keep the
         order VICON, IMU, GPS, altimeter). Stateful across calls (biases, Gauss-Markov errors,
         occlusion runs, GPS latency buffer), chunk-size invariant."""
-        k = np.asarray(step_index, dtype=np.int64)
-        arrays = _as_arrays(x, x_dot, specific_force_body_m_s2, wind_ned_m_s)
-        per_sensor = [s.sample_stamped(k, arrays["x"], arrays["x_dot"], arrays["specific_force_body_m_s2"],
-                                       arrays["wind_ned_m_s"]) for s in self._sensors]
-        merged = [msg for _, msgs in per_sensor for msg in msgs]
-        if len(per_sensor) <= 1:
-            return merged
-        order = np.argsort(np.concatenate([stamps for stamps, _ in per_sensor]), kind="stable")
-        return [merged[i] for i in order.tolist()]
+        k, xa, x_dot_a, sf, wind = _check_chunk(step_index, x, x_dot, specific_force_body_m_s2, wind_ned_m_s)
+        if k.shape[0] == 0:
+            return []
+        return self.sample_steps(int(k[0]), xa, x_dot_a, sf, wind)
+
+    def sample_steps(self, first_step: int, x: FloatArray, x_dot: FloatArray, specific_force_body_m_s2: FloatArray,
+                     wind_ned_m_s: FloatArray) -> list[SensorMessage]:
+        """:meth:`sample` for the steps ``first_step, first_step + 1, ...``, one row each (at least one)
+        of C-contiguous float64 arrays: the fast path of :class:`plant_emulator.sim.PlantSimulator`."""
+        n = x.shape[0]
+        _check_shapes(n, x, x_dot, specific_force_body_m_s2, wind_ned_m_s)
+        if n == 0:
+            return []
+        stamps = _step_stamps(first_step, n, self.physics_dt_s)
+        merged: list[SensorMessage] = []
+        for sensor in self._sensors:
+            merged += sensor.sample_steps(first_step, x, x_dot, specific_force_body_m_s2, stamps)
+        if len(self._sensors) > 1:
+            merged.sort(key=_stamp_of)  # stable: ties keep the sensor order
+        return merged

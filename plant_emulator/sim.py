@@ -3,12 +3,17 @@
 No sockets and no clock: the caller says how many steps to advance and with which force command,
 and gets back the truth trajectory and the sensor messages produced. The vehicle endpoint
 (``plant_emulator.vehicle``) drives it in real time or lockstep; the benchmark drives it flat out.
+
+One :meth:`PlantSimulator.advance` is a handful of compiled calls (wind, model, floor, one per
+sensor) plus building the messages, so its cost depends little on the number of steps: at 100 Hz
+physics a 0.1 s control period costs some tens of microseconds.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass, field
 
+import numba as nb
 import numpy as np
 from numpy.typing import ArrayLike
 
@@ -59,6 +64,32 @@ class SimChunk:
     """Sensor messages produced, ordered by stamp."""
 
 
+@nb.njit(cache=True)
+def _finish_chunk(state0, x, first_step, dt, x_start, t_end):  # pragma: no cover - compiled
+    """Bookkeeping of one chunk, in place: ``x_start[i]`` = state at the start of step ``i``
+    (``state0``, then ``x[i - 1]`` as integrated), ``t_end[i]`` = time at its end, then the floor
+    applied to ``x``. Returns whether the last step ended below the floor (ground contact)."""
+    n, n_states = x.shape
+    for j in range(n_states):
+        x_start[0, j] = state0[j]
+    for i in range(1, n):
+        for j in range(n_states):
+            x_start[i, j] = x[i - 1, j]
+    contact = x[n - 1, 8] > 0.0
+    for i in range(n):
+        t_end[i] = (first_step + i + 1) * dt
+        # the floor at down = 0: no penetration, no bounce; velocity into the ground and the
+        # rotation are absorbed by the floor
+        if x[i, 8] > 0.0:
+            x[i, 8] = 0.0
+            if x[i, 2] > 0.0:
+                for j in range(6):
+                    x[i, j] = 0.0
+            x[i, 9] = 0.0
+            x[i, 10] = 0.0
+    return contact
+
+
 class PlantSimulator:
     """The emulated blimp as a pure, deterministic object."""
 
@@ -96,27 +127,18 @@ class PlantSimulator:
         if self._cmd.shape[0] != n_steps:
             self._cmd = np.empty((n_steps, 3))
         self._cmd[:] = cmd
-        k = self.step_index + np.arange(n_steps, dtype=np.int64)
-        wind, wind_acc = self.wind.sample(k * self.dt_s)
+        first = self.step_index
+        wind, wind_acc = self.wind.sample_steps(first, n_steps)
         traj = self.model.simulate(self.state, self._cmd, self.dt_s, motor_force0_n=self.motor_force_body_n,
                                    wind_ned_m_s=wind, wind_acc_ned_m_s2=wind_acc)
         x = traj.x
-        # sensors see each step's start state, where x_dot and the specific force were evaluated
-        x_start = np.vstack([self.state[None, :], x[:-1]])
-        self._apply_ground(x)
+        # sensors see each step's start state, where x_dot and the specific force were evaluated;
+        # the floor (a hull resting on it stays there) is applied to x after the chunk
+        x_start = np.empty_like(x)
+        t_end_s = np.empty(n_steps)
+        self.ground_contact = _finish_chunk(self.state, x, first, self.dt_s, x_start, t_end_s)
         self.state = x[-1].copy()
         self.motor_force_body_n = traj.force_body_n[-1].copy()
         self.step_index += n_steps
-        messages = self.sensors.sample(k, x_start, traj.x_dot, traj.specific_force_body_m_s2, wind)
-        t_end_s = (k + 1).astype(np.float64) * self.dt_s
+        messages = self.sensors.sample_steps(first, x_start, traj.x_dot, traj.specific_force_body_m_s2, wind)
         return SimChunk(t_end_s, x, traj.force_body_n, wind, messages)
-
-    def _apply_ground(self, x: FloatArray) -> None:
-        """The floor at down = 0: a hull resting on it stays there (no penetration, no bounce)."""
-        below = x[:, 8] > 0.0
-        self.ground_contact = bool(below[-1])
-        if below.any():
-            x[below, 8] = 0.0
-            # velocity into the ground and the rotation are absorbed by the floor
-            x[below, 0:6] = np.where(x[below, 2:3] > 0.0, 0.0, x[below, 0:6])
-            x[below, 9:11] = 0.0

@@ -38,7 +38,11 @@ acceleration: it is finite and is the true derivative of the returned wind, so i
 (trapezoidal rule) reproduces the wind. Averaging lowers the standard deviation below ``σ``;
 :attr:`WindModel.turbulence_std_m_s` gives the exact stationary value of what is returned.
 
-Filtering uses ``scipy.signal.lfilter`` with carried filter state: no Python loop per sample.
+Implementation. The per-sample work (gusts, the three filter recursions with carried state, the
+rotation to NED) runs in one numba-compiled kernel per call, with the recursions in the operation
+order of ``scipy.signal.lfilter`` (direct form II transposed); the white noise is drawn in blocks
+(``plant_emulator.kernel_support``) and read in order, so a call costs a few microseconds
+whatever its length and the output does not depend on how time is cut into chunks.
 """
 
 from __future__ import annotations
@@ -46,12 +50,14 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+import numba as nb
 import numpy as np
 from numpy.typing import ArrayLike
 from scipy import linalg, signal
 
 from blimp.config import require
 from blimp.frames import FloatArray
+from plant_emulator.kernel_support import dot3, normal_stream
 
 _WIND_SEED_DOMAIN = 0x57494E44
 """Mixed into the seed so the wind's random streams differ from the sensors' for the same seed."""
@@ -144,6 +150,73 @@ def wind_axes_ned(steady_ned_m_s: tuple[float, float, float]) -> FloatArray:
     return np.column_stack([e_long, e_lat, e_down])
 
 
+@nb.njit(cache=True)
+def _turbulence_sample(n_long, n_lat, n_vert, coef, zi):  # pragma: no cover - compiled
+    """One sample of the three filters driven by unit white noise; returns the hull-averaged
+    turbulence and its derivative on the turbulence axes (6 floats) and advances the state ``zi``.
+
+    Each recursion is ``scipy.signal.lfilter``'s (direct form II transposed) in the same operation
+    order; the first-order numerator is padded with a zero, as lfilter pads it.
+    ``coef``: b_long0, a_long1, b_lat0, b_lat1, b_lat2, a_lat1, a_lat2, b_hull0, b_hull1, a_hull1, tau.
+    ``zi``: longitudinal delay, lateral delays (2), vertical delays (2), hull delays (3 axes).
+    """
+    # point turbulence z: longitudinal Gauss-Markov, lateral and vertical second-order Tustin filters
+    z0 = zi[0] + coef[0] * n_long
+    zi[0] = n_long * 0.0 - z0 * coef[1]
+    z1 = zi[1] + coef[2] * n_lat
+    zi[1] = zi[2] + n_lat * coef[3] - z1 * coef[5]
+    zi[2] = n_lat * coef[4] - z1 * coef[6]
+    z2 = zi[3] + coef[2] * n_vert
+    zi[3] = zi[4] + n_vert * coef[3] - z2 * coef[5]
+    zi[4] = n_vert * coef[4] - z2 * coef[6]
+    # hull averaging y, and its derivative (z - y) / tau
+    y0 = zi[5] + coef[7] * z0
+    zi[5] = z0 * coef[8] - y0 * coef[9]
+    y1 = zi[6] + coef[7] * z1
+    zi[6] = z1 * coef[8] - y1 * coef[9]
+    y2 = zi[7] + coef[7] * z2
+    zi[7] = z2 * coef[8] - y2 * coef[9]
+    tau = coef[10]
+    return y0, y1, y2, (z0 - y0) / tau, (z1 - y1) / tau, (z2 - y2) / tau
+
+
+@nb.njit(cache=True)
+def _burn_in(noise, coef, zi):  # pragma: no cover - compiled
+    """Advance the turbulence filters over ``noise`` (row-major (n, 3)) without output."""
+    for i in range(noise.shape[0] // 3):
+        _turbulence_sample(noise[3 * i], noise[3 * i + 1], noise[3 * i + 2], coef, zi)
+
+
+@nb.njit(cache=True)
+def _wind_into(t, steady, gust_start, gust_duration, gust_amp, turbulent, noise, pos, coef, zi, R,
+               wind, wind_acc):  # pragma: no cover - compiled
+    """Wind and its derivative at the times ``t`` (N,) into ``wind``, ``wind_acc`` (N, 3), world NED.
+
+    Steady wind, plus each 1-cosine gust in turn, plus (if ``turbulent``) the turbulence rotated by
+    ``R`` (R_ned_wind), driven by ``noise[pos:pos + 3 N]`` (row-major (N, 3)), state carried in ``zi``.
+    """
+    for i in range(t.shape[0]):
+        for a in range(3):
+            wind[i, a] = steady[a]
+            wind_acc[i, a] = 0.0
+        for g in range(gust_start.shape[0]):
+            d = gust_duration[g]
+            phase = (t[i] - gust_start[g]) / d
+            if phase >= 0.0 and phase <= 1.0:
+                ang = 2.0 * math.pi * phase
+                s = 0.5 * (1.0 - math.cos(ang))
+                s_dot = (math.pi / d) * math.sin(ang)
+                for a in range(3):
+                    wind[i, a] += s * gust_amp[g, a]
+                    wind_acc[i, a] += s_dot * gust_amp[g, a]
+        if turbulent:
+            j = pos + 3 * i
+            y0, y1, y2, d0, d1, d2 = _turbulence_sample(noise[j], noise[j + 1], noise[j + 2], coef, zi)
+            for a in range(3):
+                wind[i, a] += dot3(y0, y1, y2, R[a, 0], R[a, 1], R[a, 2])
+                wind_acc[i, a] += dot3(d0, d1, d2, R[a, 0], R[a, 1], R[a, 2])
+
+
 class WindModel:
     """Seeded, stateful wind generator; see the module docstring for the model."""
 
@@ -157,10 +230,11 @@ class WindModel:
         self._gust_start = np.array([g.start_s for g in config.gusts], dtype=float)
         self._gust_duration = np.array([g.duration_s for g in config.gusts], dtype=float)
         self._gust_amp = np.array([g.amplitude_ned_m_s for g in config.gusts], dtype=float).reshape(-1, 3)
-        self.R_ned_wind = wind_axes_ned(config.steady_ned_m_s)
+        self.R_ned_wind = np.ascontiguousarray(wind_axes_ned(config.steady_ned_m_s))
         """Columns: longitudinal, lateral, vertical turbulence axes in world NED."""
         noise_seq, burn_seq = np.random.SeedSequence([seed, _WIND_SEED_DOMAIN]).spawn(2)
-        self._rng = np.random.default_rng(noise_seq)
+        self._noise = normal_stream(np.random.default_rng(noise_seq))
+        """Unit white noise driving the filters, three values (long, lat, vert) per sample."""
         self._last_t: float | None = None
 
         sigma = config.turbulence_sigma_m_s
@@ -199,48 +273,51 @@ class WindModel:
         """Exact stationary standard deviation of the returned turbulence (longitudinal, lateral,
         vertical axes), m/s: below ``turbulence_sigma_m_s`` because of hull averaging."""
 
-        self._zi_long = np.zeros((1, 1))
-        self._zi_lat = np.zeros((2, 2))
-        self._zi_hull = np.zeros((1, 3))
+        # the kernel's coefficients, normalised by a[0] as lfilter does (a[0] is 1: exact)
+        b_l, a_l = self._b_long / self._a_long[0], self._a_long / self._a_long[0]
+        b_t, a_t = self._b_lat / self._a_lat[0], self._a_lat / self._a_lat[0]
+        b_h, a_hl = self._b_hull / self._a_hull[0], self._a_hull / self._a_hull[0]
+        self._coef = np.array([b_l[0], a_l[1], b_t[0], b_t[1], b_t[2], a_t[1], a_t[2], b_h[0], b_h[1], a_hl[1], tau])
+        self._zi = np.zeros(8)
+        """Filter state: longitudinal (1), lateral (2), vertical (2) and hull (3) delays."""
         if self._turbulent:
             n_burn = min(_MAX_BURN_IN_SAMPLES, math.ceil(_BURN_IN_TIME_CONSTANTS * (2.0 * T + tau) / dt))
             burn_rng = np.random.default_rng(burn_seq)
             while n_burn > 0:
                 n = min(n_burn, _BURN_IN_BLOCK)
-                self._turbulence(burn_rng.standard_normal((n, 3)))
+                _burn_in(burn_rng.standard_normal(3 * n), self._coef, self._zi)
                 n_burn -= n
-
-    def _turbulence(self, noise: FloatArray) -> tuple[FloatArray, FloatArray]:
-        """Hull-averaged turbulence and its derivative on the turbulence axes, advancing the filters."""
-        z = np.empty_like(noise)
-        z[:, :1], self._zi_long = signal.lfilter(self._b_long, self._a_long, noise[:, :1], axis=0, zi=self._zi_long)
-        z[:, 1:], self._zi_lat = signal.lfilter(self._b_lat, self._a_lat, noise[:, 1:], axis=0, zi=self._zi_lat)
-        y, self._zi_hull = signal.lfilter(self._b_hull, self._a_hull, z, axis=0, zi=self._zi_hull)
-        return y, (z - y) / self.tau_s
 
     def sample(self, t_s: ArrayLike) -> tuple[FloatArray, FloatArray]:
         """Wind velocity and its time derivative, world NED, shape (N,3) each, at the (consecutive,
         equally spaced by dt_s) times t_s. Stateful: successive calls continue the same realisation."""
-        t = np.asarray(t_s, dtype=float).reshape(-1)
+        t = np.ascontiguousarray(t_s, dtype=float).reshape(-1)
+        if t.shape[0] == 0:
+            return np.empty((0, 3)), np.zeros((0, 3))
+        self._check_times(t)
+        return self._sample(t)
+
+    def sample_steps(self, first_step: int, n_steps: int) -> tuple[FloatArray, FloatArray]:
+        """:meth:`sample` at the times ``k * dt_s`` of the steps ``k = first_step .. first_step + n_steps - 1``
+        (the fast path of :class:`plant_emulator.sim.PlantSimulator`: no per-sample checks needed)."""
+        if n_steps <= 0:
+            return np.empty((0, 3)), np.zeros((0, 3))
+        t = np.arange(first_step, first_step + n_steps, dtype=np.float64) * self.dt_s
+        t_first, t_last = float(t[0]), float(t[-1])
+        if self._last_t is not None:
+            dt = self.dt_s
+            if abs(t_first - (self._last_t + dt)) > 1e-6 * dt + 1e-12 * max(abs(t_first), abs(t_last)):
+                raise ValueError(f"t_s must continue the previous call: expected {self._last_t + dt}, got {t_first}")
+        self._last_t = t_last
+        return self._sample(t)
+
+    def _sample(self, t: FloatArray) -> tuple[FloatArray, FloatArray]:
         n = t.shape[0]
         wind = np.empty((n, 3))
-        wind_acc = np.zeros((n, 3))
-        if n == 0:
-            return wind, wind_acc
-        self._check_times(t)
-        wind[:] = self._steady
-        for t0, d, amp in zip(self._gust_start, self._gust_duration, self._gust_amp, strict=True):
-            phase = (t - t0) / d
-            inside = (phase >= 0.0) & (phase <= 1.0)
-            if not inside.any():
-                continue
-            ang = 2.0 * math.pi * phase[inside]
-            wind[inside] += np.outer(0.5 * (1.0 - np.cos(ang)), amp)
-            wind_acc[inside] += np.outer((math.pi / d) * np.sin(ang), amp)
-        if self._turbulent:
-            y, y_dot = self._turbulence(self._rng.standard_normal((n, 3)))
-            wind += y @ self.R_ned_wind.T
-            wind_acc += y_dot @ self.R_ned_wind.T
+        wind_acc = np.empty((n, 3))
+        noise, pos = self._noise.claim(3 * n if self._turbulent else 0)
+        _wind_into(t, self._steady, self._gust_start, self._gust_duration, self._gust_amp, self._turbulent,
+                   noise, pos, self._coef, self._zi, self.R_ned_wind, wind, wind_acc)
         return wind, wind_acc
 
     def _check_times(self, t: FloatArray) -> None:

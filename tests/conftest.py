@@ -117,3 +117,21 @@ def udp_port() -> int:
 @pytest.fixture
 def tcp_port() -> int:
     return free_tcp_port()
+
+
+@pytest.fixture(scope="session", autouse=True)
+def warm_compiled_kernels() -> None:
+    """Compile the numba kernels once, into the on-disk cache, before any subprocess needs them.
+
+    A fresh clone has no cache; without this the first emulator process would spend ~10 s compiling
+    inside some test's deadline.
+    """
+    from blimp.linearize import hover_trim
+    from blimp.model import AirshipModel
+    from plant_emulator.sim import PlantConfig, PlantSimulator
+
+    model = AirshipModel()
+    h = hover_trim(model)
+    sim = PlantSimulator(PlantConfig(initial_altitude_m=1.0))
+    sim.advance(h.u, 1)
+    sim.advance(h.u, 10)

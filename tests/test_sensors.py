@@ -14,6 +14,7 @@ from blimp.config import ConfigError, load
 from blimp.frames import R_world_body, geodetic_to_ned
 from blimp.model import AirshipModel
 from blimp.wire import AltimeterSample, GpsFix, ImuSample, ViconMarkers, encode
+from plant_emulator.kernel_support import normal_stream
 from plant_emulator.sensors import (
     Altimeter,
     AltimeterConfig,
@@ -28,6 +29,8 @@ from plant_emulator.sensors import (
     ViconSensor,
     step_stamp_ns,
 )
+from plant_emulator.sim import PlantConfig, PlantSimulator
+from plant_emulator.wind import GustConfig, WindConfig
 
 DT = 0.01
 HOME = HomeConfig()
@@ -365,6 +368,34 @@ def test_chunking_invariance() -> None:
     split = suite.sample(k[:50], x[:50], x_dot[:50], sf[:50], wind[:50])
     split += suite.sample(k[50:], x[50:], x_dot[50:], sf[50:], wind[50:])
     assert encoded(split) == whole
+
+
+def test_plant_output_is_the_same_however_time_is_chunked() -> None:
+    # the whole plant (wind, model, sensors) in the air, bit for bit: one-step, control-period,
+    # odd and long chunks
+    gust = GustConfig(start_s=0.5, duration_s=1.0, amplitude_ned_m_s=(0.5, -0.3, 0.2))
+    cfg = PlantConfig(initial_altitude_m=3.0, seed=5, sensors=SensorsConfig(
+        vicon=ViconConfig(occlusion_start_probability=0.02), gps=GpsConfig(dropout_probability=0.2, latency_s=0.37)),
+        wind=WindConfig(steady_ned_m_s=(1.0, 0.5, 0.0), gusts=(gust,), turbulence_sigma_m_s=0.3))
+    runs = []
+    for chunks in ([300], [1] * 300, [10] * 30, [7, 1, 13, 200, 79]):
+        sim = PlantSimulator(cfg)
+        out = [sim.advance([0.3, 0.1, -0.2], n) for n in chunks]
+        runs.append((np.concatenate([c.x for c in out]), np.concatenate([c.wind_ned_m_s for c in out]),
+                     encoded([m for c in out for m in c.messages])))
+    for x, wind, msgs in runs[1:]:
+        np.testing.assert_array_equal(x, runs[0][0])
+        np.testing.assert_array_equal(wind, runs[0][1])
+        assert msgs == runs[0][2]
+
+
+def test_random_values_do_not_depend_on_the_block_size() -> None:
+    reference = np.random.default_rng(3).standard_normal(1000)
+    for block in (1, 7, 4096):
+        stream = normal_stream(np.random.default_rng(3), block=block)
+        values = [stream.take(n) for n in (1, 10, 0, 333, 656)]
+        values.append(stream.reserve(0)[stream.pos:stream.pos])  # reserving nothing draws nothing
+        np.testing.assert_array_equal(np.concatenate(values), reference)
 
 
 def test_chunks_must_be_consecutive_steps() -> None:

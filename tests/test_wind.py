@@ -127,6 +127,19 @@ def test_chunking_invariance() -> None:
     np.testing.assert_allclose(np.concatenate([p[1] for p in parts]), whole[1], rtol=0, atol=0)
 
 
+def test_sample_steps_is_sample_at_the_step_times() -> None:
+    gust = GustConfig(start_s=0.3, duration_s=0.5, amplitude_ned_m_s=(1.0, 2.0, 3.0))
+    cfg = WindConfig(steady_ned_m_s=(1.0, 1.0, 0.0), gusts=(gust,), turbulence_sigma_m_s=0.5)
+    whole = WindModel(cfg, DT, seed=4).sample(np.arange(5, 205) * DT)
+    model = WindModel(cfg, DT, seed=4)
+    parts = [model.sample_steps(5, 1), model.sample_steps(6, 10), model.sample(np.arange(16, 30) * DT),
+             model.sample_steps(30, 175)]
+    np.testing.assert_array_equal(np.concatenate([p[0] for p in parts]), whole[0])
+    np.testing.assert_array_equal(np.concatenate([p[1] for p in parts]), whole[1])
+    with pytest.raises(ValueError, match="continue the previous call"):
+        model.sample_steps(206, 3)
+
+
 def test_sample_rejects_times_that_do_not_follow_on() -> None:
     model = WindModel(WindConfig(), DT, seed=0)
     with pytest.raises(ValueError, match="equally spaced"):
