@@ -12,25 +12,33 @@ measurement model and needs no special case.
   translation (Kabsch / Horn, SVD of the cross-covariance of the centred point sets) gives the pose
   of one frame. It initialises the filter and re-acquires it after a loss; with noise-free markers
   it is exact.
-* **Kalman filter**: error state ``[δp, δv, δθ, δω]`` (12), nominal state ``p, v`` (world NED),
-  attitude quaternion and body rate ``ω`` (body FRD). Process model per axis: constant velocity
-  (white acceleration, spectral density ``accel_noise²``) and constant body rate (white angular
-  acceleration). Each frame's visible markers update it jointly (an extended Kalman filter whose
-  measurement is the marker positions: the linearised, prior-weighted form of the same rigid fit).
-  With three markers every pose DOF is measured; with **two**, the rotation about the line
-  through them is not, and the filter keeps that DOF from the prediction: its variance (and the
-  CV position variance it feeds through the lever arm) grows, the estimate stays healthy.
+* **Kalman filter**: error state ``[δp, δv, δθ, δω, δb]`` (15), nominal state ``p, v`` (world
+  NED), attitude quaternion, body rate ``ω`` and gyro bias ``b`` (body FRD; used only when IMU
+  samples are given). Process model per axis: constant velocity (white acceleration, density
+  ``accel_noise²``) and constant body rate (white angular acceleration). Each frame's markers update
+  it jointly (an extended Kalman filter on the marker positions: the linearised, prior-weighted
+  form of the same rigid fit). Numba-compiled kernels: about 20 µs per frame.
+* **Two markers** (one occluded): position and two attitude DOF are measured; the rotation about
+  the line through the two markers is not, and is kept from the prediction: the gain on that axis
+  (angle and rate) is zeroed (a Schmidt "consider" update, Joseph-form covariance), so unmodelled
+  translational acceleration cannot leak into it. Its variance (and the CV position variance it
+  feeds through the lever arm) grows with the recent angular-acceleration level measured while all
+  markers were seen (``degraded_correlation_time_s``): the estimate stays healthy and honest. The
+  optional gyro (:meth:`ViconEstimator.update_imu`) holds that rotation through the occlusion.
 * **Coasting**: with fewer than two usable markers the filter only predicts; the covariance grows
-  and the estimate turns unhealthy ``coast_timeout_s`` after the last usable frame (or as soon as
-  the position or velocity uncertainty exceeds its limit). When three markers return after the
+  and the estimate turns unhealthy ``coast_timeout_s`` after the last usable frame (or as soon as a
+  position, velocity or attitude σ exceeds its limit). When three markers return after the
   timeout, the rigid fit re-initialises the pose (velocity and rate restart from the last estimate
   with their initial uncertainty) and health returns once the velocity has converged.
 * **Rejection**: frames whose stamp is not newer than the last accepted one (out of order,
-  duplicate) and malformed frames are dropped and counted; a marker whose innovation is more than
-  ``gate_sigma`` standard deviations from the prediction (Mahalanobis distance, 3 DOF) is an outlier
-  and not used. If every marker of ``reacquire_frames`` consecutive frames is rejected while the
-  markers agree with the rigid body among themselves, the prediction is what is wrong and the
-  filter re-initialises from the rigid fit.
+  duplicate) and malformed frames (names not matching, infinities) are dropped and counted; NaN
+  markers are occluded. Outliers are found without the prediction first: a marker whose distances
+  to the others disagree with the body geometry by more than ``rigid_tolerance_m`` (a jump of many
+  σ) is not used. The remaining, mutually consistent markers are gated against the prediction
+  (``gate_sigma``, Mahalanobis, 3 DOF per marker); if they disagree with it (a manoeuvre beyond the
+  process model), the motion covariance is widened once and the update retried; if they still
+  disagree for ``reacquire_frames`` frames, the prediction is what is wrong and the filter
+  re-initialises from the rigid fit.
 
 Wind is not observable from marker positions: the estimate reports NaN wind (controllers read it
 as still air). Rates are the filter's body rates; velocities are ground velocities, world NED.
@@ -64,9 +72,9 @@ class ViconEstimatorConfig:
     """Marker positions, body FRD relative to the centre of volume, m."""
     marker_noise_m: float = 0.001
     """Marker position noise per axis, 1σ, m (VICON: about a millimetre)."""
-    accel_noise_m_s2_sqrt_hz: float = 0.02
+    accel_noise_m_s2_sqrt_hz: float = 0.05
     """Translational process noise: white acceleration, m/s²/√Hz, per NED axis."""
-    angular_accel_noise_rad_s2_sqrt_hz: float = 0.05
+    angular_accel_noise_rad_s2_sqrt_hz: float = 0.02
     """Rotational process noise: white angular acceleration, rad/s²/√Hz, per body axis."""
     gyro_noise_rad_s: float = 0.003
     """White gyro noise per sample, 1σ, rad/s (used only when IMU samples are given to
@@ -83,6 +91,13 @@ class ViconEstimatorConfig:
     """Unhealthy when any position σ exceeds this, m."""
     max_velocity_std_m_s: float = 0.2
     """Unhealthy when any velocity σ exceeds this (e.g. right after initialisation), m/s."""
+    max_attitude_std_rad: float = 0.15
+    """Unhealthy when any attitude σ exceeds this (a long occlusion during fast rotation), rad."""
+    angular_accel_window_s: float = 2.0
+    """Averaging time of the recent angular-acceleration level (measured during full updates), s."""
+    degraded_correlation_time_s: float = 0.5
+    """With a rotation DOF unmeasured, the angular process noise is the recent mean square angular
+    acceleration times this correlation time (at least the tuned value), (rad/s²)² s."""
     initial_velocity_std_m_s: float = 0.5
     """Velocity σ on (re-)initialisation, m/s."""
     initial_rate_std_rad_s: float = 0.3
@@ -90,7 +105,13 @@ class ViconEstimatorConfig:
     rigid_tolerance_m: float = 0.01
     """Largest RMS residual of a rigid fit accepted for (re-)initialisation, m."""
     reacquire_frames: int = 5
-    """Consecutive frames with every (rigid-consistent) marker gated before re-initialising."""
+    """Consecutive frames whose rigid-consistent markers disagree with the prediction before re-initialising."""
+    manoeuvre_velocity_std_m_s: float = 0.05
+    """Velocity σ added when a frame disagrees with the prediction (a manoeuvre beyond the model), m/s."""
+    manoeuvre_attitude_std_rad: float = 0.005
+    """Attitude σ added when a frame disagrees with the prediction, rad."""
+    manoeuvre_rate_std_rad_s: float = 0.1
+    """Body-rate σ added when a frame disagrees with the prediction, rad/s."""
 
     def validate(self) -> None:
         require(len(self.marker_names) == len(self.marker_positions_frd_m),
@@ -106,7 +127,9 @@ class ViconEstimatorConfig:
         for name in ("marker_noise_m", "accel_noise_m_s2_sqrt_hz", "angular_accel_noise_rad_s2_sqrt_hz",
                      "gyro_noise_rad_s", "gyro_bias_walk_rad_s2_sqrt_hz", "initial_gyro_bias_std_rad_s",
                      "gate_sigma", "coast_timeout_s", "max_position_std_m", "max_velocity_std_m_s",
-                     "initial_velocity_std_m_s", "initial_rate_std_rad_s", "rigid_tolerance_m"):
+                     "max_attitude_std_rad", "angular_accel_window_s", "degraded_correlation_time_s",
+                     "initial_velocity_std_m_s", "initial_rate_std_rad_s", "rigid_tolerance_m",
+                     "manoeuvre_velocity_std_m_s", "manoeuvre_attitude_std_rad", "manoeuvre_rate_std_rad_s"):
             value = getattr(self, name)
             require(math.isfinite(value) and value > 0.0, f"{name} must be > 0, got {value}")
         require(self.reacquire_frames >= 1, f"reacquire_frames must be >= 1, got {self.reacquire_frames}")
@@ -143,7 +166,7 @@ class EstimatorStats:
     markers_rigid_outliers: int = 0
     """Markers rejected because their distances to the other markers do not match the body geometry."""
     frames_disagreeing: int = 0
-    """Frames whose rigid-consistent markers disagreed with the prediction (not used; counted in ``coasted``)."""
+    """Frames whose rigid-consistent markers disagreed with the prediction (covariance widened, retried)."""
     initialisations: int = 0
     """Times the pose was (re-)initialised from a rigid fit."""
     imu_used: int = 0
@@ -265,7 +288,10 @@ def _rot_world_body(q):  # pragma: no cover - compiled
 
 @nb.njit(cache=True)
 def _propagate_into(s, P, dt, qa, qw, qb):  # pragma: no cover - compiled
-    """Constant velocity, constant body rate and random-walk gyro bias over ``dt``; ``P ← F P Fᵀ + Q``."""
+    """Constant velocity, constant body rate and random-walk gyro bias over ``dt``; ``P ← F P Fᵀ + Q``.
+
+    ``qa`` is the white-acceleration density (all NED axes), ``qw`` (3) the angular one per body axis.
+    """
     for i in range(3):
         s[i] += s[3 + i] * dt
     _quat_mul_exp_into(s[6:10], s[10] * dt, s[11] * dt, s[12] * dt)
@@ -289,8 +315,8 @@ def _propagate_into(s, P, dt, qa, qw, qb):  # pragma: no cover - compiled
     Pn = F @ P @ F.T
     dt2, dt3 = dt * dt / 2.0, dt * dt * dt / 3.0
     for base in (0, 6):
-        q = qa if base == 0 else qw
         for i in range(3):
+            q = qa if base == 0 else qw[i]
             ia, ib = base + i, base + 3 + i
             Pn[ia, ia] += q * dt3
             Pn[ia, ib] += q * dt2
@@ -337,6 +363,20 @@ def _correct_into(s, P, body, world, visible, sigma2, gate2):  # pragma: no cove
         # no partial update (it would pull the filter toward a wrong subset), the caller decides
         return 0, gated
     K = np.linalg.solve(S, PHt.T).T.copy()
+    if k == 2:
+        # Two markers leave the rotation about the line through them unobserved: keep it (and the
+        # rate about it) from the prediction, i.e. no gain on that axis (a Schmidt "consider"
+        # update; the Joseph form keeps P consistent for this gain).
+        n0 = body[idx[1], 0] - body[idx[0], 0]
+        n1 = body[idx[1], 1] - body[idx[0], 1]
+        n2 = body[idx[1], 2] - body[idx[0], 2]
+        nn = math.sqrt(n0 * n0 + n1 * n1 + n2 * n2)
+        n = np.array([n0 / nn, n1 / nn, n2 / nn])
+        for base in (6, 9):
+            for c in range(K.shape[1]):
+                d = n[0] * K[base, c] + n[1] * K[base + 1, c] + n[2] * K[base + 2, c]
+                for i in range(3):
+                    K[base + i, c] -= d * n[i]
     dx = K @ nu
     _inject(s, P, K, H, dx, sigma2)
     return used, gated
@@ -377,6 +417,35 @@ def _gyro_correct_into(s, P, gyro, r, gate2):  # pragma: no cover - compiled
     return True
 
 
+@nb.njit(cache=True)
+def _rigid_inliers_into(world, body, visible, tol, out):  # pragma: no cover - compiled
+    """``out[i]``: visible marker i agrees (distance within ``tol``) with at least one and at least
+    half of the other visible markers."""
+    m = world.shape[0]
+    k = 0
+    for i in range(m):
+        if visible[i]:
+            k += 1
+    for i in range(m):
+        out[i] = visible[i]
+    if k < 2:
+        return
+    for i in range(m):
+        if not visible[i]:
+            continue
+        agree = 0
+        for j in range(m):
+            if j == i or not visible[j]:
+                continue
+            dw = math.sqrt((world[i, 0] - world[j, 0]) ** 2 + (world[i, 1] - world[j, 1]) ** 2
+                           + (world[i, 2] - world[j, 2]) ** 2)
+            db = math.sqrt((body[i, 0] - body[j, 0]) ** 2 + (body[i, 1] - body[j, 1]) ** 2
+                           + (body[i, 2] - body[j, 2]) ** 2)
+            if abs(dw - db) <= tol:
+                agree += 1
+        out[i] = agree >= 1 and 2 * agree >= k - 1
+
+
 class ViconEstimator:
     """Pose, ground velocity and body rates from VICON marker frames (see the module docstring).
 
@@ -396,10 +465,18 @@ class ViconEstimator:
         self._index_cache: dict[tuple[str, ...], list[int] | None] = {}
         self._sigma2 = config.marker_noise_m**2
         self._qa = config.accel_noise_m_s2_sqrt_hz**2
-        self._qw = config.angular_accel_noise_rad_s2_sqrt_hz**2
+        self._qw = np.full(3, config.angular_accel_noise_rad_s2_sqrt_hz**2)
+        self._alpha2 = np.zeros(3)  # recent mean square angular acceleration per body axis, (rad/s²)²
+        self._rate_ref: tuple[int, FloatArray] | None = None
+        self._degraded = False
+        self._gyro_ns: int | None = None
         self._gate2 = config.gate_sigma**2
         self._qb = config.gyro_bias_walk_rad_s2_sqrt_hz**2
         self._gyro_r = config.gyro_noise_rad_s**2
+        c = config
+        self._inflation = np.diag(np.concatenate([
+            np.zeros(3), np.full(3, c.manoeuvre_velocity_std_m_s**2), np.full(3, c.manoeuvre_attitude_std_rad**2),
+            np.full(3, c.manoeuvre_rate_std_rad_s**2), np.zeros(3)]))
         self._x: _FilterState | None = None
         self._last_good_ns: int | None = None
         self._last_stamp_ns: int | None = None
@@ -450,25 +527,33 @@ class ViconEstimator:
             if x is None:
                 return False
             # lost: only a rigid fit of three markers re-acquires; until then, coast
+            self._degraded = True
             self._propagate(x, stamp)
             self.stats.coasted += 1
             return True
+        self._degraded = n_in < 3
         self._propagate(x, stamp)
         if n_in < 2:
             self.stats.coasted += 1
             return True
         used = self._correct(x, world, inliers)
+        if used < 2:
+            # markers agree with the rigid body but not with the prediction: a manoeuvre beyond the
+            # process model (or a wrong prediction). Widen the motion uncertainty and try once more.
+            self.stats.frames_disagreeing += 1
+            x.P += self._inflation
+            used = self._correct(x, world, inliers)
         if used >= 3:
             self.stats.updates_full += 1
+            self._track_angular_acceleration(x)
         elif used == 2:
             self.stats.updates_two_markers += 1
         if used >= 2:
             self._last_good_ns = stamp
             self._gated_run = 0
             return True
-        # markers that agree with the rigid body but not with the prediction: the prediction is wrong
+        # still no agreement: the prediction is wrong; coast, and re-initialise if it persists
         self.stats.coasted += 1
-        self.stats.frames_disagreeing += 1
         self._gated_run += 1
         if self._gated_run >= self.config.reacquire_frames and n_in >= 3:
             self._initialise(stamp, world[inliers], self._body[inliers])
@@ -486,6 +571,7 @@ class ViconEstimator:
             self.stats.imu_rejected += 1
             return False
         self._propagate(x, sample.stamp_ns)
+        self._gyro_ns = sample.stamp_ns
         if not _gyro_correct_into(x.s, x.P, gyro, self._gyro_r, self._gate2):
             self.stats.imu_rejected += 1
             return False
@@ -549,18 +635,8 @@ class ViconEstimator:
     def _rigid_inliers(self, world: FloatArray, visible: NDArray[np.bool_]) -> NDArray[np.bool_]:
         """Visible markers consistent with the body geometry: marker-to-marker distances agree within
         ``rigid_tolerance_m`` with at least half of the other visible markers (prediction-free)."""
-        idx = np.flatnonzero(visible)
-        k = idx.size
         out = visible.copy()
-        if k < 2:
-            return out
-        W, B = world[idx], self._body[idx]
-        dw = np.linalg.norm(W[:, None, :] - W[None, :, :], axis=2)
-        db = np.linalg.norm(B[:, None, :] - B[None, :, :], axis=2)
-        ok = np.abs(dw - db) <= self.config.rigid_tolerance_m
-        agree = ok.sum(axis=1) - 1  # minus self
-        for j, i in enumerate(idx):
-            out[i] = agree[j] >= 1 and 2 * agree[j] >= k - 1
+        _rigid_inliers_into(world, self._body, visible, self.config.rigid_tolerance_m, out)
         return out
 
     def _initialise(self, stamp_ns: int, world: FloatArray, body: FloatArray) -> bool:
@@ -596,8 +672,33 @@ class ViconEstimator:
     def _propagate(self, x: _FilterState, stamp_ns: int) -> None:
         dt = (stamp_ns - x.t_ns) * 1e-9
         if dt > 0.0:
-            _propagate_into(x.s, x.P, dt, self._qa, self._qw, self._qb)
+            _propagate_into(x.s, x.P, dt, self._qa, self._rotation_noise(stamp_ns), self._qb)
             x.t_ns = stamp_ns
+
+    def _rotation_noise(self, stamp_ns: int) -> FloatArray:
+        """Angular process noise per body axis: the tuned value, or, while some rotation is not
+        measured (fewer than three markers, no gyro), the recent angular-acceleration level × its
+        correlation time, so that the covariance of the extrapolated rotation stays honest."""
+        gyro = self._gyro_ns is not None and (stamp_ns - self._gyro_ns) * 1e-9 <= self.config.coast_timeout_s
+        if not self._degraded or gyro:
+            return self._qw
+        return np.maximum(self._qw, self._alpha2 * self.config.degraded_correlation_time_s)
+
+    def _track_angular_acceleration(self, x: _FilterState) -> None:
+        """Exponentially weighted mean square of the body angular acceleration (from full updates)."""
+        w = x.s[10:13]
+        ref = self._rate_ref
+        if ref is None:
+            self._rate_ref = (x.t_ns, w.copy())
+            return
+        dt = (x.t_ns - ref[0]) * 1e-9
+        if dt < 0.1:  # differences over ≥ 0.1 s keep the rate noise out of the estimate
+            return
+        if dt <= 1.0:
+            a = (w - ref[1]) / dt
+            beta = min(1.0, dt / self.config.angular_accel_window_s)
+            self._alpha2 = (1.0 - beta) * self._alpha2 + beta * a * a
+        self._rate_ref = (x.t_ns, w.copy())
 
     def _correct(self, x: _FilterState, world: FloatArray, visible: NDArray[np.bool_]) -> int:
         """Joint update with the visible markers that pass the gate; returns how many were used."""
@@ -612,7 +713,8 @@ class ViconEstimator:
         healthy = (self._last_good_ns is not None
                    and (stamp_ns - self._last_good_ns) * 1e-9 <= c.coast_timeout_s
                    and max(pos_std) <= c.max_position_std_m
-                   and max(d[3], d[4], d[5]) <= c.max_velocity_std_m_s**2)
+                   and max(d[3], d[4], d[5]) <= c.max_velocity_std_m_s**2
+                   and max(d[6], d[7], d[8]) <= c.max_attitude_std_rad**2)
         a = x.s.tolist()
         return StateEstimate(stamp_ns, (a[0], a[1], a[2]), (a[3], a[4], a[5]), euler_from_quat(a[6:10]),
                              (a[10], a[11], a[12]), _NAN3, pos_std, healthy, self.source)

@@ -1,0 +1,169 @@
+"""PNG figures of scenario runs in the style of the thesis's figures 8-19 (matplotlib, Agg, no display).
+
+* ``outputs.png``: one panel per tracked output (u or north, east = the thesis's py, altitude = pz)
+  against its reference, over time (thesis Figs. 8, 10, 12, 14, 16, 18, 19);
+* ``forces.png``: the commanded and applied forces Fx, Fy, Fz with the ±limit lines (Figs. 9, 11,
+  15, 17);
+* ``wind.png``: the wind components and speed;
+* ``track.png``: the path in the horizontal plane (north up, east right) with the reference;
+* families (station keeping in wind): ``station_wind.png``, the highest wind speed held per
+  direction against the hull-drag limits, and the RMS position error per direction and speed.
+
+Figures are built on :class:`matplotlib.figure.Figure` directly (no pyplot, no global backend).
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from matplotlib.figure import Figure
+
+from controllers.harness import FamilyResult, ScenarioResult, family_metrics
+
+_LABELS = {"u_m_s": "u (m/s)", "north_m": "x = north (m)", "east_m": "y = east (m)", "altitude_m": "z = altitude (m)"}
+
+
+def _title(result: ScenarioResult) -> str:
+    extra = ", mismatch" if result.mismatch is not None else ""
+    return f"{result.scenario.name} — {result.controller} ({result.estimator} estimate{extra}, seed {result.seed})"
+
+
+def plot_outputs(result: ScenarioResult, path: Path) -> Path:
+    names = result.scenario.outputs
+    fig = Figure(figsize=(9, 2.4 * len(names) + 0.6), layout="constrained")
+    axes = fig.subplots(len(names), 1, sharex=True, squeeze=False)[:, 0]
+    for ax, name in zip(axes, names, strict=True):
+        ax.plot(result.t_s, result.output(name), color="C0", lw=1.3, label="output")
+        ax.plot(result.t_s, result.reference_of(name), color="C3", lw=1.0, ls="--", label="reference")
+        ax.set_ylabel(_LABELS.get(name, name))
+        ax.grid(True, alpha=0.3)
+    axes[0].legend(loc="best", fontsize=8)
+    axes[-1].set_xlabel("time (s)")
+    fig.suptitle(_title(result), fontsize=10)
+    fig.savefig(path, dpi=100)
+    return path
+
+
+def plot_forces(result: ScenarioResult, path: Path) -> Path:
+    fig = Figure(figsize=(9, 7.8), layout="constrained")
+    axes = fig.subplots(3, 1, sharex=True)
+    for i, (ax, label) in enumerate(zip(axes, ("Fx forward (N)", "Fy side / tail (N)", "Fz down (N)"), strict=True)):
+        lim = float(result.force_limit_n[i])
+        ax.step(result.t_s, result.force_cmd_n[:, i], where="post", color="C0", lw=1.0, label="command")
+        ax.plot(result.t_s, result.force_applied_n[:, i], color="C2", lw=0.9, alpha=0.8, label="applied (mean)")
+        for sign in (1.0, -1.0):
+            ax.axhline(sign * lim, color="C3", ls="--", lw=0.9)
+        ax.set_ylim(-1.15 * lim, 1.15 * lim)
+        ax.set_ylabel(label)
+        ax.grid(True, alpha=0.3)
+    axes[0].legend(loc="best", fontsize=8)
+    axes[-1].set_xlabel("time (s)")
+    e = result.energy_n_s
+    fig.suptitle(f"{_title(result)}\n∫|F|dt = {e[0]:.1f}, {e[1]:.1f}, {e[2]:.1f} N·s (x, y, z); "
+                 f"limits ±{result.force_limit_n[0]:g} N", fontsize=10)
+    fig.savefig(path, dpi=100)
+    return path
+
+
+def plot_wind(result: ScenarioResult, path: Path) -> Path:
+    fig = Figure(figsize=(9, 3.6), layout="constrained")
+    ax = fig.subplots()
+    w = result.wind_ned_m_s
+    for i, label in enumerate(("north", "east", "down")):
+        ax.plot(result.t_s, w[:, i], lw=1.0, label=label)
+    ax.plot(result.t_s, np.linalg.norm(w, axis=1), color="k", lw=1.2, label="speed")
+    ax.set_xlabel("time (s)")
+    ax.set_ylabel("wind (m/s, NED, where it blows to)")
+    ax.grid(True, alpha=0.3)
+    ax.legend(loc="best", fontsize=8, ncols=4)
+    fig.suptitle(_title(result), fontsize=10)
+    fig.savefig(path, dpi=100)
+    return path
+
+
+def plot_track(result: ScenarioResult, path: Path) -> Path:
+    fig = Figure(figsize=(6.5, 6.5), layout="constrained")
+    ax = fig.subplots()
+    ax.plot(result.x[:, 7], result.x[:, 6], color="C0", lw=1.3, label="path")
+    rn, re = result.reference_of("north_m"), result.reference_of("east_m")
+    if np.isfinite(rn).any():
+        ax.plot(np.where(np.isfinite(re), re, 0.0), rn, color="C3", ls="--", lw=1.0, label="reference")
+    elif np.isfinite(re).any():
+        ax.plot(re, result.x[:, 6], color="C3", ls="--", lw=1.0, label="reference east")
+    ax.plot(result.x[0, 7], result.x[0, 6], "o", color="C0", ms=5, label="start")
+    # heading ticks every ~10 % of the run
+    step = max(1, result.t_s.size // 10)
+    yaw = result.x[::step, 11]
+    span = max(1.0, float(np.ptp(result.x[:, 6:8])) if result.x.size else 1.0)
+    ax.quiver(result.x[::step, 7], result.x[::step, 6], np.sin(yaw), np.cos(yaw), angles="xy",
+              scale_units="xy", scale=10.0 / span, width=0.004, color="C1", label="heading")
+    ax.set_xlabel("east (m)")
+    ax.set_ylabel("north (m)")
+    ax.set_aspect("equal", adjustable="datalim")
+    ax.grid(True, alpha=0.3)
+    ax.legend(loc="best", fontsize=8)
+    fig.suptitle(_title(result), fontsize=10)
+    fig.savefig(path, dpi=100)
+    return path
+
+
+def plot_family(result: FamilyResult, path: Path, fm: dict[str, Any] | None = None) -> Path:
+    fm = fm or family_metrics(result)
+    runs = fm["runs"]
+    fig = Figure(figsize=(12, 5.2), layout="constrained")
+    ax_polar: Any = fig.add_subplot(1, 2, 1, projection="polar")
+    ax_grid = fig.add_subplot(1, 2, 2)
+    dirs = sorted({r["from_deg"] for r in runs})
+    speeds = sorted({r["speed_m_s"] for r in runs})
+    held = fm.get("max_held_speed_m_s", {})
+    theta = np.radians(dirs + dirs[:1])
+    vals = [held.get(f"{d:g}", 0.0) for d in dirs]
+    ax_polar.set_theta_zero_location("N")
+    ax_polar.set_theta_direction(-1)
+    ax_polar.plot(theta, vals + vals[:1], "o-", color="C0", label="highest speed held")
+    ax_polar.fill(theta, vals + vals[:1], color="C0", alpha=0.15)
+    lim = fm.get("physical_limit_m_s", {})
+    circle = np.linspace(0, 2 * math.pi, 200)
+    if lim:
+        ax_polar.plot(circle, np.full_like(circle, lim["head_on_m_s"]), "--", color="C2", lw=0.9,
+                      label=f"drag = 5 N head-on ({lim['head_on_m_s']:.1f} m/s)")
+        ax_polar.plot(circle, np.full_like(circle, lim["side_on_m_s"]), "--", color="C3", lw=0.9,
+                      label=f"drag = 5 N side-on ({lim['side_on_m_s']:.1f} m/s)")
+    ax_polar.set_rmax(max([*speeds, lim.get("head_on_m_s", 0.0)]) * 1.1)
+    ax_polar.set_title("wind from (deg) — highest steady speed held (m/s)", fontsize=9)
+    ax_polar.legend(loc="lower left", bbox_to_anchor=(-0.15, -0.18), fontsize=7)
+    grid = np.full((len(speeds), len(dirs)), np.nan)
+    ok = np.zeros_like(grid, dtype=bool)
+    for r in runs:
+        i, j = speeds.index(r["speed_m_s"]), dirs.index(r["from_deg"])
+        grid[i, j] = r["rms_position_error_m"]
+        ok[i, j] = bool(r["held"])
+    im = ax_grid.imshow(np.log10(np.maximum(grid, 1e-3)), origin="lower", aspect="auto", cmap="viridis_r",
+                        vmin=-2, vmax=1.5)
+    for i in range(len(speeds)):
+        for j in range(len(dirs)):
+            if np.isfinite(grid[i, j]):
+                ax_grid.text(j, i, f"{grid[i, j]:.2f}\n{'held' if ok[i, j] else 'lost'}", ha="center", va="center",
+                             fontsize=7, color="w" if grid[i, j] > 0.3 else "k")
+    ax_grid.set_xticks(range(len(dirs)), [f"{d:g}" for d in dirs])
+    ax_grid.set_yticks(range(len(speeds)), [f"{s:g}" for s in speeds])
+    ax_grid.set_xlabel("wind from (deg)")
+    ax_grid.set_ylabel("wind speed (m/s)")
+    ax_grid.set_title("RMS position error (m)", fontsize=9)
+    fig.colorbar(im, ax=ax_grid, label="log10 RMS error (m)")
+    fig.suptitle(f"{result.family.name} — {result.controller} ({result.estimator} estimate, seed {result.seed})",
+                 fontsize=10)
+    fig.savefig(path, dpi=100)
+    return path
+
+
+def plot_result(result: ScenarioResult | FamilyResult, out_dir: Path) -> list[Path]:
+    """Every figure of a run into ``out_dir``; returns the paths written."""
+    out_dir.mkdir(parents=True, exist_ok=True)
+    if isinstance(result, FamilyResult):
+        return [plot_family(result, out_dir / f"{result.family.name}.png")]
+    return [plot_outputs(result, out_dir / "outputs.png"), plot_forces(result, out_dir / "forces.png"),
+            plot_wind(result, out_dir / "wind.png"), plot_track(result, out_dir / "track.png")]

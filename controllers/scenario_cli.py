@@ -1,0 +1,247 @@
+"""``blimp scenario``: fly a named scenario with a named controller, or compare every controller.
+
+::
+
+    blimp scenario list
+    blimp scenario NAME --controller C --out DIR [--seed N] [--truth] [--mismatch [SPEC]] [--imu] [--wind-sensor]
+    blimp scenario compare --out DIR [--controllers pid,smc,mpc,tvmpc] [--scenarios ...] [--seed N]
+
+A run writes ``DIR/metrics.json`` and PNG figures (``controllers.plots``). ``compare`` writes one
+sub-directory per controller and scenario plus ``DIR/compare.md`` and ``DIR/compare.json`` (one
+table: every controller on every scenario) and prints the table. Progress lines go to stdout.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import sys
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+from controllers.harness import (
+    CONTROLLER_NAMES,
+    ControllerUnavailableError,
+    Mismatch,
+    build_controller,
+    run_named,
+    write_json,
+    write_outputs,
+)
+from controllers.scenarios import COMPARE_SCENARIOS, get_scenario, scenario_names
+
+
+def add_parser(subparsers: Any) -> None:
+    """Register ``blimp scenario`` on the top-level sub-parsers."""
+    p = subparsers.add_parser(
+        "scenario", help="closed-loop scenario on the emulated blimp (metrics.json + PNG figures)",
+        description="Fly a scenario in closed loop on the nonlinear model with wind, sensor noise and the "
+        "VICON estimator in the loop. NAME is one of: " + ", ".join(scenario_names()) +
+        "; 'compare' runs every controller on every scenario; 'list' lists the scenarios.")
+    p.add_argument("name", metavar="NAME", help="scenario name, 'compare' or 'list'")
+    p.add_argument("--controller", "-c", default="pid", help=f"controller ({', '.join(CONTROLLER_NAMES)})")
+    p.add_argument("--out", "-o", type=Path, default=None, help="output directory (default: scenario_out/NAME)")
+    p.add_argument("--seed", type=int, default=1, help="seed of wind and sensor noise (default 1)")
+    p.add_argument("--truth", action="store_true", help="feed the controller the true state instead of the estimate")
+    p.add_argument("--imu", action="store_true", help="also feed the emulated gyro to the estimator")
+    p.add_argument("--wind-sensor", action="store_true",
+                   help="give the controller the true wind with the VICON estimate (an ideal anemometer; "
+                   "markers alone cannot observe the wind)")
+    p.add_argument("--mismatch", nargs="?", const="", default=None, metavar="SPEC",
+                   help="perturb the controller's model: optional 'mass=1.02,added_mass=1.2,drag=0.8' "
+                   "(these are the defaults)")
+    p.add_argument("--controllers", default=",".join(CONTROLLER_NAMES),
+                   help="compare: comma-separated controllers")
+    p.add_argument("--scenarios", default=",".join(COMPARE_SCENARIOS), help="compare: comma-separated scenarios")
+    p.add_argument("--no-plots", action="store_true", help="write metrics only")
+
+
+def run(args: argparse.Namespace, print_fn: Callable[[str], None] = print) -> int:
+    if args.name == "list":
+        for name in scenario_names():
+            sc = get_scenario(name)
+            print_fn(f"{name:13s} {sc.description}")
+        return 0
+    try:
+        mismatch = Mismatch.parse(args.mismatch) if args.mismatch is not None else None
+    except ValueError as exc:
+        print_fn(f"error: {exc}")
+        return 2
+    if args.name == "compare":
+        out = args.out or Path("scenario_out") / "compare"
+        return compare([c for c in args.controllers.split(",") if c], [s for s in args.scenarios.split(",") if s],
+                       out, seed=args.seed, truth=args.truth, mismatch=mismatch, use_imu=args.imu,
+                       wind_sensor=args.wind_sensor, plots=not args.no_plots, print_fn=print_fn)
+    if args.name not in scenario_names():
+        print_fn(f"error: unknown scenario {args.name!r}; choose from {', '.join(scenario_names())}, compare, list")
+        return 2
+    out = args.out or Path("scenario_out") / args.name
+    try:
+        m = run_one(args.name, args.controller, out, seed=args.seed, truth=args.truth, mismatch=mismatch,
+                    use_imu=args.imu, wind_sensor=args.wind_sensor, plots=not args.no_plots, print_fn=print_fn)
+    except ControllerUnavailableError as exc:
+        print_fn(f"error: {exc}")
+        return 2
+    print_fn(summary_line(m))
+    print_fn(f"wrote {out / 'metrics.json'}" + (f" and {', '.join(m['figures'])}" if m.get("figures") else ""))
+    return 0
+
+
+def run_one(scenario: str, controller: str, out: Path, *, seed: int = 1, truth: bool = False,
+            mismatch: Mismatch | None = None, use_imu: bool = False, wind_sensor: bool = False, plots: bool = True,
+            print_fn: Callable[[str], None] = print) -> dict[str, Any]:
+    """One scenario with one controller; writes the files and returns the metrics."""
+    sc = get_scenario(scenario)
+    n = len(getattr(sc, "members", ())) or 1
+    print_fn(f"{scenario} with {controller}: {n} run{'s' if n > 1 else ''}, seed {seed}, "
+             f"{'truth' if truth else 'vicon'} estimate{' + wind sensor' if wind_sensor and not truth else ''}"
+             f"{', model mismatch' if mismatch else ''}")
+    t0 = time.perf_counter()
+    result = run_named(scenario, controller, seed=seed, truth=truth, mismatch=mismatch, use_imu=use_imu,
+                       wind_sensor=wind_sensor, progress=print_fn)
+    m = write_outputs(result, out, plots=plots)
+    m["wall_time_total_s"] = time.perf_counter() - t0
+    write_json(out / "metrics.json", m)
+    return m
+
+
+def _fmt(v: Any, spec: str = ".3g") -> str:
+    if v is None or (isinstance(v, float) and not math.isfinite(v)):
+        return "—"
+    return format(v, spec)
+
+
+def summary_line(m: dict[str, Any]) -> str:
+    """One line per run: RMS errors, settling, energy, solver and failures."""
+    if "runs" in m:
+        held = m.get("max_held_speed_m_s", {})
+        return (f"{m['scenario']} / {m['controller']}: highest steady wind held per direction "
+                f"{', '.join(f'{d}°: {v:g}' for d, v in held.items())} m/s (all directions: "
+                f"{_fmt(m.get('max_held_speed_all_directions_m_s'))} m/s)")
+    outs = ", ".join(f"{k} rms {_fmt(v['rms_error'])}" for k, v in m["outputs"].items())
+    return (f"{m['scenario']} / {m['controller']}: {outs}; energy {_fmt(m['forces']['energy_total_n_s'], '.1f')} N s; "
+            f"solve median {_fmt(m['solver']['median_s'] * 1e3)} ms; failures {m['controller_failures']}; "
+            f"{_fmt(m['realtime_factor'], '.0f')}× real time")
+
+
+COLUMNS = ("scenario", "controller", "status", "rms error", "settling (s)", "overshoot (%)", "ss error",
+           "energy (N s)", "peak |F| (N)", "saturated (s)", "solve med/p99 (ms)", "misses", "failures", "wind held")
+
+
+def table_row(scenario: str, controller: str, m: dict[str, Any] | None, status: str) -> dict[str, str]:
+    """One row of the comparison table (strings) from a run's metrics."""
+    row = dict.fromkeys(COLUMNS, "—")
+    row.update(scenario=scenario, controller=controller, status=status)
+    if m is None:
+        return row
+    if "runs" in m:
+        runs = m["runs"]
+        held = m.get("max_held_speed_m_s", {})
+        row["wind held"] = (f"min {_fmt(m.get('max_held_speed_all_directions_m_s'))} / max "
+                            f"{_fmt(max(held.values()) if held else None)} m/s")
+        six = m.get("rms_position_error_at_6_m_s") or {}
+        row["rms error"] = (f"pos @6 m/s worst {_fmt(max(six.values()), '.2f')} m" if six else "—")
+        row["energy (N s)"] = _fmt(sum(r["energy_total_n_s"] for r in runs) / max(1, len(runs)), ".0f") + " avg"
+        row["solve med/p99 (ms)"] = f"p99 max {_fmt(max((r['solver_p99_s'] for r in runs), default=0) * 1e3)}"
+        row["misses"] = str(sum(r["deadline_misses"] for r in runs))
+        row["failures"] = str(sum(r["controller_failures"] for r in runs))
+        return row
+    short = {"u_m_s": "u", "north_m": "x", "east_m": "y", "altitude_m": "z"}
+    row["rms error"] = " ".join(f"{short.get(k, k)} {_fmt(v['rms_error'], '.3f')}" for k, v in m["outputs"].items())
+    settle, over = [], []
+    for k, v in m["outputs"].items():
+        for s in v.get("steps", []):
+            settle.append(f"{short.get(k, k)}{s['size']:+g}: {_fmt(s['settling_time_s'], '.1f')}")
+            over.append(f"{_fmt(s['overshoot_percent'], '.1f')}")
+    if settle:
+        row["settling (s)"] = "; ".join(settle[:6]) + (" …" if len(settle) > 6 else "")
+        row["overshoot (%)"] = "/".join(over[:6]) + (" …" if len(over) > 6 else "")
+    ss = []
+    for k, v in m["outputs"].items():
+        pct = v.get("steady_state_error_percent")
+        ss.append(f"{short.get(k, k)} {_fmt(v['steady_state_error'], '.2g')}" + (f" ({pct:.2g} %)" if pct is not None
+                                                                                  and k == "u_m_s" else ""))
+    row["ss error"] = " ".join(ss)
+    f = m["forces"]
+    row["energy (N s)"] = _fmt(f["energy_total_n_s"], ".0f")
+    row["peak |F| (N)"] = _fmt(max(f["peak_command_n"]), ".2f")
+    row["saturated (s)"] = _fmt(sum(f["saturation_time_s"]), ".1f")
+    row["solve med/p99 (ms)"] = f"{_fmt(m['solver']['median_s'] * 1e3)}/{_fmt(m['solver']['p99_s'] * 1e3)}"
+    row["misses"] = str(m["solver"]["deadline_misses"])
+    row["failures"] = str(m["controller_failures"])
+    if "held" in m:
+        row["wind held"] = "held" if m["held"] else "lost"
+    return row
+
+
+def markdown_table(rows: list[dict[str, str]]) -> str:
+    lines = ["| " + " | ".join(COLUMNS) + " |", "|" + "|".join("---" for _ in COLUMNS) + "|"]
+    lines += ["| " + " | ".join(r[c].replace("|", "/") for c in COLUMNS) + " |" for r in rows]
+    return "\n".join(lines) + "\n"
+
+
+def compare(controllers: list[str], scenarios: list[str], out: Path, *, seed: int = 1, truth: bool = False,
+            mismatch: Mismatch | None = None, use_imu: bool = False, wind_sensor: bool = False, plots: bool = True,
+            print_fn: Callable[[str], None] = print) -> int:
+    """Every controller on every scenario; one table as markdown + JSON, printed. Returns 0."""
+    for s in scenarios:
+        get_scenario(s)  # unknown names fail before anything runs
+    out.mkdir(parents=True, exist_ok=True)
+    rows: list[dict[str, str]] = []
+    results: dict[str, dict[str, Any]] = {}
+    total = len(controllers) * len(scenarios)
+    i = 0
+    t0 = time.perf_counter()
+    for c in controllers:
+        try:
+            build_controller(c)
+            available, reason = True, ""
+        except ControllerUnavailableError as exc:
+            available, reason = False, str(exc)
+            print_fn(f"skipping {c}: {reason}")
+        for s in scenarios:
+            i += 1
+            if not available:
+                rows.append(table_row(s, c, None, "unavailable"))
+                results.setdefault(c, {})[s] = {"status": "unavailable", "reason": reason}
+                continue
+            print_fn(f"[{i}/{total}] {s} with {c} ({time.perf_counter() - t0:.0f} s elapsed)")
+            try:
+                m = run_one(s, c, out / c / s, seed=seed, truth=truth, mismatch=mismatch, use_imu=use_imu,
+                            wind_sensor=wind_sensor, plots=plots, print_fn=lambda line: print_fn("    " + line))
+            except Exception as exc:  # a controller crashing must not stop the comparison
+                print_fn(f"    failed: {type(exc).__name__}: {exc}")
+                rows.append(table_row(s, c, None, f"error: {type(exc).__name__}"))
+                results.setdefault(c, {})[s] = {"status": "error", "reason": f"{type(exc).__name__}: {exc}"}
+                continue
+            print_fn("    " + summary_line(m))
+            rows.append(table_row(s, c, m, "ok"))
+            results.setdefault(c, {})[s] = {"status": "ok", "metrics": m}
+    table = markdown_table(rows)
+    header = (f"# Scenario comparison\n\nseed {seed}, {'truth' if truth else 'vicon'} estimate"
+              f"{' + wind sensor' if wind_sensor and not truth else ''}"
+              f"{', model mismatch ' + str(mismatch) if mismatch else ''}; "
+              f"{time.perf_counter() - t0:.0f} s wall time.\n\n")
+    (out / "compare.md").write_text(header + table)
+    write_json(out / "compare.json", {"seed": seed, "estimator": "truth" if truth else "vicon",
+                                      "wind_sensor": wind_sensor,
+                                      "mismatch": None if mismatch is None else mismatch.__dict__,
+                                      "columns": list(COLUMNS), "rows": rows, "results": results})
+    print_fn(table)
+    print_fn(f"wrote {out / 'compare.md'} and {out / 'compare.json'}")
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Stand-alone entry (``python -m controllers.scenario_cli ...``) until ``blimp`` registers it."""
+    parser = argparse.ArgumentParser(prog="blimp")
+    sub = parser.add_subparsers(dest="command")
+    add_parser(sub)
+    args = parser.parse_args(["scenario", *(sys.argv[1:] if argv is None else argv)])
+    return run(args)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
