@@ -17,6 +17,8 @@ SUBCOMMANDS = {
     "hover": "gcs.scripted_hover",
     "demo": "gcs.demo",
     "bench": "plant_emulator.bench",
+    "scenario": "controllers.scenario_cli",
+    "tune": "controllers.tune_cli",
 }
 
 
