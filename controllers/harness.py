@@ -42,6 +42,7 @@ from blimp.wire import ImuSample, StateEstimate, ViconMarkers
 from controllers.base import Controller, ControlResult, estimate_from_state
 from controllers.scenarios import REFERENCE_FIELDS, Scenario, ScenarioFamily, StepEvent
 from gcs.estimator import ViconEstimator, ViconEstimatorConfig
+from gcs.wind_estimator import WindEstimator
 from plant_emulator.sensors import AltimeterConfig, GpsConfig, ImuConfig, SensorsConfig, ViconConfig
 from plant_emulator.sim import PlantConfig, PlantSimulator
 
@@ -353,6 +354,9 @@ def _run_one(scenario: Scenario, controller: Controller | ControllerFactory, *, 
     sim.motor_force_body_n = f0.copy()
     sim.ground_contact = scenario.initial.altitude_m <= 0.0
     est = ViconEstimator(estimator_config or ViconEstimatorConfig.from_vicon(vicon_cfg))
+    # the ground station's wind observer knows only the controller's (possibly mismatched) model
+    wind_est = WindEstimator(controller_params)
+    applied_last = f0.copy()
 
     n_ticks = math.floor(scenario.duration_s * control_rate_hz + 1e-9)
     K = n_ticks
@@ -396,6 +400,8 @@ def _run_one(scenario: Scenario, controller: Controller | ControllerFactory, *, 
             if estimate is not None and wind_sensor:
                 w = wind_now.tolist()
                 estimate = replace(estimate, wind_ned_m_s=(w[0], w[1], w[2]), source="vicon+wind")
+            elif estimate is not None:
+                estimate = wind_est.update(estimate, applied_last)
         if estimate is not None:
             e_pos[k] = estimate.position_ned_m
             e_vel[k] = estimate.velocity_ned_m_s
@@ -417,6 +423,7 @@ def _run_one(scenario: Scenario, controller: Controller | ControllerFactory, *, 
         energy += af.sum(axis=0) * phys_dt
         np.maximum(peak, af.max(axis=0), out=peak)
         f_app[k] = chunk.force_body_n.mean(axis=0)
+        applied_last = f_app[k]
         wind_now = chunk.wind_ned_m_s[-1]
         if estimator != "truth":
             for msg in chunk.messages:

@@ -257,12 +257,14 @@ class WindProbe(PdController):
         return super().step(estimate, reference, dt_s)
 
 
-def test_vicon_estimate_has_no_wind_unless_the_ideal_wind_sensor_is_on() -> None:
+def test_vicon_estimate_carries_the_observed_wind_or_the_ideal_sensor() -> None:
     sc = replace(short_hover(3.0), wind=ramped_steady_wind(wind_from(0.0, 2.0), 1.0))
     plain, sensed = WindProbe(), WindProbe()
     run_scenario(sc, plain, seed=1)
     r = run_scenario(sc, sensed, seed=1, wind_sensor=True)
-    assert all(math.isnan(w[0]) for w in plain.winds)
+    # markers cannot see the wind: the wind observer (gcs.wind_estimator) fills it, horizontally
+    assert all(math.isfinite(w[0]) and math.isfinite(w[1]) and w[2] == 0.0 for w in plain.winds)
+    assert plain.winds[-1][0] < -0.1  # already moving toward the true -2 m/s north component
     assert sensed.winds[-1] == pytest.approx((-2.0, 0.0, 0.0), abs=1e-9)
     assert isinstance(r, ScenarioResult) and r.estimator == "vicon+wind"
 

@@ -1,0 +1,112 @@
+"""Wind from motion: a Kalman filter on the horizontal wind using the hull model as the sensor.
+
+VICON (or GPS) sees where the hull goes, not the air it moves in. The hull model does: for a given
+wind, the model predicts the hull's ground acceleration from the applied force (drag acts on the
+air-relative velocity). Each control period the filter compares the measured change of ground
+velocity with the model's prediction and corrects the wind estimate along the model's sensitivity
+``∂a/∂W`` (three extra right-hand-side calls). Horizontal wind only: a vertical wind would be
+indistinguishable from a ballast error.
+
+Pure: stamps come from the estimates; ``update`` returns the estimate with ``wind_ned_m_s`` filled.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from blimp.config import require
+from blimp.frames import FloatArray, R_world_body
+from blimp.model import AirshipModel
+from blimp.params import THESIS_BLIMP, AirshipParams
+from blimp.wire import StateEstimate
+
+
+@dataclass(frozen=True)
+class WindEstimatorConfig:
+    """Tuning of the wind filter."""
+
+    wind_walk_m_s_sqrt_s: float = 0.05
+    """How fast the wind may change (random walk), m/s per √s."""
+    accel_noise_m_s2: float = 0.1
+    """Noise of the measured ground acceleration (velocity differences over one period), m/s²."""
+    initial_std_m_s: float = 2.0
+    """Prior uncertainty of the wind per axis, m/s."""
+    max_wind_m_s: float = 20.0
+    """Estimates beyond this are clipped (the filter is then reset on the next gap)."""
+    max_gap_s: float = 1.0
+    """A gap between estimates longer than this skips the update (no acceleration measurable)."""
+
+    def validate(self) -> None:
+        for name in ("wind_walk_m_s_sqrt_s", "accel_noise_m_s2", "initial_std_m_s", "max_wind_m_s", "max_gap_s"):
+            value = getattr(self, name)
+            require(value > 0 and math.isfinite(value), f"{name} must be finite and > 0, got {value}")
+
+
+class WindEstimator:
+    """Horizontal wind (NED) estimated from ground motion, applied force and the hull model."""
+
+    def __init__(self, params: AirshipParams = THESIS_BLIMP, config: WindEstimatorConfig | None = None) -> None:
+        self.config = config or WindEstimatorConfig()
+        self.config.validate()
+        self.model = AirshipModel(params)
+        self.reset()
+
+    def reset(self) -> None:
+        self.wind_ne_m_s = np.zeros(2)
+        self.P = np.eye(2) * self.config.initial_std_m_s**2
+        self._prev: StateEstimate | None = None
+        self._prev_force = np.zeros(3)
+        self.updates = 0
+
+    @property
+    def std_m_s(self) -> FloatArray:
+        """One-sigma uncertainty of the north and east wind, m/s."""
+        return np.sqrt(np.diag(self.P))
+
+    def _ground_accel(self, est: StateEstimate, force_body_n: FloatArray, wind_ned: FloatArray) -> FloatArray:
+        roll, pitch, yaw = est.attitude_rpy_rad
+        R_wb = R_world_body(roll, pitch, yaw)
+        v_air_body = R_wb.T @ (np.asarray(est.velocity_ned_m_s) - wind_ned)
+        x = np.concatenate([v_air_body, est.rates_frd_rad_s, est.position_ned_m, est.attitude_rpy_rad])
+        xd = self.model.f(x, force_body_n, wind_ned)
+        omega = np.asarray(est.rates_frd_rad_s)
+        # d/dt (R_wb v_air) = R_wb (v̇_air + ω × v_air) in steady wind
+        return R_wb @ (xd[0:3] + np.cross(omega, v_air_body))
+
+    def update(self, estimate: StateEstimate, applied_force_body_n: FloatArray) -> StateEstimate:
+        """Fold in a new estimate; ``applied_force_body_n`` is the force applied since the previous one."""
+        prev = self._prev
+        self._prev = estimate
+        force_prev = self._prev_force
+        self._prev_force = np.asarray(applied_force_body_n, dtype=float).copy()
+        if prev is not None and estimate.healthy and prev.healthy:
+            dt = (estimate.stamp_ns - prev.stamp_ns) * 1e-9
+            if 0.0 < dt <= self.config.max_gap_s:
+                self._correct(prev, estimate, force_prev, dt)
+        w = (float(self.wind_ne_m_s[0]), float(self.wind_ne_m_s[1]), 0.0)
+        return replace(estimate, wind_ned_m_s=w)
+
+    def _correct(self, prev: StateEstimate, now: StateEstimate, force: FloatArray, dt: float) -> None:
+        cfg = self.config
+        wind = np.array([self.wind_ne_m_s[0], self.wind_ne_m_s[1], 0.0])
+        a_pred = self._ground_accel(prev, force, wind)
+        a_meas = (np.asarray(now.velocity_ned_m_s) - np.asarray(prev.velocity_ned_m_s)) / dt
+        H = np.empty((3, 2))
+        h = 1e-4
+        for j in range(2):
+            dw = wind.copy()
+            dw[j] += h
+            H[:, j] = (self._ground_accel(prev, force, dw) - a_pred) / h
+        if not (np.all(np.isfinite(a_pred)) and np.all(np.isfinite(a_meas)) and np.all(np.isfinite(H))):
+            return
+        self.P = self.P + np.eye(2) * cfg.wind_walk_m_s_sqrt_s**2 * dt
+        R = np.eye(3) * (cfg.accel_noise_m_s2**2 * (0.1 / dt))
+        S = H @ self.P @ H.T + R
+        K = self.P @ H.T @ np.linalg.inv(S)
+        self.wind_ne_m_s = np.clip(self.wind_ne_m_s + K @ (a_meas - a_pred), -cfg.max_wind_m_s, cfg.max_wind_m_s)
+        self.P = (np.eye(2) - K @ H) @ self.P
+        self.P = 0.5 * (self.P + self.P.T)
+        self.updates += 1
