@@ -1,6 +1,7 @@
 # One image for every process of the stack; the service's command picks the subcommand.
 FROM python:3.11-slim
 WORKDIR /app
+ENV OPENBLAS_NUM_THREADS=1
 COPY pyproject.toml README.md ./
 COPY blimp ./blimp
 COPY gcs ./gcs

@@ -180,14 +180,23 @@ def add_parser(subparsers: Any) -> None:
         help="benchmarks that print figures and write JSON",
         description="Benchmarks. 'blimp bench emulator' measures the pure plant: real-time factor of one "
         "vehicle with sensors, batch throughput, and the cost of one linearisation, each against an "
-        "interpreted peer.",
+        "interpreted peer. 'blimp bench controllers' measures every controller's step time on the thesis "
+        "MPC size over a closed-loop run, against the same MPC through cvxpy.",
     )
-    p.add_argument("target", choices=["emulator"], help="what to benchmark")
-    p.add_argument("--out", type=Path, default=Path("out/bench_emulator.json"), help="JSON file to write")
+    p.add_argument("target", choices=["emulator", "controllers"], help="what to benchmark")
+    p.add_argument("--out", type=Path, default=None, help="JSON file to write (default out/bench_TARGET.json)")
     p.add_argument("--quick", action="store_true", help="short run (CI smoke test)")
+    p.add_argument("--duration-s", type=float, default=60.0, help="closed-loop run length for 'controllers', s")
+    p.add_argument("--no-peer", action="store_true", help="skip the cvxpy peer ('controllers')")
 
 
 def run(args: argparse.Namespace) -> int:
+    if args.out is None:
+        args.out = Path(f"out/bench_{args.target}.json")
+    if args.target == "controllers":
+        from controllers import bench as controller_bench
+
+        return controller_bench.run(args)
     if args.quick:
         r = run_emulator_bench(sim_seconds=5.0, batch=8, batch_seconds=5.0, repeat=2)
     else:
