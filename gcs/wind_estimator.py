@@ -58,7 +58,6 @@ class WindEstimator:
         self.wind_ne_m_s = np.zeros(2)
         self.P = np.eye(2) * self.config.initial_std_m_s**2
         self._prev: StateEstimate | None = None
-        self._prev_force = np.zeros(3)
         self.updates = 0
 
     @property
@@ -80,12 +79,11 @@ class WindEstimator:
         """Fold in a new estimate; ``applied_force_body_n`` is the force applied since the previous one."""
         prev = self._prev
         self._prev = estimate
-        force_prev = self._prev_force
-        self._prev_force = np.asarray(applied_force_body_n, dtype=float).copy()
+        force = np.asarray(applied_force_body_n, dtype=float)
         if prev is not None and estimate.healthy and prev.healthy:
             dt = (estimate.stamp_ns - prev.stamp_ns) * 1e-9
             if 0.0 < dt <= self.config.max_gap_s:
-                self._correct(prev, estimate, force_prev, dt)
+                self._correct(prev, estimate, force, dt)
         w = (float(self.wind_ne_m_s[0]), float(self.wind_ne_m_s[1]), 0.0)
         return replace(estimate, wind_ned_m_s=w)
 
