@@ -19,6 +19,12 @@ SUBCOMMANDS = {
     "bench": "plant_emulator.bench",
     "scenario": "controllers.scenario_cli",
     "tune": "controllers.tune_cli",
+    "log": "gcs.log_cli",
+    "replay": "bridge.replay_cli",
+    "bridge": "bridge.cli",
+    "gcs": "gcs.cli",
+    "web": "web.cli",
+    "router": "blimp.router_cli",
 }
 
 

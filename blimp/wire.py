@@ -181,10 +181,159 @@ class ForceCommand:
     """False when the controller could not produce a valid command (the supervisor then holds or stops)."""
 
 
+@dataclass(frozen=True)
+class VehicleAttitude:
+    """The vehicle's own attitude estimate (MAVLink ATTITUDE), as the bridge forwards it."""
+
+    TOPIC: ClassVar[str] = "vehicle/attitude"
+    VERSION: ClassVar[int] = 1
+    stamp_ns: int
+    """Time the bridge received it, ns (ground-station clock; sim time in lockstep runs)."""
+    attitude_rpy_rad: Vec3
+    """ZYX Euler angles (roll, pitch, yaw), world NED to body FRD, rad."""
+    rates_frd_rad_s: Vec3
+    """Body angular rates, body FRD, rad/s."""
+
+
+@dataclass(frozen=True)
+class VehicleStatus:
+    """The vehicle link as the bridge sees it: heartbeat, arming, failsafe, battery, rejected input."""
+
+    TOPIC: ClassVar[str] = "vehicle/status"
+    VERSION: ClassVar[int] = 1
+    stamp_ns: int
+    """Time of this report, ns."""
+    link_ok: bool
+    """True while heartbeats arrive within the link timeout."""
+    heartbeat_age_s: float
+    """Seconds since the last vehicle heartbeat (NaN: none yet)."""
+    armed: bool
+    """Vehicle reports MAV_MODE_FLAG_SAFETY_ARMED."""
+    system_status: int
+    """MAV_STATE of the last heartbeat (4 ACTIVE, 5 CRITICAL = the vehicle's own failsafe)."""
+    failsafe: bool
+    """The vehicle is in its command-loss failsafe (MAV_STATE_CRITICAL)."""
+    battery_voltage_v: float
+    """Battery voltage, V (NaN: not reported)."""
+    battery_remaining_pct: float
+    """Battery charge remaining, percent (NaN: not reported)."""
+    last_statustext: str
+    """Text of the last STATUSTEXT from the vehicle ("" if none)."""
+    commands_sent: int
+    """Force setpoints sent to the vehicle since the bridge started."""
+    replay_refused: int
+    """Force commands refused because they were marked as replay."""
+    signing: bool
+    """MAVLink 2 signing is on for this link."""
+
+
+@dataclass(frozen=True)
+class OperatorTargets:
+    """An operator's edit of the target queue (the web UI, a script); guidance owns the queue."""
+
+    TOPIC: ClassVar[str] = "operator/targets"
+    VERSION: ClassVar[int] = 1
+    stamp_ns: int
+    """Time the operator sent it, ns."""
+    operator: str
+    """Who sent it (the holder of the control lock; others are ignored)."""
+    action: str
+    """"replace": the queue becomes ``points``; "append": ``points`` go to the end; "clear": empty it."""
+    points_ned_m: tuple[Vec3, ...]
+    """Target positions, world NED, m (down = -altitude)."""
+    yaw_rad: tuple[float, ...]
+    """Heading per target, rad from north (NaN: free, nose into the wind); same length as ``points_ned_m``."""
+
+
+@dataclass(frozen=True)
+class OperatorCommand:
+    """An operator's command to the supervisor or the controller runner."""
+
+    TOPIC: ClassVar[str] = "operator/command"
+    VERSION: ClassVar[int] = 1
+    stamp_ns: int
+    """Time the operator sent it, ns."""
+    operator: str
+    """Who sent it (e-stop is obeyed from anyone; everything else only from the control-lock holder)."""
+    action: str
+    """"arm", "disarm", "estop", "reset_estop", "land", "select_controller", "take_lock", "release_lock"."""
+    argument: str
+    """The controller name for "select_controller"; "" otherwise."""
+
+
+@dataclass(frozen=True)
+class VehicleCommand:
+    """The supervisor's order to the bridge, which turns it into MAVLink (COMMAND_LONG arm/disarm)."""
+
+    TOPIC: ClassVar[str] = "gcs/vehicle_cmd"
+    VERSION: ClassVar[int] = 1
+    stamp_ns: int
+    """Time the supervisor decided it, ns."""
+    action: str
+    """"arm" or "disarm" (disarm also stops the motors at once)."""
+    reason: str
+    """Why (human readable, logged by the bridge)."""
+
+
+@dataclass(frozen=True)
+class SupervisorStatus:
+    """The ground station's state: arming, failsafes, controller, guidance; published at 10 Hz and on change."""
+
+    TOPIC: ClassVar[str] = "gcs/status"
+    VERSION: ClassVar[int] = 1
+    stamp_ns: int
+    """Time of this report, ns."""
+    state: str
+    """Supervisor state: "disarmed", "armed", "hold", "failsafe", "estop", "landed"."""
+    reason: str
+    """Why the last transition happened (human readable)."""
+    controller: str
+    """Controller in use."""
+    controllers: tuple[str, ...]
+    """Controllers that can be selected."""
+    review: tuple[str, ...]
+    """Design-review verdict per selectable controller, same order: "pass", "warn" or "fail: why"."""
+    controller_ok: bool
+    """The last controller step succeeded."""
+    solve_time_ms: float
+    """Controller step time of the last step, ms."""
+    deadline_misses: int
+    """Controller steps that took longer than the control period."""
+    estimate_age_s: float
+    """Seconds since the last state estimate (NaN: none yet)."""
+    estimator_healthy: bool
+    """The estimator reports healthy."""
+    link_ok: bool
+    """The bridge reports the vehicle link up."""
+    lock_holder: str
+    """Operator holding the control lock ("" if free)."""
+    active_target_ned_m: Vec3
+    """Target being flown to, world NED, m (NaN: none)."""
+    queue_ned_m: tuple[Vec3, ...]
+    """Targets waiting after the active one, world NED, m."""
+    predicted_ned_m: tuple[Vec3, ...]
+    """The controller's predicted positions (MPC), world NED, m; empty if it predicts none."""
+    replay: bool
+    """The ground station is fed by a replay: it commands nothing."""
+
+
+@dataclass(frozen=True)
+class SimClock:
+    """Simulated time of a lockstep emulator (so processes can follow simulated, not wall, time)."""
+
+    TOPIC: ClassVar[str] = "sim/clock"
+    VERSION: ClassVar[int] = 1
+    stamp_ns: int
+    """Simulated time, ns."""
+    real_time_factor: float
+    """Simulated seconds per wall second over the last report."""
+
+
 SensorMessage = ViconMarkers | ImuSample | GpsFix | AltimeterSample
 MESSAGE_TYPES: dict[str, type] = {
     cls.__name__: cls
-    for cls in (ViconMarkers, ImuSample, GpsFix, AltimeterSample, StateEstimate, Reference, ForceCommand)
+    for cls in (ViconMarkers, ImuSample, GpsFix, AltimeterSample, StateEstimate, Reference, ForceCommand,
+                VehicleAttitude, VehicleStatus, OperatorTargets, OperatorCommand, VehicleCommand, SupervisorStatus, SimClock)
 }
 
 

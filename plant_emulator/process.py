@@ -22,7 +22,6 @@ from __future__ import annotations
 
 import contextlib
 import errno
-import json
 import logging
 import math
 import select
@@ -38,6 +37,7 @@ import numpy as np
 from blimp import vehicle_link as vl
 from blimp import wire
 from blimp.model import AirshipModel
+from blimp.zenoh_session import open_session
 from plant_emulator.config import EmulatorConfig, LinkAddress
 from plant_emulator.sim import PlantSimulator, SimChunk
 from plant_emulator.vehicle import Vehicle, VehicleSettings
@@ -129,18 +129,8 @@ class ZenohPublisher:
     """Publishes wire messages on ``blimp/<vehicle_id>/<topic>``; multicast scouting off."""
 
     def __init__(self, vehicle_id: str, mode: str, connect: Iterable[str], listen: Iterable[str]) -> None:
-        import zenoh
-
-        conf = zenoh.Config()
-        conf.insert_json5("mode", json.dumps(mode))
-        conf.insert_json5("scouting/multicast/enabled", "false")
-        connect, listen = list(connect), list(listen)
-        if connect:
-            conf.insert_json5("connect/endpoints", json.dumps(connect))
-        if listen:
-            conf.insert_json5("listen/endpoints", json.dumps(listen))
         self.vehicle_id = vehicle_id
-        self.session = zenoh.open(conf)
+        self.session = open_session(mode, connect, listen)
         self._publishers: dict[str, Any] = {}
         self.published = 0
 

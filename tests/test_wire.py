@@ -21,6 +21,15 @@ SAMPLES = [
                        (NAN, NAN, NAN), (0.001, 0.001, 0.002), True, "vicon"),
     wire.Reference(2, "speed", 1.0, NAN, 0.0, 1.0, NAN, (NAN, NAN, NAN)),
     wire.ForceCommand(3, (0.5, -0.1, -1.8), "pid", True),
+    wire.VehicleAttitude(4, (0.0, -0.29, 1.0), (0.0, 0.0, 0.01)),
+    wire.VehicleStatus(5, True, 0.4, True, 4, False, 12.1, 87.0, "armed", 120, 0, False),
+    wire.OperatorTargets(6, "op-1", "replace", ((0.0, 0.0, -2.0), (3.0, 1.0, -2.5)), (NAN, 0.5)),
+    wire.OperatorCommand(7, "op-1", "select_controller", "mpc"),
+    wire.VehicleCommand(7, "arm", "operator op-1 armed"),
+    wire.SupervisorStatus(8, "armed", "operator op-1 armed", "mpc", ("mpc", "pid"), ("pass", "warn"), True, 0.21,
+                          0, 0.01, True, True, "op-1", (3.0, 1.0, -2.5), ((0.0, 0.0, -2.0),),
+                          ((0.1, 0.0, -2.0), (0.2, 0.0, -2.0)), False),
+    wire.SimClock(9, 60.0),
 ]
 
 

@@ -1,0 +1,48 @@
+"""``blimp router``: an embedded zenoh router for machines without ``zenohd``.
+
+A zenoh session opened in router mode routes for every client and peer that connects to its
+listen endpoints, which is all a single-vehicle lab (or a CI run) needs. Point processes at it with
+``--connect tcp/127.0.0.1:7447``; with ``zenohd`` installed, run that instead and change nothing else.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import signal
+import threading
+from types import FrameType
+
+log = logging.getLogger(__name__)
+
+DEFAULT_LISTEN = "tcp/127.0.0.1:7447"
+
+
+def add_parser(subparsers: argparse._SubParsersAction) -> None:
+    p = subparsers.add_parser("router", help="embedded zenoh router (stands in for zenohd)",
+                              description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--listen", action="append", default=None, metavar="ENDPOINT",
+                   help=f"zenoh endpoint to listen on (repeatable; default {DEFAULT_LISTEN})")
+    p.add_argument("--connect", action="append", default=[], metavar="ENDPOINT",
+                   help="another router to join (repeatable)")
+
+
+def run(args: argparse.Namespace) -> int:
+    from blimp.zenoh_session import open_session
+
+    listen = args.listen or [DEFAULT_LISTEN]
+    stop = threading.Event()
+
+    def on_signal(signum: int, frame: FrameType | None) -> None:
+        stop.set()
+
+    for s in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(s, on_signal)
+    session = open_session("router", connect=args.connect, listen=listen)
+    try:
+        print(f"zenoh router listening on {', '.join(listen)}", flush=True)  # noqa: T201 - readiness line
+        stop.wait()
+    finally:
+        session.close()
+    log.info("router stopped")
+    return 0
