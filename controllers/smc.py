@@ -1,0 +1,579 @@
+"""Sliding-mode control of the blimp: thesis section 2.4 (eq. (40)-(53)) with the model's own dynamics.
+
+Three sliding variables ``s`` (one per force axis) are driven to zero with the reaching law::
+
+    ṡ_des = −ζ_eff · s − K · sat(s / Φ)
+
+* ``ζ`` is the thesis's ζ (eq. (43), ``V̇ = −sᵀ ζ s``). A sampled law cannot apply ``ṡ = −150 s``
+  at 10 Hz (ζ·dt = 15 > 2 overshoots the surface every period), so with ``discrete_reaching``
+  (default) the exact discrete-time equivalent is used, ``ζ_eff = (1 − exp(−ζ dt)) / dt``.
+* ``K sat(s/Φ)`` is the switching term that rejects model error and disturbances; ``Φ`` is the
+  boundary layer against chattering (``Φ = 0``: the discontinuous ``K sign(s)`` of classic SMC).
+
+Equivalent control (the thesis's ``D``/``G`` terms of eq. (47)-(51), taken here from the model
+itself instead of being re-derived by hand): the model is affine in the force, ``ẋ = f(x, 0) + B F``
+with ``B`` read off ``f`` by unit inputs, so every surface derivative is affine too,
+``ṡ = a(x) + G(x) F``, and the law solves ``G F = ṡ_des − a``. ``F_eq = G⁻¹(−a)`` and
+``F_sw = G⁻¹ ṡ_des`` are reported separately. The force is limited to ±5 N per axis; when the solve
+asks for more, the force within the limits that comes closest to the desired surface rates (rows
+normalised) is used instead of clipping each axis, which would break the decoupling.
+
+Two surface designs (``SmcConfig.surface``):
+
+``"thesis"`` — the thesis's surfaces (eq. (40)-(41); errors are output minus reference)::
+
+    s_u = C · e_u                 forward air speed (speed mode)
+    s_y = ė_y + λ · e_y           east (speed mode) / lateral (position mode)
+    s_z = ė_z + λ · e_z           altitude
+    s_a = ė_a + λ · e_a           position along the heading (position mode)
+    s_ψ = ψ̇ + λ_ψ · wrap(ψ − ψ_d) heading (cruise, into the wind, toward the target, reference)
+
+  ``[s_u, s_y|s_ψ, s_z]`` in speed mode and ``[s_a, s_y|s_ψ, s_z]`` in position mode; where the tail
+  force serves both the lateral position and the heading the middle surface is their weighted sum
+  (weights from the shared heading management, :func:`controllers.pid.steer`). Presets
+  :meth:`SmcConfig.thesis` (C = 0.6, λ = 0.15, ζ = 8 and 150) and :meth:`SmcConfig.thesis_wind`
+  (C = 4, the thesis's wind runs). Limitation (found by eigenvalue analysis of the sampled closed
+  loop on the linearised model, and in simulation): these surfaces constrain only the outputs, so the
+  attitude is zero dynamics — the lightly damped roll and pitch pendulums in still air (a 2 m
+  sideways step at the thesis's ζ rolls the hull over), and a pitch divergence (Munk moment, about
+  0.4 1/s) in head winds above about 2.5 m/s, where they cannot hold station.
+
+``"lqr"`` (default) — the LQR-optimal sliding surface ``s = Bᵀ P (x − x_trim)`` (Utkin & Young):
+  ``P`` solves the Riccati equation of the model linearised at the trim of the current operating
+  point (hover, the in-wind trim with the nose into the wind, or forward flight at ``u_ref``),
+  ``x_trim`` is that trim with the reference position. On ``Bᵀ P x = 0`` the Lyapunov function
+  ``xᵀ P x`` decreases at ``−xᵀ Q x``, so the sliding motion — attitude included — is stable by
+  construction. The design is computed in the frame of the desired heading (the model is invariant
+  to a rotation about the vertical) and cached per operating point (wind and speed rounded to
+  ``trim_resolution_m_s``). Position mode drops the heading from the design while the heading is
+  free (still air, near the target); speed mode drops the north position (it is not regulated).
+  The design is augmented with the integrals of the along (speed mode: ``u``) and down errors, so a
+  model error such as a heavier hull leaves no steady-state error (integral sliding surface; the
+  integrals stop while the forces saturate). Position and heading errors enter the surface bounded
+  (``max_position_error_m``, ``steering.max_heading_error_deg``), so big moves and turns go at a
+  bounded rate instead of saturating the forces. Head winds of about 2.4-2.8 m/s have no trim that
+  holds the position within ±5 N (the hover trim's nose-down branch ends, a level-hull branch takes
+  over above about 2.85 m/s); there the design of the nearest wind that has one is flown. Measured
+  (start at the in-wind trim, 1 m north-east + 0.5 m up step, 8 directions): holds 0.25-2 m/s and
+  3-8.25 m/s with RMS error under 0.07 m; 8.35 m/s is the most any trim allows within ±5 N.
+
+Bumpless switching: after ``reset(F)`` the output is ``law + (F − law₀)·exp(−t/bumpless_time_s)``,
+so the first output is exactly ``F`` and the difference decays smoothly.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import OrderedDict
+from dataclasses import dataclass, field, replace
+from typing import NamedTuple
+
+import numpy as np
+import scipy.linalg
+from scipy.optimize import lsq_linear
+
+from blimp.config import require
+from blimp.frames import FloatArray, R_world_body
+from blimp.linearize import linearize, trim
+from blimp.model import ID, IE, IN, IU, IYAW, N_STATES, AirshipModel
+from blimp.params import THESIS_BLIMP, AirshipParams
+from blimp.wire import Reference, StateEstimate
+from controllers.base import ControlResult, check_inputs, invalid, model_state, wind_of
+from controllers.pid import (
+    H_HOLD,
+    H_TARGET,
+    H_WIND,
+    HEADING_MODES,
+    MODE_SPEED,
+    S_MAX_HEAD_ERR,
+    SteeringConfig,
+    reference_vector,
+    steer,
+    wrap_pi,
+)
+
+SURFACES = ("thesis", "lqr")
+
+
+@dataclass(frozen=True)
+class SmcConfig:
+    """Sliding-mode settings (loadable from TOML with ``blimp.config``)."""
+
+    surface: str = "lqr"
+    """"lqr" (LQR-optimal surface at the operating point's trim) or "thesis" (thesis eq. (41))."""
+    # --- thesis surfaces
+    c_speed: float = 0.6
+    """Thesis ``C``: speed surface ``s_u = C e_u`` (0.6; 4 in the thesis's wind runs)."""
+    lambda_position_1_s: float = 0.15
+    """Thesis ``λ``: position surfaces ``s = ė + λ e``, 1/s (the sliding error decays with e^(−λt))."""
+    zeta_speed_1_s: float = 8.0
+    """Thesis ``ζ`` of the speed surface, 1/s."""
+    zeta_position_1_s: float = 150.0
+    """Thesis ``ζ`` of the position surfaces, 1/s."""
+    lambda_heading_1_s: float = 0.8
+    """Heading surface ``s_ψ = ψ̇ + λ_ψ e_ψ``, 1/s (not in the thesis: its blimp had no heading loop)."""
+    zeta_heading_1_s: float = 3.0
+    """Reaching rate of the heading surface, 1/s."""
+    heading_weight_m_rad: float = 1.0
+    """Scale of the heading surface where it is summed with the lateral one, m/rad."""
+    switching_gain_speed: float = 0.02
+    """``K`` of the speed surface (units of ``ṡ_u``: C·m/s²)."""
+    switching_gain_position: float = 0.02
+    """``K`` of the position surfaces, m/s²."""
+    switching_gain_heading: float = 0.02
+    """``K`` of the heading surface, rad/s²."""
+    boundary_layer_speed: float = 0.05
+    """``Φ`` of the speed surface (units of ``s_u``; 0: discontinuous switching)."""
+    boundary_layer_position: float = 0.05
+    """``Φ`` of the position surfaces, m/s (0: discontinuous switching)."""
+    boundary_layer_heading: float = 0.05
+    """``Φ`` of the heading surface, rad/s (0: discontinuous switching)."""
+    # --- LQR surfaces
+    lqr_state_weights: tuple[float, ...] = (1.0, 1.0, 1.0, 10.0, 10.0, 10.0, 10.0, 1.0, 10.0, 10.0, 10.0, 1.0)
+    """Diagonal of ``Q`` over the 12 model states (u v w p q r north east down roll pitch yaw), in the
+    frame of the desired heading (so "east" is the lateral position). The light lateral and heading
+    weights matter in still air and light wind, where the tail force moves the hull sideways and yaws
+    it in a fixed ratio (the two are nearly uncontrollable together): heavier weights make the surface
+    demand bang-bang tail force there."""
+    lqr_input_weight: float = 1.0
+    """``R = r I`` on the three forces."""
+    lqr_integral_weights: tuple[float, float, float] = (0.1, 0.0, 0.1)
+    """``Q`` weights of the integrals of the along (speed mode: ``u``), lateral and down errors, which
+    augment the design so that a steady disturbance or model error (a 5 % heavier hull doubles the net
+    weight) leaves no steady-state error; 0 leaves that integral out. No lateral integral by default:
+    in still air it makes sideways steps overshoot by 25-45 % (the tail force moves and yaws the
+    hull in a fixed ratio)."""
+    lqr_integral_limit_m_s: float = 10.0
+    """Bound on each error integral, m s (anti-windup; the integrals also stop while saturated)."""
+    zeta_lqr_1_s: float = 2.0
+    """Reaching rate of the LQR surfaces, 1/s."""
+    switching_gain_lqr: float = 0.05
+    """``K`` of the LQR surfaces (units of ``ṡ``)."""
+    boundary_layer_lqr: float = 0.05
+    """``Φ`` of the LQR surfaces (units of ``s``; 0: discontinuous switching)."""
+    max_position_error_m: float = 2.0
+    """Position errors the LQR surface acts on are limited to this per axis, m (larger moves then go at
+    a bounded speed instead of saturating the forces, which would excite the roll and pitch modes)."""
+    trim_resolution_m_s: float = 0.1
+    """Wind and speed are rounded to this for the cached surface designs, m/s."""
+    # --- common
+    discrete_reaching: bool = True
+    """Use ``ζ_eff = (1 − e^(−ζ dt))/dt`` (see the module docstring); False: ζ as given."""
+    force_limit_n: tuple[float, float, float] = (5.0, 5.0, 5.0)
+    """Output saturation per body axis, ±N."""
+    bumpless_time_s: float = 1.0
+    """Decay time of the offset that makes a switch onto this controller bumpless, s."""
+    steering: SteeringConfig = field(default_factory=lambda: SteeringConfig(crab_rad_per_m=0.0,
+                                                                           max_heading_error_deg=20.0))
+    """Heading management (the PID's rules: reference yaw, into the wind, toward the target, hold). No
+    crab angle by default: the LQR surface regulates the lateral position itself; heading errors
+    limited to 20° (the thesis presets use the PID's steering)."""
+
+    @staticmethod
+    def thesis() -> SmcConfig:
+        """The thesis's surfaces and values (section 3.2): C = 0.6, λ = 0.15, ζ = 8 and 150."""
+        return SmcConfig(surface="thesis", steering=SteeringConfig())
+
+    @staticmethod
+    def thesis_wind() -> SmcConfig:
+        """The thesis's wind runs: C raised to 4 (section 3.2, Figs. 16-17)."""
+        return replace(SmcConfig.thesis(), c_speed=4.0)
+
+    def validate(self) -> None:
+        require(self.surface in SURFACES, f"surface must be one of {SURFACES}, got {self.surface!r}")
+        for name in ("c_speed", "lambda_position_1_s", "zeta_speed_1_s", "zeta_position_1_s", "lambda_heading_1_s",
+                     "zeta_heading_1_s", "heading_weight_m_rad", "bumpless_time_s", "lqr_input_weight",
+                     "zeta_lqr_1_s", "trim_resolution_m_s", "max_position_error_m", "lqr_integral_limit_m_s"):
+            v = getattr(self, name)
+            require(math.isfinite(v) and v > 0.0, f"{name} must be finite and > 0, got {v!r}")
+        for name in ("switching_gain_speed", "switching_gain_position", "switching_gain_heading",
+                     "boundary_layer_speed", "boundary_layer_position", "boundary_layer_heading",
+                     "switching_gain_lqr", "boundary_layer_lqr"):
+            v = getattr(self, name)
+            require(math.isfinite(v) and v >= 0.0, f"{name} must be finite and >= 0, got {v!r}")
+        require(len(self.lqr_integral_weights) == 3
+                and all(math.isfinite(q) and q >= 0.0 for q in self.lqr_integral_weights),
+                f"lqr_integral_weights must be 3 finite values >= 0, got {self.lqr_integral_weights!r}")
+        require(len(self.lqr_state_weights) == N_STATES
+                and all(math.isfinite(q) and q >= 0.0 for q in self.lqr_state_weights),
+                f"lqr_state_weights must be {N_STATES} finite values >= 0, got {self.lqr_state_weights!r}")
+        require(all(math.isfinite(f) and f > 0.0 for f in self.force_limit_n),
+                f"force_limit_n must be finite and > 0, got {self.force_limit_n!r}")
+        try:
+            self.steering.validate()
+        except ValueError as exc:
+            raise ValueError(f"steering.{exc}") from None
+
+
+def _switch(s: FloatArray, gain: FloatArray, layer: FloatArray) -> FloatArray:
+    """``K sat(s/Φ)`` per surface, ``K sign(s)`` where ``Φ = 0``."""
+    out = np.empty_like(s)
+    for i in range(s.shape[0]):
+        if layer[i] <= 0.0:
+            out[i] = gain[i] * np.sign(s[i])
+        else:
+            out[i] = gain[i] * min(1.0, max(-1.0, s[i] / layer[i]))
+    return out
+
+
+class _Surfaces(NamedTuple):
+    """Sliding variables and their affine dynamics ``ṡ = a + G F``, with the reaching parameters."""
+
+    s: FloatArray
+    a: FloatArray
+    G: FloatArray
+    zeta: FloatArray
+    gain: FloatArray
+    layer: FloatArray
+    extra: dict[str, object]
+
+
+@dataclass(frozen=True)
+class _Design:
+    """A cached LQR surface: trim state and force, and ``S = Bᵀ P`` (3 × 12)."""
+
+    x_trim: FloatArray
+    u_trim: FloatArray
+    S: FloatArray
+    S_z: FloatArray
+    """Surface weights of the error integrals (3 × 3)."""
+    C_z: FloatArray
+    """Which state errors are integrated (3 × 12): along (or u), lateral, down."""
+    free_heading: bool
+    """True when the heading is left out of the design (its column of ``S`` is zero)."""
+
+
+def _rotate_z(v: FloatArray, yaw: float) -> FloatArray:
+    """World NED vector expressed in the frame turned by ``yaw`` about the vertical."""
+    c, s = math.cos(yaw), math.sin(yaw)
+    return np.array([c * v[0] + s * v[1], -s * v[0] + c * v[1], v[2]])
+
+
+class SmcController:
+    """The sliding-mode law behind the :class:`controllers.base.Controller` interface."""
+
+    name = "smc"
+
+    def __init__(self, config: SmcConfig = SmcConfig(), params: AirshipParams = THESIS_BLIMP) -> None:
+        config.validate()
+        self.config = config
+        self.model = AirshipModel(params)
+        self._steer_vec = config.steering.vector()
+        self._limit = np.asarray(config.force_limit_n, dtype=float)
+        self._steer_state = np.array([-1.0, 0.0])
+        self._steer_out = np.zeros(5)
+        self._pending: FloatArray | None = None
+        self._offset = np.zeros(3)
+        self._zero3 = np.zeros(3)
+        self._designs: OrderedDict[tuple[float, ...], _Design | str] = OrderedDict()
+        self._integral = np.zeros(3)
+        self._z_dot_world = np.zeros(3)
+        self._integral_mode = -1
+
+    def reset(self, force_body_n: FloatArray | None = None) -> None:
+        """Forget history; with ``force_body_n`` the first output equals it (bumpless switching)."""
+        self._steer_state[:] = (-1.0, 0.0)
+        self._offset[:] = 0.0
+        self._pending = None
+        self._integral[:] = 0.0
+        self._integral_mode = -1
+        if force_body_n is not None:
+            f = np.asarray(force_body_n, dtype=float).reshape(3)
+            if not np.all(np.isfinite(f)) or np.any(np.abs(f) > self._limit):
+                raise ValueError(f"bumpless reset needs a finite force within the limits, got {f}")
+            self._pending = f.copy()
+
+    def _zeta(self, zeta: FloatArray, dt: float) -> FloatArray:
+        if self.config.discrete_reaching:
+            return (1.0 - np.exp(-zeta * dt)) / dt
+        return zeta
+
+    def _affine(self, x: FloatArray, wind: FloatArray) -> tuple[FloatArray, FloatArray]:
+        """``f(x, 0)`` and ``B`` with ``ẋ = f(x, 0) + B F`` (exact: the model is affine in F)."""
+        f0 = self.model.f(x, self._zero3, wind)
+        B = np.empty((N_STATES, 3))
+        for j in range(3):
+            e = np.zeros(3)
+            e[j] = 1.0
+            B[:, j] = self.model.f(x, e, wind) - f0
+        return f0, B
+
+    # ------------------------------------------------------------------------------------------
+    def step(self, estimate: StateEstimate, reference: Reference, dt_s: float) -> ControlResult:
+        reason = check_inputs(estimate, reference, dt_s)
+        if reason is not None:
+            return invalid(reason)
+        x = model_state(estimate)
+        wind = wind_of(estimate)
+        mode, ref = reference_vector(reference)
+        steer_state = self._steer_state.copy()
+        steer(mode, ref, x, wind, self._steer_vec, steer_state, self._steer_out)
+        hmode = int(self._steer_out[0])
+        if mode != self._integral_mode:
+            self._integral[:] = 0.0  # the integrals of one reference mode mean nothing in the other
+        self._z_dot_world[:] = 0.0
+        if self.config.surface == "thesis":
+            out = self._thesis_surfaces(x, wind, np.asarray(estimate.velocity_ned_m_s, dtype=float), mode, ref, hmode)
+        else:
+            out = self._lqr_surfaces(x, wind, mode, ref, hmode)
+        if isinstance(out, str):
+            return invalid(out)
+        s, a, G, zeta, gain, layer, extra = out
+        s_dot_des = -self._zeta(zeta, dt_s) * s - _switch(s, gain, layer)
+        cond = float(np.linalg.cond(G))
+        if not math.isfinite(cond) or cond > 1e10:
+            return invalid(f"smc: surface input matrix is singular (cond {cond:.3g})")
+        f_eq = np.linalg.solve(G, -a)
+        f_sw = np.linalg.solve(G, s_dot_des)
+        law = f_eq + f_sw
+        offset = self._pending - law if self._pending is not None else self._offset
+        want = law + offset
+        saturated = bool(np.any(np.abs(want) > self._limit))
+        if saturated:
+            # the force within the limits closest to the desired surface rates (rows normalised, so no
+            # surface dominates by its units); clipping each axis would break the decoupling
+            norms = np.linalg.norm(G, axis=1)
+            norms[norms == 0.0] = 1.0
+            sol = lsq_linear(G / norms[:, None], (G @ want) / norms, bounds=(-self._limit, self._limit),
+                             method="bvls")
+            force = np.clip(sol.x, -self._limit, self._limit)
+        else:
+            force = want
+        if not np.all(np.isfinite(force)):
+            return invalid("smc: non-finite output")
+        self._pending = None
+        self._offset = offset * math.exp(-dt_s / self.config.bumpless_time_s)
+        self._steer_state = steer_state
+        if not saturated:  # conditional integration: no windup while the forces are at their limits
+            zmax = self.config.lqr_integral_limit_m_s
+            self._integral = np.clip(self._integral + dt_s * self._z_dot_world, -zmax, zmax)
+        self._integral_mode = mode
+        diagnostics = {
+            "surface_kind": self.config.surface,
+            "surfaces": [float(v) for v in s],
+            "surface_rates_desired": [float(v) for v in s_dot_des],
+            "equivalent_force_body_n": [float(v) for v in f_eq],
+            "switching_force_body_n": [float(v) for v in f_sw],
+            "bumpless_offset_n": [float(v) for v in offset],
+            "yaw_setpoint_rad": float(self._steer_out[1]),
+            "heading_mode": HEADING_MODES[hmode],
+            "surface_matrix_condition": cond,
+            "saturated": saturated,
+            **extra,
+        }
+        return ControlResult(force, True, "ok", diagnostics=diagnostics)
+
+    # ------------------------------------------------------------------------------------------
+    def _thesis_surfaces(self, x: FloatArray, wind: FloatArray, v_g: FloatArray, mode: int, ref: FloatArray,
+                         hmode: int) -> _Surfaces | str:
+        """Thesis eq. (41) surfaces plus the heading surface."""
+        cfg = self.config
+        yaw_d, sigma, w_lat = float(self._steer_out[1]), float(self._steer_out[2]), float(self._steer_out[3])
+        if mode != MODE_SPEED:  # position errors move with the reference's own velocity (feed-forward)
+            v_g = v_g - np.where(np.isfinite(ref[4:7]), ref[4:7], 0.0)
+        f0, B = self._affine(x, wind)
+        roll, pitch, yaw = x[9], x[10], x[11]
+        R = R_world_body(roll, pitch, yaw)
+        v_air, omega = x[0:3], x[3:6]
+        acc0 = R @ (f0[0:3] + np.cross(omega, v_air))  # ground acceleration, world NED (steady wind)
+        acc_b = R @ B[0:3, :]
+        sf, cf = math.sin(roll), math.cos(roll)
+        st, ct = math.sin(pitch), math.cos(pitch)
+        q, r = omega[1], omega[2]
+        yaw_rate = (q * sf + r * cf) / ct
+        roll_rate, pitch_rate = f0[9], f0[10]  # Euler rates do not depend on the force
+        yaw_acc0 = ((f0[4] * sf + f0[5] * cf) / ct + (q * cf - r * sf) * roll_rate / ct
+                    + (q * sf + r * cf) * st * pitch_rate / (ct * ct))
+        yaw_acc_b = (B[4, :] * sf + B[5, :] * cf) / ct
+        lam = cfg.lambda_position_1_s
+        s = np.zeros(3)
+        a = np.zeros(3)
+        G = np.zeros((3, 3))
+        zp, kp, fp = cfg.zeta_position_1_s, cfg.switching_gain_position, cfg.boundary_layer_position
+        zeta = np.array([zp, zp, zp])
+        gain = np.array([kp, kp, kp])
+        layer = np.array([fp, fp, fp])
+        # altitude (third row)
+        climb = -v_g[2]
+        s[2] = climb + lam * (-x[8] - ref[2])
+        a[2] = -acc0[2] + lam * climb
+        G[2] = -acc_b[2]
+        # heading surface
+        e_psi = float(wrap_pi(yaw - yaw_d))
+        s_psi = yaw_rate + cfg.lambda_heading_1_s * e_psi
+        a_psi = yaw_acc0 + cfg.lambda_heading_1_s * yaw_rate
+        if mode == MODE_SPEED:
+            s[0] = cfg.c_speed * (x[0] - ref[0])
+            a[0] = cfg.c_speed * f0[0]
+            G[0] = cfg.c_speed * B[0]
+            zeta[0], gain[0], layer[0] = cfg.zeta_speed_1_s, cfg.switching_gain_speed, cfg.boundary_layer_speed
+            e_y = x[7] - ref[1]
+            s_lat, a_lat, G_lat = v_g[1] + lam * e_y, acc0[1] + lam * v_g[1], acc_b[1]
+            w = 1.0 - sigma
+        else:
+            cp, sp = math.cos(yaw), math.sin(yaw)
+            d_n, d_e = x[6] - ref[0], x[7] - ref[1]
+            va = cp * v_g[0] + sp * v_g[1]
+            s[0] = va + lam * (cp * d_n + sp * d_e)
+            a[0] = cp * acc0[0] + sp * acc0[1] + lam * va
+            G[0] = cp * acc_b[0] + sp * acc_b[1]
+            vl = -sp * v_g[0] + cp * v_g[1]
+            s_lat = vl + lam * (-sp * d_n + cp * d_e)
+            a_lat = -sp * acc0[0] + cp * acc0[1] + lam * vl
+            G_lat = -sp * acc_b[0] + cp * acc_b[1]
+            w = 1.0 if hmode == H_HOLD else (0.0 if hmode == H_TARGET else w_lat)
+        k = cfg.heading_weight_m_rad
+        s[1] = w * s_lat + (1.0 - w) * k * s_psi
+        a[1] = w * a_lat + (1.0 - w) * k * a_psi
+        G[1] = w * G_lat + (1.0 - w) * k * yaw_acc_b
+        zeta[1] = w * zp + (1.0 - w) * cfg.zeta_heading_1_s
+        gain[1] = w * kp + (1.0 - w) * k * cfg.switching_gain_heading
+        layer[1] = w * fp + (1.0 - w) * k * cfg.boundary_layer_heading
+        extra: dict[str, object] = {"lateral_weight": w, "heading_error_rad": e_psi}
+        return _Surfaces(s, a, G, zeta, gain, layer, extra)
+
+    # ------------------------------------------------------------------------------------------
+    def _design(self, mode: int, wind_c: FloatArray, u_ref: float, free_heading: bool) -> _Design | str:
+        """The LQR surface at the trim for the (canonical-frame) operating point, cached."""
+        cfg = self.config
+        res = cfg.trim_resolution_m_s
+        w = np.round(np.asarray(wind_c) / res) * res
+        u = round(u_ref / res) * res if mode == MODE_SPEED else 0.0
+        key = (float(mode), *map(float, w), u, float(free_heading))
+        hit = self._designs.get(key)
+        if hit is not None:
+            self._designs.move_to_end(key)
+            return hit
+        design = self._new_design(mode, w, u, free_heading)
+        self._designs[key] = design
+        if len(self._designs) > 256:
+            self._designs.popitem(last=False)
+        return design
+
+    def _new_design(self, mode: int, wind_c: FloatArray, u_ref: float, free_heading: bool) -> _Design | str:
+        cfg = self.config
+        free = ("u_m_s", "v_m_s", "w_m_s", "roll_rad", "pitch_rad") if mode != MODE_SPEED else \
+            ("v_m_s", "w_m_s", "roll_rad", "pitch_rad")
+        fixed = {"east_m": 0.0, "altitude_m": 1.0, "yaw_rad": 0.0}
+        if mode == MODE_SPEED:
+            fixed["u_m_s"] = u_ref
+        else:
+            fixed["north_m"] = 0.0
+        guess = np.zeros(N_STATES)
+        guess[0] = u_ref if mode == MODE_SPEED else -float(wind_c[0])
+        t = trim(self.model, fixed, free_states=free, wind_ned_m_s=wind_c, x_guess=guess)
+        if not t.ok or np.any(np.abs(t.u) > self._limit):
+            return (f"smc: no trim within the force limits for wind {np.round(wind_c, 2).tolist()} m/s "
+                    f"(relative to the desired heading)" + (f" at u = {u_ref:g} m/s" if mode == MODE_SPEED else ""))
+        lin = linearize(self.model, t.x, t.u, wind_ned_m_s=wind_c)
+        error = ""
+        # in still air near hover the heading and the lateral position are nearly uncontrollable
+        # together and the Riccati solve can fail with the heading in the design: leave it free then
+        for free_yaw in ((True,) if free_heading else (False, True)):
+            keep = np.ones(N_STATES, dtype=bool)
+            if mode == MODE_SPEED:
+                keep[IN] = False
+            if free_yaw:
+                keep[IYAW] = False
+            n = int(keep.sum())
+            # augmented with the integrals of the regulated errors (ż = C_z x): integral action
+            Cz = np.zeros((3, N_STATES))
+            Cz[0, IU if mode == MODE_SPEED else IN] = 1.0
+            Cz[1, IE] = 1.0
+            Cz[2, ID] = 1.0
+            qz = np.asarray(cfg.lqr_integral_weights, dtype=float)
+            used = qz > 0.0
+            m = int(used.sum())
+            A = np.zeros((n + m, n + m))
+            A[:n, :n] = lin.A[np.ix_(keep, keep)]
+            A[n:, :n] = Cz[np.ix_(used, keep)]
+            B = np.zeros((n + m, 3))
+            B[:n] = lin.B[keep]
+            Q = np.diag(np.concatenate([np.asarray(cfg.lqr_state_weights, dtype=float)[keep], qz[used]]))
+            R = cfg.lqr_input_weight * np.eye(3)
+            try:
+                P = scipy.linalg.solve_continuous_are(A, B, Q, R)
+            except (np.linalg.LinAlgError, ValueError) as exc:
+                error = str(exc)
+                continue
+            SP = B.T @ P
+            S = np.zeros((3, N_STATES))
+            S[:, keep] = SP[:, :n]
+            S_z = np.zeros((3, 3))
+            S_z[:, used] = SP[:, n:]
+            return _Design(t.x.copy(), t.u.copy(), S, S_z, Cz, free_yaw)
+        return f"smc: no LQR surface at this operating point ({error})"
+
+    def _lqr_surfaces(self, x: FloatArray, wind: FloatArray, mode: int, ref: FloatArray,
+                      hmode: int) -> _Surfaces | str:
+        """``s = S (x − x_trim)`` in the frame of the desired heading."""
+        cfg = self.config
+        yaw_d = float(self._steer_out[1])
+        if mode == MODE_SPEED:
+            # the frame of the track (the thesis flies along north); its lateral axis carries east_m
+            frame_yaw = float(ref[3]) if math.isfinite(ref[3]) else float(self._steer_vec[0])
+        else:
+            frame_yaw = yaw_d
+        free_heading = mode != MODE_SPEED and hmode == H_HOLD
+        wind_c = _rotate_z(wind, frame_yaw)
+        # below the into-wind threshold the heading is not managed for the wind, and no trim holds a
+        # fixed heading in a crosswind (the tail force that balances the side drag also yaws the
+        # hull): design for still air there; the equivalent control still sees the wind
+        still_air = mode != MODE_SPEED and hmode in (H_HOLD, H_TARGET)
+        design_wind = np.zeros(3) if still_air else wind_c
+        design = self._design(mode, design_wind, float(ref[0]), free_heading)
+        if isinstance(design, str) and hmode == H_WIND:
+            # a head wind of about 2.25-2.9 m/s has no trim that holds the position (the nose-down
+            # hover branch ends, the level branch starts): fly on the design of the nearest wind
+            # speed that has one, best effort, rather than give up
+            for scale in (1.1, 0.9, 1.2, 0.8, 1.3, 0.7):
+                fallback = self._design(mode, wind_c * scale, float(ref[0]), free_heading)
+                if not isinstance(fallback, str):
+                    design, design_wind = fallback, wind_c * scale
+                    break
+        if isinstance(design, str):
+            return design
+        xc = x.copy()
+        if mode == MODE_SPEED:
+            d_ne = np.array([0.0, x[7] - ref[1], 0.0])
+        else:
+            d_ne = np.array([x[6] - ref[0], x[7] - ref[1], 0.0])
+        rel = _rotate_z(d_ne, frame_yaw)
+        xc[6], xc[7] = rel[0], rel[1]
+        xc[8] = x[8] + ref[2] - 1.0  # the design trims at 1 m; the model does not depend on altitude
+        xc[11] = float(wrap_pi(x[11] - frame_yaw))
+        dx = xc - design.x_trim
+        # bounded errors: a large move or turn goes at a bounded rate instead of saturating the forces
+        # (which would excite the roll and pitch pendulums); a clipped component is constant, so it
+        # drops out of the surface's derivative
+        lim = np.full(N_STATES, np.inf)
+        lim[6:9] = cfg.max_position_error_m
+        lim[IYAW] = float(self._steer_vec[S_MAX_HEAD_ERR])
+        mask = (np.abs(dx) <= lim).astype(float)
+        dx = np.clip(dx, -lim, lim)
+        if design.free_heading:
+            dx[IYAW], mask[IYAW] = 0.0, 0.0
+        if mode == MODE_SPEED:
+            dx[IN], mask[IN] = 0.0, 0.0
+        f0, B = self._affine(xc, wind_c)
+        S = design.S
+        # error integrals, kept in the world frame (north, east, down; speed mode: u, east, down)
+        z_c = self._integral.copy()
+        if mode != MODE_SPEED:
+            z_c[:2] = _rotate_z(np.array([z_c[0], z_c[1], 0.0]), frame_yaw)[:2]
+        z_dot = design.C_z @ dx
+        s = S @ dx + design.S_z @ z_c
+        a = S @ (mask * f0) + design.S_z @ z_dot
+        G = S @ (mask[:, None] * B)
+        self._z_dot_world = z_dot.copy()
+        if mode != MODE_SPEED:
+            c, sn = math.cos(frame_yaw), math.sin(frame_yaw)
+            self._z_dot_world[0] = c * z_dot[0] - sn * z_dot[1]
+            self._z_dot_world[1] = sn * z_dot[0] + c * z_dot[1]
+        n = np.full(3, cfg.zeta_lqr_1_s)
+        extra: dict[str, object] = {"trim_force_body_n": [float(v) for v in design.u_trim],
+                                    "trim_pitch_rad": float(design.x_trim[10]),
+                                    "heading_in_design": not design.free_heading,
+                                    "error_integrals": [float(v) for v in self._integral],
+                                    "design_wind_m_s": [float(v) for v in design_wind]}
+        return _Surfaces(s, a, G, n, np.full(3, cfg.switching_gain_lqr), np.full(3, cfg.boundary_layer_lqr), extra)
