@@ -458,6 +458,9 @@ class MavlinkBridge:
             if self.vehicle_system is None:
                 self.vehicle_system = src
                 log.info("vehicle found: system %d (MAV_TYPE %d, autopilot %d)", src, msg.type, msg.autopilot)
+        if self.vehicle_system is None:
+            self.counters["before_vehicle_found"] += 1  # no heartbeat yet: we do not know who the vehicle is
+            return
         if src != self.vehicle_system:
             self.counters["other_system"] += 1
             return

@@ -437,3 +437,159 @@ def test_bad_settings_are_named() -> None:
         BridgeSettings(stream_rates_hz={"NOT_A_MESSAGE": 10.0}).validate()
     with pytest.raises(ValueError, match="signing key"):
         BridgeSettings(signing_key=b"short").validate()
+
+
+# ------------------------------------------------------------------------------------------------
+# link URLs, the command line
+
+
+def test_link_urls() -> None:
+    from bridge.process import parse_link_url
+
+    assert str(parse_link_url("udpin:127.0.0.1:14540")) == "udpin:127.0.0.1:14540"
+    assert parse_link_url("udpout://10.0.0.5:14550").host == "10.0.0.5"
+    for bad in ("tcp:127.0.0.1:5760", "udpin:127.0.0.1", "udpin::14540", "udpout:host:99999"):
+        with pytest.raises(ValueError, match="udpin:HOST:PORT"):
+            parse_link_url(bad)
+
+
+def test_bridge_command_without_the_vicon_package_exits_2_and_says_what_to_install(
+        monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]) -> None:
+    import sys
+
+    from blimp.cli import main
+
+    monkeypatch.setitem(sys.modules, "pyvicon_datastream", None)  # import fails as if not installed
+    assert main(["bridge", "--vicon", "192.0.2.1"]) == 2
+    assert "pip install pyvicon-datastream" in capsys.readouterr().err
+
+
+def test_bridge_command_rejects_bad_options(capsys: pytest.CaptureFixture[str]) -> None:
+    from blimp.cli import main
+
+    assert main(["bridge", "--stream", "HIGHRES_IMU"]) == 2
+    assert main(["bridge", "--link-timeout", "-1"]) == 2
+    assert main(["bridge", "--vehicle-id", "a/b"]) == 2
+    err = capsys.readouterr().err
+    assert "NAME=HZ" in err and "link_timeout_s" in err and "invalid vehicle id" in err
+
+
+# ------------------------------------------------------------------------------------------------
+# VICON: z-up millimetres -> NED metres
+
+
+def test_vicon_conversion_z_up_mm_to_ned_m() -> None:
+    from bridge.vicon import vicon_mm_to_ned_m
+
+    assert vicon_mm_to_ned_m((1000.0, 0.0, 0.0)) == pytest.approx((1.0, 0.0, 0.0))  # x: north
+    assert vicon_mm_to_ned_m((0.0, 1000.0, 0.0)) == pytest.approx((0.0, -1.0, 0.0))  # y (left): west
+    assert vicon_mm_to_ned_m((0.0, 0.0, 2500.0)) == pytest.approx((0.0, 0.0, -2.5))  # up: -down
+    # a lab whose VICON x axis points east (heading 90 deg)
+    assert vicon_mm_to_ned_m((1000.0, 0.0, 0.0), math.pi / 2) == pytest.approx((0.0, 1.0, 0.0), abs=1e-12)
+    assert vicon_mm_to_ned_m((0.0, 1000.0, 0.0), math.pi / 2) == pytest.approx((1.0, 0.0, 0.0), abs=1e-12)
+    for occluded in (None, (math.nan, 0.0, 0.0), (1.0, 2.0)):
+        assert all(math.isnan(c) for c in vicon_mm_to_ned_m(occluded))
+
+
+@settings(max_examples=100, deadline=None)
+@given(st.tuples(*[st.floats(-1e5, 1e5)] * 3), st.floats(-math.pi, math.pi))
+def test_vicon_conversion_keeps_distances_and_altitude(p: tuple[float, float, float], heading: float) -> None:
+    from bridge.vicon import vicon_mm_to_ned_m
+
+    n, e, d = vicon_mm_to_ned_m(p, heading)
+    assert math.hypot(n, e) == pytest.approx(math.hypot(p[0], p[1]) / 1000, abs=1e-9)
+    assert -d == pytest.approx(p[2] / 1000)  # altitude_m = -down_m = z_up / 1000
+
+
+class FakeVicon:
+    """Stands in for pyvicon_datastream: the module (Result, StreamMode, PyViconDatastream) and its client."""
+
+    class Result:
+        Success = "Success"
+        NoFrame = "NoFrame"
+
+    class StreamMode:
+        ClientPull = "ClientPull"
+
+    def __init__(self, frames: list[dict[str, Any]]) -> None:
+        self.frames = frames
+        self.connected: list[str] = []
+
+    def PyViconDatastream(self) -> Any:
+        fake = self
+
+        class Client:
+            i = -1
+
+            def connect(self, host: str) -> str:
+                fake.connected.append(host)
+                return "Success"
+
+            def enable_marker_data(self) -> str:
+                return "Success"
+
+            def set_stream_mode(self, mode: str) -> str:
+                return "Success"
+
+            def get_frame(self) -> str:
+                if self.i + 1 >= len(fake.frames):
+                    return "NoFrame"
+                self.i += 1
+                return "Success"
+
+            def frame(self) -> dict[str, Any]:
+                return fake.frames[self.i]
+
+            def get_frame_number(self) -> int:
+                return int(self.frame()["n"])
+
+            def get_latency_total(self) -> float:
+                return 0.004
+
+            def get_subject_count(self) -> int:
+                return 1
+
+            def get_subject_name(self, index: int) -> str:
+                return "blimp"
+
+            def get_marker_count(self, subject: str) -> int:
+                return len(self.frame()["markers"])
+
+            def get_marker_name(self, subject: str, index: int) -> str:
+                return str(list(self.frame()["markers"])[index])
+
+            def get_marker_global_translation(self, subject: str, marker: str) -> Any:
+                p = self.frame()["markers"][marker]
+                return None if p is None else np.array(p)
+
+            def disconnect(self) -> str:
+                return "Success"
+
+        return Client()
+
+
+def test_vicon_source_publishes_frames_in_ned_metres_with_occlusion_as_nan() -> None:
+    import time
+
+    from bridge.vicon import ViconSource
+
+    frames = [{"n": 100, "markers": {"front": (1500.0, 0.0, 1000.0), "left": (0.0, 400.0, 900.0),
+                                     "right": (0.0, -400.0, 900.0)}},
+              {"n": 101, "markers": {"front": (1510.0, 0.0, 1000.0), "left": None, "right": (0.0, -400.0, 900.0)}}]
+    fake = FakeVicon(frames)
+    got: list[wire.ViconMarkers] = []
+    src = ViconSource("vicon.lab:801", got.append, lambda: 5 * S, datastream=fake)
+    src.start()
+    deadline = time.monotonic() + 5.0
+    while len(got) < 2 and time.monotonic() < deadline:
+        time.sleep(0.01)
+    src.stop()
+    assert fake.connected == ["vicon.lab:801"]
+    a, b = got
+    assert (a.frame_number, b.frame_number) == (100, 101)
+    assert a.stamp_ns == 5 * S - 4 * MS  # the clock minus the SDK's latency
+    assert a.marker_names == ("front", "left", "right")
+    assert a.positions_ned_m[0] == pytest.approx((1.5, 0.0, -1.0))
+    assert a.positions_ned_m[1] == pytest.approx((0.0, -0.4, -0.9))
+    assert all(math.isnan(c) for c in b.positions_ned_m[1])
+    wire.decode(wire.encode(b), wire.ViconMarkers)  # NaN travels as null

@@ -1,0 +1,140 @@
+"""``blimp bridge``: the vehicle link, MAVLink 2 over UDP ⇄ zenoh (and VICON DataStream → zenoh)."""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import sys
+from typing import Any
+
+log = logging.getLogger("bridge")
+
+DESCRIPTION = """\
+The only process that owns vehicle links. MAVLink 2 telemetry from the vehicle (firmware or 'blimp emulator')
+goes to zenoh, stamped with the vehicle's own time fields:
+  HIGHRES_IMU -> blimp/ID/sensor/imu, GPS_RAW_INT -> sensor/gps, DISTANCE_SENSOR -> sensor/altimeter,
+  ATTITUDE -> vehicle/attitude, HEARTBEAT/SYS_STATUS/BATTERY_STATUS/STATUSTEXT -> vehicle/status
+  (about 2 Hz, and at once when link, armed or failsafe change).
+Commands from zenoh go to the vehicle: gcs/force_cmd -> force setpoint (SET_POSITION_TARGET_LOCAL_NED,
+MAV_FRAME_BODY_FRD, FORCE_SET; see blimp/vehicle_link.py), only while the link is up; gcs/vehicle_cmd
+arm/disarm -> COMMAND_LONG MAV_CMD_COMPONENT_ARM_DISARM, resent until COMMAND_ACK. Samples marked as
+replay, NaN or out-of-range forces are refused and counted. The bridge sends its own HEARTBEAT (MAV_TYPE_GCS)
+at 1 Hz and asks for the telemetry rates it needs whenever the link comes up. No vehicle heartbeat for
+--link-timeout: link_ok=false, force commands stop; the next heartbeat brings the link back."""
+
+EPILOG = """\
+examples:
+  blimp bridge --connect tcp/127.0.0.1:7447 --mode client            # vehicle sends to 127.0.0.1:14540
+  blimp bridge --mavlink udpout:192.168.1.50:14550 --signing-key blimp.key
+  blimp bridge --no-mavlink --vicon 192.168.1.10:801 --vicon-subject blimp   # VICON markers only"""
+
+
+def add_parser(subparsers: Any) -> argparse.ArgumentParser:
+    p: argparse.ArgumentParser = subparsers.add_parser(
+        "bridge", help="vehicle link: MAVLink 2 over UDP <-> zenoh (and VICON -> zenoh)", description=DESCRIPTION,
+        epilog=EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--mavlink", metavar="URL", default="udpin:127.0.0.1:14540",
+                   help="udpin:HOST:PORT (listen; the vehicle sends to us; default udpin:127.0.0.1:14540) or "
+                   "udpout:HOST:PORT (send to a vehicle that listens)")
+    p.add_argument("--no-mavlink", action="store_true", help="no vehicle link (e.g. VICON only)")
+    p.add_argument("--vehicle-id", default="blimp1", metavar="ID", help="zenoh key space blimp/ID/... (default blimp1)")
+    p.add_argument("--connect", action="append", default=[], metavar="ENDPOINT",
+                   help="zenoh endpoint to connect to, e.g. tcp/127.0.0.1:7447 (repeatable)")
+    p.add_argument("--listen", action="append", default=[], metavar="ENDPOINT", help="zenoh endpoint to listen on")
+    p.add_argument("--mode", choices=("peer", "client"), default="peer", help="zenoh session mode (default peer)")
+    p.add_argument("--signing-key", metavar="FILE", help="MAVLink 2 signing key file (32 raw bytes or 64 hex digits, "
+                   "as the emulator's): sign everything sent, reject unsigned or wrongly signed frames")
+    p.add_argument("--link-timeout", type=float, default=1.5, metavar="S",
+                   help="no vehicle heartbeat for S seconds: link lost (default 1.5)")
+    p.add_argument("--system-id", type=int, default=255, metavar="N", help="our MAVLink system id (default 255)")
+    p.add_argument("--target-system", type=int, default=0, metavar="N",
+                   help="vehicle system id (default 0: the first vehicle heard)")
+    p.add_argument("--max-force", type=float, default=None, metavar="N",
+                   help="refuse force commands above N newtons on an axis (default 20, the vehicle's garbage limit)")
+    p.add_argument("--stream", action="append", default=None, metavar="NAME=HZ",
+                   help="telemetry rate to request when the link comes up (repeatable; replaces the defaults "
+                   "HIGHRES_IMU=100 ATTITUDE=50 GPS_RAW_INT=10 DISTANCE_SENSOR=20)")
+    p.add_argument("--no-stream-requests", action="store_true", help="do not ask the vehicle for stream rates")
+    p.add_argument("--status-period", type=float, default=1.0, metavar="S", help="status log line period (default 1)")
+    p.add_argument("--vicon", metavar="HOST", help="also publish VICON DataStream markers from HOST[:801] on "
+                   "blimp/ID/sensor/vicon (needs the optional package: pip install pyvicon-datastream)")
+    p.add_argument("--vicon-subject", metavar="NAME", help="VICON subject to publish (default: the first one)")
+    p.add_argument("--vicon-x-heading", type=float, default=0.0, metavar="DEG",
+                   help="heading of the VICON x axis, degrees clockwise from north (default 0: x points north)")
+    p.add_argument("-v", "--verbose", dest="sub_verbose", action="count", default=0,
+                   help="more log output (-vv: debug)")
+    return p
+
+
+def _stream_rates(specs: list[str] | None, none: bool) -> dict[str, float] | None:
+    if none:
+        return {}
+    if specs is None:
+        return None
+    rates: dict[str, float] = {}
+    for spec in specs:
+        name, sep, hz = spec.partition("=")
+        try:
+            rates[name.strip().upper()] = float(hz)
+        except ValueError:
+            raise ValueError(f"--stream {spec!r}: expected NAME=HZ, e.g. HIGHRES_IMU=100") from None
+        if not sep:
+            raise ValueError(f"--stream {spec!r}: expected NAME=HZ, e.g. HIGHRES_IMU=100")
+    return rates
+
+
+def build_settings(args: argparse.Namespace, wall_unix_ns: int) -> Any:
+    """BridgeSettings from the command line (validated; ValueError names the bad option)."""
+    import dataclasses
+
+    from blimp import vehicle_link as vl
+    from bridge.mavlink_bridge import BridgeSettings
+
+    changes: dict[str, Any] = {"system_id": args.system_id, "target_system": args.target_system,
+                               "link_timeout_s": args.link_timeout}
+    if args.max_force is not None:
+        changes["max_abs_force_n"] = args.max_force
+    rates = _stream_rates(args.stream, args.no_stream_requests)
+    if rates is not None:
+        changes["stream_rates_hz"] = rates
+    if args.signing_key is not None:
+        changes["signing_key"] = vl.load_signing_key(args.signing_key)
+        changes["signing_timestamp0"] = vl.signing_timestamp(wall_unix_ns)
+    settings = dataclasses.replace(BridgeSettings(), **changes)
+    settings.validate()
+    return settings
+
+
+def run(args: argparse.Namespace) -> int:
+    import time
+
+    from blimp import wire
+    from bridge.process import parse_link_url, run_bridge
+
+    if logging.getLogger().getEffectiveLevel() > logging.DEBUG:
+        logging.getLogger("pymavlink").setLevel(logging.WARNING)  # its signing code logs every new stream at INFO
+    vicon = None
+    if args.vicon:
+        from bridge.vicon import ViconUnavailableError, load_datastream
+
+        try:
+            load_datastream()
+        except ViconUnavailableError as exc:
+            sys.stderr.write(f"blimp bridge: {exc}\n")
+            return 2
+        vicon = {"host": args.vicon, "subject": args.vicon_subject, "x_heading_deg": args.vicon_x_heading}
+    try:
+        wire.key(args.vehicle_id, "check")
+        settings = build_settings(args, time.time_ns())
+        link_url = None if args.no_mavlink else args.mavlink
+        if link_url is not None:
+            parse_link_url(link_url)
+    except (OSError, ValueError) as exc:
+        sys.stderr.write(f"blimp bridge: bad configuration: {exc}\n")
+        return 2
+    try:
+        return run_bridge(settings, link_url, args.vehicle_id, args.mode, args.connect, args.listen, vicon,
+                          args.status_period)
+    except Exception as exc:  # port in use, zenoh cannot open its session
+        log.error("cannot start: %s: %s", type(exc).__name__, exc)
+        return 1
