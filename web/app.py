@@ -1,0 +1,742 @@
+"""The viser wiring of the dashboard: scene nodes, per-browser panels, the render loop, zenoh in and out.
+
+Thin on purpose: what to draw and what a click means live in ``web.scene``, the control lock in
+``web.lock``, replay in ``web.replay``. This module only turns state into viser calls (about 30 Hz for
+the scene, a few Hz for status and plots, each frame in one ``server.atomic()`` batch) and operator
+actions into ``operator/targets`` and ``operator/command`` messages.
+
+Replay is dashboard-wide (one scene per server): while it runs the banner and colours change, the
+scene and plots follow the log, and nothing is published except the e-stop, which always acts on the
+live vehicle (it is a safety action, not replayed data).
+"""
+
+from __future__ import annotations
+
+import html
+import logging
+import math
+import threading
+import time
+from collections import deque
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from blimp import wire
+from blimp.params import AirshipParams
+from web import scene as sc
+from web.lock import ControlLock, check_operator_name
+from web.replay import LogReadError, ReplaySession, list_logs
+
+log = logging.getLogger(__name__)
+
+SUBSCRIBED = (wire.StateEstimate, wire.SupervisorStatus, wire.Reference, wire.ForceCommand, wire.VehicleStatus)
+PLOT_WINDOWS_S = ("10", "30", "60", "120", "300")
+SPEEDS = ("0.25", "0.5", "1", "2", "4", "8")
+
+LIVE_HULL = (225, 225, 232)
+STALE_HULL = (120, 120, 120)
+REPLAY_HULL = (240, 170, 60)
+LEVEL_COLOURS = {"ok": "#1b7f3b", "warn": "#b36b00", "bad": "#c62828"}
+
+Publish = Callable[[Any], None]
+
+
+@dataclass
+class DashboardConfig:
+    vehicle_id: str = "blimp1"
+    geofence: sc.Box = sc.DEFAULT_GEOFENCE
+    vicon_volume: sc.Box = sc.DEFAULT_VICON_VOLUME
+    log_dir: Path | None = None
+    scene_rate_hz: float = 30.0
+    panel_rate_hz: float = 4.0
+    force_limit_n: tuple[float, float, float] = (5.0, 5.0, 5.0)
+
+
+@dataclass
+class _Panel:
+    """One browser's GUI handles."""
+
+    client: Any
+    name: str
+    handles: dict[str, Any] = field(default_factory=dict)
+    plots: list[Any] = field(default_factory=list)
+    last_status_html: str = ""
+    last_controllers: tuple[str, ...] = ()
+
+
+class Dashboard:
+    """Builds the scene and per-client panels on a ``viser.ViserServer`` and runs the render loop."""
+
+    def __init__(self, server: Any, config: DashboardConfig, publish: Publish | None,
+                 clock: Callable[[], float] = time.monotonic) -> None:
+        self.server = server
+        self.config = config
+        self._publish = publish
+        self.clock = clock
+        self.lock = threading.RLock()
+        self.live = sc.DashboardState()
+        self.replay_state = sc.DashboardState()
+        self.replay: ReplaySession | None = None
+        self.control = ControlLock()
+        self.panels: dict[int, _Panel] = {}
+        self.inbox: deque[tuple[Any, float]] = deque(maxlen=10_000)
+        self.geometry = sc.BlimpGeometry.from_params(AirshipParams())
+        self.draft_queue: list[sc.Vec3] = []
+        self.frames = 0
+        self.published: dict[str, int] = {}
+        self.stop_event = threading.Event()
+        self._thread: threading.Thread | None = None
+        self._build_scene()
+        server.on_client_connect(self._on_connect)
+        server.on_client_disconnect(self._on_disconnect)
+        server.scene.on_click()(self._on_scene_click)
+
+    # -------------------------------------------------------------------------- inputs
+
+    def on_message(self, msg: Any) -> None:
+        """A decoded live message (any thread)."""
+        self.inbox.append((msg, self.clock()))
+
+    def publish(self, msg: Any) -> bool:
+        """Publish an operator message; refused (False) in replay except the e-stop."""
+        is_estop = isinstance(msg, wire.OperatorCommand) and msg.action == "estop"
+        if self._publish is None or (self.replay is not None and not is_estop):
+            return False
+        self._publish(msg)
+        name = type(msg).__name__ + (f":{msg.action}" if hasattr(msg, "action") else "")
+        self.published[name] = self.published.get(name, 0) + 1
+        return True
+
+    # -------------------------------------------------------------------------- scene
+
+    def _build_scene(self) -> None:
+        s = self.server.scene
+        s.set_up_direction("+z")
+        s.add_grid("/ground", width=20.0, height=20.0, cell_size=1.0, section_size=5.0, plane="xy")
+        s.add_line_segments("/geofence", self.config.geofence.edges_viser(), colors=(0.85, 0.2, 0.2), thickness=0.03)
+        s.add_line_segments("/vicon_volume", self.config.vicon_volume.edges_viser(), colors=(0.3, 0.6, 0.3),
+                            thickness=0.015)
+        s.add_label("/geofence/label", "geofence", position=tuple(sc.ned_to_viser(self.config.geofence.max_ned_m)))
+        s.add_frame("/axes", axes_length=0.6, axes_radius=0.02)
+        s.add_label("/axes/north", "N", position=(0.8, 0.0, 0.0))
+        g = self.geometry
+        a, b = g.hull_semi_axes_m
+        mesh = sc.ellipsoid_mesh(a, b)
+        self.blimp = s.add_frame("/blimp", show_axes=False)
+        self.hull = s.add_mesh_simple("/blimp/hull", mesh.vertices, mesh.faces, color=LIVE_HULL, opacity=0.9)
+        self.gondola = s.add_box("/blimp/gondola", dimensions=g.gondola_size_m, color=(60, 60, 70),
+                                 position=g.gondola_flu_m)
+        # propeller discs: the cylinder axis is its local z; main disc faces forward, tail disc sideways
+        s.add_cylinder("/blimp/main_prop", radius=0.12, height=0.02, color=(30, 30, 30), position=g.main_prop_flu_m,
+                       wxyz=(math.cos(math.pi / 4), 0.0, math.sin(math.pi / 4), 0.0))
+        s.add_cylinder("/blimp/tail_prop", radius=0.1, height=0.02, color=(30, 30, 30), position=g.tail_prop_flu_m,
+                       wxyz=(math.cos(math.pi / 4), math.sin(math.pi / 4), 0.0, 0.0))
+        s.add_box("/blimp/fin", dimensions=(0.35, 0.02, 0.4), color=(90, 90, 110), position=(-a + 0.2, 0.0, 0.3))
+        self.stale_label = s.add_label("/blimp/stale", "", position=(0.0, 0.0, b + 0.5), visible=False)
+        self.trail = s.add_line_segments("/trail", np.zeros((1, 2, 3)), colors=(0.1, 0.45, 0.9), thickness=0.03,
+                                         visible=False)
+        self.target = s.add_icosphere("/target", radius=0.15, color=(230, 40, 40), visible=False)
+        self.queue = s.add_point_cloud("/queue", points=np.zeros((1, 3)), colors=(255, 140, 0), point_size=0.2,
+                                       visible=False)
+        self.queue_path = s.add_line_segments("/queue_path", np.zeros((1, 2, 3)), colors=(1.0, 0.55, 0.0),
+                                              thickness=0.015, visible=False)
+        self.reference = s.add_icosphere("/reference", radius=0.08, color=(40, 160, 40), visible=False)
+        self.predicted = s.add_line_segments("/predicted", np.zeros((1, 2, 3)), colors=(0.6, 0.2, 0.8), thickness=0.03,
+                                             visible=False)
+        self.forces = s.add_arrows("/forces", np.zeros((1, 2, 3)), colors=(220, 30, 30), shaft_radius=0.025,
+                                   head_radius=0.06, head_length=0.12, visible=False)
+        self.wind = s.add_arrows("/wind", np.zeros((1, 2, 3)), colors=(30, 120, 220), shaft_radius=0.03,
+                                 head_radius=0.08, head_length=0.15, visible=False)
+        self._last: dict[str, Any] = {}
+
+    def _set(self, key: str, value: Any, apply: Callable[[Any], None]) -> None:
+        """Send a property only when it changed (keeps the websocket quiet when nothing moves)."""
+        old = self._last.get(key, None)
+        same = (old is not None and isinstance(value, np.ndarray) and isinstance(old, np.ndarray)
+                and old.shape == value.shape and np.array_equal(old, value)) or (
+            not isinstance(value, np.ndarray) and old == value and key in self._last)
+        if not same:
+            self._last[key] = value
+            apply(value)
+
+    def shown_state(self) -> tuple[sc.DashboardState, float]:
+        """The state to draw and its 'now' (log time in replay)."""
+        if self.replay is not None:
+            return self.replay_state, self.replay.time_s(self.clock())
+        return self.live, self.clock()
+
+    def render_scene(self) -> None:
+        """One scene frame (called by the render loop; safe to call from tests)."""
+        with self.lock:
+            while self.inbox:
+                msg, at = self.inbox.popleft()
+                self.live.on_message(msg, at)
+                if isinstance(msg, wire.SupervisorStatus):
+                    self.control.on_gcs_holder(msg.lock_holder)
+                    self.draft_queue = [p for p in (msg.active_target_ned_m, *msg.queue_ned_m)
+                                        if all(math.isfinite(v) for v in p)]
+            if self.replay is not None:
+                self.replay.step(self.replay_state, self.clock())
+            state, now = self.shown_state()
+            with self.server.atomic():
+                self._draw(state, now)
+            self.frames += 1
+
+    def _draw(self, state: sc.DashboardState, now: float) -> None:
+        est = state.get(wire.StateEstimate)
+        stale = state.estimate_stale(now)
+        replay = self.replay is not None
+        if isinstance(est, wire.StateEstimate):
+            pos = tuple(float(v) for v in sc.ned_to_viser(est.position_ned_m))
+            self._set("pos", pos, lambda v: setattr(self.blimp, "position", v))
+            self._set("wxyz", sc.wxyz_viser_from_rpy(*est.attitude_rpy_rad), lambda v: setattr(self.blimp, "wxyz", v))
+            wind = sc.wind_arrow_viser(est)
+            self._set("wind_vis", wind is not None, lambda v: setattr(self.wind, "visible", v))
+            if wind is not None:
+                self._set("wind", wind, lambda v: setattr(self.wind, "points", v.astype(np.float32)))
+        colour = REPLAY_HULL if replay else (STALE_HULL if stale else LIVE_HULL)
+        self._set("hull_colour", colour, lambda v: setattr(self.hull, "color", v))
+        age = state.age_s(wire.StateEstimate, now)
+        label = f"STALE {sc.fmt_age(age)}" if stale else ""
+        self._set("stale_vis", bool(label), lambda v: setattr(self.stale_label, "visible", v))
+        if label:
+            self._set("stale_text", label if age < 10 else label.split(".")[0], lambda v: setattr(
+                self.stale_label, "text", v))
+        segs, cols = state.trail.segments(now)
+        self._set("trail_vis", len(segs) > 0, lambda v: setattr(self.trail, "visible", v))
+        if len(segs):
+            self._set("trail", segs, lambda v: self._set_segments(self.trail, v, cols))
+        ss = state.get(wire.SupervisorStatus)
+        tgt = ss.active_target_ned_m if isinstance(ss, wire.SupervisorStatus) else (math.nan,) * 3
+        has_tgt = all(math.isfinite(v) for v in tgt)
+        self._set("tgt_vis", has_tgt, lambda v: setattr(self.target, "visible", v))
+        if has_tgt:
+            self._set("tgt", tuple(sc.ned_to_viser(tgt)), lambda v: setattr(self.target, "position", v))
+        queue = [p for p in (ss.queue_ned_m if isinstance(ss, wire.SupervisorStatus) else ())
+                 if all(math.isfinite(v) for v in p)]
+        self._set("queue_vis", bool(queue), lambda v: setattr(self.queue, "visible", v))
+        self._set("queue_path_vis", bool(queue) and has_tgt, lambda v: setattr(self.queue_path, "visible", v))
+        if queue:
+            self._set("queue", sc.ned_to_viser(np.array(queue)), lambda v: setattr(
+                self.queue, "points", v.astype(np.float32)))
+            if has_tgt:
+                self._set("queue_path", sc.polyline_segments([tgt, *queue]), lambda v: setattr(
+                    self.queue_path, "points", v.astype(np.float32)))
+        ref = state.get(wire.Reference)
+        ref_ok = isinstance(ref, wire.Reference) and all(
+            math.isfinite(v) for v in (ref.north_m, ref.east_m, ref.altitude_m))
+        self._set("ref_vis", ref_ok, lambda v: setattr(self.reference, "visible", v))
+        if isinstance(ref, wire.Reference) and ref_ok:
+            self._set("ref", tuple(sc.ned_to_viser((ref.north_m, ref.east_m, -ref.altitude_m))),
+                      lambda v: setattr(self.reference, "position", v))
+        pred = (sc.polyline_segments(ss.predicted_ned_m) if isinstance(ss, wire.SupervisorStatus)
+                else np.zeros((0, 2, 3)))
+        self._set("pred_vis", len(pred) > 0, lambda v: setattr(self.predicted, "visible", v))
+        if len(pred):
+            self._set("pred", pred, lambda v: setattr(self.predicted, "points", v.astype(np.float32)))
+        cmd = state.get(wire.ForceCommand)
+        arrows = np.zeros((0, 2, 3))
+        if isinstance(est, wire.StateEstimate) and isinstance(cmd, wire.ForceCommand) and not stale and (
+                state.age_s(wire.ForceCommand, now) < 1.0):
+            arrows = sc.force_arrows_viser(est, cmd, self.geometry)
+        self._set("forces_vis", len(arrows) > 0, lambda v: setattr(self.forces, "visible", v))
+        if len(arrows):
+            self._set("forces", arrows, lambda v: self._set_arrows(v))
+
+    def _set_segments(self, handle: Any, segs: np.ndarray, cols: np.ndarray) -> None:
+        handle.points = segs.astype(np.float32)
+        handle.colors = (np.clip(cols, 0, 1) * 255).astype(np.uint8)
+
+    def _set_arrows(self, arrows: np.ndarray) -> None:
+        self.forces.points = arrows.astype(np.float32)
+        self.forces.colors = np.tile(np.array([[220, 30, 30]], dtype=np.uint8), (len(arrows), 1))
+
+    # -------------------------------------------------------------------------- panels
+
+    def _on_connect(self, client: Any) -> None:
+        panel = _Panel(client, f"operator-{client.client_id}")
+        with client.atomic():
+            client.camera.up_direction = (0.0, 0.0, 1.0)
+            client.camera.position = (-9.0, -7.0, 7.0)
+            client.camera.look_at = (0.0, 0.0, 1.0)
+        with self.lock:
+            self.panels[client.client_id] = panel
+        try:
+            self._build_panel(panel)
+        except Exception:  # a browser that left while its panel was built
+            log.exception("building the panel of client %s", client.client_id)
+        log.info("browser %d connected (%d watching)", client.client_id, len(self.panels))
+
+    def _on_disconnect(self, client: Any) -> None:
+        with self.lock:
+            self.panels.pop(client.client_id, None)
+            if self.control.release(client.client_id):
+                log.info("browser %d left holding control: lock released locally", client.client_id)
+
+    def _build_panel(self, p: _Panel) -> None:
+        gui = p.client.gui
+        h = p.handles
+        h["banner"] = gui.add_html(self._banner_html(), order=0)
+        h["estop"] = gui.add_button("E-STOP", color="red", icon=None, order=1, hint="zero force and disarm at once")
+        h["estop"].on_click(lambda e: self._estop(p))
+        h["status"] = gui.add_html("", order=2)
+        tabs = gui.add_tab_group(order=3)
+        with tabs.add_tab("Control"):
+            h["name"] = gui.add_text("Operator", initial_value=p.name)
+            h["lock_text"] = gui.add_markdown("control is free")
+            h["take"] = gui.add_button("Take control")
+            h["release"] = gui.add_button("Release control")
+            h["take"].on_click(lambda e: self._take(p))
+            h["release"].on_click(lambda e: self._release(p))
+            h["name"].on_update(lambda e: self._rename(p))
+            h["arm"] = gui.add_button("Arm", color="orange")
+            h["disarm"] = gui.add_button("Disarm")
+            h["arm"].on_click(lambda e: self._confirm(p, "arm"))
+            h["disarm"].on_click(lambda e: self._confirm(p, "disarm"))
+            h["land"] = gui.add_button("Land")
+            h["land"].on_click(lambda e: self._command(p, "land"))
+            h["reset"] = gui.add_button("Reset e-stop")
+            h["reset"].on_click(lambda e: self._confirm(p, "reset_estop"))
+            h["controller"] = gui.add_dropdown("Controller", ("(none)",), initial_value="(none)")
+            h["controller"].on_update(lambda e: self._select_controller(p))
+            h["review"] = gui.add_markdown("review: (no ground station)")
+            h["message"] = gui.add_markdown("")
+        with tabs.add_tab("Targets"):
+            h["altitude"] = gui.add_number("Target altitude (m)", initial_value=1.5, min=0.0, max=20.0, step=0.1)
+            h["append"] = gui.add_checkbox("Click appends to queue", initial_value=False)
+            h["queue_md"] = gui.add_markdown("queue: empty")
+            h["index"] = gui.add_number("Queue item #", initial_value=1, min=1, max=100, step=1)
+            h["point"] = gui.add_vector3("Item N, E, alt (m)", initial_value=(0.0, 0.0, 1.5), step=0.1)
+            h["set_item"] = gui.add_button("Set item")
+            h["up"] = gui.add_button("Move up")
+            h["delete"] = gui.add_button("Delete item")
+            h["clear"] = gui.add_button("Clear queue")
+            h["set_item"].on_click(lambda e: self._edit_queue(p, "set"))
+            h["up"].on_click(lambda e: self._edit_queue(p, "up"))
+            h["delete"].on_click(lambda e: self._edit_queue(p, "delete"))
+            h["clear"].on_click(lambda e: self._edit_queue(p, "clear"))
+            h["top"] = gui.add_button("Top view")
+            h["top"].on_click(lambda e: self.top_view(p.client))
+        with tabs.add_tab("Plots"):
+            h["window"] = gui.add_dropdown("Window (s)", PLOT_WINDOWS_S, initial_value="30")
+            self._build_plots(p)
+        with tabs.add_tab("Replay"):
+            logs = [str(f) for f in list_logs(self.config.log_dir)] if self.config.log_dir else []
+            h["log_path"] = gui.add_text("Log file", initial_value=logs[0] if logs else "")
+            h["log_list"] = gui.add_dropdown("Recent logs", tuple(logs) or ("(none)",))
+            h["log_list"].on_update(lambda e: setattr(h["log_path"], "value", h["log_list"].value)
+                                    if h["log_list"].value != "(none)" else None)
+            h["open"] = gui.add_button("Open replay")
+            h["open"].on_click(lambda e: self._open_replay(p))
+            h["play"] = gui.add_button("Play / pause")
+            h["play"].on_click(lambda e: self._play_pause())
+            h["speed"] = gui.add_dropdown("Speed", SPEEDS, initial_value="1")
+            h["speed"].on_update(lambda e: self._replay_speed(float(h["speed"].value)))
+            h["timeline"] = gui.add_slider("Time (s)", min=0.0, max=1.0, step=0.1, initial_value=0.0)
+            h["timeline"].on_update(lambda e: self._seek(p))
+            h["live"] = gui.add_button("Back to live", color="green")
+            h["live"].on_click(lambda e: self.close_replay())
+            h["replay_md"] = gui.add_markdown("")
+        self.update_panel(p)
+
+    def _build_plots(self, p: _Panel) -> None:
+        import viser.uplot as up
+
+        z = (np.zeros(1), np.zeros(1), np.zeros(1))
+        for axis in ("north", "east", "altitude"):
+            p.plots.append(p.client.gui.add_uplot(
+                data=z, series=(up.Series(label="t (s)"), up.Series(label=f"{axis} est", stroke="#1f77b4", width=2),
+                                up.Series(label=f"{axis} ref", stroke="#2ca02c", width=1, dash=(6.0, 4.0))),
+                title=f"{axis} (m)", height=150, scales={"x": up.Scale(time=False)}))
+        lim = self.config.force_limit_n
+        p.plots.append(p.client.gui.add_uplot(
+            data=(np.zeros(1),) * 6,
+            series=(up.Series(label="t (s)"), up.Series(label="Fx", stroke="#d62728", width=2),
+                    up.Series(label="Fy", stroke="#9467bd", width=2), up.Series(label="Fz", stroke="#8c564b", width=2),
+                    up.Series(label=f"+{lim[0]:g} N", stroke="#999", dash=(3.0, 3.0)),
+                    up.Series(label=f"-{lim[0]:g} N", stroke="#999", dash=(3.0, 3.0))),
+            title="commanded force, body FRD (N)", height=170, scales={"x": up.Scale(time=False)}))
+
+    def _banner_html(self) -> str:
+        if self.replay is not None:
+            return ('<div id="blimp-banner" style="background:#e65100;color:white;padding:8px;font-weight:bold;'
+                    f'text-align:center">REPLAY: {html.escape(self.replay.path.name)}, commands disabled</div>')
+        return ('<div id="blimp-banner" style="background:#1b5e20;color:white;padding:6px;text-align:center">'
+                f'LIVE: {html.escape(self.config.vehicle_id)}</div>')
+
+    def update_panel(self, p: _Panel) -> None:
+        """Refresh one browser's status, lock and controller widgets (a few Hz)."""
+        with self.lock:
+            state, now = self.shown_state()
+            rows = sc.status_lines(state, now, replay=self.replay is not None)
+            lock_text = self.control.describe(p.client.client_id)
+            holds = self.control.holds(p.client.client_id)
+            ss = state.get(wire.SupervisorStatus)
+            queue = list(self.draft_queue)
+        cells = "".join(
+            f'<tr><td style="padding:1px 6px;color:#555">{html.escape(k)}</td>'
+            f'<td style="padding:1px 6px;color:{LEVEL_COLOURS[lvl]};font-weight:600">{html.escape(v)}</td></tr>'
+            for k, v, lvl in rows)
+        status = f'<table id="blimp-status" style="font-size:0.8em;width:100%">{cells}</table>'
+        h = p.handles
+        if status != p.last_status_html:
+            h["status"].content = status
+            p.last_status_html = status
+        replay = self.replay is not None
+        md = f"**{lock_text}**"
+        if h["lock_text"].content != md:
+            h["lock_text"].content = md
+        can = holds and not replay and self._publish is not None
+        for k in ("arm", "disarm", "land", "reset", "controller", "set_item", "up", "delete", "clear", "append"):
+            if h[k].disabled != (not can):
+                h[k].disabled = not can
+        if h["take"].disabled != (holds or replay):
+            h["take"].disabled = holds or replay
+        if h["release"].disabled != (not holds):
+            h["release"].disabled = not holds
+        if h["name"].disabled != holds:
+            h["name"].disabled = holds
+        if isinstance(ss, wire.SupervisorStatus) and ss.controllers and ss.controllers != p.last_controllers:
+            p.last_controllers = ss.controllers
+            h["controller"].options = ss.controllers
+            if ss.controller in ss.controllers:
+                h["controller"].value = ss.controller
+        if isinstance(ss, wire.SupervisorStatus) and ss.controllers:
+            reviews = ", ".join(f"{c}: {r}" for c, r in zip(ss.controllers, ss.review, strict=False))
+            txt = f"in use: **{ss.controller}**; review: {reviews}"
+            if h["review"].content != txt:
+                h["review"].content = txt
+        qtxt = "queue: empty" if not queue else "queue (1 = active):  \n" + "  \n".join(
+            f"{i + 1}. N {q[0]:+.2f} E {q[1]:+.2f} alt {-q[2]:.2f}" for i, q in enumerate(queue))
+        if h["queue_md"].content != qtxt:
+            h["queue_md"].content = qtxt
+        banner = self._banner_html()
+        if h["banner"].content != banner:
+            h["banner"].content = banner
+        if self.replay is not None:
+            r = self.replay
+            off = r.offset_s(self.clock())
+            rtxt = (f"**{html.escape(r.path.name)}**: {off:.1f} / {r.duration_s:.1f} s, "
+                    f"{'paused' if r.paused else 'playing'}, {len(r.items)} messages")
+            if h["replay_md"].content != rtxt:
+                h["replay_md"].content = rtxt
+            if h["timeline"].max != max(r.duration_s, 0.1):
+                h["timeline"].max = max(r.duration_s, 0.1)
+            p.handles["_seeking"] = True
+            try:
+                h["timeline"].value = round(min(off, r.duration_s), 1)
+            finally:
+                p.handles["_seeking"] = False
+        elif h["replay_md"].content:
+            h["replay_md"].content = ""
+
+    def update_plots(self, p: _Panel) -> None:
+        with self.lock:
+            state, now = self.shown_state()
+            window = float(p.handles["window"].value)
+            pos = state.position.window(now, window)
+            frc = state.force.window(now, window)
+        if len(pos[0]) >= 2:
+            for i, plot in enumerate(p.plots[:3]):
+                plot.data = (pos[0], pos[1 + i], pos[4 + i])
+        if len(frc[0]) >= 2:
+            lim = self.config.force_limit_n[0]
+            ones = np.ones_like(frc[0])
+            p.plots[3].data = (frc[0], frc[1], frc[2], frc[3], ones * lim, -ones * lim)
+
+    # -------------------------------------------------------------------------- actions
+
+    def _say(self, p: _Panel, text: str) -> None:
+        p.handles["message"].content = text
+        if text:
+            p.client.add_notification(title="dashboard", body=text, auto_close_seconds=4.0)
+
+    def _operator(self, p: _Panel) -> str:
+        return p.name
+
+    def _estop(self, p: _Panel) -> None:
+        ok = self.publish(wire.OperatorCommand(time.time_ns(), self._operator(p), "estop", ""))
+        log.warning("E-STOP from %s (%s)", p.name, "sent" if ok else "NOT SENT: no zenoh session")
+        self._say(p, "E-STOP sent" if ok else "E-STOP could not be sent (no ground-station link)")
+
+    def _may_command(self, p: _Panel) -> bool:
+        if self.replay is not None:
+            self._say(p, "replay mode: commands are disabled")
+            return False
+        if not self.control.holds(p.client.client_id):
+            self._say(p, f"take control first ({self.control.describe(p.client.client_id)})")
+            return False
+        return True
+
+    def _command(self, p: _Panel, action: str, argument: str = "") -> bool:
+        with self.lock:
+            if not self._may_command(p):
+                return False
+        ok = self.publish(wire.OperatorCommand(time.time_ns(), self._operator(p), action, argument))
+        if ok:
+            log.info("%s: %s %s", p.name, action, argument)
+        return ok
+
+    def _confirm(self, p: _Panel, action: str) -> None:
+        with self.lock:
+            if not self._may_command(p):
+                return
+        words = {"arm": "Arm the vehicle? The controller starts commanding force.",
+                 "disarm": "Disarm? The motors stop at once.",
+                 "reset_estop": "Reset the e-stop? The vehicle stays disarmed until armed."}
+        with p.client.gui.add_modal(f"Confirm {action}") as modal:
+            p.client.gui.add_markdown(words.get(action, action))
+            yes = p.client.gui.add_button(f"Yes, {action}", color="red" if action == "arm" else None)
+            no = p.client.gui.add_button("Cancel")
+
+            def do(_: Any) -> None:
+                modal.close()
+                if self._command(p, action):
+                    self._say(p, f"{action} sent")
+
+            yes.on_click(do)
+            no.on_click(lambda _: modal.close())
+
+    def _take(self, p: _Panel) -> None:
+        with self.lock:
+            try:
+                why = self.control.take(p.client.client_id, p.name)
+            except ValueError as exc:
+                why = str(exc)
+        if why:
+            self._say(p, why)
+            return
+        self.publish(wire.OperatorCommand(time.time_ns(), p.name, "take_lock", ""))
+        self._say(p, f"{p.name} holds control")
+        self._refresh_all_panels()
+
+    def _release(self, p: _Panel) -> None:
+        with self.lock:
+            released = self.control.release(p.client.client_id)
+        if released:
+            self.publish(wire.OperatorCommand(time.time_ns(), p.name, "release_lock", ""))
+            self._say(p, "control released")
+        self._refresh_all_panels()
+
+    def _rename(self, p: _Panel) -> None:
+        try:
+            name = check_operator_name(p.handles["name"].value)
+        except ValueError as exc:
+            self._say(p, str(exc))
+            return
+        with self.lock:
+            taken = any(o.name == name for cid, o in self.panels.items() if cid != p.client.client_id)
+        if taken:
+            self._say(p, f"operator name {name!r} is used by another browser")
+            return
+        p.name = name
+
+    def _select_controller(self, p: _Panel) -> None:
+        value = p.handles["controller"].value
+        with self.lock:
+            ss = self.live.get(wire.SupervisorStatus)
+        if value == "(none)" or (isinstance(ss, wire.SupervisorStatus) and value == ss.controller):
+            return
+        if self._command(p, "select_controller", value):
+            self._say(p, f"controller {value} requested")
+
+    def _on_scene_click(self, event: Any) -> None:
+        p = self.panels.get(event.client_id)
+        if p is None:
+            return
+        try:
+            alt = float(p.handles["altitude"].value)
+            point = sc.ground_click_to_ned(event.ray_origin, event.ray_direction, alt)
+        except (ValueError, KeyError) as exc:
+            self._say(p, f"click ignored: {exc}")
+            return
+        if point is None:
+            self._say(p, "click ignored: the ray does not reach the ground")
+            return
+        if not self.config.geofence.contains(point):
+            self._say(p, f"target N {point[0]:.2f} E {point[1]:.2f} alt {alt:.2f} is outside the geofence")
+            return
+        with self.lock:
+            if not self._may_command(p):
+                return
+            append = bool(p.handles["append"].value)
+            if append:
+                self.draft_queue.append(point)
+            else:
+                self.draft_queue = [point]
+        msg = wire.OperatorTargets(time.time_ns(), p.name, "append" if append else "replace", (point,), (math.nan,))
+        if self.publish(msg):
+            self._say(p, f"target N {point[0]:+.2f} E {point[1]:+.2f} alt {alt:.2f} m "
+                         f"({'appended' if append else 'replaces the queue'})")
+
+    def _edit_queue(self, p: _Panel, what: str) -> None:
+        with self.lock:
+            if not self._may_command(p):
+                return
+            q = list(self.draft_queue)
+            i = int(p.handles["index"].value) - 1
+            if what == "clear":
+                q = []
+            elif not 0 <= i < len(q) and not (what == "set" and i == len(q)):
+                self._say(p, f"queue has no item #{i + 1}")
+                return
+            elif what == "set":
+                n, e, alt = (float(v) for v in p.handles["point"].value)
+                pt = (n, e, -alt)
+                if not self.config.geofence.contains(pt):
+                    self._say(p, "point is outside the geofence")
+                    return
+                q[i:i + 1] = [pt]
+            elif what == "up":
+                if i == 0:
+                    return
+                q[i - 1], q[i] = q[i], q[i - 1]
+            elif what == "delete":
+                del q[i]
+            self.draft_queue = q
+        if q:
+            msg = wire.OperatorTargets(time.time_ns(), p.name, "replace", tuple(q), (math.nan,) * len(q))
+        else:
+            msg = wire.OperatorTargets(time.time_ns(), p.name, "clear", (), ())
+        if self.publish(msg):
+            self._say(p, f"queue: {len(q)} targets")
+
+    def top_view(self, client: Any, height_m: float = 22.0) -> None:
+        """Look straight down on the blimp (or the origin) from ``height_m``."""
+        with self.lock:
+            est = self.shown_state()[0].get(wire.StateEstimate)
+        c = sc.ned_to_viser(est.position_ned_m if isinstance(est, wire.StateEstimate) else (0.0, 0.0, 0.0))
+        with client.atomic():
+            client.camera.up_direction = (1.0, 0.0, 0.0)
+            client.camera.look_at = (float(c[0]), float(c[1]), 0.0)
+            client.camera.position = (float(c[0]) - 1e-3, float(c[1]), height_m)
+
+    # -------------------------------------------------------------------------- replay
+
+    def open_replay(self, path: str | Path, speed: float = 1.0, play: bool = True) -> ReplaySession:
+        session = ReplaySession(path, self.config.vehicle_id, self.clock(), speed)
+        with self.lock:
+            self.replay = session
+            self.replay_state = sc.DashboardState()
+            session.seek(self.replay_state, 0.0, self.clock())
+            if play:
+                session.play(self.clock())
+        self.server.gui.configure_theme(brand_color=(230, 81, 0))
+        log.info("replay of %s: %d messages, %.1f s", path, len(session.items), session.duration_s)
+        self._refresh_all_panels()
+        return session
+
+    def close_replay(self) -> None:
+        with self.lock:
+            self.replay = None
+        self.server.gui.configure_theme(brand_color=None)
+        self._refresh_all_panels()
+
+    def _open_replay(self, p: _Panel) -> None:
+        with self.lock:
+            holder = self.control.holder_client
+        if holder is not None and holder != p.client.client_id:
+            self._say(p, f"{self.control.holder_name} holds control: only they can switch the dashboard to replay")
+            return
+        path = p.handles["log_path"].value.strip()
+        try:
+            self.open_replay(path, float(p.handles["speed"].value))
+        except (LogReadError, ValueError, OSError) as exc:
+            self._say(p, f"cannot open {path!r}: {exc}")
+
+    def _play_pause(self) -> None:
+        with self.lock:
+            if self.replay is None:
+                return
+            if self.replay.paused:
+                self.replay.play(self.clock())
+            else:
+                self.replay.pause(self.clock())
+
+    def _replay_speed(self, speed: float) -> None:
+        with self.lock:
+            if self.replay is not None:
+                self.replay.set_speed(speed, self.clock())
+
+    def _seek(self, p: _Panel) -> None:
+        if p.handles.get("_seeking"):
+            return
+        with self.lock:
+            if self.replay is None:
+                return
+            off = float(p.handles["timeline"].value)
+            if abs(off - self.replay.offset_s(self.clock())) < 0.25:
+                return
+            self.replay.seek(self.replay_state, off, self.clock())
+
+    # -------------------------------------------------------------------------- loop
+
+    def _refresh_all_panels(self) -> None:
+        for p in list(self.panels.values()):
+            try:
+                self.update_panel(p)
+            except Exception:  # a browser that just left
+                log.debug("panel refresh failed", exc_info=True)
+
+    def start(self) -> None:
+        self._thread = threading.Thread(target=self._loop, name="dashboard-render", daemon=True)
+        self._thread.start()
+
+    def stop(self) -> None:
+        self.stop_event.set()
+        if self._thread is not None:
+            self._thread.join(timeout=2.0)
+
+    def _loop(self) -> None:
+        period = 1.0 / self.config.scene_rate_hz
+        panel_every = max(1, round(self.config.scene_rate_hz / self.config.panel_rate_hz))
+        plot_every = panel_every * 2
+        tick = 0
+        next_t = self.clock()
+        while not self.stop_event.is_set():
+            try:
+                self.render_scene()
+                if tick % panel_every == 0:
+                    self._refresh_all_panels()
+                if tick % plot_every == 0:
+                    for p in list(self.panels.values()):
+                        try:
+                            self.update_plots(p)
+                        except Exception:
+                            log.debug("plot update failed", exc_info=True)
+            except Exception:  # the loop must survive one bad frame
+                log.exception("render frame failed")
+            tick += 1
+            next_t += period
+            delay = next_t - self.clock()
+            if delay < -1.0:
+                next_t = self.clock()
+            self.stop_event.wait(max(0.0, delay))
+
+
+class ZenohLink:
+    """Subscribes to the shown topics and publishes operator messages for one vehicle."""
+
+    def __init__(self, session: Any, vehicle_id: str, on_message: Callable[[Any], None]) -> None:
+        self.session = session
+        self.vehicle_id = vehicle_id
+        self.decode_errors = 0
+        self._subs = []
+        for cls in SUBSCRIBED:
+            def callback(sample: Any, cls: type = cls) -> None:
+                try:
+                    on_message(wire.decode(sample.payload.to_bytes(), cls))
+                except wire.WireError as exc:
+                    self.decode_errors += 1
+                    if self.decode_errors <= 5:
+                        log.warning("dropped %s: %s", sample.key_expr, exc)
+            self._subs.append(session.declare_subscriber(wire.key(vehicle_id, cls.TOPIC), callback))
+        self._pubs = {cls: session.declare_publisher(wire.key(vehicle_id, cls.TOPIC))
+                      for cls in (wire.OperatorTargets, wire.OperatorCommand)}
+
+    def publish(self, msg: Any) -> None:
+        self._pubs[type(msg)].put(wire.encode(msg))
