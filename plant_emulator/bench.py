@@ -183,7 +183,8 @@ def add_parser(subparsers: Any) -> None:
         "interpreted peer. 'blimp bench controllers' measures every controller's step time on the thesis "
         "MPC size over a closed-loop run, against the same MPC through cvxpy.",
     )
-    p.add_argument("target", choices=["emulator", "controllers"], help="what to benchmark")
+    p.add_argument("target", choices=["emulator", "controllers", "faults"], help="what to benchmark ('faults': "
+                   "fuzzed inputs and rejections, failsafe and recovery times through a UDP fault proxy)")
     p.add_argument("--out", type=Path, default=None, help="JSON file to write (default out/bench_TARGET.json)")
     p.add_argument("--quick", action="store_true", help="short run (CI smoke test)")
     p.add_argument("--duration-s", type=float, default=60.0, help="closed-loop run length for 'controllers', s")
@@ -197,6 +198,10 @@ def run(args: argparse.Namespace) -> int:
         from controllers import bench as controller_bench
 
         return controller_bench.run(args)
+    if args.target == "faults":
+        from plant_emulator import bench_faults
+
+        return bench_faults.run(args)
     if args.quick:
         r = run_emulator_bench(sim_seconds=5.0, batch=8, batch_seconds=5.0, repeat=2)
     else:

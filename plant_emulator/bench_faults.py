@@ -1,0 +1,444 @@
+"""``blimp bench faults``: what the vehicle survives, in figures (printed and written as JSON).
+
+* **Fuzz** (``plant_emulator.fuzz``): 100,000 hostile datagrams (``--quick``: 10,000) into the sans-I/O
+  ``Vehicle.receive``: inputs per kind, rejections per kind (the vehicle's own counters), exceptions
+  that escaped (must be 0), longest single input (a hang would show), invariants, and whether the
+  vehicle still answers a command, a parameter read and sends its heartbeat afterwards. Then a smaller
+  run against the real UDP port of a running ``blimp emulator`` (paced), read back from its SYS_STATUS.
+* **Command link** (``bridge.fault_proxy``): a 10 Hz force-setpoint sender of our own (``LinkSender``,
+  built on ``blimp.vehicle_link``, standing in for the bridge) talks to a real ``blimp emulator``
+  through the fault proxy. Drop everything -> time until the vehicle's heartbeat says
+  MAV_STATE_CRITICAL (its failsafe); link back -> time until it says ACTIVE again. Then drop 30 %,
+  delay 200 ms, reorder, duplicate: does the vehicle stay out of failsafe? The peer for every figure
+  is the clean link in the same run (baseline phase: setpoints delivered, failsafe entries 0).
+
+Faults apply to the up direction (ground -> vehicle: the commands); telemetry comes back untouched
+so the transitions can be timed. Times are wall-clock seconds on this (shared, 2-core) machine.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import os
+import platform
+import select
+import socket
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from pymavlink.dialects.v20 import common as M  # noqa: N812 - MAVLink's own constant names
+
+from blimp import vehicle_link as vl
+
+log = logging.getLogger(__name__)
+
+STARTUP_S = 30.0
+
+
+# ----------------------------------------------------------------------------------------------
+# the sender (a stand-in for the bridge's MAVLink side)
+
+
+@dataclass
+class Transition:
+    """A change of the vehicle's reported state, as the ground side saw it."""
+
+    t_s: float
+    system_status: int
+    armed: bool
+
+
+class LinkSender:
+    """A minimal ground side on a UDP socket bound at ``port`` (the vehicle's, or the proxy's, udpout target).
+
+    Records every HEARTBEAT state change (:attr:`transitions`) and STATUSTEXT; sends force setpoints and
+    commands with :mod:`blimp.vehicle_link`, signed when ``key`` is given.
+    """
+
+    def __init__(self, port: int, key: bytes | None = None, system_id: int = 1, link_id: int = 2,
+                 clock: Callable[[], float] = time.monotonic) -> None:
+        self.clock = clock
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.bind(("127.0.0.1", port))
+        self.mav = M.MAVLink(None, 255, vl.GCS_COMPONENT_ID)
+        self.decoder = vl.DatagramDecoder(M.MAVLink(None, 255, vl.GCS_COMPONENT_ID))
+        if key is not None:
+            t0 = vl.signing_timestamp(time.time_ns())
+            vl.setup_signing(self.mav, key, link_id, t0)
+            vl.setup_signing(self.decoder.mav, key, link_id, t0)
+        self.system_id = system_id
+        self.peer: tuple[str, int] | None = None
+        self.transitions: list[Transition] = []
+        self.statustexts: list[tuple[float, str]] = []
+        self.last: dict[str, Any] = {}
+        self.setpoints_sent = 0
+        self._state: tuple[int, bool] | None = None
+
+    def close(self) -> None:
+        self.sock.close()
+
+    @property
+    def system_status(self) -> int | None:
+        return None if self._state is None else self._state[0]
+
+    @property
+    def failsafe(self) -> bool:
+        return self.system_status == M.MAV_STATE_CRITICAL
+
+    def pump(self, timeout_s: float) -> list[Any]:
+        """Receive for up to ``timeout_s`` (returns after the first batch); record states and texts."""
+        out: list[Any] = []
+        readable, _, _ = select.select([self.sock], [], [], max(0.0, timeout_s))
+        while readable:
+            try:
+                data, addr = self.sock.recvfrom(65535)
+            except OSError:
+                break
+            self.peer = (str(addr[0]), int(addr[1]))
+            now = self.clock()
+            for m in self.decoder.decode(data).messages:
+                t = m.get_type()
+                self.last[t] = m
+                if t == "HEARTBEAT" and m.get_srcComponent() == vl.VEHICLE_COMPONENT_ID:
+                    state = (int(m.system_status), bool(m.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED))
+                    if state != self._state:
+                        self._state = state
+                        self.transitions.append(Transition(now, *state))
+                elif t == "STATUSTEXT":
+                    self.statustexts.append((now, str(m.text)))
+                out.append(m)
+            readable, _, _ = select.select([self.sock], [], [], 0)
+        return out
+
+    def wait(self, predicate: Callable[[Any], bool], timeout_s: float, what: str) -> Any:
+        deadline = self.clock() + timeout_s
+        while True:
+            for m in self.pump(min(0.05, max(0.0, deadline - self.clock()))):
+                if predicate(m):
+                    return m
+            if self.clock() >= deadline:
+                raise TimeoutError(f"timed out after {timeout_s} s waiting for {what}")
+
+    def wait_type(self, name: str, timeout_s: float, cond: Callable[[Any], bool] = lambda m: True) -> Any:
+        return self.wait(lambda m: m.get_type() == name and cond(m), timeout_s, name)
+
+    def send(self, msg: Any) -> None:
+        if self.peer is None:
+            raise RuntimeError("no datagram from the vehicle yet")
+        self.sock.sendto(vl.pack(self.mav, msg), self.peer)
+
+    def command(self, cmd: int, *params: float, timeout_s: float = 2.0) -> int:
+        p = [*params, *([0.0] * (7 - len(params)))]
+        self.send(self.mav.command_long_encode(self.system_id, 1, cmd, 0, *p))
+        ack = self.wait_type("COMMAND_ACK", timeout_s, lambda m: m.command == cmd)
+        return int(ack.result)
+
+    def arm(self, timeout_s: float = 10.0) -> None:
+        self.wait_type("SYS_STATUS", timeout_s, lambda m: bool(m.onboard_control_sensors_health
+                                                               & M.MAV_SYS_STATUS_PREARM_CHECK))
+        result = self.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1)
+        if result != M.MAV_RESULT_ACCEPTED:
+            raise RuntimeError(f"arming refused (MAV_RESULT {result})")
+
+    def setpoint(self, force_body_n: Sequence[float] = (0.0, 0.0, -1.0)) -> None:
+        ms = round(self.clock() * 1000)
+        self.send(vl.encode_force_setpoint(self.mav, ms, self.system_id, 1, force_body_n))
+        self.setpoints_sent += 1
+
+    def stream(self, duration_s: float, rate_hz: float = 10.0, force_body_n: Sequence[float] = (0.0, 0.0, -1.0),
+               until: Callable[[], bool] | None = None) -> bool:
+        """Send setpoints at ``rate_hz`` for ``duration_s`` (or until ``until()``); True if ``until`` fired."""
+        period = 1.0 / rate_hz
+        end = self.clock() + duration_s
+        next_send = self.clock()
+        while self.clock() < end:
+            now = self.clock()
+            if now >= next_send:
+                self.setpoint(force_body_n)
+                next_send += period
+                if next_send < now:  # fell behind (loaded machine): do not burst
+                    next_send = now + period
+            self.pump(max(0.0, min(next_send, end) - self.clock()))
+            if until is not None and until():
+                return True
+        return False
+
+
+# ----------------------------------------------------------------------------------------------
+# the command-link scenario
+
+
+def _free_udp_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def blimp_argv() -> list[str]:
+    exe = Path(sys.executable).with_name("blimp")
+    return [str(exe)] if exe.exists() else [sys.executable, "-m", "blimp.cli"]
+
+
+@dataclass
+class PhaseResult:
+    """One phase of degraded link."""
+
+    name: str
+    faults: str
+    duration_s: float
+    setpoints_sent: int
+    up_forwarded: int
+    up_dropped: int
+    failsafe_entries: int
+    stayed_out_of_failsafe: bool
+    recovered_by_end: bool
+
+
+@dataclass
+class LinkFaultReport:
+    """Figures of the command-link scenario."""
+
+    command_timeout_s: float
+    recover_setpoints: int
+    rate_hz: float
+    baseline: PhaseResult
+    time_to_failsafe_s: float | None
+    """From the moment the proxy starts dropping everything to the first CRITICAL heartbeat."""
+    failsafe_after_last_delivered_s: float | None
+    """From the last setpoint the proxy delivered before the cut to the first CRITICAL heartbeat."""
+    outage_s: float
+    stayed_in_failsafe_during_outage: bool
+    time_to_recover_s: float | None
+    """From the link coming back to the first ACTIVE heartbeat."""
+    setpoints_to_recover: int
+    phases: list[PhaseResult] = field(default_factory=list)
+    emulator_alive_at_end: bool = False
+
+
+DEGRADED: list[tuple[str, dict[str, Any]]] = [
+    ("drop_30pct", {"drop_fraction": 0.3}),
+    ("delay_200ms", {"delay_s": 0.2}),
+    ("reorder_30pct", {"reorder_fraction": 0.3, "reorder_hold_s": 0.15}),
+    ("duplicate_30pct", {"duplicate_fraction": 0.3}),
+    ("delay_200ms_jitter_50ms_drop_10pct", {"delay_s": 0.2, "jitter_s": 0.05, "drop_fraction": 0.1}),
+]
+
+
+def run_link_faults(phase_s: float = 5.0, outage_s: float = 2.0, seed: int = 1, rate_hz: float = 10.0,
+                    phases: Sequence[tuple[str, dict[str, Any]]] = DEGRADED, log_dir: Path | None = None,
+                    emulator_args: Sequence[str] = ()) -> LinkFaultReport:
+    """Start an emulator and a fault proxy, fly the link through an outage and degraded phases."""
+    from bridge.fault_proxy import DROP_ALL, PASS, FaultProxy, FaultSpec
+
+    ground_port = _free_udp_port()
+    sender = LinkSender(ground_port)
+    proxy = FaultProxy(("127.0.0.1", 0), ("127.0.0.1", ground_port), seed=seed)
+    stop = threading.Event()
+    thread = threading.Thread(target=proxy.serve, args=(stop,), name="fault-proxy", daemon=True)
+    thread.start()
+    vport = proxy.vehicle_side_address[1]
+    log_dir = Path(log_dir or tempfile.mkdtemp(prefix="bench-faults-"))
+    log_path = log_dir / "emulator-link.log"
+    argv = [*blimp_argv(), "emulator", "--link", f"udpout:127.0.0.1:{vport}", "--no-zenoh", "--duration", "3600",
+            *emulator_args]
+    with open(log_path, "wb") as log_file:
+        proc = subprocess.Popen(argv, stdout=log_file, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
+                                env={**os.environ, "PYTHONUNBUFFERED": "1"})
+    try:
+        sender.wait_type("HEARTBEAT", STARTUP_S)
+        sender.send(sender.mav.param_request_read_encode(1, 1, b"FS_CMD_TMO", -1))
+        timeout_s = float(sender.wait_type("PARAM_VALUE", 3.0, lambda m: m.param_id == "FS_CMD_TMO").param_value)
+        sender.send(sender.mav.param_request_read_encode(1, 1, b"FS_RECOVER_N", -1))
+        recover_n = round(sender.wait_type("PARAM_VALUE", 3.0, lambda m: m.param_id == "FS_RECOVER_N").param_value)
+        sender.arm()
+
+        def counters() -> dict[str, int]:
+            return proxy.counters()["up"]
+
+        def phase(name: str, spec: FaultSpec, duration: float) -> PhaseResult:
+            if sender.failsafe:  # start every phase from a flying vehicle
+                sender.stream(5.0, rate_hz, until=lambda: not sender.failsafe)
+            proxy.set_faults(up=spec)
+            c0, n0, k0 = counters(), sender.setpoints_sent, len(sender.transitions)
+            t0 = sender.clock()
+            sender.stream(duration, rate_hz)
+            proxy.set_faults(up=PASS)
+            sender.stream(max(spec.delay_s + spec.jitter_s + spec.reorder_hold_s, 0.0) + 0.3, rate_hz)  # drain
+            c1 = counters()
+            entries = sum(1 for tr in sender.transitions[k0:] if tr.system_status == M.MAV_STATE_CRITICAL)
+            return PhaseResult(name, spec.describe(), sender.clock() - t0, sender.setpoints_sent - n0,
+                               c1.get("forwarded", 0) - c0.get("forwarded", 0),
+                               c1.get("dropped", 0) - c0.get("dropped", 0), entries, entries == 0,
+                               not sender.failsafe)
+
+        baseline = phase("baseline", PASS, phase_s)
+
+        # outage: drop everything, keep sending
+        proxy.set_faults(up=DROP_ALL)
+        t_cut = sender.clock()
+        t_last = proxy.last_forward_s("up")
+        entered = sender.stream(timeout_s + 3.0, rate_hz, until=lambda: sender.failsafe)
+        t_fs = sender.clock() if entered else None
+        left_early = sender.stream(max(0.0, outage_s - (sender.clock() - t_cut)), rate_hz,
+                                   until=lambda: not sender.failsafe)
+        stayed = entered and not left_early and sender.failsafe
+        # link back
+        proxy.set_faults(up=PASS)
+        t_back, n_back = sender.clock(), sender.setpoints_sent
+        recovered = sender.stream(5.0, rate_hz, until=lambda: not sender.failsafe)
+        t_rec = sender.clock() if recovered else None
+        report = LinkFaultReport(
+            command_timeout_s=timeout_s, recover_setpoints=recover_n, rate_hz=rate_hz, baseline=baseline,
+            time_to_failsafe_s=None if t_fs is None else t_fs - t_cut,
+            failsafe_after_last_delivered_s=None if t_fs is None or t_last is None else t_fs - t_last,
+            outage_s=sender.clock() - t_cut,
+            stayed_in_failsafe_during_outage=stayed,
+            time_to_recover_s=None if t_rec is None else t_rec - t_back,
+            setpoints_to_recover=sender.setpoints_sent - n_back)
+        report.outage_s = t_back - t_cut
+        for name, kw in phases:
+            report.phases.append(phase(name, FaultSpec(**kw), phase_s))
+        report.emulator_alive_at_end = proc.poll() is None
+        return report
+    finally:
+        stop.set()
+        thread.join(2.0)
+        proxy.close()
+        sender.close()
+        if proc.poll() is None:
+            proc.terminate()
+            try:
+                proc.wait(10.0)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                proc.wait(5.0)
+
+
+# ----------------------------------------------------------------------------------------------
+# fuzzing the real UDP port
+
+
+def fuzz_udp(n_inputs: int = 10_000, seed: int = 21, batch: int = 50) -> dict[str, Any]:
+    """Hostile datagrams at a running emulator's UDP port; its SYS_STATUS ``errors_comm`` before and after."""
+    from plant_emulator.fuzz import DatagramFuzzer
+
+    port = _free_udp_port()
+    gcs = LinkSender(port)
+    with tempfile.TemporaryFile() as log_file:
+        proc = subprocess.Popen([*blimp_argv(), "emulator", "--link", f"udpout:127.0.0.1:{port}", "--no-zenoh",
+                                 "--duration", "3600"], stdout=log_file, stderr=subprocess.STDOUT,
+                                stdin=subprocess.DEVNULL)
+        try:
+            gcs.wait_type("HEARTBEAT", STARTUP_S)
+            before = int(gcs.wait_type("SYS_STATUS", 3.0).errors_comm)
+            fz = DatagramFuzzer(seed)
+            assert gcs.peer is not None
+            t0 = time.perf_counter()
+            for i in range(n_inputs):
+                gcs.sock.sendto(fz.next()[1], gcs.peer)
+                if i % batch == batch - 1:
+                    time.sleep(0.005)
+                    gcs.pump(0.0)
+            wall = time.perf_counter() - t0
+            alive = proc.poll() is None
+            for msg_id in (M.MAVLINK_MSG_ID_HEARTBEAT, M.MAVLINK_MSG_ID_SYS_STATUS):
+                gcs.send(gcs.mav.command_long_encode(1, 1, M.MAV_CMD_SET_MESSAGE_INTERVAL, 0, msg_id, 0, 0, 0, 0, 0,
+                                                     0))
+            t_ask = time.perf_counter()
+            answered = gcs.command(M.MAV_CMD_REQUEST_MESSAGE, M.MAVLINK_MSG_ID_AUTOPILOT_VERSION, timeout_s=3.0) == 0
+            answer_s = time.perf_counter() - t_ask
+            time.sleep(1.1)
+            after = int(gcs.wait_type("SYS_STATUS", 3.0).errors_comm)
+            return {"inputs": n_inputs, "wall_s": wall, "emulator_alive": alive, "answers_command_after": answered,
+                    "command_round_trip_after_s": answer_s, "errors_comm_before": before,
+                    "errors_comm_after": after, "datagram_rejections_counted": after - before}
+        finally:
+            gcs.close()
+            proc.terminate()
+            try:
+                proc.wait(10.0)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+
+
+# ----------------------------------------------------------------------------------------------
+# the benchmark command
+
+
+def run_bench(quick: bool = False, seed: int = 1) -> dict[str, Any]:
+    import dataclasses
+
+    from plant_emulator.fuzz import fuzz_vehicle
+
+    results: dict[str, Any] = {"machine": {"cpu_count": os.cpu_count(), "python": platform.python_version()}}
+    n = 10_000 if quick else 100_000
+    log.info("fuzzing Vehicle.receive with %d inputs", n)
+    r = fuzz_vehicle(n, seed=seed)
+    results["fuzz_vehicle"] = {
+        "inputs": r.inputs, "seed": r.seed, "by_input_kind": r.by_input_kind, "rejections": r.rejections,
+        "rejected_total": r.rejected_total, "messages_reaching_handlers": r.messages_decoded,
+        "exceptions_escaped": r.exceptions, "first_exception": r.first_exception,
+        "invariant_violations": r.invariant_violations, "max_input_ms": r.max_input_s * 1e3,
+        "mean_input_us": r.mean_input_s * 1e6, "wall_s": r.wall_s, "answers_after": r.answers_after, "ok": r.ok}
+    log.info("fuzzing the real UDP port")
+    results["fuzz_udp"] = fuzz_udp(2_000 if quick else 10_000)
+    log.info("command link through the fault proxy")
+    link = run_link_faults(phase_s=3.0 if quick else 8.0, seed=seed)
+    results["link"] = dataclasses.asdict(link)
+    return results
+
+
+def format_report(r: dict[str, Any]) -> str:
+    f, u, k = r["fuzz_vehicle"], r["fuzz_udp"], r["link"]
+    lines = [
+        f"fuzz Vehicle.receive: {f['inputs']} inputs (seed {f['seed']}), {f['rejected_total']} rejections counted, "
+        f"{f['messages_reaching_handlers']} messages reached a handler; exceptions escaped: "
+        f"{f['exceptions_escaped']}; invariant violations: {len(f['invariant_violations'])}; "
+        f"slowest input {f['max_input_ms']:.2f} ms (mean {f['mean_input_us']:.0f} us); answers afterwards: "
+        + ", ".join(f"{a} {'yes' if v else 'NO'}" for a, v in f["answers_after"].items()),
+        "  inputs by kind: " + ", ".join(f"{a}={v}" for a, v in f["by_input_kind"].items()),
+        "  rejections by kind: " + ", ".join(f"{a}={v}" for a, v in f["rejections"].items()),
+        f"fuzz real UDP port: {u['inputs']} datagrams in {u['wall_s']:.1f} s; emulator alive: {u['emulator_alive']}; "
+        f"answers a command afterwards: {u['answers_command_after']} ({u['command_round_trip_after_s'] * 1e3:.0f} ms); "
+        f"SYS_STATUS errors_comm {u['errors_comm_before']} -> {u['errors_comm_after']}",
+        f"command link (setpoints at {k['rate_hz']:g} Hz, FS_CMD_TMO {k['command_timeout_s']:g} s, "
+        f"FS_RECOVER_N {k['recover_setpoints']}):",
+        f"  baseline: {k['baseline']['setpoints_sent']} sent, {k['baseline']['up_forwarded']} delivered, failsafe "
+        f"entries {k['baseline']['failsafe_entries']}",
+        f"  drop all -> failsafe (CRITICAL) after {_s(k['time_to_failsafe_s'])} ("
+        f"{_s(k['failsafe_after_last_delivered_s'])} after the last delivered setpoint); stayed in failsafe for the "
+        f"{k['outage_s']:.1f} s outage: {k['stayed_in_failsafe_during_outage']}",
+        f"  link back -> ACTIVE after {_s(k['time_to_recover_s'])} ({k['setpoints_to_recover']} setpoints sent)",
+    ]
+    for p in k["phases"]:
+        lines.append(f"  {p['name']:<36} [{p['faults']}]: {p['setpoints_sent']} sent, {p['up_forwarded']} delivered, "
+                     f"{p['up_dropped']} dropped; failsafe entries {p['failsafe_entries']} -> "
+                     + ("stayed out of failsafe" if p["stayed_out_of_failsafe"] else
+                        f"FAILSAFE ({'recovered' if p['recovered_by_end'] else 'not recovered'})"))
+    return "\n".join(lines)
+
+
+def _s(v: float | None) -> str:
+    return "never" if v is None else f"{v:.3f} s"
+
+
+def run(args: argparse.Namespace) -> int:
+    """``blimp bench faults`` (called by ``plant_emulator.bench``)."""
+    logging.getLogger("pymavlink").setLevel(logging.WARNING)
+    r = run_bench(quick=args.quick)
+    print(format_report(r))  # noqa: T201 - a command's output
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.write_text(json.dumps(r, indent=2, default=str))
+    print(f"wrote {args.out}")  # noqa: T201
+    ok = (r["fuzz_vehicle"]["ok"] and r["fuzz_udp"]["emulator_alive"] and r["fuzz_udp"]["answers_command_after"]
+          and r["link"]["time_to_failsafe_s"] is not None and r["link"]["time_to_recover_s"] is not None)
+    return 0 if ok else 1
