@@ -490,6 +490,11 @@ class ViconEstimator:
         """True once a rigid fit has initialised the pose."""
         return self._x is not None
 
+    @property
+    def time_ns(self) -> int | None:
+        """Stamp the filter has been advanced to (None before initialisation)."""
+        return None if self._x is None else self._x.t_ns
+
     def reset(self) -> None:
         """Forget everything (counters too)."""
         self.__init__(self.config)  # type: ignore[misc]

@@ -1,0 +1,262 @@
+"""Guidance: the operator's target queue turned into a smooth position reference, pure.
+
+The operator edits a queue of targets (:class:`blimp.wire.OperatorTargets`: replace / append /
+clear; points world NED with an optional heading). The first target is the active one; guidance
+flies to it with an **exponential demand program** (the second source's method): each axis of the
+reference approaches the target as ``1 - exp(-t/tau)`` (``tau_horizontal_s`` for north/east,
+``tau_vertical_s`` for down), so the reference starts where the previous one was (no step) and
+arrives without overshoot. Far from the target that would ask for a large speed, so the reference's
+speed is limited (``max_speed_m_s`` horizontally, ``max_climb_rate_m_s`` vertically): far away the
+reference moves along the straight line at the limit, near the target it is exponential. The
+reference carries its own rate of change as the velocity feed-forward.
+
+Arrival: the *measured* position within ``arrival_radius_m`` of the active target for ``dwell_s``
+→ the next target becomes active. After the last one guidance keeps station on it. Takeoff is the
+operator's first target at altitude. :meth:`Guidance.land` clears the queue and descends, at the
+present north/east, to ``land_height_m`` above home (the position at :meth:`Guidance.reset`, i.e.
+at arming); on arrival :attr:`Guidance.landed` turns True and the supervisor disarms.
+
+Pure: no clock, every time comes from the caller's stamps.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from blimp.config import require
+from blimp.frames import FloatArray
+from blimp.wire import OperatorTargets, Reference, Vec3
+
+NAN3: Vec3 = (math.nan, math.nan, math.nan)
+
+
+@dataclass(frozen=True)
+class GuidanceConfig:
+    """Tuning of the demand programs and the arrival test."""
+
+    tau_horizontal_s: float = 4.0
+    """Time constant of the exponential demand program, north and east, s."""
+    tau_vertical_s: float = 3.0
+    """Time constant of the exponential demand program, down, s."""
+    max_speed_m_s: float = 0.5
+    """Horizontal speed limit of the reference, m/s (inf: pure exponential)."""
+    max_climb_rate_m_s: float = 0.4
+    """Vertical speed limit of the reference, m/s (inf: pure exponential)."""
+    arrival_radius_m: float = 0.3
+    """A target is reached when the measured position is this close to it, m..."""
+    dwell_s: float = 1.0
+    """... for this long without leaving the radius, s."""
+    land_height_m: float = 0.2
+    """"land" descends to this height above home, m."""
+    max_targets: int = 100
+    """Longest queue accepted."""
+
+    def validate(self) -> None:
+        for name in ("tau_horizontal_s", "tau_vertical_s", "arrival_radius_m"):
+            v = getattr(self, name)
+            require(math.isfinite(v) and v > 0, f"{name} must be finite and > 0, got {v}")
+        for name in ("max_speed_m_s", "max_climb_rate_m_s"):
+            v = getattr(self, name)
+            require(v > 0, f"{name} must be > 0 (inf: no limit), got {v}")
+        require(math.isfinite(self.dwell_s) and self.dwell_s >= 0, f"dwell_s must be >= 0, got {self.dwell_s}")
+        require(math.isfinite(self.land_height_m) and 0 <= self.land_height_m <= 5,
+                f"land_height_m must be in [0, 5], got {self.land_height_m}")
+        require(1 <= self.max_targets <= 10_000, f"max_targets must be in [1, 10000], got {self.max_targets}")
+
+
+@dataclass(frozen=True)
+class Target:
+    """One queued target."""
+
+    position_ned_m: Vec3
+    yaw_rad: float
+    kind: str = "target"
+    """"target" (operator), "land" (descend and disarm), "return" (geofence return point)."""
+
+
+@dataclass(frozen=True)
+class Arrival:
+    """A target that was reached (for logs and figures)."""
+
+    target: Target
+    activated_ns: int
+    """When it became the active target."""
+    reached_ns: int
+    """When the measured position first entered the radius (the start of the dwell)."""
+    done_ns: int
+    """When the dwell ended."""
+    error_m: float
+    """Distance from the target when the dwell ended, m."""
+
+
+class Guidance:
+    """The target queue and the reference toward the active target (see the module docstring)."""
+
+    def __init__(self, config: GuidanceConfig | None = None) -> None:
+        self.config = config or GuidanceConfig()
+        self.config.validate()
+        c = self.config
+        self._tau = np.array([c.tau_horizontal_s, c.tau_horizontal_s, c.tau_vertical_s])
+        self._queue: list[Target] = []
+        self._active: Target | None = None
+        self._activated_ns = 0
+        self._inside_since_ns: int | None = None
+        self._ref: FloatArray | None = None
+        self._ref_vel = np.zeros(3)
+        self._ref_yaw = math.nan
+        self._t_ns: int | None = None
+        self.home_ned_m: FloatArray | None = None
+        self.landed = False
+        self.arrivals: list[Arrival] = []
+
+    # -- queue ----------------------------------------------------------------------------------
+
+    @property
+    def active_target(self) -> Target | None:
+        return self._active
+
+    @property
+    def queue(self) -> tuple[Target, ...]:
+        """Targets after the active one."""
+        return tuple(self._queue)
+
+    def edit(self, msg: OperatorTargets) -> None:
+        """Apply an operator edit; raises ``ValueError`` naming what is wrong (the queue is then unchanged)."""
+        if msg.action not in ("replace", "append", "clear"):
+            raise ValueError(f"unknown targets action {msg.action!r}: use replace, append or clear")
+        if len(msg.yaw_rad) != len(msg.points_ned_m):
+            raise ValueError(f"targets: {len(msg.points_ned_m)} points but {len(msg.yaw_rad)} headings")
+        for i, p in enumerate(msg.points_ned_m):
+            if not all(math.isfinite(v) for v in p):
+                raise ValueError(f"targets: point {i} {p} is not finite")
+        if any(math.isinf(y) for y in msg.yaw_rad):
+            raise ValueError("targets: a heading is infinite (NaN means free)")
+        new = [Target((float(p[0]), float(p[1]), float(p[2])), float(y))
+               for p, y in zip(msg.points_ned_m, msg.yaw_rad, strict=True)]
+        if msg.action == "clear":
+            self._queue.clear()
+            self._hold_here(msg.stamp_ns)
+            return
+        pending = [] if msg.action == "replace" else ([*([self._active] if self._active else []), *self._queue])
+        if msg.action == "append" and self._active is not None and self._active.kind == "hold":
+            pending = list(self._queue)
+        total = pending + new
+        if len(total) > self.config.max_targets:
+            raise ValueError(f"targets: {len(total)} targets exceed max_targets {self.config.max_targets}")
+        self.landed = False
+        if msg.action == "replace" or self._active is None or self._active.kind == "hold":
+            self._queue = total[1:] if total else []
+            if total:
+                self._activate(total[0], msg.stamp_ns)
+            else:
+                self._hold_here(msg.stamp_ns)
+        else:
+            self._queue.extend(new)
+
+    def land(self, stamp_ns: int) -> None:
+        """Clear the queue and descend to ``land_height_m`` above home at the present north/east."""
+        self._queue.clear()
+        home_down = float(self.home_ned_m[2]) if self.home_ned_m is not None else 0.0
+        here = self._ref if self._ref is not None else np.zeros(3)
+        self._activate(Target((float(here[0]), float(here[1]), home_down - self.config.land_height_m),
+                              math.nan, "land"), stamp_ns)
+
+    def go_to(self, point_ned_m: Vec3, stamp_ns: int, kind: str = "return") -> None:
+        """Replace the queue with one point (the supervisor's geofence return)."""
+        self._queue.clear()
+        self._activate(Target(point_ned_m, math.nan, kind), stamp_ns)
+
+    def _activate(self, target: Target, stamp_ns: int) -> None:
+        self._active = target
+        self._activated_ns = stamp_ns
+        self._inside_since_ns = None
+        self._ref_yaw = target.yaw_rad
+
+    def _hold_here(self, stamp_ns: int) -> None:
+        if self._ref is None:
+            self._active = None
+            return
+        self._activate(Target((float(self._ref[0]), float(self._ref[1]), float(self._ref[2])), self._ref_yaw, "hold"),
+                       stamp_ns)
+
+    # -- reference ------------------------------------------------------------------------------
+
+    def reset(self, position_ned_m: Vec3 | FloatArray, stamp_ns: int, yaw_rad: float = math.nan) -> None:
+        """Start from the vehicle's position (at arming): home, reference and station keeping there.
+
+        Targets queued before arming stay queued and are flown after it.
+        """
+        p = np.asarray(position_ned_m, dtype=float).reshape(3)
+        if not np.all(np.isfinite(p)):
+            raise ValueError(f"guidance reset needs a finite position, got {p}")
+        self.home_ned_m = p.copy()
+        self._ref = p.copy()
+        self._ref_vel = np.zeros(3)
+        self._t_ns = stamp_ns
+        self.landed = False
+        if self._active is None or self._active.kind in ("hold", "land", "return"):
+            self._active = None
+            self._hold_here(stamp_ns)
+            self._ref_yaw = yaw_rad
+        else:
+            self._activated_ns = stamp_ns
+            self._inside_since_ns = None
+
+    def step(self, stamp_ns: int, position_ned_m: Vec3 | FloatArray) -> Reference:
+        """Advance the reference to ``stamp_ns`` and run the arrival test on the measured position."""
+        if self._ref is None or self._t_ns is None:
+            self.reset(position_ned_m, stamp_ns)
+        assert self._ref is not None and self._t_ns is not None
+        dt = max(0.0, (stamp_ns - self._t_ns) * 1e-9)
+        self._t_ns = stamp_ns
+        target = self._active
+        if target is not None and dt > 0.0:
+            goal = np.asarray(target.position_ned_m, dtype=float)
+            delta = (goal - self._ref) * (1.0 - np.exp(-dt / self._tau))
+            c = self.config
+            h = math.hypot(delta[0], delta[1])
+            if h > c.max_speed_m_s * dt:
+                delta[0:2] *= c.max_speed_m_s * dt / h
+            if abs(delta[2]) > c.max_climb_rate_m_s * dt:
+                delta[2] = math.copysign(c.max_climb_rate_m_s * dt, delta[2])
+            self._ref = self._ref + delta
+            # feed-forward: the program's rate at the new reference, within the same limits
+            vel = (goal - self._ref) / self._tau
+            hv = math.hypot(vel[0], vel[1])
+            if hv > c.max_speed_m_s:
+                vel[0:2] *= c.max_speed_m_s / hv
+            vel[2] = max(-c.max_climb_rate_m_s, min(c.max_climb_rate_m_s, vel[2]))
+            self._ref_vel = vel
+        elif target is None:
+            self._ref_vel = np.zeros(3)
+        self._arrival(stamp_ns, np.asarray(position_ned_m, dtype=float))
+        r, v = self._ref, self._ref_vel
+        return Reference(stamp_ns, "position", math.nan, float(r[0]), float(r[1]), float(-r[2]), self._ref_yaw,
+                         (float(v[0]), float(v[1]), float(v[2])))
+
+    def _arrival(self, stamp_ns: int, position: FloatArray) -> None:
+        target = self._active
+        if target is None or target.kind == "hold":
+            return
+        err = float(np.linalg.norm(np.asarray(target.position_ned_m) - position))
+        if not math.isfinite(err) or err > self.config.arrival_radius_m:
+            self._inside_since_ns = None
+            return
+        if self._inside_since_ns is None:
+            self._inside_since_ns = stamp_ns
+        if (stamp_ns - self._inside_since_ns) * 1e-9 + 1e-9 < self.config.dwell_s:
+            return
+        self.arrivals.append(Arrival(target, self._activated_ns, self._inside_since_ns, stamp_ns, err))
+        if target.kind == "land":
+            self.landed = True
+            self._hold_here(stamp_ns)
+            return
+        if self._queue:
+            self._activate(self._queue.pop(0), stamp_ns)
+        else:
+            # station keeping on the last target (it stays the active one)
+            self._active = Target(target.position_ned_m, target.yaw_rad, "hold")
+            self._inside_since_ns = None

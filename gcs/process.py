@@ -1,0 +1,301 @@
+"""The ground-station process: zenoh in, :class:`gcs.station.Station` at the control rate, zenoh out.
+
+Zenoh callbacks (zenoh's own threads) only append ``(topic, payload, replay, arrival ns)`` to a
+queue; one loop thread decodes, feeds the station and calls :meth:`Station.tick` each period.
+
+Clocks:
+
+* ``realtime``: the station clock is ``time.monotonic_ns``; ticks are paced by it, whatever arrives.
+  So a silent VICON ages the estimate by wall time (the watchdog is the pacing itself).
+* ``sim`` (lockstep runs): the station clock is the sensors' simulated time. It follows the VICON
+  stamps (and, one control period behind, the IMU stamps, so that it keeps moving when VICON stops
+  but the vehicle still talks); the loop ticks each time it crosses the next multiple of the
+  control period, which the lockstep emulator waits for (the force command of that period). If no
+  sensor sample arrives for ``sim_watchdog_s`` of wall time, the clock follows the wall clock, so the
+  stale-estimate failsafe still fires. The vehicle status is re-fed every tick while it is younger
+  than ``link_timeout_s`` of wall time (the bridge reports at about 2 Hz of wall time, which is many
+  simulated seconds when lockstep runs fast).
+"""
+
+from __future__ import annotations
+
+import collections
+import contextlib
+import json
+import logging
+import math
+import signal
+import threading
+import time
+from collections.abc import Iterable
+from dataclasses import dataclass
+from pathlib import Path
+from types import FrameType
+from typing import Any
+
+from blimp import wire
+from blimp.wire import ImuSample, OperatorCommand, OperatorTargets, VehicleStatus, ViconMarkers
+from blimp.zenoh_session import is_replay, open_session
+from gcs.station import GcsConfig, Output, Station, make_station
+
+log = logging.getLogger("gcs")
+
+INPUTS: dict[str, type] = {
+    ViconMarkers.TOPIC: ViconMarkers,
+    ImuSample.TOPIC: ImuSample,
+    VehicleStatus.TOPIC: VehicleStatus,
+    OperatorTargets.TOPIC: OperatorTargets,
+    OperatorCommand.TOPIC: OperatorCommand,
+}
+
+
+@dataclass(frozen=True)
+class ProcessOptions:
+    """Process-level settings (the rest is :class:`gcs.station.GcsConfig`)."""
+
+    mode: str = "peer"
+    connect: tuple[str, ...] = ()
+    listen: tuple[str, ...] = ()
+    duration_s: float | None = None
+    """Stop after this many wall seconds (tests); None: until SIGINT/SIGTERM."""
+    stats_out: str | None = None
+    """Write the exit summary (step times, transitions, arrivals) to this JSON file."""
+    status_period_s: float = 1.0
+
+
+class _Inbox:
+    """What the zenoh callbacks hand to the loop (deque append/popleft are atomic)."""
+
+    def __init__(self) -> None:
+        self.items: collections.deque[tuple[str, bytes, bool, int]] = collections.deque()
+        self.wake = threading.Event()
+
+    def callback(self, topic: str) -> Any:
+        def on_sample(sample: Any) -> None:
+            att = sample.attachment
+            self.items.append((topic, sample.payload.to_bytes(), is_replay(None if att is None else att.to_bytes()),
+                               time.monotonic_ns()))
+            self.wake.set()
+        return on_sample
+
+
+class GcsProcess:
+    """The loop (see the module docstring)."""
+
+    def __init__(self, config: GcsConfig, options: ProcessOptions, station: Station | None = None) -> None:
+        self.config = config
+        self.options = options
+        self.station = station or make_station(config, stopwatch=time.perf_counter)
+        self.inbox = _Inbox()
+        self._stop = threading.Event()
+        self._session: Any = None
+        self._publishers: dict[str, Any] = {}
+        self._subscribers: list[Any] = []
+        self.decode_errors: dict[str, int] = {}
+        self.published: dict[str, int] = {}
+        self.period_ns = round(1e9 / config.runner.rate_hz)
+        # sim clock
+        self._clock_ns: int | None = None
+        self._next_tick_ns: int | None = None
+        self._last_sensor_wall = time.monotonic()
+        self._last_sensor_clock_ns = 0
+        self._status: VehicleStatus | None = None
+        self._status_wall = -math.inf
+        self.late_ticks = 0
+
+    def stop(self) -> None:
+        self._stop.set()
+        self.inbox.wake.set()
+
+    # -- zenoh ------------------------------------------------------------------------------------
+
+    def open(self) -> None:
+        o = self.options
+        self._session = open_session(o.mode, o.connect, o.listen)
+        vid = self.config.vehicle_id
+        for topic in INPUTS:
+            self._subscribers.append(self._session.declare_subscriber(wire.key(vid, topic), self.inbox.callback(topic)))
+
+    def close(self) -> None:
+        for s in [*self._subscribers, *self._publishers.values()]:
+            with contextlib.suppress(Exception):
+                s.undeclare()
+        self._subscribers.clear()
+        self._publishers.clear()
+        if self._session is not None:
+            with contextlib.suppress(Exception):
+                self._session.close()
+            self._session = None
+
+    def publish(self, outputs: Iterable[Output]) -> None:
+        if self._session is None:
+            return
+        for topic, msg in outputs:
+            pub = self._publishers.get(topic)
+            if pub is None:
+                pub = self._publishers[topic] = self._session.declare_publisher(wire.key(self.config.vehicle_id, topic))
+            try:
+                pub.put(msg if isinstance(msg, bytes) else wire.encode(msg))
+                self.published[topic] = self.published.get(topic, 0) + 1
+            except Exception as exc:  # a zenoh hiccup must not stop the loop
+                log.warning("publish on %s failed: %s", topic, exc)
+
+    # -- inputs -----------------------------------------------------------------------------------
+
+    def _dispatch(self, topic: str, payload: bytes, replay: bool, rx_mono_ns: int) -> None:
+        try:
+            msg = wire.decode(payload, INPUTS[topic])
+        except wire.WireError as exc:
+            n = self.decode_errors[topic] = self.decode_errors.get(topic, 0) + 1
+            if n == 1 or n % 100 == 0:
+                log.warning("bad %s sample (%d so far): %s", topic, n, exc)
+            return
+        st = self.station
+        sim = self.config.clock == "sim"
+        if isinstance(msg, ViconMarkers | ImuSample):
+            if sim:
+                lag = 0 if isinstance(msg, ViconMarkers) else self.period_ns
+                self._advance_clock(msg.stamp_ns - lag)
+                self._last_sensor_wall = time.monotonic()
+            rx = msg.stamp_ns if sim else rx_mono_ns
+            if isinstance(msg, ViconMarkers):
+                st.on_vicon(msg, rx, replay)
+            else:
+                st.on_imu(msg, rx, replay)
+            return
+        now = self._now_ns() if sim else rx_mono_ns
+        if isinstance(msg, VehicleStatus):
+            self._status, self._status_wall = msg, time.monotonic()
+            st.on_vehicle_status(msg, now, replay)
+        elif isinstance(msg, OperatorTargets):
+            self.publish(st.on_targets(msg, now, replay))
+        elif isinstance(msg, OperatorCommand):
+            log.info("operator command %s %r from %r", msg.action, msg.argument, msg.operator)
+            self.publish(st.on_command(msg, now, replay))
+
+    def _now_ns(self) -> int:
+        return self._clock_ns if self._clock_ns is not None else 0
+
+    def _advance_clock(self, t_ns: int) -> None:
+        if self._clock_ns is None or t_ns > self._clock_ns:
+            self._clock_ns = t_ns
+            self._last_sensor_clock_ns = t_ns
+        if self._next_tick_ns is None:
+            self._next_tick_ns = -(-t_ns // self.period_ns) * self.period_ns
+
+    def _drain(self) -> None:
+        items = self.inbox.items
+        sim = self.config.clock == "sim"
+        while items:
+            self._dispatch(*items.popleft())
+            if sim:
+                self._sim_step()  # tick as soon as a sample crosses the period, before later samples
+
+    # -- the loop ---------------------------------------------------------------------------------
+
+    def _tick(self, now_ns: int) -> None:
+        self.publish(self.station.tick(now_ns))
+
+    def run(self) -> int:
+        start = time.monotonic()
+        next_status = start + self.options.status_period_s
+        d = self.options.duration_s
+        if self.config.clock == "realtime":
+            next_tick = time.monotonic_ns() + self.period_ns
+        while not self._stop.is_set():
+            wall = time.monotonic()
+            if d is not None and wall - start >= d:
+                break
+            if wall >= next_status:
+                next_status = wall + self.options.status_period_s
+                self._status_line()
+            if self.config.clock == "realtime":
+                self.inbox.wake.clear()
+                self._drain()
+                now = time.monotonic_ns()
+                if now >= next_tick:
+                    self._tick(now)
+                    next_tick += self.period_ns
+                    if time.monotonic_ns() > next_tick:  # fell behind: skip, do not burst
+                        self.late_ticks += 1
+                        next_tick = time.monotonic_ns() + self.period_ns
+                    continue
+                self.inbox.wake.wait(max(0.0, min((next_tick - now) * 1e-9, 0.05)))
+            else:
+                self.inbox.wake.clear()
+                self._drain()
+                self._sim_step()
+                if not self.inbox.items:
+                    self.inbox.wake.wait(0.02)
+        self._status_line()
+        return 0
+
+    def _sim_step(self) -> None:
+        wall = time.monotonic()
+        if wall - self._last_sensor_wall > self.config.sim_watchdog_s and self._clock_ns is not None:
+            # nothing from the sensors for a while: follow the wall clock so the failsafe fires
+            self._clock_ns = max(self._clock_ns,
+                                 self._last_sensor_clock_ns + round((wall - self._last_sensor_wall) * 1e9))
+        if self._clock_ns is None or self._next_tick_ns is None:
+            return
+        while self._clock_ns >= self._next_tick_ns:
+            t = self._next_tick_ns
+            if self._status is not None and wall - self._status_wall <= self.config.supervisor.link_timeout_s:
+                self.station.on_vehicle_status(self._status, t)
+            self._tick(t)
+            self._next_tick_ns += self.period_ns
+
+    def _status_line(self) -> None:
+        st = self.station
+        est = st._last_estimate
+        pos = est.position_ned_m if est is not None else (math.nan,) * 3
+        times = st.runner.step_time_stats_ms().get(st.runner.active, {})
+        log.info("gcs %s ctrl=%s ok=%s step med=%.2f ms misses=%d pos NED=(%.2f, %.2f, %.2f) age=%.2f s link=%s "
+                 "lock=%s vicon=%d ticks=%d forces=%d%s%s", st.supervisor.state, st.runner.active, st.runner.last_ok,
+                 times.get("median_ms", math.nan), st.runner.deadline_misses, *pos,
+                 st.estimate_age_s(self._now_ns() if self.config.clock == "sim" else time.monotonic_ns()),
+                 "up" if st._status is not None and st._status.link_ok else "down", st.supervisor.lock_holder or "-",
+                 st.stats.vicon_frames, st.stats.ticks, st.stats.force_commands, " REPLAY" if st.replay else "",
+                 f" decode_errors={self.decode_errors}" if self.decode_errors else "")
+
+    def write_stats(self) -> None:
+        if not self.options.stats_out:
+            return
+        summary = self.station.summary()
+        summary.update(published=self.published, decode_errors=self.decode_errors, late_ticks=self.late_ticks,
+                       clock=self.config.clock, rate_hz=self.config.runner.rate_hz)
+        path = Path(self.options.stats_out)
+        tmp = path.with_suffix(path.suffix + ".tmp")
+        tmp.write_text(json.dumps(summary, indent=1, default=_json_default))
+        tmp.replace(path)
+
+
+def _json_default(o: Any) -> Any:
+    if isinstance(o, float) and not math.isfinite(o):
+        return None
+    return str(o)
+
+
+def run_gcs(config: GcsConfig, options: ProcessOptions, ready: Any = print) -> int:
+    """Build the station, open zenoh, print the readiness line, loop until a signal or the duration."""
+    t0 = time.monotonic()
+    proc = GcsProcess(config, options)
+    build_s = time.monotonic() - t0
+
+    def on_signal(signum: int, frame: FrameType | None) -> None:
+        proc.stop()
+
+    old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        proc.open()
+        r = proc.station.runner
+        ready(f"gcs ready: vehicle {config.vehicle_id}, controller {r.active}, controllers "
+              + ", ".join(f"{n}={r.reviews[n]}" for n in r.names)
+              + f", rate {config.runner.rate_hz:g} Hz, clock {config.clock} (built in {build_s:.1f} s)", flush=True)
+        return proc.run()
+    finally:
+        proc.close()
+        proc.write_stats()
+        log.info("gcs stopped: %s", json.dumps(proc.station.runner.step_time_stats_ms()))
+        for s, h in old.items():
+            signal.signal(s, h)

@@ -1,0 +1,487 @@
+"""The ground station as one pure composition: messages in -> messages out, no I/O.
+
+:class:`Station` wires the VICON estimator (``gcs.estimator``) and the wind observer
+(``gcs.wind_estimator``), guidance (``gcs.guidance``), the controller runner (``gcs.runner``) and the
+supervisor (``gcs.supervisor``). The process (``gcs.process``) hands it every decoded sample with the
+time it arrived on the *station clock* and calls :meth:`Station.tick` once per control period; each
+call returns the messages to publish as ``(topic, message)`` pairs (a ``blimp.wire`` message, or
+``bytes`` for the Foxglove topics).
+
+Clocks. The station clock is whatever the process uses: monotonic ns in real time, simulated ns
+(the sensors' own stamps) in lockstep. Sensor stamps live in the vehicle's time base; the station
+keeps the offset of the newest VICON frame (stamp − arrival) and stamps everything it publishes in
+the sensor time base (``now + offset``), so estimates line up with the VICON frames in a log.
+The estimate's age is the station-clock time since the last VICON frame that gave a healthy
+estimate, so a VICON outage is seen whichever clock drives the ticks.
+
+Replay: once any input sample carries the replay attachment, the station publishes no
+``ForceCommand`` and no ``VehicleCommand`` and reports ``SupervisorStatus.replay``.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field, replace
+from typing import Any
+
+import numpy as np
+
+from blimp import wire
+from blimp.config import require
+from blimp.frames import FloatArray
+from blimp.params import THESIS_BLIMP, AirshipParams
+from blimp.wire import (
+    ForceCommand,
+    ImuSample,
+    OperatorCommand,
+    OperatorTargets,
+    StateEstimate,
+    SupervisorStatus,
+    VehicleCommand,
+    VehicleStatus,
+    ViconMarkers,
+)
+from controllers.base import Controller
+from gcs import foxglove
+from gcs.estimator import ViconEstimator, ViconEstimatorConfig
+from gcs.guidance import NAN3, Guidance, GuidanceConfig
+from gcs.runner import ControllerRunner, RunnerConfig, review_verdict
+from gcs.supervisor import ARMED, FLYING, HOLD, Inputs, Supervisor, SupervisorConfig
+from gcs.wind_estimator import WindEstimator, WindEstimatorConfig
+
+log = logging.getLogger(__name__)
+
+CLOCKS = ("realtime", "sim")
+Output = tuple[str, Any]
+"""(topic, message): a blimp.wire message, or bytes for a Foxglove topic."""
+
+
+@dataclass(frozen=True)
+class GcsConfig:
+    """Everything ``blimp gcs`` reads from ``config/gcs.toml`` (a ``[gcs]`` table)."""
+
+    vehicle_id: str = "blimp1"
+    """Key space blimp/<vehicle_id>/..."""
+    controller: str = "pid"
+    """Controller flown at start."""
+    controllers: tuple[str, ...] = ("pid", "smc", "mpc", "tvmpc")
+    """Controllers built at start (selectable at run time); must include ``controller`` and the fallback."""
+    clock: str = "realtime"
+    """"realtime" (monotonic pacing) or "sim" (step when the sensor stamps cross each control period)."""
+    status_rate_hz: float = 10.0
+    """SupervisorStatus rate, Hz (and on every transition)."""
+    scene_rate_hz: float = 2.0
+    """Foxglove SceneUpdate rate, Hz (pose and transforms go with every estimate)."""
+    foxglove: bool = True
+    """Publish the Foxglove topics."""
+    use_imu: bool = False
+    """Feed the gyro (sensor/imu) to the VICON filter (holds attitude through occlusions)."""
+    sim_watchdog_s: float = 1.0
+    """Clock "sim": wall seconds without any sensor sample before the clock follows the wall clock."""
+    predicted_points: int = 20
+    """MPC predicted positions published in the status (subsampled from the horizon)."""
+    guidance: GuidanceConfig = field(default_factory=GuidanceConfig)
+    runner: RunnerConfig = field(default_factory=RunnerConfig)
+    supervisor: SupervisorConfig = field(default_factory=SupervisorConfig)
+    estimator: ViconEstimatorConfig = field(default_factory=ViconEstimatorConfig)
+    wind: WindEstimatorConfig = field(default_factory=WindEstimatorConfig)
+
+    def validate(self) -> None:
+        wire.key(self.vehicle_id, "x")  # raises naming the bad id
+        require(self.clock in CLOCKS, f"clock must be one of {', '.join(CLOCKS)}, got {self.clock!r}")
+        require(len(self.controllers) > 0, "controllers must name at least one controller")
+        require(len(set(self.controllers)) == len(self.controllers), f"controllers has duplicates: {self.controllers}")
+        require(self.controller in self.controllers,
+                f"controller {self.controller!r} is not in controllers {list(self.controllers)}")
+        require(self.runner.fallback in self.controllers,
+                f"runner.fallback {self.runner.fallback!r} is not in controllers {list(self.controllers)}")
+        require(math.isfinite(self.status_rate_hz) and 0.5 <= self.status_rate_hz <= 50,
+                f"status_rate_hz must be in [0.5, 50], got {self.status_rate_hz}")
+        require(math.isfinite(self.scene_rate_hz) and 0.1 <= self.scene_rate_hz <= 50,
+                f"scene_rate_hz must be in [0.1, 50], got {self.scene_rate_hz}")
+        require(math.isfinite(self.sim_watchdog_s) and 0.05 <= self.sim_watchdog_s <= 60,
+                f"sim_watchdog_s must be in [0.05, 60], got {self.sim_watchdog_s}")
+        require(0 <= self.predicted_points <= 200, f"predicted_points must be in [0, 200], got {self.predicted_points}")
+
+
+def load_config(path: str | None = None, **overrides: Any) -> GcsConfig:
+    """The config from a TOML file (a ``[gcs]`` table or top-level keys), then overrides, validated.
+
+    Raises :class:`blimp.config.ConfigError` naming a missing, unknown or out-of-range key.
+    """
+    import tomllib
+    from pathlib import Path
+
+    from blimp.config import ConfigError, load
+
+    data: dict[str, Any] = {}
+    if path is not None:
+        p = Path(path)
+        try:
+            doc = tomllib.loads(p.read_text())
+        except FileNotFoundError:
+            raise ConfigError(f"config file {p} does not exist") from None
+        except tomllib.TOMLDecodeError as exc:
+            raise ConfigError(f"config file {p} is not valid TOML: {exc}") from None
+        if "gcs" in doc:
+            extra = sorted(set(doc) - {"gcs"})
+            if extra:
+                raise ConfigError(f"config file {p}: unknown top-level table(s) {extra}; expected [gcs]")
+            data = doc["gcs"]
+            if not isinstance(data, dict):
+                raise ConfigError(f"config file {p}: gcs must be a table")
+        else:
+            data = doc
+    cfg = load(GcsConfig, data, "gcs")
+    if overrides:
+        cfg = replace(cfg, **overrides)
+        try:
+            cfg.validate()
+        except ValueError as exc:
+            raise ConfigError(f"gcs: {exc}") from None
+    return cfg
+
+
+def trim_force_body_n(params: AirshipParams = THESIS_BLIMP) -> FloatArray:
+    """The hover trim force (level, still air), body FRD, N: what "hold" applies."""
+    from blimp.linearize import hover_trim
+    from blimp.model import AirshipModel
+
+    return np.asarray(hover_trim(AirshipModel(params)).u, dtype=float)
+
+
+def build_runner(config: GcsConfig, params: AirshipParams = THESIS_BLIMP,
+                 build: Callable[[str], Controller] | None = None,
+                 review: Callable[[str, Controller], str] | None = None) -> ControllerRunner:
+    """Build every configured controller, review it, and the runner around them (CPU only, seconds for MPC)."""
+    if build is None:
+        from controllers.harness import build_controller
+
+        def build(name: str) -> Controller:
+            return build_controller(name, params)
+
+    controllers: dict[str, Controller] = {}
+    reviews: dict[str, str] = {}
+    for name in config.controllers:
+        try:
+            controllers[name] = build(name)
+        except Exception as exc:  # a controller that cannot be built is listed as failed, not fatal
+            log.warning("controller %s cannot be built: %s", name, exc)
+            continue
+        try:
+            reviews[name] = review(name, controllers[name]) if review else review_verdict(name, controllers[name])
+        except Exception as exc:
+            reviews[name] = f"fail: review raised {type(exc).__name__}: {exc}"
+        log.info("controller %s: design review %s", name, reviews[name])
+    return ControllerRunner(controllers, reviews, config.controller, config.runner)
+
+
+@dataclass
+class StationStats:
+    """Counters for the status line and the exit summary."""
+
+    vicon_frames: int = 0
+    imu_samples: int = 0
+    decode_errors: int = 0
+    refused: int = 0
+    ticks: int = 0
+    force_commands: int = 0
+    replay_inputs: int = 0
+
+
+class Station:
+    """Estimator + guidance + runner + supervisor (see the module docstring)."""
+
+    def __init__(self, config: GcsConfig, runner: ControllerRunner, trim_force_body_n: FloatArray,
+                 params: AirshipParams = THESIS_BLIMP, stopwatch: Callable[[], float] | None = None) -> None:
+        config.validate()
+        self.config = config
+        self.runner = runner
+        self.trim_force_body_n = np.asarray(trim_force_body_n, dtype=float).reshape(3)
+        self.estimator = ViconEstimator(config.estimator)
+        self.wind = WindEstimator(params, config.wind)
+        self.guidance = Guidance(config.guidance)
+        self.supervisor = Supervisor(config.supervisor)
+        self.supervisor.set_review_failure(self._review_failure(runner.active))
+        self.stopwatch = stopwatch
+        self.replay = False
+        self.stats = StationStats()
+        self.reason = "started"
+        self.events: list[tuple[int, str]] = []
+        self._offset_ns: int | None = None
+        self._good_rx_ns: int | None = None
+        self._healthy = False
+        self._status: VehicleStatus | None = None
+        self._status_rx_ns: int | None = None
+        self._sent_force = np.zeros(3)
+        self._last_estimate: StateEstimate | None = None
+        self._predicted: tuple[wire.Vec3, ...] = ()
+        self._next_status_ns: int | None = None
+        self._next_scene_ns: int | None = None
+        self._n_transitions = 0
+        self._prev_state = self.supervisor.state
+        self._last_tick_ns: int | None = None
+
+    # -- inputs -----------------------------------------------------------------------------------
+
+    def _review_failure(self, name: str) -> str | None:
+        v = self.runner.reviews.get(name, "pass")
+        return v if v.startswith("fail") else None
+
+    def _mark(self, replay: bool) -> None:
+        if replay:
+            self.stats.replay_inputs += 1
+            if not self.replay:
+                self.replay = True
+                self._note(0, "replay input seen: commanding nothing")
+
+    def _note(self, stamp_ns: int, text: str) -> None:
+        self.reason = text
+        self.events.append((stamp_ns, text))
+        log.info("%s", text)
+
+    def sensor_time_ns(self, now_ns: int) -> int:
+        """The station-clock time ``now_ns`` in the sensors' time base."""
+        return now_ns + (self._offset_ns or 0)
+
+    def on_vicon(self, msg: ViconMarkers, rx_ns: int, replay: bool = False) -> None:
+        self._mark(replay)
+        self.stats.vicon_frames += 1
+        est = self.estimator.update(msg)
+        if est is None:
+            return
+        self._offset_ns = msg.stamp_ns - rx_ns
+        self._healthy = est.healthy
+        if est.healthy:
+            self._good_rx_ns = rx_ns
+
+    def on_imu(self, msg: ImuSample, rx_ns: int, replay: bool = False) -> None:
+        self._mark(replay)
+        self.stats.imu_samples += 1
+        if self.config.use_imu:
+            self.estimator.update_imu(msg)
+
+    def on_vehicle_status(self, msg: VehicleStatus, rx_ns: int, replay: bool = False) -> None:
+        self._mark(replay)
+        self._status = msg
+        self._status_rx_ns = rx_ns
+
+    def on_targets(self, msg: OperatorTargets, rx_ns: int, replay: bool = False) -> list[Output]:
+        self._mark(replay)
+        if not self.supervisor.may_edit(msg.operator):
+            self.stats.refused += 1
+            self._note(rx_ns, f"targets from {msg.operator or 'anonymous'} refused: control lock held by "
+                       f"{self.supervisor.lock_holder or 'nobody'}")
+        else:
+            try:
+                self.guidance.edit(msg)
+                self._note(rx_ns, f"targets {msg.action} by {msg.operator}: {len(msg.points_ned_m)} point(s)")
+            except ValueError as exc:
+                self.stats.refused += 1
+                self._note(rx_ns, f"targets refused: {exc}")
+        return [self._status_msg(rx_ns)]
+
+    def on_command(self, msg: OperatorCommand, rx_ns: int, replay: bool = False) -> list[Output]:
+        """Apply an operator command at once; e-stop and disarm produce their orders immediately."""
+        self._mark(replay)
+        reply = self.supervisor.command(msg, rx_ns)
+        text = reply.reason
+        if reply.accepted and self.supervisor.may_edit(msg.operator):
+            if msg.action == "select_controller":
+                ok, text = self.runner.select(msg.argument)
+                if ok:
+                    self.supervisor.set_review_failure(self._review_failure(self.runner.active))
+                else:
+                    self.stats.refused += 1
+            elif msg.action == "land":
+                if self.supervisor.state in FLYING:
+                    self.guidance.land(rx_ns)
+                    text = f"landing (by {msg.operator})"
+                else:
+                    text = f"land ignored: {self.supervisor.state}"
+        if not reply.accepted:
+            self.stats.refused += 1
+        self._note(rx_ns, text)
+        out: list[Output] = []
+        stamp = self.sensor_time_ns(rx_ns)
+        cmds = self.supervisor.take_commands()
+        if msg.action in ("estop", "disarm") and reply.accepted:
+            zero = np.zeros(3)
+            self.runner.set_applied(zero)
+            self._sent_force = zero
+            out.append((ForceCommand.TOPIC, ForceCommand(stamp, (0.0, 0.0, 0.0), self.runner.active, True)))
+        out.extend((VehicleCommand.TOPIC, VehicleCommand(stamp, a, r)) for a, r in cmds)
+        out.append(self._status_msg(rx_ns))
+        return self._filter(out)
+
+    # -- the tick ---------------------------------------------------------------------------------
+
+    def estimate(self, now_ns: int) -> StateEstimate | None:
+        """The VICON estimate extrapolated to the station time ``now_ns`` (None before the first fit)."""
+        t_filter = self.estimator.time_ns
+        if t_filter is None:
+            return None
+        return self.estimator.estimate_at(max(self.sensor_time_ns(now_ns), t_filter))
+
+    def estimate_age_s(self, now_ns: int) -> float:
+        return math.nan if self._good_rx_ns is None else max(0.0, (now_ns - self._good_rx_ns) * 1e-9)
+
+    def link_ok(self, now_ns: int) -> bool:
+        s, rx = self._status, self._status_rx_ns
+        return (s is not None and rx is not None and s.link_ok
+                and (now_ns - rx) * 1e-9 <= self.config.supervisor.link_timeout_s)
+
+    def tick(self, now_ns: int) -> list[Output]:
+        """One control period at station time ``now_ns``: estimate, supervise, guide, control, publish."""
+        self.stats.ticks += 1
+        out: list[Output] = []
+        stamp = self.sensor_time_ns(now_ns)
+        est = self.estimate(now_ns)
+        if est is not None:
+            est = self.wind.update(est, self._sent_force)
+            self._last_estimate = est
+            out.append((StateEstimate.TOPIC, est))
+            if self.config.foxglove:
+                out.append((foxglove.POSE_TOPIC, foxglove.pose_in_frame(est)))
+                out.append((foxglove.TRANSFORMS_TOPIC, foxglove.frame_transforms(est)))
+        age = self.estimate_age_s(now_ns)
+        fresh = est is not None and math.isfinite(age) and age <= self.config.supervisor.stale_hold_s
+        position = est.position_ned_m if est is not None else NAN3
+        armed = bool(self._status.armed) if self._status is not None else False
+        prev_state = self.supervisor.state
+        d = self.supervisor.update(Inputs(now_ns, age, bool(est is not None and est.healthy), self.link_ok(now_ns),
+                                          armed, self.runner.last_ok, position, self.guidance.landed))
+        if d.armed_now and est is not None:
+            self.guidance.reset(est.position_ned_m, now_ns, est.attitude_rpy_rad[2])
+            self.runner.start(None)
+            self._predicted = ()
+        if prev_state == HOLD and d.state == ARMED:
+            self.runner.start(self.runner.applied_force_body_n)  # bumpless out of the trim hold
+        if d.return_point_ned_m is not None:
+            self.guidance.go_to(d.return_point_ned_m, now_ns)
+        force: FloatArray | None = None
+        ok = True
+        if d.force == "controller" or (d.force == "trim" and fresh and not self.runner.last_ok):
+            if est is not None and fresh and not est.healthy:
+                # a brief unhealthy spell (within stale_hold_s): coast on the force last applied
+                if d.force == "controller":
+                    force = self.runner.applied_force_body_n.copy()
+            elif est is not None and fresh:
+                if self.guidance.home_ned_m is None:  # arming pending: start from here
+                    self.guidance.reset(est.position_ned_m, now_ns, est.attitude_rpy_rad[2])
+                ref = self.guidance.step(now_ns, est.position_ned_m)
+                if d.force == "controller":
+                    out.append((wire.Reference.TOPIC, replace(ref, stamp_ns=stamp)))
+                step = self._run_controller(est, ref, stamp)
+                for e in step.events:
+                    self._note(now_ns, e)
+                if d.force == "controller":
+                    force, ok = step.force_body_n, step.ok
+            elif d.force == "controller":
+                force, ok = self.runner.applied_force_body_n.copy(), False
+        if d.force == "trim":
+            lim = self.runner.config.force_rate_limit_n_s * self.runner.period_s
+            a = self.runner.applied_force_body_n
+            force = np.clip(self.trim_force_body_n, a - lim, a + lim)
+            self.runner.set_applied(force)
+        elif d.force == "zero":
+            force = np.zeros(3)
+            self.runner.set_applied(force)
+        if force is not None:
+            self._sent_force = np.asarray(force, dtype=float)
+            self.stats.force_commands += 1
+            out.append((ForceCommand.TOPIC, ForceCommand(stamp, (float(force[0]), float(force[1]), float(force[2])),
+                                                         self.runner.active if d.force == "controller" else d.force,
+                                                         ok)))
+        else:
+            self._sent_force = np.zeros(3)
+        if d.state not in FLYING:
+            self._predicted = ()
+        out.extend((VehicleCommand.TOPIC, VehicleCommand(stamp, a, r)) for a, r in d.vehicle_cmds)
+        new = self.supervisor.transitions[self._n_transitions:]
+        self._n_transitions = len(self.supervisor.transitions)
+        for t in new:
+            self._note(now_ns, f"{t.from_state} -> {t.to_state}: {t.reason}")
+        due = self._next_status_ns is None or now_ns >= self._next_status_ns
+        if new or due:
+            out.append(self._status_msg(now_ns))
+            self._next_status_ns = now_ns + round(1e9 / self.config.status_rate_hz)
+        if self.config.foxglove and (self._next_scene_ns is None or now_ns >= self._next_scene_ns):
+            self._next_scene_ns = now_ns + round(1e9 / self.config.scene_rate_hz)
+            out.append((foxglove.SCENE_TOPIC, self._scene(stamp)))
+        self._last_tick_ns = now_ns
+        return self._filter(out)
+
+    def _run_controller(self, est: StateEstimate, ref: wire.Reference, stamp: int) -> Any:
+        sw = self.stopwatch
+        t0 = sw() if sw is not None else 0.0
+        step = self.runner.step(est, ref)
+        if sw is not None:
+            step.events.extend(self.runner.report_step_time(sw() - t0, step.controller))
+        if step.predicted_ned_m is not None and self.config.predicted_points > 0:
+            p = np.asarray(step.predicted_ned_m, dtype=float)
+            idx = np.unique(np.linspace(0, len(p) - 1, min(len(p), self.config.predicted_points)).round().astype(int))
+            self._predicted = tuple((float(p[i, 0]), float(p[i, 1]), float(p[i, 2])) for i in idx)
+        else:
+            self._predicted = ()
+        self.supervisor.set_review_failure(self._review_failure(self.runner.active))
+        return step
+
+    def _filter(self, out: list[Output]) -> list[Output]:
+        if not self.replay:
+            return out
+        return [(t, m) for t, m in out if t not in (ForceCommand.TOPIC, VehicleCommand.TOPIC)]
+
+    # -- reports ----------------------------------------------------------------------------------
+
+    def status(self, now_ns: int) -> SupervisorStatus:
+        g = self.guidance
+        active = g.active_target
+        names = self.runner.names
+        return SupervisorStatus(
+            self.sensor_time_ns(now_ns), self.supervisor.state, self.reason, self.runner.active, names,
+            tuple(self.runner.reviews[n] for n in names), self.runner.last_ok,
+            self.runner.last_step_time_s * 1e3, self.runner.deadline_misses, self.estimate_age_s(now_ns),
+            self._healthy, self.link_ok(now_ns), self.supervisor.lock_holder,
+            active.position_ned_m if active is not None else NAN3,
+            tuple(t.position_ned_m for t in g.queue), self._predicted, self.replay)
+
+    def _status_msg(self, now_ns: int) -> Output:
+        return (SupervisorStatus.TOPIC, self.status(now_ns))
+
+    def _scene(self, stamp: int) -> bytes:
+        g = self.guidance
+        f = self.config.supervisor.geofence
+        active = g.active_target
+        return foxglove.scene_update(
+            stamp, active_target_ned_m=active.position_ned_m if active is not None else None,
+            queue_ned_m=[t.position_ned_m for t in g.queue], predicted_ned_m=self._predicted,
+            geofence=((f.north_m[0], f.east_m[0], f.down_m[0]), (f.north_m[1], f.east_m[1], f.down_m[1])))
+
+    def summary(self) -> dict[str, Any]:
+        """Figures for the exit log / stats file."""
+        return {
+            "state": self.supervisor.state, "controller": self.runner.active,
+            "step_time_ms": self.runner.step_time_stats_ms(), "deadline_misses": self.runner.deadline_misses,
+            "transitions": [{"stamp_ns": t.stamp_ns, "from": t.from_state, "to": t.to_state, "reason": t.reason}
+                            for t in self.supervisor.transitions],
+            "arrivals": [{"target_ned_m": list(a.target.position_ned_m), "kind": a.target.kind,
+                          "activated_ns": a.activated_ns, "reached_ns": a.reached_ns, "done_ns": a.done_ns,
+                          "error_m": a.error_m} for a in self.guidance.arrivals],
+            "events": [{"stamp_ns": s, "text": t} for s, t in self.events[-200:]],
+            "stats": self.stats.__dict__.copy(),
+        }
+
+
+def make_station(config: GcsConfig, params: AirshipParams = THESIS_BLIMP,
+                 stopwatch: Callable[[], float] | None = None,
+                 controllers: Mapping[str, Controller] | None = None) -> Station:
+    """A station with every configured controller built and reviewed."""
+    if controllers is not None:
+        runner = ControllerRunner(controllers, {n: review_verdict(n, c) for n, c in controllers.items()},
+                                  config.controller, config.runner)
+    else:
+        runner = build_runner(config, params)
+    return Station(config, runner, trim_force_body_n(params), params, stopwatch)
