@@ -141,6 +141,8 @@ class BridgeProcess:
                     wire.key(vehicle_id, topic), lambda sample, topic=topic: self._on_sample(topic, sample)))
         self.zenoh_errors = 0
         self.samples_in = 0
+        self.vicon: Any = None
+        """The :class:`bridge.vicon.ViconSource` publishing through this process, if any (for the status line)."""
         self._publish_lock = threading.Lock()
 
     def now_ns(self) -> int:
@@ -206,9 +208,14 @@ class BridgeProcess:
 
     def _status_line(self) -> None:
         extra = f" zenoh_errors={self.zenoh_errors}" if self.zenoh_errors else ""
+        if self.vicon is not None:
+            extra += f" vicon_frames={self.vicon.frames}" + (f" vicon_errors={self.vicon.errors}"
+                                                             if self.vicon.errors else "")
         if self.link is not None:
             log.info("%s udp_rx=%d udp_tx=%d%s", self.core.status_line(self.now_ns()), self.link.rx_datagrams,
                      self.link.tx_datagrams, extra)
+        else:
+            log.info("mavlink off%s", extra)
 
     def close(self) -> None:
         for s in self._subscribers:
@@ -245,6 +252,7 @@ def run_bridge(settings: BridgeSettings, link_url: str | None, vehicle_id: str, 
 
                 source = ViconSource(vicon["host"], proc.publish, proc.stamp_clock_ns, vicon.get("subject"),
                                      math.radians(vicon.get("x_heading_deg", 0.0)), vicon.get("datastream"))
+                proc.vicon = source
                 source.start()
             where = "off" if link is None else f"{url} (local {link.local_address[0]}:{link.local_address[1]})"
             sys.stdout.write(f"bridge ready: mavlink {where} zenoh {mode} {','.join(connect) or '-'} vehicle-id "

@@ -352,3 +352,91 @@ def test_udpout_layout_the_bridge_heartbeat_lets_a_listening_vehicle_find_it_aga
     _, back = z.wait(wire.VehicleStatus, lambda s: s.link_ok, STARTUP_S, "link back (udpout)", since=t_lost)
     assert not back.armed  # a fresh vehicle
     assert Processes.stop(bridge) == 0
+
+
+FAKE_VICON = '''\
+"""A stand-in for the pyvicon_datastream wrapper: one subject, three markers, 100 frames/s, z-up mm."""
+import enum
+import time
+
+
+class Result(enum.Enum):
+    Success = 2
+    ClientConnectionFailed = 6
+    NoFrame = 10
+
+
+class StreamMode(enum.Enum):
+    ClientPull = 0
+
+
+class PyViconDatastream:
+    def __init__(self):
+        self.n = 0
+        self.t = time.monotonic()
+
+    def connect(self, ip):
+        return Result.Success if ip == "vicon.test:801" else Result.ClientConnectionFailed
+
+    def enable_marker_data(self):
+        return Result.Success
+
+    def set_stream_mode(self, mode):
+        return Result.Success
+
+    def get_frame(self):
+        time.sleep(max(0.0, self.t + 0.01 - time.monotonic()))
+        self.t += 0.01
+        self.n += 1
+        return Result.Success
+
+    def get_frame_number(self):
+        return 5000 + self.n
+
+    def get_latency_total(self):
+        return 0.003
+
+    def get_subject_count(self):
+        return 1
+
+    def get_subject_name(self, index):
+        return "blimp"
+
+    def get_marker_count(self, name):
+        return 3
+
+    def get_marker_name(self, name, index):
+        return ("front", "left", "right")[index]
+
+    def get_marker_global_translation(self, subject, marker):
+        if marker == "left" and self.n % 10 == 0:
+            return None  # occluded every tenth frame
+        return {"front": [1500.0, 0.0, 2000.0], "left": [0.0, 400.0, 1900.0], "right": [0.0, -400.0, 1900.0]}[marker]
+
+    def disconnect(self):
+        return Result.Success
+'''
+
+
+def test_vicon_only_bridge_publishes_markers_in_ned_metres(processes: Processes, zenoh_router: Zenoh,
+                                                            tmp_path: Path) -> None:
+    """``blimp bridge --no-mavlink --vicon HOST`` as a real process, with a fake DataStream wrapper module."""
+    z = zenoh_router
+    pkg = tmp_path / "fake" / "pyvicon_datastream"
+    pkg.mkdir(parents=True)
+    (pkg / "__init__.py").write_text(FAKE_VICON)
+    env = {"PYTHONPATH": os.pathsep.join([str(tmp_path / "fake"), os.environ.get("PYTHONPATH", "")])}
+    proc = processes.start([*blimp_command(), "bridge", "--no-mavlink", "--vicon", "vicon.test:801", "--connect",
+                            z.endpoint, "--mode", "client", "--vehicle-id", z.vehicle_id], name="bridge-vicon", env=env)
+    wait_for(lambda: len(z.of(wire.ViconMarkers)) >= 60, STARTUP_S, "60 VICON frames on zenoh")
+    msgs = [m for _, m in z.of(wire.ViconMarkers)]
+    assert [m.frame_number for m in msgs] == list(range(msgs[0].frame_number, msgs[0].frame_number + len(msgs)))
+    m = next(m for m in msgs if not math.isnan(m.positions_ned_m[1][0]))
+    assert m.marker_names == ("front", "left", "right")
+    assert m.positions_ned_m[0] == pytest.approx((1.5, 0.0, -2.0))  # z-up mm -> NED m
+    assert m.positions_ned_m[1] == pytest.approx((0.0, -0.4, -1.9))  # VICON y (left) -> west
+    assert any(math.isnan(m.positions_ned_m[1][0]) for m in msgs)  # occluded frames travel as NaN
+    log.info(f"VICON-only bridge: {rate_hz(z.of(wire.ViconMarkers)):.0f} frames/s on zenoh")
+    assert Processes.stop(proc) == 0
+    text = processes.log_text(proc)
+    assert "vicon_frames=" in text and "VICON connected to vicon.test:801" in text
