@@ -368,16 +368,31 @@ def _from_json(value: Any, tp: Any, where: str) -> Any:
     if tp is float:
         if value is None:
             return math.nan
+        if isinstance(value, _JsonConstant):
+            raise WireError(f"{where}: {value.text} is not JSON (NaN travels as null; infinities are refused)")
         if isinstance(value, bool) or not isinstance(value, int | float):
             raise WireError(f"{where}: expected a number, got {type(value).__name__}")
-        return float(value)
+        try:
+            number = float(value)
+        except OverflowError:
+            raise WireError(f"{where}: number {str(value)[:20]}... is too large") from None
+        if not math.isfinite(number):
+            raise WireError(f"{where}: {number} is not a finite number")
+        return number
     if tp is int:
         if isinstance(value, bool) or not isinstance(value, int):
             raise WireError(f"{where}: expected an integer, got {type(value).__name__}")
+        if not -(2**63) <= value < 2**63:
+            raise WireError(f"{where}: integer {str(value)[:20]}... outside the 64-bit range")
         return value
     if tp is str:
         if not isinstance(value, str):
             raise WireError(f"{where}: expected a string, got {type(value).__name__}")
+        if not value.isascii():
+            try:
+                value.encode("utf-8")
+            except UnicodeEncodeError:
+                raise WireError(f"{where}: string is not valid Unicode (lone surrogate)") from None
         return value
     if tp is bool:
         if not isinstance(value, bool):
@@ -402,14 +417,25 @@ def _from_json(value: Any, tp: Any, where: str) -> Any:
 _HINTS: dict[type, dict[str, Any]] = {}
 
 
+class _JsonConstant:
+    """What the decoder makes of the non-JSON literals NaN, Infinity and -Infinity (refused per field)."""
+
+    def __init__(self, text: str) -> None:
+        self.text = text
+
+
 def decode(payload: bytes | bytearray | memoryview, expected: type | None = None) -> Any:
     """Parse wire bytes into a message; raise :class:`WireError` saying what was wrong."""
+    if not isinstance(payload, bytes | bytearray | memoryview):
+        raise WireError(f"payload must be bytes, got {type(payload).__name__}")
     if len(payload) > 1_000_000:
         raise WireError(f"payload of {len(payload)} bytes exceeds the 1 MB limit")
     try:
-        body = json.loads(bytes(payload))
-    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
+        body = json.loads(bytes(payload), parse_constant=_JsonConstant)
+    except ValueError as exc:  # JSONDecodeError, bad UTF-8, integers of more than 4300 digits
         raise WireError(f"payload is not JSON: {exc}") from None
+    except RecursionError:
+        raise WireError("payload is not JSON: nested too deeply") from None
     if not isinstance(body, dict):
         raise WireError("payload is not a JSON object")
     type_name = body.get("_type")
@@ -419,7 +445,7 @@ def decode(payload: bytes | bytearray | memoryview, expected: type | None = None
     if expected is not None and cls is not expected:
         raise WireError(f"expected {expected.__name__}, got {type_name}")
     version = body.get("_v")
-    if version != cls.VERSION:  # type: ignore[attr-defined]
+    if type(version) is not int or version != cls.VERSION:  # type: ignore[attr-defined]
         raise WireError(f"{type_name}: unsupported version {version!r} (this build speaks {cls.VERSION})")  # type: ignore[attr-defined]
     hints = _HINTS.get(cls)
     if hints is None:
