@@ -230,12 +230,12 @@ class Station:
         v = self.runner.reviews.get(name, "pass")
         return v if v.startswith("fail") else None
 
-    def _mark(self, replay: bool) -> None:
+    def _mark(self, replay: bool, rx_ns: int) -> None:
         if replay:
             self.stats.replay_inputs += 1
             if not self.replay:
                 self.replay = True
-                self._note(0, "replay input seen: commanding nothing")
+                self._note(rx_ns, "replay input seen: commanding nothing")
 
     def _note(self, stamp_ns: int, text: str) -> None:
         self.reason = text
@@ -247,7 +247,7 @@ class Station:
         return now_ns + (self._offset_ns or 0)
 
     def on_vicon(self, msg: ViconMarkers, rx_ns: int, replay: bool = False) -> None:
-        self._mark(replay)
+        self._mark(replay, rx_ns)
         self.stats.vicon_frames += 1
         est = self.estimator.update(msg)
         if est is None:
@@ -258,18 +258,18 @@ class Station:
             self._good_rx_ns = rx_ns
 
     def on_imu(self, msg: ImuSample, rx_ns: int, replay: bool = False) -> None:
-        self._mark(replay)
+        self._mark(replay, rx_ns)
         self.stats.imu_samples += 1
         if self.config.use_imu:
             self.estimator.update_imu(msg)
 
     def on_vehicle_status(self, msg: VehicleStatus, rx_ns: int, replay: bool = False) -> None:
-        self._mark(replay)
+        self._mark(replay, rx_ns)
         self._status = msg
         self._status_rx_ns = rx_ns
 
     def on_targets(self, msg: OperatorTargets, rx_ns: int, replay: bool = False) -> list[Output]:
-        self._mark(replay)
+        self._mark(replay, rx_ns)
         if not self.supervisor.may_edit(msg.operator):
             self.stats.refused += 1
             self._note(rx_ns, f"targets from {msg.operator or 'anonymous'} refused: control lock held by "
@@ -285,7 +285,7 @@ class Station:
 
     def on_command(self, msg: OperatorCommand, rx_ns: int, replay: bool = False) -> list[Output]:
         """Apply an operator command at once; e-stop and disarm produce their orders immediately."""
-        self._mark(replay)
+        self._mark(replay, rx_ns)
         reply = self.supervisor.command(msg, rx_ns)
         text = reply.reason
         if reply.accepted and self.supervisor.may_edit(msg.operator):
@@ -303,7 +303,8 @@ class Station:
                     text = f"land ignored: {self.supervisor.state}"
         if not reply.accepted:
             self.stats.refused += 1
-        self._note(rx_ns, text)
+        if msg.action not in ("estop", "disarm", "reset_estop", "arm") or not reply.accepted:
+            self._note(rx_ns, text)  # (a transition's reason is noted below)
         out: list[Output] = []
         stamp = self.sensor_time_ns(rx_ns)
         cmds = self.supervisor.take_commands()
@@ -313,8 +314,16 @@ class Station:
             self._sent_force = zero
             out.append((ForceCommand.TOPIC, ForceCommand(stamp, (0.0, 0.0, 0.0), self.runner.active, True)))
         out.extend((VehicleCommand.TOPIC, VehicleCommand(stamp, a, r)) for a, r in cmds)
+        self._log_transitions(rx_ns)
         out.append(self._status_msg(rx_ns))
         return self._filter(out)
+
+    def _log_transitions(self, now_ns: int) -> bool:
+        new = self.supervisor.transitions[self._n_transitions:]
+        self._n_transitions = len(self.supervisor.transitions)
+        for t in new:
+            self._note(now_ns, f"{t.from_state} -> {t.to_state}: {t.reason}")
+        return bool(new)
 
     # -- the tick ---------------------------------------------------------------------------------
 
@@ -400,10 +409,7 @@ class Station:
         if d.state not in FLYING:
             self._predicted = ()
         out.extend((VehicleCommand.TOPIC, VehicleCommand(stamp, a, r)) for a, r in d.vehicle_cmds)
-        new = self.supervisor.transitions[self._n_transitions:]
-        self._n_transitions = len(self.supervisor.transitions)
-        for t in new:
-            self._note(now_ns, f"{t.from_state} -> {t.to_state}: {t.reason}")
+        new = self._log_transitions(now_ns)
         due = self._next_status_ns is None or now_ns >= self._next_status_ns
         if new or due:
             out.append(self._status_msg(now_ns))
