@@ -34,6 +34,8 @@ log = logging.getLogger(__name__)
 
 MAX_DATAGRAM = 65535
 LOOP_PERIOD_S = 0.02
+INBOX_LIMIT = 1024
+"""Zenoh samples waiting for the loop; a flood beyond this drops the oldest (stale commands)."""
 TELEMETRY_TOPICS = (wire.ImuSample.TOPIC, wire.GpsFix.TOPIC, wire.AltimeterSample.TOPIC, wire.VehicleAttitude.TOPIC,
                     wire.VehicleStatus.TOPIC, wire.ViconMarkers.TOPIC)
 COMMAND_TOPICS = (wire.ForceCommand.TOPIC, wire.VehicleCommand.TOPIC)
@@ -129,7 +131,7 @@ class BridgeProcess:
         self.status_period_s = status_period_s
         self._t0_ns = time.monotonic_ns()
         self._stop = False
-        self._inbox: deque[tuple[str, bytes, bytes | None]] = deque()
+        self._inbox: deque[tuple[str, bytes, bytes | None]] = deque(maxlen=INBOX_LIMIT)
         self._wake_r, self._wake_w = socket.socketpair()
         self._wake_r.setblocking(False)
         self._wake_w.setblocking(False)

@@ -440,3 +440,14 @@ def test_vicon_only_bridge_publishes_markers_in_ned_metres(processes: Processes,
     assert Processes.stop(proc) == 0
     text = processes.log_text(proc)
     assert "vicon_frames=" in text and "VICON connected to vicon.test:801" in text
+
+
+def test_bridge_bench_smoke() -> None:
+    """``python -m bridge.bench`` runs end to end and reports every figure (values are not asserted as speeds)."""
+    from bridge.bench import run_bench
+
+    r = run_bench(samples=20)
+    assert r["command_zenoh_to_mavlink"]["n"] == 20 and r["telemetry_mavlink_to_zenoh"]["n"] == 20
+    assert r["peer_relay_zenoh_to_udp"]["n"] == 20
+    assert r["link_loss_detect_s"] >= 1.5 and r["link_recover_ms"] > 0
+    log.info(f"bridge bench (20 samples): {json.dumps(r)}")
