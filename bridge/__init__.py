@@ -1,5 +1,7 @@
 """The bridge: the only code that owns vehicle links (MAVLink ⇄ zenoh, VICON → zenoh, MCAP replay → zenoh).
 
-Arrives with the ground-station issue; the MAVLink force-setpoint contract it will speak is already
-fixed in ``blimp.vehicle_link`` and spoken by the emulator.
+* :mod:`bridge.mavlink_bridge` — the sans-I/O core (datagrams and wire messages in and out, link state machine);
+* :mod:`bridge.process` — the thin UDP + zenoh loop; :mod:`bridge.cli` — ``blimp bridge``;
+* :mod:`bridge.vicon` — VICON DataStream → ``sensor/vicon`` (optional ``pyvicon-datastream``);
+* :mod:`bridge.replay` — MCAP → zenoh, every sample marked as replay; :mod:`bridge.bench` — latency figures.
 """
