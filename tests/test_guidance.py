@@ -1,0 +1,144 @@
+"""Guidance: exponential demand programs, speed limits, the target queue, arrival and landing."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+
+from blimp.wire import OperatorTargets
+from gcs.guidance import Guidance, GuidanceConfig
+
+S = 1_000_000_000
+NAN = math.nan
+
+
+def targets(points: list[tuple[float, float, float]], action: str = "replace", yaws: list[float] | None = None,
+            stamp_ns: int = 0) -> OperatorTargets:
+    yaw = tuple(yaws if yaws is not None else [NAN] * len(points))
+    return OperatorTargets(stamp_ns, "op", action, tuple(points), yaw)
+
+
+def unlimited(**kw: float) -> GuidanceConfig:
+    return GuidanceConfig(max_speed_m_s=math.inf, max_climb_rate_m_s=math.inf, **kw)  # type: ignore[arg-type]
+
+
+def test_exponential_demand_program_per_axis() -> None:
+    g = Guidance(unlimited(tau_horizontal_s=4.0, tau_vertical_s=2.0))
+    g.reset((0.0, 0.0, 0.0), 0)
+    g.edit(targets([(1.0, -2.0, -3.0)]))
+    ref = None
+    for k in range(1, 41):  # 4 s at 10 Hz, position held at home (arrival never happens)
+        ref = g.step(k * S // 10, (0.0, 0.0, 0.0))
+    assert ref is not None
+    a_h, a_v = 1 - math.exp(-1.0), 1 - math.exp(-2.0)
+    assert ref.north_m == pytest.approx(1.0 * a_h, rel=1e-9)
+    assert ref.east_m == pytest.approx(-2.0 * a_h, rel=1e-9)
+    assert ref.altitude_m == pytest.approx(3.0 * a_v, rel=1e-9)  # altitude = -down
+    # feed-forward is the program's rate at the new reference: (target - ref) / tau
+    assert ref.velocity_ned_m_s[0] == pytest.approx(math.exp(-1.0) / 4.0, rel=1e-9)
+    assert ref.velocity_ned_m_s[2] == pytest.approx(-3.0 * math.exp(-2.0) / 2.0, rel=1e-9)
+    assert ref.mode == "position" and math.isnan(ref.yaw_rad) and ref.stamp_ns == 4 * S
+
+
+def test_speed_limited_path_then_exponential() -> None:
+    g = Guidance(GuidanceConfig(max_speed_m_s=0.5, max_climb_rate_m_s=0.2, tau_horizontal_s=2.0, tau_vertical_s=2.0))
+    g.reset((0.0, 0.0, 0.0), 0)
+    g.edit(targets([(6.0, 8.0, -4.0)]))
+    for k in range(1, 41):
+        ref = g.step(k * S // 10, (0.0, 0.0, 0.0))
+    # 4 s at the limits: 2 m along the straight line (3:4 triangle), 0.8 m up
+    assert ref.north_m == pytest.approx(1.2, abs=1e-9)
+    assert ref.east_m == pytest.approx(1.6, abs=1e-9)
+    assert ref.altitude_m == pytest.approx(0.8, abs=1e-9)
+    assert math.hypot(ref.velocity_ned_m_s[0], ref.velocity_ned_m_s[1]) == pytest.approx(0.5)
+    assert ref.velocity_ned_m_s[2] == pytest.approx(-0.2)
+    for k in range(41, 600):
+        ref = g.step(k * S // 10, (0.0, 0.0, 0.0))
+    assert (ref.north_m, ref.east_m, ref.altitude_m) == pytest.approx((6.0, 8.0, 4.0), abs=1e-3)
+    # speed never exceeded, reference continuous
+    assert math.hypot(ref.velocity_ned_m_s[0], ref.velocity_ned_m_s[1]) < 0.01
+
+
+def test_arrival_after_dwell_then_next_then_station_keeping() -> None:
+    g = Guidance(GuidanceConfig(arrival_radius_m=0.3, dwell_s=1.0))
+    g.reset((0.0, 0.0, 0.0), 0)
+    g.edit(targets([(0.0, 0.0, -2.0), (3.0, 0.0, -2.0)], yaws=[0.0, 1.0]))
+    assert g.active_target is not None and g.active_target.position_ned_m == (0.0, 0.0, -2.0)
+    assert [t.position_ned_m for t in g.queue] == [(3.0, 0.0, -2.0)]
+    t = 0
+    for _ in range(5):  # inside the radius for 0.5 s, then out: no arrival
+        t += S // 10
+        g.step(t, (0.0, 0.1, -1.9))
+    g.step(t + S // 10, (0.0, 0.0, -1.0))
+    assert not g.arrivals
+    t += S // 10
+    for _ in range(11):  # 1.0 s inside
+        t += S // 10
+        g.step(t, (0.0, 0.2, -2.0))
+    assert len(g.arrivals) == 1
+    a = g.arrivals[0]
+    assert (a.done_ns - a.reached_ns) == S and a.error_m == pytest.approx(0.2)
+    assert g.active_target is not None and g.active_target.position_ned_m == (3.0, 0.0, -2.0)
+    assert g.step(t + S // 10, (0.0, 0.2, -2.0)).yaw_rad == 1.0
+    for _ in range(12):
+        t += S // 10
+        g.step(t, (3.0, 0.0, -2.0))
+    assert len(g.arrivals) == 2 and not g.queue
+    # the last target stays active: station keeping
+    assert g.active_target is not None and g.active_target.position_ned_m == (3.0, 0.0, -2.0)
+    assert g.active_target.kind == "hold"
+
+
+def test_queue_edits() -> None:
+    g = Guidance()
+    g.reset((0.0, 0.0, 0.0), 0)
+    g.edit(targets([(1.0, 0.0, -1.0)]))
+    g.edit(targets([(2.0, 0.0, -1.0), (3.0, 0.0, -1.0)], action="append"))
+    assert g.active_target is not None and g.active_target.position_ned_m == (1.0, 0.0, -1.0)
+    assert [t.position_ned_m for t in g.queue] == [(2.0, 0.0, -1.0), (3.0, 0.0, -1.0)]
+    g.edit(targets([(5.0, 5.0, -1.0)]))
+    assert g.active_target.position_ned_m == (5.0, 5.0, -1.0) and not g.queue
+    ref = g.step(S, (0.0, 0.0, 0.0))
+    g.edit(targets([], action="clear"))
+    # clear: keep station where the reference is now (no jump)
+    assert g.active_target is not None and g.active_target.kind == "hold"
+    assert g.active_target.position_ned_m == pytest.approx((ref.north_m, ref.east_m, -ref.altitude_m))
+    g.edit(targets([(1.0, 1.0, -1.0)], action="append"))  # append to a hold: flies it
+    assert g.active_target.position_ned_m == (1.0, 1.0, -1.0)
+    with pytest.raises(ValueError, match="not finite"):
+        g.edit(targets([(NAN, 0.0, -1.0)]))
+    with pytest.raises(ValueError, match="2 points but 1 headings"):
+        g.edit(targets([(0.0, 0.0, -1.0), (1.0, 0.0, -1.0)], yaws=[0.0]))
+    with pytest.raises(ValueError, match="unknown targets action"):
+        g.edit(targets([], action="shuffle"))
+    assert g.active_target.position_ned_m == (1.0, 1.0, -1.0)  # unchanged by refused edits
+    with pytest.raises(ValueError, match="max_targets"):
+        Guidance(GuidanceConfig(max_targets=2)).edit(targets([(0.0, 0.0, -1.0)] * 3))
+
+
+def test_land_descends_to_height_above_home_then_landed() -> None:
+    g = Guidance(GuidanceConfig(dwell_s=0.5, land_height_m=0.2))
+    g.reset((1.0, 1.0, -0.5), 0)  # home: where it was armed
+    g.edit(targets([(1.0, 1.0, -2.0)]))
+    t = 0
+    for _ in range(50):
+        t += S // 10
+        g.step(t, (1.0, 1.0, -2.0))
+    g.land(t)
+    assert g.active_target is not None and g.active_target.kind == "land"
+    assert g.active_target.position_ned_m[2] == pytest.approx(-0.7)
+    assert not g.queue and not g.landed
+    for _ in range(10):
+        t += S // 10
+        g.step(t, (1.0, 1.0, -0.75))
+    assert g.landed and g.arrivals[-1].target.kind == "land"
+
+
+def test_config_validation() -> None:
+    with pytest.raises(ValueError, match="tau_horizontal_s"):
+        Guidance(GuidanceConfig(tau_horizontal_s=0.0))
+    with pytest.raises(ValueError, match="max_speed_m_s"):
+        Guidance(GuidanceConfig(max_speed_m_s=-1.0))
+    with pytest.raises(ValueError, match="land_height_m"):
+        Guidance(GuidanceConfig(land_height_m=-0.1))
