@@ -72,6 +72,7 @@ def build_config(args: argparse.Namespace) -> Any:
     from plant_emulator.config import EmulatorConfig
 
     data: dict[str, Any] = {}
+    section = ""
     if args.config:
         path = Path(args.config)
         try:
@@ -80,8 +81,9 @@ def build_config(args: argparse.Namespace) -> Any:
             raise ConfigError(f"config file {path} does not exist") from None
         except tomllib.TOMLDecodeError as exc:
             raise ConfigError(f"config file {path} is not valid TOML: {exc}") from None
-        data = doc["emulator"] if isinstance(doc.get("emulator"), dict) else doc
-    cfg = load(EmulatorConfig, data)
+        section = "emulator" if isinstance(doc.get("emulator"), dict) else ""
+        data = doc["emulator"] if section else doc
+    cfg = load(EmulatorConfig, data, section)  # errors name the key as written in the file (emulator.plant...)
     changes: dict[str, Any] = {}
     if args.link is not None:
         changes["link_url"] = args.link

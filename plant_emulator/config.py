@@ -8,6 +8,7 @@ system 1 sending to ``udpout:127.0.0.1:14540`` (PX4 SITL's layout, where MAVSDK 
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass, field
 
@@ -139,7 +140,10 @@ class EmulatorConfig:
         return round(self.control_period_s * self.plant.physics_rate_hz)
 
     def validate(self) -> None:
-        parse_link_url(self.link_url)
+        try:
+            parse_link_url(self.link_url)
+        except ValueError as exc:
+            raise ValueError(f"link_url: {exc}") from None
         require(1 <= self.system_id <= 255, f"system_id must be in [1, 255], got {self.system_id}")
         require(1 <= self.component_id <= 255, f"component_id must be in [1, 255], got {self.component_id}")
         require(self.clock in CLOCKS, f"clock must be one of {', '.join(CLOCKS)}, got {self.clock!r}")
@@ -162,12 +166,26 @@ class EmulatorConfig:
                 f"vehicle_id must be non-empty without / * $ ? # or spaces, got {self.vehicle_id!r}")
         require(self.zenoh_mode in ZENOH_MODES, f"zenoh_mode must be one of {', '.join(ZENOH_MODES)}, "
                 f"got {self.zenoh_mode!r}")
-        for ep in (*self.zenoh_connect, *self.zenoh_listen):
-            require("/" in ep, f"zenoh endpoint {ep!r} must look like tcp/HOST:PORT")
+        for key, endpoints in (("zenoh_connect", self.zenoh_connect), ("zenoh_listen", self.zenoh_listen)):
+            for ep in endpoints:
+                require("/" in ep, f"{key}: zenoh endpoint {ep!r} must look like tcp/HOST:PORT")
         require(self.duration_s is None or (math.isfinite(self.duration_s) and self.duration_s > 0),
                 f"duration_s must be > 0, got {self.duration_s}")
         require(math.isfinite(self.status_period_s) and self.status_period_s >= 0,
                 f"status_period_s must be >= 0, got {self.status_period_s}")
+        _require_finite(self.plant, "plant")  # no plant setting means "infinite" (the airship's own checks differ)
         self.plant.validate()
         self.airship.validate()
         self.telemetry.validate()
+
+
+def _require_finite(obj: object, path: str) -> None:
+    """Every float in a (nested) config dataclass is finite; the error names the key path."""
+    if dataclasses.is_dataclass(obj) and not isinstance(obj, type):
+        for f in dataclasses.fields(obj):
+            _require_finite(getattr(obj, f.name), f"{path}.{f.name}")
+    elif isinstance(obj, tuple):
+        for i, v in enumerate(obj):
+            _require_finite(v, f"{path}[{i}]")
+    elif isinstance(obj, float):
+        require(math.isfinite(obj), f"{path} must be finite, got {obj}")
