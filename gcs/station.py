@@ -356,7 +356,7 @@ class Station:
                 out.append((foxglove.POSE_TOPIC, foxglove.pose_in_frame(est)))
                 out.append((foxglove.TRANSFORMS_TOPIC, foxglove.frame_transforms(est)))
         age = self.estimate_age_s(now_ns)
-        fresh = est is not None and math.isfinite(age) and age <= self.config.supervisor.stale_hold_s
+        fresh = est is not None and math.isfinite(age) and age <= self.config.supervisor.stale_hold_s + 1e-9
         position = est.position_ned_m if est is not None else NAN3
         armed = bool(self._status.armed) if self._status is not None else False
         prev_state = self.supervisor.state

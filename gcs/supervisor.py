@@ -230,6 +230,8 @@ class Supervisor:
             return CommandReply(False, f"arm: already {self.state}")
         if self.state == ESTOP:
             return CommandReply(False, "arm refused: in estop (reset_estop first)")
+        if self._last is not None and self._last.vehicle_armed:
+            return CommandReply(False, "arm refused: the vehicle still reports armed (disarm pending)")
         why = self._not_armable()
         if why:
             return CommandReply(False, f"arm refused: {why}")
@@ -266,8 +268,9 @@ class Supervisor:
         c = self.config
         now = inp.now_ns
         age = inp.estimate_age_s
-        stale = not math.isfinite(age) or age > c.stale_hold_s  # the age counts unhealthy time too
-        dead = not math.isfinite(age) or age > c.stale_failsafe_s
+        # the age counts unhealthy time too; 1 ns of slack keeps "0.3 s" from reading as 0.30000000000000004
+        stale = not math.isfinite(age) or age > c.stale_hold_s + 1e-9
+        dead = not math.isfinite(age) or age > c.stale_failsafe_s + 1e-9
         d = Decision(self.state, "none")
         if self._arm_pending_ns is not None:
             if inp.vehicle_armed:
@@ -295,7 +298,7 @@ class Supervisor:
             elif not inp.link_ok:
                 self._go(FAILSAFE, "vehicle link lost", now)
                 self._disarm("vehicle link lost", now)
-            elif inp.landed:
+            elif inp.landed and not d.armed_now:
                 self._go(LANDED, "landed", now)
                 self._disarm("landed", now)
             elif stale:

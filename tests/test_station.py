@@ -1,0 +1,255 @@
+"""The pure station in closed loop with the emulated plant (in-process, simulated time): arming, flight,
+arrival, switching, stale VICON -> hold -> failsafe, estop, replay, overrun fallback, Foxglove, config."""
+
+from __future__ import annotations
+
+import itertools
+import json
+import math
+from dataclasses import replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+
+from blimp.config import ConfigError
+from blimp.wire import (
+    ForceCommand,
+    OperatorCommand,
+    OperatorTargets,
+    Reference,
+    StateEstimate,
+    SupervisorStatus,
+    VehicleCommand,
+    VehicleStatus,
+    ViconMarkers,
+)
+from controllers.harness import build_controller
+from gcs import foxglove
+from gcs.station import GcsConfig, Station, load_config, make_station
+from plant_emulator.sim import PlantConfig, PlantSimulator
+
+T = 100_000_000  # control period, ns
+REPO = Path(__file__).resolve().parents[1]
+
+
+class Flight:
+    """Plant + station in lockstep (the process's sim clock): VICON frames, a vehicle that obeys orders."""
+
+    def __init__(self, controllers: tuple[str, ...] = ("pid",), stopwatch: Any = None, **cfg: Any) -> None:
+        config = GcsConfig(controllers=controllers, controller=controllers[0], **cfg)
+        built = {n: build_controller(n) for n in controllers}
+        self.st: Station = make_station(config, stopwatch=stopwatch, controllers=built)
+        self.sim = PlantSimulator(PlantConfig(seed=2))
+        self.armed = False
+        self.force = np.zeros(3)
+        self.k = 0
+        self.vicon = True
+        self.replay = False
+        self.out: list[tuple[int, str, Any]] = []
+
+    def now(self) -> int:
+        return self.k * T
+
+    def handle(self, outs: list[tuple[str, Any]]) -> list[tuple[str, Any]]:
+        for topic, msg in outs:
+            self.out.append((self.now(), topic, msg))
+            if topic == VehicleCommand.TOPIC:
+                self.armed = msg.action == "arm"
+            elif topic == ForceCommand.TOPIC:
+                self.force = np.asarray(msg.force_body_n)
+        return outs
+
+    def command(self, action: str, argument: str = "", operator: str = "op") -> list[tuple[str, Any]]:
+        return self.handle(self.st.on_command(OperatorCommand(self.now(), operator, action, argument), self.now()))
+
+    def targets(self, points: list[tuple[float, float, float]], yaws: list[float]) -> None:
+        self.handle(self.st.on_targets(OperatorTargets(self.now(), "op", "replace", tuple(points), tuple(yaws)),
+                                       self.now()))
+
+    def run(self, seconds: float) -> None:
+        for _ in range(round(seconds * 10)):
+            chunk = self.sim.advance(self.force if self.armed else np.zeros(3), 10)
+            self.k += 1
+            if self.vicon:
+                for m in chunk.messages:
+                    if isinstance(m, ViconMarkers):
+                        self.st.on_vicon(m, m.stamp_ns, self.replay)
+            status = VehicleStatus(self.now(), True, 0.1, self.armed, 4, False, math.nan, math.nan, "", 0, 0, False)
+            self.st.on_vehicle_status(status, self.now())
+            self.handle(self.st.tick(self.now()))
+
+    def of(self, cls: type, since_ns: int = 0) -> list[Any]:
+        return [m for t, topic, m in self.out if isinstance(m, cls) and t >= since_ns]
+
+    def status(self) -> SupervisorStatus:
+        return self.of(SupervisorStatus)[-1]
+
+    def arm(self, points: list[tuple[float, float, float]] | None = None, yaws: list[float] | None = None) -> None:
+        self.run(1.0)  # estimator converges
+        self.command("take_lock")
+        if points:
+            self.targets(points, yaws or [math.nan] * len(points))
+        self.command("arm")
+        self.run(0.3)
+        assert self.st.supervisor.state == "armed", self.st.supervisor.reason
+
+
+@pytest.fixture(scope="module")
+def flown() -> Flight:
+    """Take off to 1.5 m, fly 1.5 m north, switch PID -> MPC on the way (one flight shared by several tests)."""
+    f = Flight(("pid", "mpc"))
+    f.arm([(0.0, 0.0, -1.5), (1.5, 0.0, -1.5)], [0.0, 0.0])
+    f.run(25.0)
+    f.command("select_controller", "mpc")
+    f.run(20.0)
+    return f
+
+
+def test_arming_flight_arrival(flown: Flight) -> None:
+    f = flown
+    arrivals = f.st.guidance.arrivals
+    assert [a.target.position_ned_m for a in arrivals] == [(0.0, 0.0, -1.5), (1.5, 0.0, -1.5)]
+    assert all(a.error_m <= 0.3 for a in arrivals)
+    assert (arrivals[0].reached_ns - arrivals[0].activated_ns) * 1e-9 < 20.0
+    x = f.sim.state
+    assert np.linalg.norm(x[6:9] - [1.5, 0.0, -1.5]) < 0.3
+    s = f.status()
+    assert s.state == "armed" and s.controller == "mpc" and s.controllers == ("pid", "mpc")
+    assert s.review[0] == "pass" and s.review[1] in ("pass", "warn")
+    assert s.lock_holder == "op" and s.link_ok and s.estimator_healthy
+    assert s.active_target_ned_m == (1.5, 0.0, -1.5) and s.queue_ned_m == () and not s.replay
+    assert 0.0 <= s.estimate_age_s < 0.05
+    vc = f.of(VehicleCommand)
+    assert [(c.action, c.reason) for c in vc] == [("arm", "arm by op")]
+    # references are smooth position references with feed-forward, estimates carry the wind observer's output
+    refs = f.of(Reference)
+    steps = [math.dist((a.north_m, a.east_m, a.altitude_m), (b.north_m, b.east_m, b.altitude_m))
+             for a, b in itertools.pairwise(refs)]
+    assert refs[0].mode == "position" and max(steps) <= 0.05 + 1e-9
+    est = f.of(StateEstimate)[-1]
+    assert est.healthy and all(math.isfinite(w) for w in est.wind_ned_m_s[:2])
+
+
+def test_force_limits_and_bumpless_switch(flown: Flight) -> None:
+    forces = [m for m in flown.of(ForceCommand) if m.controller in ("pid", "mpc")]
+    arr = np.array([m.force_body_n for m in forces])
+    assert np.abs(arr).max() <= 5.0
+    assert np.abs(np.diff(arr, axis=0)).max() <= 2.0 + 1e-9  # 20 N/s at 10 Hz
+    i = next(i for i, m in enumerate(forces) if m.controller == "mpc")
+    jump = float(np.abs(arr[i] - arr[i - 1]).max())
+    assert jump <= 2.0 + 1e-9
+    assert "bumpless" in flown.st.runner.events[-1]
+
+
+def test_stale_vicon_hold_then_failsafe() -> None:
+    f = Flight()
+    f.arm([(0.0, 0.0, -1.0)], [0.0])
+    f.run(10.0)
+    f.vicon = False
+    f.run(0.2)
+    assert f.st.supervisor.state == "armed"
+    cut = f.st._good_rx_ns  # the last VICON frame that reached the station
+    assert cut is not None and f.now() - 3 * T < cut <= f.now() - 2 * T
+    f.run(0.2)
+    t_hold = next(t for t in f.st.supervisor.transitions if t.to_state == "hold")
+    assert 0.3 < (t_hold.stamp_ns - cut) * 1e-9 <= 0.4 and "stale" in t_hold.reason  # first tick past 0.3 s
+    hold_forces = f.of(ForceCommand, t_hold.stamp_ns)
+    trim = f.st.trim_force_body_n
+    assert hold_forces[0].controller == "trim"
+    assert np.abs(np.asarray(hold_forces[-1].force_body_n) - trim).max() < 1e-9  # reached within the slew limit
+    f.run(1.0)
+    t_fs = next(t for t in f.st.supervisor.transitions if t.to_state == "failsafe")
+    assert 1.0 < (t_fs.stamp_ns - cut) * 1e-9 <= 1.1
+    disarm = [c for c in f.of(VehicleCommand) if c.action == "disarm"]
+    assert disarm and "stale" in disarm[0].reason
+    assert not f.armed  # the vehicle obeyed; zero force was sent while it was still armed
+    fs_force = [m for m in f.of(ForceCommand, t_fs.stamp_ns) if m.controller == "zero"]
+    assert fs_force and fs_force[0].force_body_n == (0.0, 0.0, 0.0)
+    assert f.status().state == "failsafe"
+
+
+def test_estop_is_immediate_and_replay_commands_nothing() -> None:
+    f = Flight()
+    f.arm()
+    f.run(1.0)
+    outs = f.command("estop", operator="someone")
+    topics = [t for t, _ in outs]
+    assert topics.count(ForceCommand.TOPIC) == 1 and topics.count(VehicleCommand.TOPIC) == 1
+    fc = next(m for t, m in outs if t == ForceCommand.TOPIC)
+    assert fc.force_body_n == (0.0, 0.0, 0.0)
+    assert next(m for t, m in outs if t == SupervisorStatus.TOPIC).state == "estop"
+
+    g = Flight()
+    g.replay = True
+    g.run(1.0)
+    g.command("take_lock")
+    outs = g.command("arm")
+    g.run(1.0)
+    assert g.st.replay and g.status().replay
+    assert not g.of(ForceCommand) and not g.of(VehicleCommand)
+    assert g.st.supervisor.arming  # it would have armed: it only does not command
+
+
+def test_overruns_fall_back_to_pid() -> None:
+    clock = [0.0, 0.001]
+
+    def stopwatch() -> float:  # read before and after each step: each step "takes" clock[1] s
+        clock[0] += clock[1]
+        return clock[0]
+
+    f = Flight(("smc", "pid"), stopwatch=stopwatch, runner=replace(GcsConfig().runner, fallback="pid"))
+    f.arm()
+    assert f.st.runner.deadline_misses == 0
+    clock[1] = 0.15  # of a 0.1 s period
+    f.run(0.4)
+    assert f.st.runner.active == "smc" and f.st.runner.deadline_misses == 4
+    f.run(0.1)
+    assert f.st.runner.active == "pid"
+    assert f.st.runner.deadline_misses >= 5
+    assert "overran its 100 ms deadline 5 times in a row" in f.st.reason
+    assert f.status().deadline_misses == f.st.runner.deadline_misses
+
+
+def test_foxglove_payloads() -> None:
+    est = StateEstimate(1_500_000_000, (1.0, 2.0, -3.0), (0.0, 0.0, 0.0), (0.0, 0.0, math.pi / 2), (0.0, 0.0, 0.0),
+                        (math.nan,) * 3, (0.01,) * 3, True, "vicon")
+    pose = json.loads(foxglove.pose_in_frame(est))
+    assert pose["timestamp"] == {"sec": 1, "nsec": 500_000_000} and pose["frame_id"] == "world_ned"
+    q = pose["pose"]["orientation"]
+    assert (q["w"], q["z"]) == pytest.approx((math.cos(math.pi / 4), math.sin(math.pi / 4)))
+    tf = json.loads(foxglove.frame_transforms(est))["transforms"]
+    frames = [(t["parent_frame_id"], t["child_frame_id"]) for t in tf]
+    assert frames == [("map", "world_ned"), ("world_ned", "base_link")]
+    assert tf[0]["rotation"] == {"x": 1.0, "y": 0.0, "z": 0.0, "w": 0.0}
+    scene = json.loads(foxglove.scene_update(0, active_target_ned_m=(1.0, 0.0, -2.0), queue_ned_m=[(2.0, 0.0, -2.0)],
+                                             predicted_ned_m=[(0.0, 0.0, -1.0), (0.5, 0.0, -1.5)],
+                                             geofence=((-1.0, -1.0, -2.0), (1.0, 1.0, 0.0))))
+    ents = {e["id"]: e for e in scene["entities"]}
+    assert set(ents) == {"hull", "targets", "prediction", "geofence"}
+    assert len(ents["targets"]["spheres"]) == 2 and len(ents["prediction"]["lines"][0]["points"]) == 2
+    assert ents["geofence"]["cubes"][0]["size"] == {"x": 2.0, "y": 2.0, "z": 2.0}
+    assert set(foxglove.TOPICS.values()) == {"foxglove.PoseInFrame", "foxglove.FrameTransforms", "foxglove.SceneUpdate"}
+
+
+def test_config_file_and_errors(tmp_path: Path) -> None:
+    assert load_config(str(REPO / "config" / "gcs.toml")) == GcsConfig()
+    bad = tmp_path / "bad.toml"
+    bad.write_text("[gcs.guidance]\ntau_horizontal_s = 4.0\nspeed = 3\n")
+    with pytest.raises(ConfigError, match=r"unknown key 'speed' in gcs\.guidance"):
+        load_config(str(bad))
+    bad.write_text("[gcs.runner]\nrate_hz = 80.0\n")
+    with pytest.raises(ConfigError, match=r"gcs.runner: rate_hz must be in \[1, 50\], got 80.0"):
+        load_config(str(bad))
+    bad.write_text('[gcs]\ncontroller = "lqr"\n')
+    with pytest.raises(ConfigError, match="controller 'lqr' is not in controllers"):
+        load_config(str(bad))
+    bad.write_text("[gcs.supervisor.geofence]\nnorth_m = [1.0]\n")
+    with pytest.raises(ConfigError, match=r"gcs.supervisor.geofence.north_m: expected 2 items"):
+        load_config(str(bad))
+    with pytest.raises(ConfigError, match="does not exist"):
+        load_config(str(tmp_path / "nope.toml"))
+    assert load_config(None, clock="sim").clock == "sim"
+    with pytest.raises(ConfigError, match="clock must be one of"):
+        load_config(None, clock="wall")
