@@ -8,9 +8,11 @@ Clocks:
 * ``realtime``: the station clock is ``time.monotonic_ns``; ticks are paced by it, whatever arrives.
   So a silent VICON ages the estimate by wall time (the watchdog is the pacing itself).
 * ``sim`` (lockstep runs): the station clock is the sensors' simulated time. It follows the VICON
-  stamps (and, one control period behind, the IMU stamps, so that it keeps moving when VICON stops
-  but the vehicle still talks); the loop ticks each time it crosses the next multiple of the
-  control period, which the lockstep emulator waits for (the force command of that period). If no
+  stamps plus one frame interval (a period's frames are stamped from its start to its end minus one
+  frame, so its last frame completes it), and, one control period behind, the IMU stamps (so that it
+  keeps moving when VICON stops but the vehicle still talks); the loop ticks each time it crosses
+  the next multiple of the control period, which the lockstep emulator waits for (the force
+  command of that period). If no
   sensor sample arrives for ``sim_watchdog_s`` of wall time, the clock follows the wall clock, so the
   stale-estimate failsafe still fires. The vehicle status is re-fed every tick while it is younger
   than ``link_timeout_s`` of wall time (the bridge reports at about 2 Hz of wall time, which is many
@@ -93,7 +95,9 @@ class GcsProcess:
         self._subscribers: list[Any] = []
         self.decode_errors: dict[str, int] = {}
         self.published: dict[str, int] = {}
+        self.unpublished: list[Output] = []
         self.period_ns = round(1e9 / config.runner.rate_hz)
+        self._vicon_lead_ns = round(config.sim_vicon_period_s * 1e9)
         # sim clock
         self._clock_ns: int | None = None
         self._next_tick_ns: int | None = None
@@ -128,7 +132,8 @@ class GcsProcess:
             self._session = None
 
     def publish(self, outputs: Iterable[Output]) -> None:
-        if self._session is None:
+        if self._session is None:  # not opened (tests drive the loop without zenoh): keep what would go out
+            self.unpublished.extend(outputs)
             return
         for topic, msg in outputs:
             pub = self._publishers.get(topic)
@@ -154,8 +159,8 @@ class GcsProcess:
         sim = self.config.clock == "sim"
         if isinstance(msg, ViconMarkers | ImuSample):
             if sim:
-                lag = 0 if isinstance(msg, ViconMarkers) else self.period_ns
-                self._advance_clock(msg.stamp_ns - lag)
+                shift = self._vicon_lead_ns if isinstance(msg, ViconMarkers) else -self.period_ns
+                self._advance_clock(msg.stamp_ns + shift)
                 self._last_sensor_wall = time.monotonic()
             rx = msg.stamp_ns if sim else rx_mono_ns
             if isinstance(msg, ViconMarkers):

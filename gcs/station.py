@@ -77,9 +77,14 @@ class GcsConfig:
     foxglove: bool = True
     """Publish the Foxglove topics."""
     use_imu: bool = False
-    """Feed the gyro (sensor/imu) to the VICON filter (holds attitude through occlusions)."""
+    """Feed the gyro (sensor/imu) to the VICON filter (holds attitude through occlusions). Off by default:
+    IMU (through the bridge) and VICON (direct) arrive out of order and the filter needs them in stamp
+    order; tried in the lockstep e2e, the estimate went unhealthy. Needs a reordering buffer first."""
     sim_watchdog_s: float = 1.0
     """Clock "sim": wall seconds without any sensor sample before the clock follows the wall clock."""
+    sim_vicon_period_s: float = 0.01
+    """Clock "sim": the VICON frame interval. A control period's tick fires on its last frame (stamp at
+    least the period's end minus this), so the lockstep emulator gets that period's command at once."""
     predicted_points: int = 20
     """MPC predicted positions published in the status (subsampled from the horizon)."""
     guidance: GuidanceConfig = field(default_factory=GuidanceConfig)
@@ -103,6 +108,8 @@ class GcsConfig:
                 f"scene_rate_hz must be in [0.1, 50], got {self.scene_rate_hz}")
         require(math.isfinite(self.sim_watchdog_s) and 0.05 <= self.sim_watchdog_s <= 60,
                 f"sim_watchdog_s must be in [0.05, 60], got {self.sim_watchdog_s}")
+        require(math.isfinite(self.sim_vicon_period_s) and 0 <= self.sim_vicon_period_s <= 0.1,
+                f"sim_vicon_period_s must be in [0, 0.1], got {self.sim_vicon_period_s}")
         require(0 <= self.predicted_points <= 200, f"predicted_points must be in [0, 200], got {self.predicted_points}")
 
 

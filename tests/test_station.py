@@ -253,3 +253,36 @@ def test_config_file_and_errors(tmp_path: Path) -> None:
     assert load_config(None, clock="sim").clock == "sim"
     with pytest.raises(ConfigError, match="clock must be one of"):
         load_config(None, clock="wall")
+
+
+def test_process_sim_clock_ticks_on_vicon_stamps_and_watchdog() -> None:
+    """The process loop's lockstep clock, driven without zenoh: ticks when VICON stamps cross each period,
+    IMU stamps move it one period behind, and the wall-clock watchdog takes over when every sensor stops."""
+    from blimp import wire
+    from gcs.process import GcsProcess, ProcessOptions
+
+    cfg = GcsConfig(controllers=("pid",), clock="sim")
+    station = make_station(cfg, controllers={"pid": build_controller("pid")})
+    proc = GcsProcess(cfg, ProcessOptions(), station)
+    sim = PlantSimulator(PlantConfig(seed=4, initial_altitude_m=1.0))
+
+    def feed(n_periods: int, vicon: bool = True, imu: bool = False) -> None:
+        for _ in range(n_periods):
+            chunk = sim.advance(np.zeros(3), 10)
+            for m in chunk.messages:
+                if (vicon and isinstance(m, ViconMarkers)) or (imu and type(m).__name__ == "ImuSample"):
+                    proc.inbox.items.append((m.TOPIC, wire.encode(m), False, 0))
+            proc._drain()
+
+    feed(5)
+    ticks = [m.stamp_ns for t, m in proc.unpublished if t == StateEstimate.TOPIC]
+    # each period's last frame (stamped 90 ms into it) completes the period: its tick fires at once
+    assert ticks == [1 * T, 2 * T, 3 * T, 4 * T, 5 * T]
+    n = station.stats.ticks
+    feed(3, vicon=False, imu=True)  # VICON gone, the vehicle still talks: the clock follows the IMU, one period late
+    assert station.stats.ticks == n + 1 and 6 * T <= proc._now_ns() < 7 * T
+    # everything silent: after sim_watchdog_s of wall time the clock follows the wall clock
+    proc._last_sensor_wall -= cfg.sim_watchdog_s + 1.0
+    proc._sim_step()
+    assert proc._now_ns() >= 6 * T + 2_000_000_000
+    assert station.estimate_age_s(proc._now_ns()) > 2.0
