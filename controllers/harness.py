@@ -52,7 +52,10 @@ ControllerFactory = Callable[[AirshipParams], Controller]
 """Builds a controller from the model parameters it should believe in."""
 
 CONTROLLER_NAMES = ("pid", "smc", "mpc", "tvmpc")
-"""Controllers :func:`build_controller` knows, in the order ``blimp scenario compare`` runs them."""
+"""Controllers ``blimp scenario compare`` runs by default, in this order."""
+EXTRA_CONTROLLER_NAMES = ("smc_thesis", "smc_lqr")
+"""Further presets :func:`build_controller` knows: the sliding-mode controller with the thesis's own
+values (``SmcConfig.thesis()``) and with the LQR-optimal surface (``SmcConfig()``)."""
 
 
 class ControllerUnavailableError(RuntimeError):
@@ -90,7 +93,8 @@ def _with_params(cls: Any, config: Any, params: AirshipParams) -> Controller:
 def build_controller(name: str, params: AirshipParams = THESIS_BLIMP) -> Controller:
     """A controller by name, built on the model parameters ``params`` (imports lazily).
 
-    ``"pid"`` → ``controllers.pid.PidController``, ``"smc"`` → ``controllers.smc.SmcController``,
+    ``"pid"`` → ``controllers.pid.PidController``, ``"smc"`` → ``controllers.smc.SmcController`` with
+    ``SmcConfig.tuned()`` (``"smc_thesis"``: ``SmcConfig.thesis()``, ``"smc_lqr"``: ``SmcConfig()``),
     ``"mpc"`` (linear, scheduled) and ``"tvmpc"`` (re-linearised every step) →
     ``controllers.mpc.mpc_from_config``; each with its module's default config.
     Raises :class:`ControllerUnavailableError` naming what is missing.
@@ -98,10 +102,12 @@ def build_controller(name: str, params: AirshipParams = THESIS_BLIMP) -> Control
     if name == "pid":
         mod = _load("controllers.pid", name)
         return _with_params(_class(mod, ("PidController",), name), _default_config(mod, ("PidConfig",)), params)
-    if name == "smc":
+    if name in ("smc", "smc_thesis", "smc_lqr"):
         mod = _load("controllers.smc", name)
-        cls = _class(mod, ("SmcController", "SlidingModeController"), name)
-        return _with_params(cls, _default_config(mod, ("SmcConfig", "SlidingModeConfig")), params)
+        cls = _class(mod, ("SmcController",), name)
+        preset = {"smc": "tuned", "smc_thesis": "thesis"}.get(name)
+        config = getattr(mod.SmcConfig, preset)() if preset else mod.SmcConfig()
+        return _with_params(cls, config, params)
     if name in ("mpc", "tvmpc"):
         mod = _load("controllers.mpc", name)
         config = _default_config(mod, ("MpcConfig",))
@@ -111,7 +117,60 @@ def build_controller(name: str, params: AirshipParams = THESIS_BLIMP) -> Control
             return built
         names = ("TimeVaryingMpc", "TimeVaryingMpcController") if name == "tvmpc" else ("LinearMpc", "MpcController")
         return _with_params(_class(mod, names, name), config, params)
-    raise ControllerUnavailableError(f"unknown controller {name!r}; choose from {', '.join(CONTROLLER_NAMES)}")
+    raise ControllerUnavailableError(f"unknown controller {name!r}; choose from "
+                                     f"{', '.join(CONTROLLER_NAMES + EXTRA_CONTROLLER_NAMES)}")
+
+
+class SwitchingController:
+    """Flies a sequence of controllers, handing over at given flight times (a run-time switch, bumpless).
+
+    ``segments``: ``(start_s, controller)`` pairs, the first starting at 0. At the first step at or
+    after ``start_s`` (flight time summed from the ``dt_s`` of the steps: no clock) the next controller
+    is ``reset`` with the force last commanded, so its first output continues from it; the result's
+    diagnostics carry ``active_controller`` and, on the step of a switch, ``switched_from``.
+    """
+
+    def __init__(self, segments: list[tuple[float, Controller]]) -> None:
+        if not segments or segments[0][0] != 0.0:
+            raise ValueError("segments must start at 0 s")
+        times = [t for t, _ in segments]
+        if times != sorted(times) or len(set(times)) != len(times):
+            raise ValueError(f"segment start times must increase, got {times}")
+        self.segments = list(segments)
+        self.name = "->".join(str(getattr(c, "name", type(c).__name__)) for _, c in segments)
+        self._index = 0
+        self._t_s = 0.0
+        self._last_force = np.zeros(3)
+        self.switch_times_s: list[float] = []
+
+    @property
+    def active(self) -> Controller:
+        """The controller flying now."""
+        return self.segments[self._index][1]
+
+    def reset(self, force_body_n: FloatArray | None = None) -> None:
+        self._index = 0
+        self._t_s = 0.0
+        self.switch_times_s = []
+        self._last_force = np.zeros(3) if force_body_n is None else np.asarray(force_body_n, dtype=float).copy()
+        self.active.reset(force_body_n)
+
+    def step(self, estimate: StateEstimate, reference: Any, dt_s: float) -> ControlResult:
+        switched_from = None
+        while self._index + 1 < len(self.segments) and self._t_s >= self.segments[self._index + 1][0] - 1e-9:
+            switched_from = getattr(self.active, "name", "?")
+            self._index += 1
+            self.active.reset(self._last_force.copy())
+            self.switch_times_s.append(self._t_s)
+        result = self.active.step(estimate, reference, dt_s)
+        if math.isfinite(dt_s) and dt_s > 0.0:
+            self._t_s += dt_s
+        if result.ok:
+            self._last_force = np.asarray(result.force_body_n, dtype=float).copy()
+        result.diagnostics["active_controller"] = getattr(self.active, "name", "?")
+        if switched_from is not None:
+            result.diagnostics["switched_from"] = switched_from
+        return result
 
 
 def _default_config(module: Any, names: tuple[str, ...]) -> Any:

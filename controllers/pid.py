@@ -95,12 +95,12 @@ G_LIMIT = 18  # [3]
 G_TRIM_W = 21  # trim force, world NED [3]
 G_TAIL_X = 24
 G_TRACK_YAW = 25  # start of the steering block [N_STEER] (S_* layout)
-G_ILIM = 39  # [5] integrator limits in output units
-G_KROLL = 44
-G_KPITCH = 45
-G_KTHETA = 46
-G_WASHOUT = 47
-N_GAINS = 48
+G_ILIM = 41  # [5] integrator limits in output units (G_TRACK_YAW + N_STEER)
+G_KROLL = 46
+G_KPITCH = 47
+G_KTHETA = 48
+G_WASHOUT = 49
+N_GAINS = 50
 
 # steering vector (heading management; a block of the PID gains, and the SMC's own)
 S_TRACK_YAW = 0
@@ -117,7 +117,9 @@ S_CRAB = 10
 S_CRAB_MAX = 11
 S_HOLD_P = 12
 S_MAX_HEAD_ERR = 13
-N_STEER = 14
+S_WIND_P = 14
+S_WIND_D = 15
+N_STEER = 16
 
 # memory vector
 M_I = 0  # integrators [5]
@@ -167,7 +169,8 @@ def steer(mode, ref, x, wind_ned, st, state, out):  # pragma: no cover - compile
 
     ``st``: steering settings (``S_*`` layout); ``state``: ``[heading mode, latched yaw]`` (updated;
     a negative mode means "not started": the latch takes the current yaw). Writes
-    ``[heading mode, desired yaw, cruise blend σ, lateral share, heading P on (1/0)]`` to ``out``.
+    ``[heading mode, desired yaw, cruise blend σ, lateral share, share of the heading loop's P (and I),
+    share of its D]`` to ``out`` (6 values).
     """
     yaw = x[11]
     if state[0] < 0.0:
@@ -177,6 +180,7 @@ def steer(mode, ref, x, wind_ned, st, state, out):  # pragma: no cover - compile
     sigma = 0.0
     w_lat = 1.0
     w_head_p = 1.0
+    w_head_d = 1.0
     yaw_d = yaw
     if mode == MODE_SPEED:
         lo, hi = st[S_SIGMA_LO], st[S_SIGMA_HI]
@@ -201,6 +205,8 @@ def steer(mode, ref, x, wind_ned, st, state, out):  # pragma: no cover - compile
             crab = _clip(st[S_CRAB] * e_lat, -st[S_CRAB_MAX], st[S_CRAB_MAX])
             yaw_d = math.atan2(-wind_ned[1], -wind_ned[0]) + crab
             w_lat = st[S_LAT_WIND]
+            w_head_p = st[S_WIND_P]
+            w_head_d = st[S_WIND_D]
         else:
             prev = int(state[0])
             if dist > st[S_FAR] or (prev == H_TARGET and dist > st[S_NEAR]):
@@ -220,6 +226,7 @@ def steer(mode, ref, x, wind_ned, st, state, out):  # pragma: no cover - compile
     out[2] = sigma
     out[3] = w_lat
     out[4] = w_head_p
+    out[5] = w_head_d
 
 
 @nb.njit(cache=True)
@@ -323,9 +330,10 @@ def pid_law(x, vel_ned, wind_ned, mode, ref, dt, g, mem, out, diag):  # pragma: 
     draw[N_LOOPS] = x[3]
     draw[N_LOOPS + 1] = x[4]
     mem[M_UPREV] = u
-    so = np.empty(5)
+    so = np.empty(6)
     steer(mode, ref, x, wind_ned, g[G_TRACK_YAW:G_TRACK_YAW + N_STEER], mem[M_HMODE:M_HMODE + 2], so)
     hmode, yaw_d, sigma, w_lat, w_head_p = int(so[0]), so[1], so[2], so[3], so[4]
+    w_head_d = so[5]
     c_lat = 1.0
     if mode == MODE_SPEED:
         e[L_U] = ref[0] - u
@@ -356,6 +364,7 @@ def pid_law(x, vel_ned, wind_ned, mode, ref, dt, g, mem, out, diag):  # pragma: 
         p[i] = g[G_KP + i] * e[i]
         d[i] = -g[G_KD + i] * mem[M_D + i]
     p[L_HEAD] *= w_head_p
+    d[L_HEAD] *= w_head_d
     # attitude dampers: tail force against the roll rate (tail below the CV), fx against the pitch rate
     damp_y = g[G_KROLL] * mem[M_D + N_LOOPS]
     # pitch stiffness on the washed-out pitch (the Munk moment makes pitch diverge in wind; the trim
@@ -488,6 +497,12 @@ class SteeringConfig:
     """(Tuned.) Position mode in still air near the target: fraction of the heading loop's P (and I) term that
     holds the latched heading (0: the heading is free, only its rate is damped; it then wanders,
     because every sideways correction by the tail force also yaws the hull)."""
+    wind_heading_share: float = 1.0
+    """Fraction of the heading loop's P (and I) term while the nose is turned into the wind (tuned: the
+    tail force that turns the hull also pushes it downwind, so a stiff heading loop in a side wind
+    fights the position; the crab angle and the lateral loop then do most of the work)."""
+    wind_heading_damping_share: float = 1.0
+    """Fraction of the heading loop's D term (yaw-rate damping) while the nose is turned into the wind."""
     max_heading_error_deg: float = 180.0
     """Heading error the heading loop (and the sliding surface) acts on is limited to this, degrees:
     a large turn (into a wind from behind) then goes at a bounded rate instead of a saturated tail
@@ -512,8 +527,9 @@ class SteeringConfig:
         require(0.0 <= self.max_crab_deg <= 90.0, f"max_crab_deg must be in [0, 90], got {self.max_crab_deg!r}")
         require(0.0 < self.max_heading_error_deg <= 180.0,
                 f"max_heading_error_deg must be in (0, 180], got {self.max_heading_error_deg!r}")
-        require(0.0 <= self.hold_heading_share <= 1.0,
-                f"hold_heading_share must be in [0, 1], got {self.hold_heading_share!r}")
+        for name in ("hold_heading_share", "wind_heading_share", "wind_heading_damping_share"):
+            v = getattr(self, name)
+            require(0.0 <= v <= 1.0, f"{name} must be in [0, 1], got {v!r}")
 
     def vector(self) -> FloatArray:
         """The flat steering vector (``S_*`` layout) of :func:`steer`."""
@@ -531,6 +547,8 @@ class SteeringConfig:
         v[S_CRAB_MAX] = math.radians(self.max_crab_deg)
         v[S_HOLD_P] = self.hold_heading_share
         v[S_MAX_HEAD_ERR] = math.radians(self.max_heading_error_deg)
+        v[S_WIND_P] = self.wind_heading_share
+        v[S_WIND_D] = self.wind_heading_damping_share
         return v
 
 

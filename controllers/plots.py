@@ -167,3 +167,63 @@ def plot_result(result: ScenarioResult | FamilyResult, out_dir: Path) -> list[Pa
         return [plot_family(result, out_dir / f"{result.family.name}.png")]
     return [plot_outputs(result, out_dir / "outputs.png"), plot_forces(result, out_dir / "forces.png"),
             plot_wind(result, out_dir / "wind.png"), plot_track(result, out_dir / "track.png")]
+
+
+# ----------------------------------------------------------------------------------------------
+# Comparison figures (``blimp scenario compare``)
+
+
+def plot_compare_outputs(results: dict[str, ScenarioResult], path: Path, dpi: int = 80) -> Path:
+    """One scenario flown by several controllers: each tracked output against the reference, and the
+    force magnitude, one line per controller."""
+    first = next(iter(results.values()))
+    names = first.scenario.outputs
+    fig = Figure(figsize=(8, 1.9 * (len(names) + 1) + 0.5), layout="constrained")
+    axes = fig.subplots(len(names) + 1, 1, sharex=True, squeeze=False)[:, 0]
+    for ax, name in zip(axes, names, strict=False):
+        ax.plot(first.t_s, first.reference_of(name), color="k", lw=1.0, ls="--", label="reference")
+        for i, (c, r) in enumerate(results.items()):
+            ax.plot(r.t_s, r.output(name), color=f"C{i}", lw=1.1, label=c)
+        ax.set_ylabel(_LABELS.get(name, name), fontsize=8)
+        ax.grid(True, alpha=0.3)
+    for i, (c, r) in enumerate(results.items()):
+        axes[-1].plot(r.t_s, np.abs(r.force_cmd_n).max(axis=1), color=f"C{i}", lw=0.8, label=c)
+    axes[-1].axhline(float(first.force_limit_n[0]), color="C3", ls=":", lw=0.9)
+    axes[-1].set_ylabel("max |F| (N)", fontsize=8)
+    axes[-1].set_xlabel("time (s)")
+    axes[-1].grid(True, alpha=0.3)
+    axes[0].legend(loc="best", fontsize=7, ncols=len(results) + 1)
+    fig.suptitle(f"{first.scenario.name} — {', '.join(results)} ({first.estimator} estimate, seed {first.seed})",
+                 fontsize=9)
+    fig.savefig(path, dpi=dpi)
+    return path
+
+
+def plot_compare_station(family: dict[str, dict[str, Any]], path: Path, dpi: int = 80) -> Path:
+    """Station keeping in wind: per controller, the RMS position error against wind direction for each
+    speed (log scale; filled markers where the run held within the radius)."""
+    fig = Figure(figsize=(9, 3.4), layout="constrained")
+    axes = fig.subplots(1, len(family), sharey=True, squeeze=False)[0]
+    for ax, (c, fm) in zip(axes, family.items(), strict=True):
+        runs = fm["runs"]
+        speeds = sorted({r["speed_m_s"] for r in runs})
+        for i, s in enumerate(speeds):
+            rs = sorted((r for r in runs if r["speed_m_s"] == s), key=lambda r: r["from_deg"])
+            d = [r["from_deg"] for r in rs]
+            e = [max(1e-3, r["rms_position_error_m"]) for r in rs]
+            ax.plot(d, e, "-", color=f"C{i}", lw=0.9, label=f"{s:g} m/s")
+            held = [r["held"] for r in rs]
+            ax.scatter([x for x, h in zip(d, held, strict=True) if h], [y for y, h in zip(e, held, strict=True) if h],
+                       color=f"C{i}", s=18, zorder=3)
+            ax.scatter([x for x, h in zip(d, held, strict=True) if not h],
+                       [y for y, h in zip(e, held, strict=True) if not h], facecolors="none", edgecolors=f"C{i}", s=18)
+        ax.set_yscale("log")
+        ax.set_xticks([0, 90, 180, 270])
+        ax.set_title(c, fontsize=9)
+        ax.set_xlabel("wind from (deg)", fontsize=8)
+        ax.grid(True, alpha=0.3)
+    axes[0].set_ylabel("RMS position error (m)", fontsize=8)
+    axes[0].legend(fontsize=7)
+    fig.suptitle("station keeping in steady wind (filled: held within 1 m)", fontsize=9)
+    fig.savefig(path, dpi=dpi)
+    return path

@@ -50,6 +50,8 @@ from controllers.pid import (
     S_CRAB,
     S_HOLD_P,
     S_LAT_WIND,
+    S_WIND_D,
+    S_WIND_P,
     PidConfig,
     PidController,
     gains_vector,
@@ -158,9 +160,16 @@ SCENARIOS: dict[str, Scenario] = {
     "wind_3m_s": Scenario("wind_3m_s", duration_s=60.0, wind_ned_m_s=(-3.0, 0.0, 0.0), start_in_wind_trim=True),
     "wind_1_5m_s_step": Scenario("wind_1_5m_s_step", wind_ned_m_s=(0.0, -1.5, 0.0), start_in_wind_trim=True,
                                  steps=((0.0, 0.0, 0.0, 1.0), (5.0, 1.0, 1.0, 1.5))),
+    "wind_side_2m_s": Scenario("wind_side_2m_s", duration_s=60.0, wind_ned_m_s=(0.0, -2.0, 0.0), wind_ramp_s=20.0),
+    "wind_head_2m_s": Scenario("wind_head_2m_s", duration_s=60.0, wind_ned_m_s=(-2.0, 0.0, 0.0), wind_ramp_s=20.0),
+    "wind_tail_2m_s": Scenario("wind_tail_2m_s", duration_s=60.0, wind_ned_m_s=(2.0, 0.0, 0.0), wind_ramp_s=20.0,
+                               start_yaw_rad=0.05),
 }
 """Named scenarios (``y_step_2m``: the thesis's hover y-step in position mode; ``y_steps``: its
-0 → 1 → 3 → 6 m sequence; ``*_speed``: the thesis's own [u, py, pz] reference)."""
+0 → 1 → 3 → 6 m sequence; ``*_speed``: the thesis's own [u, py, pz] reference; ``wind_side_2m_s``,
+``wind_head_2m_s``, ``wind_tail_2m_s``: station keeping from a hover nose north while a 2 m/s wind from the
+east, the north or the south ramps up over 20 s, so the heading must turn into it, as in the harness's
+``station_wind``)."""
 
 
 @dataclass(frozen=True)
@@ -469,7 +478,9 @@ def step_metrics(t_s: FloatArray, y: FloatArray, t_step_s: float, y_from: float,
 SCALAR_GAINS = {"roll_damping_n_s_rad": G_KROLL, "pitch_damping_n_s_rad": G_KPITCH,
                 "pitch_stiffness_n_rad": G_KTHETA, "steering.hold_heading_share": G_TRACK_YAW + S_HOLD_P,
                 "steering.lateral_share_wind": G_TRACK_YAW + S_LAT_WIND,
-                "steering.crab_rad_per_m": G_TRACK_YAW + S_CRAB}
+                "steering.crab_rad_per_m": G_TRACK_YAW + S_CRAB,
+                "steering.wind_heading_share": G_TRACK_YAW + S_WIND_P,
+                "steering.wind_heading_damping_share": G_TRACK_YAW + S_WIND_D}
 """PidConfig fields outside the loops that the tuner can search."""
 
 

@@ -91,8 +91,9 @@ def run(args: argparse.Namespace, print_fn: Callable[[str], None] = print) -> in
 
 def run_one(scenario: str, controller: str, out: Path, *, seed: int = 1, truth: bool = False,
             mismatch: Mismatch | None = None, use_imu: bool = False, wind_sensor: bool = False, plots: bool = True,
-            print_fn: Callable[[str], None] = print) -> dict[str, Any]:
-    """One scenario with one controller; writes the files and returns the metrics."""
+            print_fn: Callable[[str], None] = print, keep: list[Any] | None = None) -> dict[str, Any]:
+    """One scenario with one controller; writes the files and returns the metrics (the run itself is
+    appended to ``keep`` when given)."""
     sc = get_scenario(scenario)
     n = len(getattr(sc, "members", ())) or 1
     print_fn(f"{scenario} with {controller}: {n} run{'s' if n > 1 else ''}, seed {seed}, "
@@ -102,6 +103,8 @@ def run_one(scenario: str, controller: str, out: Path, *, seed: int = 1, truth: 
     result = run_named(scenario, controller, seed=seed, truth=truth, mismatch=mismatch, use_imu=use_imu,
                        wind_sensor=wind_sensor, progress=print_fn)
     m = write_outputs(result, out, plots=plots)
+    if keep is not None:
+        keep.append(result)
     m["wall_time_total_s"] = time.perf_counter() - t0
     write_json(out / "metrics.json", m)
     return m
@@ -191,6 +194,7 @@ def compare(controllers: list[str], scenarios: list[str], out: Path, *, seed: in
     out.mkdir(parents=True, exist_ok=True)
     rows: list[dict[str, str]] = []
     results: dict[str, dict[str, Any]] = {}
+    runs: dict[str, dict[str, Any]] = {}  # scenario -> controller -> ScenarioResult / FamilyResult
     total = len(controllers) * len(scenarios)
     i = 0
     t0 = time.perf_counter()
@@ -208,9 +212,11 @@ def compare(controllers: list[str], scenarios: list[str], out: Path, *, seed: in
                 results.setdefault(c, {})[s] = {"status": "unavailable", "reason": reason}
                 continue
             print_fn(f"[{i}/{total}] {s} with {c} ({time.perf_counter() - t0:.0f} s elapsed)")
+            kept: list[Any] = []
             try:
                 m = run_one(s, c, out / c / s, seed=seed, truth=truth, mismatch=mismatch, use_imu=use_imu,
-                            wind_sensor=wind_sensor, plots=plots, print_fn=lambda line: print_fn("    " + line))
+                            wind_sensor=wind_sensor, plots=plots, print_fn=lambda line: print_fn("    " + line),
+                            keep=kept)
             except Exception as exc:  # a controller crashing must not stop the comparison
                 print_fn(f"    failed: {type(exc).__name__}: {exc}")
                 rows.append(table_row(s, c, None, f"error: {type(exc).__name__}"))
@@ -219,19 +225,39 @@ def compare(controllers: list[str], scenarios: list[str], out: Path, *, seed: in
             print_fn("    " + summary_line(m))
             rows.append(table_row(s, c, m, "ok"))
             results.setdefault(c, {})[s] = {"status": "ok", "metrics": m}
+            runs.setdefault(s, {})[c] = kept[0]
+    figures = compare_figures(runs, out) if plots else []
     table = markdown_table(rows)
     header = (f"# Scenario comparison\n\nseed {seed}, {'truth' if truth else 'vicon'} estimate"
               f"{' + wind sensor' if wind_sensor and not truth else ''}"
               f"{', model mismatch ' + str(mismatch) if mismatch else ''}; "
               f"{time.perf_counter() - t0:.0f} s wall time.\n\n")
     (out / "compare.md").write_text(header + table)
-    write_json(out / "compare.json", {"seed": seed, "estimator": "truth" if truth else "vicon",
+    write_json(out / "compare.json", {"seed": seed, "estimator": "truth" if truth else "vicon", "figures": figures,
                                       "wind_sensor": wind_sensor,
                                       "mismatch": None if mismatch is None else mismatch.__dict__,
                                       "columns": list(COLUMNS), "rows": rows, "results": results})
     print_fn(table)
     print_fn(f"wrote {out / 'compare.md'} and {out / 'compare.json'}")
     return 0
+
+
+def compare_figures(runs: dict[str, dict[str, Any]], out: Path) -> list[str]:
+    """``compare_<scenario>.png``: every controller on one figure per scenario (station keeping: the RMS
+    error against wind direction and speed per controller). Returns the file names."""
+    from controllers import plots as plotting
+    from controllers.harness import FamilyResult, family_metrics
+
+    names = []
+    for s, by_controller in runs.items():
+        path = out / f"compare_{s}.png"
+        if all(isinstance(r, FamilyResult) for r in by_controller.values()):
+            plotting.plot_compare_station({c: family_metrics(r) for c, r in by_controller.items()}, path)
+        else:
+            plotting.plot_compare_outputs({c: r for c, r in by_controller.items() if not isinstance(r, FamilyResult)},
+                                          path)
+        names.append(path.name)
+    return names
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -82,7 +82,6 @@ from controllers.base import ControlResult, check_inputs, invalid, model_state, 
 from controllers.pid import (
     H_HOLD,
     H_TARGET,
-    H_WIND,
     HEADING_MODES,
     MODE_SPEED,
     S_MAX_HEAD_ERR,
@@ -110,6 +109,9 @@ class SmcConfig:
     """Thesis ``ζ`` of the speed surface, 1/s."""
     zeta_position_1_s: float = 150.0
     """Thesis ``ζ`` of the position surfaces, 1/s."""
+    thesis_max_position_error_m: float = math.inf
+    """Position errors the thesis surfaces act on are limited to this, m (inf: no limit, as in the thesis;
+    a limit makes a big move go at about ``λ·limit`` m/s instead of saturating the forces)."""
     lambda_heading_1_s: float = 0.8
     """Heading surface ``s_ψ = ψ̇ + λ_ψ e_ψ``, 1/s (not in the thesis: its blimp had no heading loop)."""
     zeta_heading_1_s: float = 3.0
@@ -157,6 +159,21 @@ class SmcConfig:
     trim_resolution_m_s: float = 0.1
     """Wind and speed are rounded to this for the cached surface designs, m/s."""
     # --- common
+    roll_damping_n_s_rad: float = 0.0
+    """Roll damper added to the tail force, N/(rad/s) (the PID's stability augmentation: the roll pendulum
+    is zero dynamics of the thesis surfaces and almost undamped; 0: off, as in the thesis)."""
+    pitch_damping_n_s_rad: float = 0.0
+    """Pitch damper added against the pitch rate to the forward force, N/(rad/s) (0: off, as in the thesis)."""
+    output_filter_s: float = 0.0
+    """Time constant of a first-order low-pass on the law's force (before the limits), s (0: off). The
+    equivalent control differentiates nothing but acts on the estimated rates and velocities through the
+    model's Coriolis and damping terms, so VICON noise reaches the force unfiltered without it."""
+    rate_filter_s: float = 0.0
+    """Thesis surfaces: time constant of a first-order low-pass on the estimated velocities and rates
+    the surfaces and the equivalent control use, s (0: the raw estimate)."""
+    wind_filter_s: float = 0.0
+    """Time constant of a low-pass on the wind estimate the law uses, s (0: off; the VICON-only wind
+    observer is noisy, and the equivalent control and the into-wind heading follow it)."""
     discrete_reaching: bool = True
     """Use ``ζ_eff = (1 − e^(−ζ dt))/dt`` (see the module docstring); False: ζ as given."""
     force_limit_n: tuple[float, float, float] = (5.0, 5.0, 5.0)
@@ -175,6 +192,21 @@ class SmcConfig:
         return SmcConfig(surface="thesis", steering=SteeringConfig())
 
     @staticmethod
+    def tuned() -> SmcConfig:
+        """The thesis's surfaces made to fly our scenarios (what ``blimp scenario --controller smc`` flies).
+
+        Changed from :meth:`thesis` (tuned by hand on the harness's hover, y-step, line-track and 3-D
+        target scenarios with the VICON estimate): λ = 0.3 (the thesis's 0.15 needs ~27 s per e-fold),
+        ζ = 5 on the position surfaces (ζ = 150 is dead-beat at 10 Hz and saturates on every step), the
+        PID's roll and pitch dampers (the attitude is zero dynamics of these surfaces), a 0.1 s low-pass on
+        the estimated velocities and rates, a 3 s one on the wind estimate and a 0.6 m/s into-wind
+        threshold (the VICON estimate is noisy, and its wind observer more so).
+        """
+        return replace(SmcConfig.thesis(), lambda_position_1_s=0.3, zeta_position_1_s=5.0,
+                       roll_damping_n_s_rad=10.0, pitch_damping_n_s_rad=5.0, wind_filter_s=3.0,
+                       rate_filter_s=0.1, steering=SteeringConfig(into_wind_min_m_s=0.6))
+
+    @staticmethod
     def thesis_wind() -> SmcConfig:
         """The thesis's wind runs: C raised to 4 (section 3.2, Figs. 16-17)."""
         return replace(SmcConfig.thesis(), c_speed=4.0)
@@ -186,9 +218,13 @@ class SmcConfig:
                      "zeta_lqr_1_s", "trim_resolution_m_s", "max_position_error_m", "lqr_integral_limit_m_s"):
             v = getattr(self, name)
             require(math.isfinite(v) and v > 0.0, f"{name} must be finite and > 0, got {v!r}")
+        require(self.thesis_max_position_error_m > 0.0,
+                f"thesis_max_position_error_m must be > 0 (inf: no limit), got {self.thesis_max_position_error_m!r}")
         for name in ("switching_gain_speed", "switching_gain_position", "switching_gain_heading",
                      "boundary_layer_speed", "boundary_layer_position", "boundary_layer_heading",
-                     "switching_gain_lqr", "boundary_layer_lqr"):
+                     "switching_gain_lqr", "boundary_layer_lqr", "roll_damping_n_s_rad",
+                     "pitch_damping_n_s_rad", "wind_filter_s", "output_filter_s",
+                     "rate_filter_s"):
             v = getattr(self, name)
             require(math.isfinite(v) and v >= 0.0, f"{name} must be finite and >= 0, got {v!r}")
         require(len(self.lqr_integral_weights) == 3
@@ -203,6 +239,13 @@ class SmcConfig:
             self.steering.validate()
         except ValueError as exc:
             raise ValueError(f"steering.{exc}") from None
+
+
+def _bounded(error: float, rate: float, limit: float) -> tuple[float, float]:
+    """``(error, its rate)`` with the error limited to ±``limit`` (a clipped error is constant: rate 0)."""
+    if abs(error) <= limit:
+        return error, rate
+    return math.copysign(limit, error), 0.0
 
 
 def _switch(s: FloatArray, gain: FloatArray, layer: FloatArray) -> FloatArray:
@@ -261,7 +304,7 @@ class SmcController:
         self._steer_vec = config.steering.vector()
         self._limit = np.asarray(config.force_limit_n, dtype=float)
         self._steer_state = np.array([-1.0, 0.0])
-        self._steer_out = np.zeros(5)
+        self._steer_out = np.zeros(6)
         self._pending: FloatArray | None = None
         self._offset = np.zeros(3)
         self._zero3 = np.zeros(3)
@@ -269,6 +312,10 @@ class SmcController:
         self._integral = np.zeros(3)
         self._z_dot_world = np.zeros(3)
         self._integral_mode = -1
+        self._design_note = ""
+        self._wind_lp: FloatArray | None = None
+        self._law_lp: FloatArray | None = None
+        self._nu_lp: FloatArray | None = None
 
     def reset(self, force_body_n: FloatArray | None = None) -> None:
         """Forget history; with ``force_body_n`` the first output equals it (bumpless switching)."""
@@ -277,11 +324,23 @@ class SmcController:
         self._pending = None
         self._integral[:] = 0.0
         self._integral_mode = -1
+        self._wind_lp = None
+        self._law_lp = None
+        self._nu_lp = None
         if force_body_n is not None:
             f = np.asarray(force_body_n, dtype=float).reshape(3)
             if not np.all(np.isfinite(f)) or np.any(np.abs(f) > self._limit):
                 raise ValueError(f"bumpless reset needs a finite force within the limits, got {f}")
             self._pending = f.copy()
+
+    def _filtered_wind(self, wind: FloatArray, dt_s: float) -> FloatArray:
+        """The wind estimate low-passed with ``wind_filter_s`` (the first one passes through)."""
+        tau = self.config.wind_filter_s
+        if self._wind_lp is None or tau <= 0.0:
+            self._wind_lp = wind.copy()
+        else:
+            self._wind_lp = self._wind_lp + dt_s / (tau + dt_s) * (wind - self._wind_lp)
+        return self._wind_lp.copy()
 
     def _zeta(self, zeta: FloatArray, dt: float) -> FloatArray:
         if self.config.discrete_reaching:
@@ -304,7 +363,20 @@ class SmcController:
         if reason is not None:
             return invalid(reason)
         x = model_state(estimate)
-        wind = wind_of(estimate)
+        wind = self._filtered_wind(wind_of(estimate), dt_s)
+        v_ground = np.asarray(estimate.velocity_ned_m_s, dtype=float)
+        tau_nu = self.config.rate_filter_s
+        if tau_nu > 0.0 and self.config.surface == "thesis":
+            # the VICON estimate's velocities and rates are noisy and these surfaces act on them at a
+            # high gain: a first-order filter, as the PID's on its derivative terms
+            nu = np.concatenate([x[0:6], v_ground])
+            if self._nu_lp is None:
+                self._nu_lp = nu.copy()
+            else:
+                self._nu_lp = self._nu_lp + dt_s / (tau_nu + dt_s) * (nu - self._nu_lp)
+            x = x.copy()
+            x[0:6] = self._nu_lp[0:6]
+            v_ground = self._nu_lp[6:9].copy()
         mode, ref = reference_vector(reference)
         steer_state = self._steer_state.copy()
         steer(mode, ref, x, wind, self._steer_vec, steer_state, self._steer_out)
@@ -313,19 +385,34 @@ class SmcController:
             self._integral[:] = 0.0  # the integrals of one reference mode mean nothing in the other
         self._z_dot_world[:] = 0.0
         if self.config.surface == "thesis":
-            out = self._thesis_surfaces(x, wind, np.asarray(estimate.velocity_ned_m_s, dtype=float), mode, ref, hmode)
+            out = self._thesis_surfaces(x, wind, v_ground, mode, ref, hmode)
         else:
             out = self._lqr_surfaces(x, wind, mode, ref, hmode)
-        if isinstance(out, str):
+            if isinstance(out, str):
+                # no LQR design anywhere near this operating point: the thesis surfaces need no trim
+                note = out
+                out = self._thesis_surfaces(x, wind, np.asarray(estimate.velocity_ned_m_s, dtype=float), mode, ref,
+                                            hmode)
+                self._design_note = f"{note}; flying the thesis surfaces"
+        if isinstance(out, str):  # pragma: no cover - the thesis surfaces always exist
             return invalid(out)
         s, a, G, zeta, gain, layer, extra = out
         s_dot_des = -self._zeta(zeta, dt_s) * s - _switch(s, gain, layer)
         cond = float(np.linalg.cond(G))
-        if not math.isfinite(cond) or cond > 1e10:
-            return invalid(f"smc: surface input matrix is singular (cond {cond:.3g})")
-        f_eq = np.linalg.solve(G, -a)
-        f_sw = np.linalg.solve(G, s_dot_des)
+        if math.isfinite(cond) and cond <= 1e10:
+            f_eq = np.linalg.solve(G, -a)
+            f_sw = np.linalg.solve(G, s_dot_des)
+        else:
+            # a surface the forces cannot move (e.g. a heading weight of 0 at a singular attitude): the
+            # least-squares force, so the other surfaces are still served
+            f_eq = np.linalg.lstsq(G, -a, rcond=1e-10)[0]
+            f_sw = np.linalg.lstsq(G, s_dot_des, rcond=1e-10)[0]
         law = f_eq + f_sw
+        damper = np.array([-self.config.pitch_damping_n_s_rad * x[4], self.config.roll_damping_n_s_rad * x[3], 0.0])
+        law = law + damper
+        tau_out = self.config.output_filter_s
+        if tau_out > 0.0 and self._law_lp is not None:
+            law = self._law_lp + dt_s / (tau_out + dt_s) * (law - self._law_lp)
         offset = self._pending - law if self._pending is not None else self._offset
         want = law + offset
         saturated = bool(np.any(np.abs(want) > self._limit))
@@ -342,6 +429,7 @@ class SmcController:
         if not np.all(np.isfinite(force)):
             return invalid("smc: non-finite output")
         self._pending = None
+        self._law_lp = law.copy()
         self._offset = offset * math.exp(-dt_s / self.config.bumpless_time_s)
         self._steer_state = steer_state
         if not saturated:  # conditional integration: no windup while the forces are at their limits
@@ -359,9 +447,11 @@ class SmcController:
             "heading_mode": HEADING_MODES[hmode],
             "surface_matrix_condition": cond,
             "saturated": saturated,
+            "design_fallback": self._design_note,
             **extra,
         }
-        return ControlResult(force, True, "ok", diagnostics=diagnostics)
+        return ControlResult(force, True, "ok" if not self._design_note else "ok (design fallback)",
+                             diagnostics=diagnostics)
 
     # ------------------------------------------------------------------------------------------
     def _thesis_surfaces(self, x: FloatArray, wind: FloatArray, v_g: FloatArray, mode: int, ref: FloatArray,
@@ -386,6 +476,7 @@ class SmcController:
                     + (q * sf + r * cf) * st * pitch_rate / (ct * ct))
         yaw_acc_b = (B[4, :] * sf + B[5, :] * cf) / ct
         lam = cfg.lambda_position_1_s
+        emax = cfg.thesis_max_position_error_m
         s = np.zeros(3)
         a = np.zeros(3)
         G = np.zeros((3, 3))
@@ -395,8 +486,9 @@ class SmcController:
         layer = np.array([fp, fp, fp])
         # altitude (third row)
         climb = -v_g[2]
-        s[2] = climb + lam * (-x[8] - ref[2])
-        a[2] = -acc0[2] + lam * climb
+        e_z, r_z = _bounded(-x[8] - ref[2], climb, emax)
+        s[2] = climb + lam * e_z
+        a[2] = -acc0[2] + lam * r_z
         G[2] = -acc_b[2]
         # heading surface
         e_psi = float(wrap_pi(yaw - yaw_d))
@@ -408,18 +500,21 @@ class SmcController:
             G[0] = cfg.c_speed * B[0]
             zeta[0], gain[0], layer[0] = cfg.zeta_speed_1_s, cfg.switching_gain_speed, cfg.boundary_layer_speed
             e_y = x[7] - ref[1]
-            s_lat, a_lat, G_lat = v_g[1] + lam * e_y, acc0[1] + lam * v_g[1], acc_b[1]
+            e_y, r_y = _bounded(e_y, v_g[1], emax)
+            s_lat, a_lat, G_lat = v_g[1] + lam * e_y, acc0[1] + lam * r_y, acc_b[1]
             w = 1.0 - sigma
         else:
             cp, sp = math.cos(yaw), math.sin(yaw)
             d_n, d_e = x[6] - ref[0], x[7] - ref[1]
             va = cp * v_g[0] + sp * v_g[1]
-            s[0] = va + lam * (cp * d_n + sp * d_e)
-            a[0] = cp * acc0[0] + sp * acc0[1] + lam * va
+            e_a, r_a = _bounded(cp * d_n + sp * d_e, va, emax)
+            s[0] = va + lam * e_a
+            a[0] = cp * acc0[0] + sp * acc0[1] + lam * r_a
             G[0] = cp * acc_b[0] + sp * acc_b[1]
             vl = -sp * v_g[0] + cp * v_g[1]
-            s_lat = vl + lam * (-sp * d_n + cp * d_e)
-            a_lat = -sp * acc0[0] + cp * acc0[1] + lam * vl
+            e_l, r_l = _bounded(-sp * d_n + cp * d_e, vl, emax)
+            s_lat = vl + lam * e_l
+            a_lat = -sp * acc0[0] + cp * acc0[1] + lam * r_l
             G_lat = -sp * acc_b[0] + cp * acc_b[1]
             w = 1.0 if hmode == H_HOLD else (0.0 if hmode == H_TARGET else w_lat)
         k = cfg.heading_weight_m_rad
@@ -522,17 +617,29 @@ class SmcController:
         still_air = mode != MODE_SPEED and hmode in (H_HOLD, H_TARGET)
         design_wind = np.zeros(3) if still_air else wind_c
         design = self._design(mode, design_wind, float(ref[0]), free_heading)
-        if isinstance(design, str) and hmode == H_WIND:
-            # a head wind of about 2.25-2.9 m/s has no trim that holds the position (the nose-down
-            # hover branch ends, the level branch starts): fly on the design of the nearest wind
-            # speed that has one, best effort, rather than give up
-            for scale in (1.1, 0.9, 1.2, 0.8, 1.3, 0.7):
-                fallback = self._design(mode, wind_c * scale, float(ref[0]), free_heading)
-                if not isinstance(fallback, str):
-                    design, design_wind = fallback, wind_c * scale
-                    break
+        self._design_note = ""
         if isinstance(design, str):
-            return design
+            # no trim at this operating point (a head wind of about 2.25-2.9 m/s, where the nose-down
+            # hover branch ends; a crosswind on a held heading; a noisy first wind estimate): fly on the
+            # design of the nearest wind speed that has one, else the still-air design (best effort, the
+            # equivalent control still sees the real wind) rather than give up: a valid input always
+            # gets a force
+            reason = design
+            candidates = [wind_c * scale for scale in (1.1, 0.9, 1.2, 0.8, 1.3, 0.7, 0.5, 0.25)] + [np.zeros(3)]
+            for w_try in candidates:
+                fallback = self._design(mode, w_try, float(ref[0]), free_heading)
+                if not isinstance(fallback, str):
+                    design, design_wind = fallback, w_try
+                    break
+            if isinstance(design, str) and mode == MODE_SPEED:
+                for u_try in (0.5 * float(ref[0]), 0.0):
+                    fallback = self._design(mode, np.zeros(3), u_try, free_heading)
+                    if not isinstance(fallback, str):
+                        design, design_wind = fallback, np.zeros(3)
+                        break
+            if isinstance(design, str):
+                return design
+            self._design_note = f"{reason}; flying the design for wind {np.round(design_wind, 2).tolist()} m/s"
         xc = x.copy()
         if mode == MODE_SPEED:
             d_ne = np.array([0.0, x[7] - ref[1], 0.0])
@@ -543,6 +650,12 @@ class SmcController:
         xc[8] = x[8] + ref[2] - 1.0  # the design trims at 1 m; the model does not depend on altitude
         xc[11] = float(wrap_pi(x[11] - frame_yaw))
         dx = xc - design.x_trim
+        if mode != MODE_SPEED:
+            # a moving reference (line track): the surface regulates the velocity relative to the
+            # reference's own velocity, not to rest (else the bounded position error caps the speed)
+            v_ref = np.where(np.isfinite(ref[4:7]), ref[4:7], 0.0)
+            if np.any(v_ref != 0.0):
+                dx[0:3] -= R_world_body(x[9], x[10], x[11]).T @ v_ref
         # bounded errors: a large move or turn goes at a bounded rate instead of saturating the forces
         # (which would excite the roll and pitch pendulums); a clipped component is constant, so it
         # drops out of the surface's derivative

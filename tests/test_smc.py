@@ -138,12 +138,38 @@ def test_invalid_inputs_give_ok_false(model: AirshipModel) -> None:
         np.testing.assert_array_equal(res.force_body_n, np.zeros(3))
 
 
-def test_unholdable_crosswind_is_reported_not_flown(model: AirshipModel) -> None:
-    # a reference heading side-on to a 4 m/s wind: no trim exists within ±5 N (side-on limit ≈ 2.15 m/s)
+def test_unholdable_crosswind_is_flown_on_a_fallback_design_not_refused(model: AirshipModel) -> None:
+    # a reference heading side-on to a 4 m/s wind: no trim exists within ±5 N (side-on limit ≈ 2.15 m/s);
+    # valid input still gets a force (ok=True), on the nearest design that exists, and says so
     h = hover_trim(model)
     est = estimate_from_state(h.x, wind_ned_m_s=np.array([0.0, -4.0, 0.0]))
     res = SmcController().step(est, position_reference(0.0, 0.0, 1.0, yaw_rad=0.0), 0.1)
-    assert not res.ok and "no trim" in res.status
+    assert res.ok and res.status == "ok (design fallback)"
+    assert "no trim" in res.diagnostics["design_fallback"]
+    assert np.abs(res.force_body_n).max() <= LIMIT
+
+
+@pytest.mark.parametrize("preset", ["lqr", "thesis", "tuned"])
+def test_ok_on_every_valid_input(model: AirshipModel, preset: str) -> None:
+    # noisy wind estimates from any direction up to 9 m/s, odd attitudes, both reference modes: the
+    # first pass refused a third of a VICON-fed run ("no trim"); ok=False is for invalid input only
+    rng = np.random.default_rng(5)
+    config = {"lqr": SmcConfig(), "thesis": SmcConfig.thesis(), "tuned": SmcConfig.tuned()}[preset]
+    c = SmcController(config)
+    h = hover_trim(model)
+    n_ok = 0
+    for i in range(40):
+        x = h.x.copy()
+        x[0:6] += rng.normal(0.0, 0.3, 6)
+        x[9:12] += rng.normal(0.0, [0.2, 0.2, 2.0])
+        wind = np.array([*rng.uniform(-9.0, 9.0, 2) * (i % 4) / 3.0, 0.0])
+        north, east = (float(v) for v in rng.uniform(-5.0, 5.0, 2))
+        ref = position_reference(north, east, 1.0) if i % 2 else speed_reference(
+            float(rng.uniform(0.0, 1.5)), float(rng.uniform(-3.0, 3.0)), 1.0)
+        res = c.step(estimate_from_state(x, wind_ned_m_s=wind), ref, 0.1)
+        assert np.all(np.isfinite(res.force_body_n)) and np.abs(res.force_body_n).max() <= LIMIT
+        n_ok += res.ok
+    assert n_ok == 40
 
 
 def test_integral_action_removes_the_steady_error_of_a_heavier_hull() -> None:
@@ -154,3 +180,17 @@ def test_integral_action_removes_the_steady_error_of_a_heavier_hull() -> None:
                                   sc, plant)
     assert abs(-with_i.x[-1, 8] - 1.0) < 0.01
     assert abs(-without.x[-1, 8] - 1.0) > 0.1  # the model-based surface alone leaves the extra weight
+
+
+@pytest.mark.parametrize("controller", ["smc", "smc_lqr"])
+def test_harness_run_with_the_vicon_estimate_is_ok_on_every_step(controller: str) -> None:
+    # the y steps in gusts up to 6 m/s with the VICON estimate and its noisy wind observer: the first
+    # pass returned ok=False on most of these steps ("no trim" for the estimated wind)
+    from controllers.harness import ScenarioResult, metrics, run_named
+
+    r = run_named("ystep_wind", controller)
+    assert isinstance(r, ScenarioResult)
+    m = metrics(r)
+    assert m["controller_failures"] == 0  # (ticks without a healthy estimate are not the controller's)
+    assert float(np.nanmean(r.ok)) == 1.0
+    assert max(m["forces"]["peak_command_n"]) <= LIMIT
