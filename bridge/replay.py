@@ -268,12 +268,13 @@ def load_log(path: str | Path) -> RecordedLog:
     times: list[int] = []
     with p.open("rb") as f:
         try:
-            reader = SeekingReader(f, record_size_limit=size)
+            reader = SeekingReader(f, record_size_limit=size, validate_crcs=True)  # never replay a corrupt chunk
             if reader.get_summary() is None:
                 raise LogReadError(f"{p}: has no summary section; run 'blimp log salvage {p} OUT.mcap' first")
             for _schema, channel, message in reader.iter_messages(log_time_order=True):
                 k = index_of.get(channel.topic)
                 if k is None:
+                    _check_topic(p, channel.topic)
                     k = index_of[channel.topic] = len(keys)
                     keys.append(channel.topic)
                 key_index.append(k)
@@ -283,13 +284,31 @@ def load_log(path: str | Path) -> RecordedLog:
             raise
         except Exception as exc:
             raise LogReadError(f"{p}: cannot be read as a complete MCAP file ({type(exc).__name__}: {exc}); "
-                               f"if it is truncated, run 'blimp log salvage {p} OUT.mcap' and replay OUT") from None
+                               f"if it is truncated or damaged, run 'blimp log salvage {p} OUT.mcap' and replay OUT"
+                               ) from None
     order = sorted(range(len(times)), key=times.__getitem__)  # stable: the reader's order among equal times
     if any(order[i] != i for i in range(len(order))):
         key_index = [key_index[i] for i in order]
         payloads = [payloads[i] for i in order]
         times = [times[i] for i in order]
     return RecordedLog(keys, key_index, payloads, times)
+
+
+def _check_topic(path: Path, topic: str) -> None:
+    """A recorded topic must be a plain zenoh key (no wildcards): a foreign log (ROS topics) is refused."""
+    import zenoh
+
+    problem = None
+    if any(c in topic for c in "*$?#"):
+        problem = "contains zenoh wildcard or reserved characters"
+    else:
+        try:
+            zenoh.KeyExpr(topic)
+        except Exception as exc:
+            problem = f"is not a zenoh key expression ({str(exc).split(' at ')[0]})"
+    if problem is not None:
+        raise LogReadError(f"{path}: channel topic {topic!r} {problem}; not a log recorded by 'blimp log "
+                           f"record' (topics blimp/<vehicle-id>/...)")
 
 
 @dataclass
