@@ -31,17 +31,22 @@ def have_browser() -> str:
     return ""
 
 
+def launch(pw: Any, profile_dir: Path, width: int = 1280, height: int = 800) -> Any:
+    """A persistent Chromium context (one browser = one profile dir) from a running ``sync_playwright()``."""
+    return pw.chromium.launch_persistent_context(
+        str(profile_dir), executable_path=CHROMIUM, headless=True, args=CHROMIUM_ARGS,
+        viewport={"width": width, "height": height})
+
+
 @contextlib.contextmanager
-def browser_context(profile_dir: Path, width: int = 1280, height: int = 800) -> Iterator[Any]:
-    """A persistent Chromium context (one browser = one profile dir)."""
+def browser_context(profile_dir: Path, width: int = 1280, height: int = 800) -> Iterator[tuple[Any, Any]]:
+    """``(playwright, context)``: Playwright running and one Chromium context, closed on exit."""
     from playwright.sync_api import sync_playwright
 
-    with sync_playwright() as p:
-        ctx = p.chromium.launch_persistent_context(
-            str(profile_dir), executable_path=CHROMIUM, headless=True, args=CHROMIUM_ARGS,
-            viewport={"width": width, "height": height})
+    with sync_playwright() as pw:
+        ctx = launch(pw, profile_dir, width, height)
         try:
-            yield ctx
+            yield pw, ctx
         finally:
             ctx.close()
 
@@ -77,7 +82,16 @@ def canvas_pixel_std(page: Any) -> float:
 
 
 def click_button(page: Any, name: str, timeout_s: float = 10.0) -> None:
-    page.get_by_role("button", name=name, exact=True).first.click(timeout=timeout_s * 1000)
+    """Click an enabled button by its label. Two software-rendered WebGL pages on two cores can starve
+    Playwright's stability check (animation frames), so after a short normal attempt the click is forced."""
+    button = page.get_by_role("button", name=name, exact=True).first
+    button.wait_for(state="visible", timeout=timeout_s * 1000)
+    try:
+        button.click(timeout=3000)
+    except Exception:
+        if button.is_disabled():
+            raise
+        button.click(force=True, timeout=timeout_s * 1000)
 
 
 def open_tab(page: Any, name: str, timeout_s: float = 10.0) -> None:
@@ -86,3 +100,9 @@ def open_tab(page: Any, name: str, timeout_s: float = 10.0) -> None:
 
 def panel_text(page: Any) -> str:
     return str(page.evaluate("document.body.innerText"))
+
+
+def gui_input(page: Any, label: str) -> Any:
+    """The input next to a viser GUI label (viser's text inputs are not linked to their label element)."""
+    return page.locator(f'xpath=//label[normalize-space(text())="{label}"]'
+                        '/ancestor::div[contains(@class, "mantine-Flex-root")][1]//input').first

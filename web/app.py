@@ -87,6 +87,8 @@ class Dashboard:
         self.geometry = sc.BlimpGeometry.from_params(AirshipParams())
         self.draft_queue: list[sc.Vec3] = []
         self.frames = 0
+        self.changed_frames = 0
+        self._changed = False
         self.published: dict[str, int] = {}
         self.stop_event = threading.Event()
         self._thread: threading.Thread | None = None
@@ -161,6 +163,7 @@ class Dashboard:
             not isinstance(value, np.ndarray) and old == value and key in self._last)
         if not same:
             self._last[key] = value
+            self._changed = True
             apply(value)
 
     def shown_state(self) -> tuple[sc.DashboardState, float]:
@@ -182,9 +185,11 @@ class Dashboard:
             if self.replay is not None:
                 self.replay.step(self.replay_state, self.clock())
             state, now = self.shown_state()
+            self._changed = False
             with self.server.atomic():
                 self._draw(state, now)
             self.frames += 1
+            self.changed_frames += self._changed
 
     def _draw(self, state: sc.DashboardState, now: float) -> None:
         est = state.get(wire.StateEstimate)
@@ -281,6 +286,8 @@ class Dashboard:
         gui = p.client.gui
         h = p.handles
         h["banner"] = gui.add_html(self._banner_html(), order=0)
+        h["live"] = gui.add_button("Back to live", color="green", order=0.5, visible=self.replay is not None)
+        h["live"].on_click(lambda e: self.close_replay())
         h["estop"] = gui.add_button("E-STOP", color="red", icon=None, order=1, hint="zero force and disarm at once")
         h["estop"].on_click(lambda e: self._estop(p))
         h["status"] = gui.add_html("", order=2)
@@ -338,8 +345,6 @@ class Dashboard:
             h["speed"].on_update(lambda e: self._replay_speed(float(h["speed"].value)))
             h["timeline"] = gui.add_slider("Time (s)", min=0.0, max=1.0, step=0.1, initial_value=0.0)
             h["timeline"].on_update(lambda e: self._seek(p))
-            h["live"] = gui.add_button("Back to live", color="green")
-            h["live"].on_click(lambda e: self.close_replay())
             h["replay_md"] = gui.add_markdown("")
         self.update_panel(p)
 
@@ -381,7 +386,8 @@ class Dashboard:
             f'<tr><td style="padding:1px 6px;color:#555">{html.escape(k)}</td>'
             f'<td style="padding:1px 6px;color:{LEVEL_COLOURS[lvl]};font-weight:600">{html.escape(v)}</td></tr>'
             for k, v, lvl in rows)
-        status = f'<table id="blimp-status" style="font-size:0.8em;width:100%">{cells}</table>'
+        status = ('<div style="height:11.5em;overflow-y:auto">'
+                  f'<table id="blimp-status" style="font-size:0.8em;width:100%">{cells}</table></div>')
         h = p.handles
         if status != p.last_status_html:
             h["status"].content = status
@@ -417,6 +423,8 @@ class Dashboard:
         banner = self._banner_html()
         if h["banner"].content != banner:
             h["banner"].content = banner
+        if h["live"].visible != replay:
+            h["live"].visible = replay
         if self.replay is not None:
             r = self.replay
             off = r.offset_s(self.clock())
@@ -548,6 +556,8 @@ class Dashboard:
         p = self.panels.get(event.client_id)
         if p is None:
             return
+        log.info("click from %s: ray origin %s direction %s", p.name, np.round(event.ray_origin, 3),
+                 np.round(event.ray_direction, 3))
         try:
             alt = float(p.handles["altitude"].value)
             point = sc.ground_click_to_ned(event.ray_origin, event.ray_direction, alt)
@@ -611,9 +621,8 @@ class Dashboard:
             est = self.shown_state()[0].get(wire.StateEstimate)
         c = sc.ned_to_viser(est.position_ned_m if isinstance(est, wire.StateEstimate) else (0.0, 0.0, 0.0))
         with client.atomic():
-            client.camera.up_direction = (1.0, 0.0, 0.0)
+            client.camera.position = (float(c[0]) - 0.05 * height_m, float(c[1]), height_m)
             client.camera.look_at = (float(c[0]), float(c[1]), 0.0)
-            client.camera.position = (float(c[0]) - 1e-3, float(c[1]), height_m)
 
     # -------------------------------------------------------------------------- replay
 
