@@ -36,7 +36,15 @@ from types import FrameType
 from typing import Any
 
 from blimp import wire
-from blimp.wire import ImuSample, OperatorCommand, OperatorTargets, VehicleStatus, ViconMarkers
+from blimp.wire import (
+    AltimeterSample,
+    GpsFix,
+    ImuSample,
+    OperatorCommand,
+    OperatorTargets,
+    VehicleStatus,
+    ViconMarkers,
+)
 from blimp.zenoh_session import is_replay, open_session
 from gcs.station import GcsConfig, Output, Station, make_station
 
@@ -45,6 +53,8 @@ log = logging.getLogger("gcs")
 INPUTS: dict[str, type] = {
     ViconMarkers.TOPIC: ViconMarkers,
     ImuSample.TOPIC: ImuSample,
+    GpsFix.TOPIC: GpsFix,
+    AltimeterSample.TOPIC: AltimeterSample,
     VehicleStatus.TOPIC: VehicleStatus,
     OperatorTargets.TOPIC: OperatorTargets,
     OperatorCommand.TOPIC: OperatorCommand,
@@ -159,7 +169,10 @@ class GcsProcess:
         sim = self.config.clock == "sim"
         if isinstance(msg, ViconMarkers | ImuSample):
             if sim:
-                shift = self._vicon_lead_ns if isinstance(msg, ViconMarkers) else -self.period_ns
+                if isinstance(msg, ViconMarkers):
+                    shift = self._vicon_lead_ns
+                else:  # IMU: the clock outdoors; one period behind when VICON drives it
+                    shift = 0 if self.config.estimator_source == "gps_imu" else -self.period_ns
                 self._advance_clock(msg.stamp_ns + shift)
                 self._last_sensor_wall = time.monotonic()
             rx = msg.stamp_ns if sim else rx_mono_ns
@@ -169,6 +182,13 @@ class GcsProcess:
                 st.on_imu(msg, rx, replay)
             return
         now = self._now_ns() if sim else rx_mono_ns
+        if isinstance(msg, GpsFix | AltimeterSample):
+            rx = msg.stamp_ns if sim else rx_mono_ns
+            if isinstance(msg, GpsFix):
+                st.on_gps(msg, rx, replay)
+            else:
+                st.on_altimeter(msg, rx, replay)
+            return
         if isinstance(msg, VehicleStatus):
             self._status, self._status_wall = msg, time.monotonic()
             st.on_vehicle_status(msg, now, replay)

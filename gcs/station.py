@@ -33,7 +33,9 @@ from blimp.config import require
 from blimp.frames import FloatArray
 from blimp.params import THESIS_BLIMP, AirshipParams
 from blimp.wire import (
+    AltimeterSample,
     ForceCommand,
+    GpsFix,
     ImuSample,
     OperatorCommand,
     OperatorTargets,
@@ -46,6 +48,7 @@ from blimp.wire import (
 from controllers.base import Controller
 from gcs import foxglove
 from gcs.estimator import ViconEstimator, ViconEstimatorConfig
+from gcs.gps_estimator import GpsImuConfig, GpsImuEstimator
 from gcs.guidance import NAN3, Guidance, GuidanceConfig
 from gcs.runner import ControllerRunner, RunnerConfig, review_verdict
 from gcs.supervisor import ARMED, FLYING, HOLD, Inputs, Supervisor, SupervisorConfig
@@ -87,6 +90,9 @@ class GcsConfig:
     least the period's end minus this), so the lockstep emulator gets that period's command at once."""
     predicted_points: int = 20
     """MPC predicted positions published in the status (subsampled from the horizon)."""
+    estimator_source: str = "vicon"
+    """"vicon" (the lab: markers on sensor/vicon) or "gps_imu" (outdoors: sensor/gps, sensor/imu, sensor/altimeter)."""
+    gps: GpsImuConfig = field(default_factory=GpsImuConfig)
     guidance: GuidanceConfig = field(default_factory=GuidanceConfig)
     runner: RunnerConfig = field(default_factory=RunnerConfig)
     supervisor: SupervisorConfig = field(default_factory=SupervisorConfig)
@@ -95,6 +101,8 @@ class GcsConfig:
 
     def validate(self) -> None:
         wire.key(self.vehicle_id, "x")  # raises naming the bad id
+        require(self.estimator_source in ("vicon", "gps_imu"),
+                f"estimator_source must be vicon or gps_imu, got {self.estimator_source!r}")
         require(self.clock in CLOCKS, f"clock must be one of {', '.join(CLOCKS)}, got {self.clock!r}")
         require(len(self.controllers) > 0, "controllers must name at least one controller")
         require(len(set(self.controllers)) == len(self.controllers), f"controllers has duplicates: {self.controllers}")
@@ -208,6 +216,7 @@ class Station:
         self.runner = runner
         self.trim_force_body_n = np.asarray(trim_force_body_n, dtype=float).reshape(3)
         self.estimator = ViconEstimator(config.estimator)
+        self.gps = GpsImuEstimator(config.gps) if config.estimator_source == "gps_imu" else None
         self.wind = WindEstimator(params, config.wind)
         self.guidance = Guidance(config.guidance)
         self.supervisor = Supervisor(config.supervisor)
@@ -256,6 +265,8 @@ class Station:
     def on_vicon(self, msg: ViconMarkers, rx_ns: int, replay: bool = False) -> None:
         self._mark(replay, rx_ns)
         self.stats.vicon_frames += 1
+        if self.gps is not None:
+            return
         est = self.estimator.update(msg)
         if est is None:
             return
@@ -267,8 +278,26 @@ class Station:
     def on_imu(self, msg: ImuSample, rx_ns: int, replay: bool = False) -> None:
         self._mark(replay, rx_ns)
         self.stats.imu_samples += 1
+        if self.gps is not None:
+            if self.gps.update_imu(msg):
+                self._offset_ns = msg.stamp_ns - rx_ns
+                est = self.gps.estimate_at(msg.stamp_ns)
+                self._healthy = est is not None and est.healthy
+                if self._healthy:
+                    self._good_rx_ns = rx_ns
+            return
         if self.config.use_imu:
             self.estimator.update_imu(msg)
+
+    def on_gps(self, msg: GpsFix, rx_ns: int, replay: bool = False) -> None:
+        self._mark(replay, rx_ns)
+        if self.gps is not None:
+            self.gps.update_gps(msg)
+
+    def on_altimeter(self, msg: AltimeterSample, rx_ns: int, replay: bool = False) -> None:
+        self._mark(replay, rx_ns)
+        if self.gps is not None:
+            self.gps.update_altimeter(msg)
 
     def on_vehicle_status(self, msg: VehicleStatus, rx_ns: int, replay: bool = False) -> None:
         self._mark(replay, rx_ns)
@@ -335,7 +364,9 @@ class Station:
     # -- the tick ---------------------------------------------------------------------------------
 
     def estimate(self, now_ns: int) -> StateEstimate | None:
-        """The VICON estimate extrapolated to the station time ``now_ns`` (None before the first fit)."""
+        """The estimate extrapolated to the station time ``now_ns`` (None before the first fit / fix)."""
+        if self.gps is not None:
+            return self.gps.estimate_at(self.sensor_time_ns(now_ns))
         t_filter = self.estimator.time_ns
         if t_filter is None:
             return None

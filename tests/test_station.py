@@ -15,7 +15,10 @@ import pytest
 
 from blimp.config import ConfigError
 from blimp.wire import (
+    AltimeterSample,
     ForceCommand,
+    GpsFix,
+    ImuSample,
     OperatorCommand,
     OperatorTargets,
     Reference,
@@ -76,6 +79,12 @@ class Flight:
                 for m in chunk.messages:
                     if isinstance(m, ViconMarkers):
                         self.st.on_vicon(m, m.stamp_ns, self.replay)
+                    elif isinstance(m, ImuSample):
+                        self.st.on_imu(m, m.stamp_ns, self.replay)
+                    elif isinstance(m, GpsFix):
+                        self.st.on_gps(m, m.stamp_ns, self.replay)
+                    elif isinstance(m, AltimeterSample):
+                        self.st.on_altimeter(m, m.stamp_ns, self.replay)
             status = VehicleStatus(self.now(), True, 0.1, self.armed, 4, False, math.nan, math.nan, "", 0, 0, False)
             self.st.on_vehicle_status(status, self.now())
             self.handle(self.st.tick(self.now()))
@@ -286,3 +295,17 @@ def test_process_sim_clock_ticks_on_vicon_stamps_and_watchdog() -> None:
     proc._sim_step()
     assert proc._now_ns() >= 6 * T + 2_000_000_000
     assert station.estimate_age_s(proc._now_ns()) > 2.0
+
+
+def test_outdoor_estimator_in_the_loop() -> None:
+    """estimator_source = "gps_imu": take off on GPS + IMU + altimeter and hold 1.5 m (VICON ignored)."""
+    f = Flight(estimator_source="gps_imu")
+    f.run(1.5)  # gyro bias calibration on the ground, first fixes
+    est = f.of(StateEstimate)[-1]
+    assert est.source == "gps_imu" and est.healthy
+    f.arm([(0.0, 0.0, -1.5)], [0.0])
+    f.run(20.0)
+    x = f.sim.state
+    assert abs(x[8] + 1.5) < 0.3  # the altimeter holds the height
+    assert math.dist(x[6:8], (0.0, 0.0)) < 4.0  # GPS-grade horizontal hold
+    assert f.st.supervisor.state == "armed"

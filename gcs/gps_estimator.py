@@ -1,0 +1,232 @@
+"""Outdoor state estimate from GPS, IMU and the ultrasonic altimeter, pure and deliberately modest.
+
+* **Attitude**: the gyro (minus a bias averaged while the vehicle sits still before the first fix is
+  used, ``bias_calibration_s``) integrated as ZYX Euler rates; roll and pitch are pulled toward the
+  accelerometer's gravity direction with time constant ``tilt_time_constant_s`` when the specific
+  force is within ``gravity_tolerance`` of g (a complementary filter; a blimp accelerates gently).
+  Yaw is gyro-only after calibration and drifts with the residual bias: no magnetometer here.
+* **Position and velocity** (world NED): a linear Kalman filter, state ``[p, v]``, driven by the
+  accelerometer rotated into NED plus gravity (white acceleration noise ``accel_noise_m_s2_sqrt_hz``),
+  corrected by GPS position (``eph``/``epv`` as σ; the fix is moved from its ``valid_at_ns`` to the
+  filter time with the estimated velocity: receiver latency), GPS velocity, and the altimeter
+  (down = −range · cos roll · cos pitch over flat ground at home height).
+* **Health**: initialised by the first 3-D fix; unhealthy when no 3-D fix for ``gps_timeout_s``,
+  when the IMU is silent for ``imu_timeout_s``, or when a position σ exceeds ``max_position_std_m``.
+
+Pure: every time comes from the sample stamps. Wind is not estimated here (NaN; the station's wind
+observer fills it in).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from blimp.config import require
+from blimp.frames import R_world_body, geodetic_to_ned, wrap_pi
+from blimp.wire import AltimeterSample, GpsFix, ImuSample, StateEstimate
+
+G_M_S2 = 9.80665
+_NAN3 = (math.nan, math.nan, math.nan)
+
+
+@dataclass(frozen=True)
+class GpsImuConfig:
+    """Home, noise levels and timeouts of :class:`GpsImuEstimator`."""
+
+    home_lat_deg: float = 47.397742
+    """Latitude of the NED origin, degrees (the emulator's default home)."""
+    home_lon_deg: float = 8.545594
+    """Longitude of the NED origin, degrees."""
+    home_alt_m: float = 488.0
+    """Altitude of the NED origin (the ground), m above mean sea level."""
+    accel_noise_m_s2_sqrt_hz: float = 0.3
+    """Process noise: acceleration not explained by the accelerometer, m/s²/√Hz."""
+    gps_velocity_std_m_s: float = 0.15
+    """σ of the GPS velocity, m/s."""
+    altimeter_std_m: float = 0.05
+    """σ of the altimeter-derived height, m."""
+    tilt_time_constant_s: float = 2.0
+    """Roll/pitch pull toward the accelerometer's gravity direction, s."""
+    gravity_tolerance: float = 0.1
+    """Use the accelerometer for tilt only when |f| is within this fraction of g."""
+    bias_calibration_s: float = 1.0
+    """Average the gyro this long before the first fix is used (the vehicle must sit still), s."""
+    gps_timeout_s: float = 1.5
+    """Unhealthy after this long without a 3-D fix, s."""
+    imu_timeout_s: float = 0.2
+    """Unhealthy after this long without an IMU sample, s."""
+    max_position_std_m: float = 5.0
+    """Unhealthy when a position σ exceeds this, m."""
+
+    def validate(self) -> None:
+        for name in ("accel_noise_m_s2_sqrt_hz", "gps_velocity_std_m_s", "altimeter_std_m", "tilt_time_constant_s",
+                     "gravity_tolerance", "gps_timeout_s", "imu_timeout_s", "max_position_std_m"):
+            v = getattr(self, name)
+            require(math.isfinite(v) and v > 0, f"{name} must be finite and > 0, got {v}")
+        require(math.isfinite(self.bias_calibration_s) and self.bias_calibration_s >= 0,
+                f"bias_calibration_s must be >= 0, got {self.bias_calibration_s}")
+        require(-90 <= self.home_lat_deg <= 90, f"home_lat_deg must be in [-90, 90], got {self.home_lat_deg}")
+
+
+class GpsImuEstimator:
+    """See the module docstring. Feed samples in stamp order per sensor; query :meth:`estimate_at`."""
+
+    source = "gps_imu"
+
+    def __init__(self, config: GpsImuConfig | None = None) -> None:
+        self.config = config or GpsImuConfig()
+        self.config.validate()
+        self.rpy = np.zeros(3)
+        self.gyro_bias = np.zeros(3)
+        self.rates = np.zeros(3)
+        self._bias_sum = np.zeros(3)
+        self._bias_n = 0
+        self._bias_t0: int | None = None
+        self._calibrated = self.config.bias_calibration_s == 0
+        self._imu_ns: int | None = None
+        self._accel_ned = np.zeros(3)
+        self.x: np.ndarray | None = None  # [p, v] NED
+        self.P = np.zeros((6, 6))
+        self.t_ns: int | None = None
+        self._fix_ns: int | None = None
+        self.rejected = 0
+
+    @property
+    def initialised(self) -> bool:
+        return self.x is not None
+
+    # -- IMU --------------------------------------------------------------------------------------
+
+    def update_imu(self, s: ImuSample) -> bool:
+        gyro = np.asarray(s.gyro_frd_rad_s, dtype=float)
+        f = np.asarray(s.accel_frd_m_s2, dtype=float)
+        if not (np.all(np.isfinite(gyro)) and np.all(np.isfinite(f))) or (self._imu_ns is not None
+                                                                           and s.stamp_ns <= self._imu_ns):
+            self.rejected += 1
+            return False
+        c = self.config
+        if not self._calibrated:
+            if self._bias_t0 is None:
+                self._bias_t0 = s.stamp_ns
+                self._level_from(f, 1.0)
+            self._bias_sum += gyro
+            self._bias_n += 1
+            if (s.stamp_ns - self._bias_t0) * 1e-9 >= c.bias_calibration_s:
+                self.gyro_bias = self._bias_sum / self._bias_n
+                self._calibrated = True
+        dt = 0.0 if self._imu_ns is None else (s.stamp_ns - self._imu_ns) * 1e-9
+        self._imu_ns = s.stamp_ns
+        w = gyro - self.gyro_bias
+        self.rates = w
+        if 0.0 < dt < 1.0:
+            roll, pitch, _ = self.rpy
+            cr, sr, cp, tp = math.cos(roll), math.sin(roll), math.cos(pitch), math.tan(pitch)
+            rpy_dot = np.array([w[0] + (sr * w[1] + cr * w[2]) * tp, cr * w[1] - sr * w[2],
+                                (sr * w[1] + cr * w[2]) / max(cp, 1e-3)])
+            self.rpy = self.rpy + rpy_dot * dt
+            self._level_from(f, min(1.0, dt / c.tilt_time_constant_s))
+            self.rpy[2] = wrap_pi(float(self.rpy[2]))
+        self._accel_ned = R_world_body(*self.rpy) @ f + np.array([0.0, 0.0, G_M_S2])
+        if self.x is not None and self.t_ns is not None and s.stamp_ns > self.t_ns:
+            self._predict(s.stamp_ns)
+        return True
+
+    def _level_from(self, f: np.ndarray, gain: float) -> None:
+        norm = float(np.linalg.norm(f))
+        if abs(norm - G_M_S2) > self.config.gravity_tolerance * G_M_S2:
+            return
+        roll_acc = math.atan2(-f[1], -f[2])
+        pitch_acc = math.atan2(f[0], math.hypot(f[1], f[2]))
+        self.rpy[0] += gain * wrap_pi(roll_acc - float(self.rpy[0]))
+        self.rpy[1] += gain * wrap_pi(pitch_acc - float(self.rpy[1]))
+
+    # -- the Kalman filter ------------------------------------------------------------------------
+
+    def _predict(self, t_ns: int) -> None:
+        assert self.x is not None and self.t_ns is not None
+        dt = (t_ns - self.t_ns) * 1e-9
+        if dt <= 0:
+            return
+        F = np.eye(6)
+        F[0:3, 3:6] = np.eye(3) * dt
+        a = self._accel_ned
+        self.x = F @ self.x + np.concatenate([0.5 * a * dt * dt, a * dt])
+        q = self.config.accel_noise_m_s2_sqrt_hz ** 2
+        Q = np.zeros((6, 6))
+        Q[0:3, 0:3] = np.eye(3) * q * dt**3 / 3
+        Q[0:3, 3:6] = Q[3:6, 0:3] = np.eye(3) * q * dt**2 / 2
+        Q[3:6, 3:6] = np.eye(3) * q * dt
+        self.P = F @ self.P @ F.T + Q
+        self.t_ns = t_ns
+
+    def _correct(self, H: np.ndarray, z: np.ndarray, R: np.ndarray) -> None:
+        assert self.x is not None
+        S = H @ self.P @ H.T + R
+        K = self.P @ H.T @ np.linalg.inv(S)
+        self.x = self.x + K @ (z - H @ self.x)
+        I_KH = np.eye(6) - K @ H
+        self.P = I_KH @ self.P @ I_KH.T + K @ R @ K.T
+
+    def update_gps(self, fix: GpsFix) -> bool:
+        c = self.config
+        vals = (fix.lat_deg, fix.lon_deg, fix.alt_m, fix.eph_m, fix.epv_m)
+        if fix.fix_type < 3 or not all(math.isfinite(v) for v in vals) or not self._calibrated:
+            self.rejected += 1
+            return False
+        p = np.asarray(geodetic_to_ned(fix.lat_deg, fix.lon_deg, fix.alt_m, c.home_lat_deg, c.home_lon_deg,
+                                       c.home_alt_m))
+        v = np.asarray(fix.vel_ned_m_s, dtype=float)
+        t = fix.stamp_ns
+        if self.x is None or self.t_ns is None:
+            self.x = np.concatenate([p, np.where(np.isfinite(v), v, 0.0)])
+            self.P = np.diag([fix.eph_m**2, fix.eph_m**2, fix.epv_m**2, 1.0, 1.0, 1.0])
+            self.t_ns = max(t, self._imu_ns or t)
+            self._fix_ns = t
+            return True
+        if t > self.t_ns:
+            self._predict(t)
+        lag = max(0.0, (self.t_ns - fix.valid_at_ns) * 1e-9)
+        H = np.zeros((3, 6))
+        H[:, 0:3] = np.eye(3)
+        z = p + self.x[3:6] * lag
+        self._correct(H, z, np.diag([fix.eph_m**2, fix.eph_m**2, fix.epv_m**2]))
+        if np.all(np.isfinite(v)):
+            Hv = np.zeros((3, 6))
+            Hv[:, 3:6] = np.eye(3)
+            self._correct(Hv, v, np.eye(3) * c.gps_velocity_std_m_s**2)
+        self._fix_ns = t
+        return True
+
+    def update_altimeter(self, s: AltimeterSample) -> bool:
+        if self.x is None or self.t_ns is None or not math.isfinite(s.distance_m):
+            return False
+        if not (s.min_distance_m <= s.distance_m <= s.max_distance_m):
+            return False
+        if s.stamp_ns > self.t_ns:
+            self._predict(s.stamp_ns)
+        down = -s.distance_m * math.cos(self.rpy[0]) * math.cos(self.rpy[1])
+        H = np.zeros((1, 6))
+        H[0, 2] = 1.0
+        self._correct(H, np.array([down]), np.array([[self.config.altimeter_std_m**2]]))
+        return True
+
+    # -- output -----------------------------------------------------------------------------------
+
+    def estimate_at(self, stamp_ns: int) -> StateEstimate | None:
+        """The estimate extrapolated to ``stamp_ns`` (None before the first 3-D fix)."""
+        if self.x is None or self.t_ns is None:
+            return None
+        dt = max(0.0, (stamp_ns - self.t_ns) * 1e-9)
+        p = self.x[0:3] + self.x[3:6] * dt
+        v = self.x[3:6]
+        std = np.sqrt(np.maximum(np.diag(self.P)[0:3], 0.0) + (self.config.accel_noise_m_s2_sqrt_hz**2) * dt**3 / 3)
+        c = self.config
+        healthy = (self._fix_ns is not None and (stamp_ns - self._fix_ns) * 1e-9 <= c.gps_timeout_s
+                   and self._imu_ns is not None and (stamp_ns - self._imu_ns) * 1e-9 <= c.imu_timeout_s
+                   and float(std.max()) <= c.max_position_std_m)
+        t3 = lambda a: (float(a[0]), float(a[1]), float(a[2]))  # noqa: E731
+        return StateEstimate(stamp_ns, t3(p), t3(v), t3(self.rpy), t3(self.rates), _NAN3, t3(std), healthy,
+                             self.source)

@@ -1,0 +1,71 @@
+"""Outdoor estimator (GPS + IMU + altimeter) against the emulated plant's true state."""
+
+from __future__ import annotations
+
+import logging
+import math
+
+import numpy as np
+import pytest
+
+from blimp.wire import AltimeterSample, GpsFix, ImuSample
+from controllers.base import estimate_from_state, position_reference
+from controllers.harness import build_controller
+from gcs.gps_estimator import GpsImuConfig, GpsImuEstimator
+from plant_emulator.sim import PlantConfig, PlantSimulator
+
+log = logging.getLogger(__name__)
+
+
+def test_tracks_a_flight_from_gps_imu_and_altimeter() -> None:
+    sim = PlantSimulator(PlantConfig(seed=5))
+    pid = build_controller("pid")
+    est = GpsImuEstimator()
+    force = np.zeros(3)
+    errs: list[tuple[float, float, float, float]] = []
+    for k in range(600):  # 60 s: 2 s on the ground, then up to 2 m and 4 m north
+        chunk = sim.advance(force, 10)
+        for m in chunk.messages:
+            if isinstance(m, ImuSample):
+                est.update_imu(m)
+            elif isinstance(m, GpsFix):
+                est.update_gps(m)
+            elif isinstance(m, AltimeterSample):
+                est.update_altimeter(m)
+        x = sim.state
+        t_s = (k + 1) * 0.1
+        if t_s > 2.0:
+            ref = position_reference(4.0 if t_s > 20 else 0.0, 0.0, 2.0)
+            force = pid.step(estimate_from_state(x), ref, 0.1).force_body_n  # flown on truth
+        e = est.estimate_at(sim.t_ns)
+        if e is not None and t_s > 10.0:
+            assert e.healthy and e.source == "gps_imu"
+            errs.append((math.dist(e.position_ned_m[:2], x[6:8]), abs(e.position_ned_m[2] - x[8]),
+                         max(abs(e.attitude_rpy_rad[0] - x[9]), abs(e.attitude_rpy_rad[1] - x[10])),
+                         abs(math.remainder(e.attitude_rpy_rad[2] - x[11], math.tau))))
+    a = np.array(errs)
+    log.info("p95 horizontal %.2f m, height %.3f m, tilt %.2f deg, yaw max %.2f deg",
+             np.percentile(a[:, 0], 95), np.percentile(a[:, 1], 95), math.degrees(np.percentile(a[:, 2], 95)),
+             math.degrees(a[:, 3].max()))
+    assert len(a) > 400
+    # GPS: 1 m white + 1.5 m correlated horizontal error; the altimeter makes height good
+    assert np.percentile(a[:, 0], 95) < 4.0
+    assert np.percentile(a[:, 1], 95) < 0.15
+    assert np.percentile(a[:, 2], 95) < math.radians(2.0) and a[:, 2].max() < math.radians(5.0)  # tilt
+    assert a[:, 3].max() < math.radians(5.0)  # gyro-only yaw after the bias calibration, over 50 s
+
+
+def test_health_and_rejection() -> None:
+    est = GpsImuEstimator(GpsImuConfig(bias_calibration_s=0.0, gps_timeout_s=1.0))
+    assert est.estimate_at(0) is None
+    assert not est.update_gps(GpsFix(0, 0, 2, 47.4, 8.5, 488.0, (0.0, 0.0, 0.0), 1.0, 2.0, 8))  # 2-D fix
+    for k in range(1, 20):
+        est.update_imu(ImuSample(k * 10_000_000, (0.0, 0.0, 0.0), (0.0, 0.0, -9.80665)))
+    assert est.update_gps(GpsFix(190_000_000, 0, 3, 47.397742, 8.545594, 490.0, (0.0, 0.0, 0.0), 1.0, 2.0, 8))
+    e = est.estimate_at(190_000_000)
+    assert e is not None and e.healthy and e.position_ned_m == pytest.approx((0.0, 0.0, -2.0), abs=1e-6)
+    late = est.estimate_at(1_300_000_000)
+    assert late is not None and not late.healthy  # GPS and IMU silent
+    assert not est.update_imu(ImuSample(10_000_000, (0.0, 0.0, 0.0), (0.0, 0.0, -9.8)))  # out of order
+    with pytest.raises(ValueError, match="gps_timeout_s"):
+        GpsImuEstimator(GpsImuConfig(gps_timeout_s=0.0))
