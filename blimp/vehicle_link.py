@@ -161,14 +161,34 @@ def signing_timestamp(unix_ns: int) -> int:
     return max(0, (unix_ns - SIGNING_EPOCH_UNIX_S * 1_000_000_000) // 10_000)
 
 
+PASSPHRASE_PREFIX = "passphrase:"
+
+
+def signing_key_from_passphrase(passphrase: str) -> bytes:
+    """The 32-byte key of a passphrase: SHA-256 of its ASCII bytes, as MAVProxy's ``signing setup`` /
+    ``signing key PASSPHRASE`` derive it (so both ends can be configured with the same words)."""
+    if not passphrase:
+        raise ValueError("signing passphrase must not be empty")
+    try:
+        raw = passphrase.encode("ascii")
+    except UnicodeEncodeError:
+        raise ValueError("signing passphrase must be ASCII (MAVProxy derives the key from its ASCII bytes)") from None
+    return hashlib.sha256(raw).digest()
+
+
 def load_signing_key(path: str | Path) -> bytes:
-    """Read a 32-byte MAVLink 2 signing key: 32 raw bytes, or 64 hex digits (whitespace ignored)."""
+    """Read a 32-byte MAVLink 2 signing key: 32 raw bytes, 64 hex digits (whitespace ignored), or a line
+    ``passphrase:WORDS`` (key = SHA-256 of WORDS, as MAVProxy derives it)."""
     data = Path(path).read_bytes()
+    if data.lstrip().startswith(PASSPHRASE_PREFIX.encode()):  # before the raw check: a 32-byte passphrase line
+        try:
+            return signing_key_from_passphrase(data.decode("ascii").strip()[len(PASSPHRASE_PREFIX):].strip())
+        except (UnicodeDecodeError, ValueError) as exc:
+            raise ValueError(f"signing key file {path}: {exc}") from None
     if len(data) == 32:
         return data
     try:
-        text = data.decode("ascii").strip()
-        key = bytes.fromhex(text)
+        key = bytes.fromhex(data.decode("ascii").strip())
     except (UnicodeDecodeError, ValueError):
         raise ValueError(f"signing key file {path}: expected 32 raw bytes or 64 hex digits") from None
     if len(key) != 32:
@@ -213,6 +233,28 @@ class DatagramDecoder:
         self.mav = mav
         mav.robust_parsing = True
         mav.check_signature = self._check_signature
+        self.previous_key: bytes | None = None
+        """During a key rotation: the old key, still accepted on incoming frames (never used to sign)."""
+        self.accepted_with_previous_key = 0
+
+    def rotate_key(self, new_key: bytes, keep_previous: bool = True) -> None:
+        """Sign and verify with ``new_key`` from now on (``self.mav`` must have signing set up).
+
+        With ``keep_previous`` frames signed with the old key are still accepted (and counted in
+        :attr:`accepted_with_previous_key`) until :meth:`retire_previous_key`, so the two ends of a link
+        can be re-keyed one after the other without a gap. Replay timestamps carry over.
+        """
+        if len(new_key) != 32:
+            raise ValueError(f"signing key must be 32 bytes, got {len(new_key)}")
+        old = self.mav.signing.secret_key
+        if old is None:
+            raise ValueError("signing is not set up on this link (setup_signing first)")
+        self.mav.signing.secret_key = bytes(new_key)
+        self.previous_key = bytes(old) if keep_previous and old != new_key else None
+
+    def retire_previous_key(self) -> None:
+        """End a rotation: frames signed with the old key are rejected from now on."""
+        self.previous_key = None
 
     def _check_signature(self, msgbuf: bytearray, src_system: int, src_component: int) -> bool:
         """pymavlink's check, but the signature is verified *before* the replay timestamp is stored.
@@ -222,9 +264,19 @@ class DatagramDecoder:
         """
         key = self.mav.signing.secret_key
         assert key is not None
-        if hashlib.sha256(key + bytes(msgbuf[:-6])).digest()[:6] != bytes(msgbuf[-6:]):
+        signed, signature = bytes(msgbuf[:-6]), bytes(msgbuf[-6:])
+        if hashlib.sha256(key + signed).digest()[:6] == signature:
+            return bool(mavlink2.MAVLink.check_signature(self.mav, msgbuf, src_system, src_component))
+        old = self.previous_key
+        if old is None or hashlib.sha256(old + signed).digest()[:6] != signature:
             return False
-        return bool(mavlink2.MAVLink.check_signature(self.mav, msgbuf, src_system, src_component))
+        self.mav.signing.secret_key = old  # pymavlink's timestamp checks recompute with the signing key
+        try:
+            ok = bool(mavlink2.MAVLink.check_signature(self.mav, msgbuf, src_system, src_component))
+        finally:
+            self.mav.signing.secret_key = key
+        self.accepted_with_previous_key += ok
+        return ok
 
     def _reset(self) -> None:
         self.mav.buf = bytearray()
