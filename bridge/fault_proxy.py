@@ -128,6 +128,8 @@ class FaultCore:
         self.counters: Counter[str] = Counter()
         self.last_forward_s: float | None = None
         """When :meth:`due` last released a datagram (caller's clock)."""
+        self.max_gap_s = 0.0
+        """Longest time between two releases since :meth:`reset_max_gap` (what a receiver's timeout sees)."""
 
     def set_spec(self, spec: FaultSpec) -> None:
         """Change the faults from now on (datagrams already queued keep their release times)."""
@@ -169,8 +171,13 @@ class FaultCore:
             out.append(heapq.heappop(self._queue)[2])
         if out:
             self.counters["forwarded"] += len(out)
+            if self.last_forward_s is not None:
+                self.max_gap_s = max(self.max_gap_s, now_s - self.last_forward_s)
             self.last_forward_s = now_s
         return out
+
+    def reset_max_gap(self) -> None:
+        self.max_gap_s = 0.0
 
     def next_due_s(self) -> float | None:
         return self._queue[0][0] if self._queue else None
@@ -245,6 +252,15 @@ class FaultProxy:
         """When the proxy last delivered a datagram in ``direction`` ("up" or "down"), on its clock."""
         with self._lock:
             return (self.up if direction == "up" else self.down).last_forward_s
+
+    def max_gap_s(self, direction: str = "up", reset: bool = False) -> float:
+        """Longest gap between two delivered datagrams in ``direction`` (since the last reset)."""
+        with self._lock:
+            core = self.up if direction == "up" else self.down
+            gap = core.max_gap_s
+            if reset:
+                core.reset_max_gap()
+            return gap
 
     def counters(self) -> dict[str, dict[str, int]]:
         with self._lock:

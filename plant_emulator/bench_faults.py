@@ -198,6 +198,8 @@ class PhaseResult:
     setpoints_sent: int
     up_forwarded: int
     up_dropped: int
+    longest_delivery_gap_s: float
+    """Longest time between two setpoints the proxy delivered (> FS_CMD_TMO means a failsafe is due)."""
     failsafe_entries: int
     stayed_out_of_failsafe: bool
     recovered_by_end: bool
@@ -268,16 +270,18 @@ def run_link_faults(phase_s: float = 5.0, outage_s: float = 2.0, seed: int = 1, 
             if sender.failsafe:  # start every phase from a flying vehicle
                 sender.stream(5.0, rate_hz, until=lambda: not sender.failsafe)
             proxy.set_faults(up=spec)
+            proxy.max_gap_s("up", reset=True)
             c0, n0, k0 = counters(), sender.setpoints_sent, len(sender.transitions)
             t0 = sender.clock()
             sender.stream(duration, rate_hz)
+            gap = proxy.max_gap_s("up")
             proxy.set_faults(up=PASS)
             sender.stream(max(spec.delay_s + spec.jitter_s + spec.reorder_hold_s, 0.0) + 0.3, rate_hz)  # drain
             c1 = counters()
             entries = sum(1 for tr in sender.transitions[k0:] if tr.system_status == M.MAV_STATE_CRITICAL)
             return PhaseResult(name, spec.describe(), sender.clock() - t0, sender.setpoints_sent - n0,
                                c1.get("forwarded", 0) - c0.get("forwarded", 0),
-                               c1.get("dropped", 0) - c0.get("dropped", 0), entries, entries == 0,
+                               c1.get("dropped", 0) - c0.get("dropped", 0), gap, entries, entries == 0,
                                not sender.failsafe)
 
         baseline = phase("baseline", PASS, phase_s)
@@ -371,6 +375,152 @@ def fuzz_udp(n_inputs: int = 10_000, seed: int = 21, batch: int = 50) -> dict[st
 
 
 # ----------------------------------------------------------------------------------------------
+# wire decoders
+
+
+def fuzz_wire(n_inputs: int = 100_000, seed: int = 1) -> dict[str, Any]:
+    """Mutated wire payloads into ``blimp.wire.decode``: refused with WireError, or decoded; anything else is a bug."""
+    import dataclasses as dc
+    import random
+    import typing
+    from collections import Counter
+
+    from blimp import wire
+
+    rng = random.Random(seed)
+
+    def value(tp: Any, k: int) -> Any:
+        if tp is int:
+            return k
+        if tp is float:
+            return 0.5 * k
+        if tp is str:
+            return f"s{k}"
+        if tp is bool:
+            return True
+        args = typing.get_args(tp)
+        if len(args) == 2 and args[1] is Ellipsis:
+            return (value(args[0], k),)
+        return tuple(value(a, k + i) for i, a in enumerate(args))
+
+    valid = []
+    for cls in wire.MESSAGE_TYPES.values():
+        hints = typing.get_type_hints(cls)
+        valid.append(wire.encode(cls(**{f.name: value(hints[f.name], i) for i, f in enumerate(dc.fields(cls))})))
+    hostile = [b"NaN", b"Infinity", b"-Infinity", b"1e400", b"9" * 400, b"null", b"true", b'"x"', b"[]", b"{}",
+               b"[[[[[[]]]]]]", b"-0", b"18446744073709551616", b'"\\ud800"']
+    outcomes: Counter[str] = Counter()
+    other: list[str] = []
+    max_s = 0.0
+    t0 = time.perf_counter()
+    for _ in range(n_inputs):
+        base = bytearray(rng.choice(valid))
+        op = rng.randrange(5)
+        if op == 0:  # random bytes changed
+            for _ in range(rng.randint(1, 4)):
+                base[rng.randrange(len(base))] = rng.randrange(256)
+        elif op == 1:  # truncated
+            base = base[: rng.randrange(len(base))]
+        elif op == 2:  # a value replaced by a hostile literal
+            colons = [i for i, c in enumerate(base) if c == ord(":")]
+            at = rng.choice(colons) + 1
+            end = at
+            while end < len(base) and base[end] not in b",}":
+                end += 1
+            base[at:end] = rng.choice(hostile)
+        elif op == 3:  # a field renamed / removed
+            base = bytearray(bytes(base).replace(b'"stamp_ns"', rng.choice([b'"stamp"', b'"stamp_ns2"', b'"_v"'])))
+        else:  # random bytes
+            base = bytearray(rng.randbytes(rng.randrange(0, 200)))
+        t = time.perf_counter()
+        try:
+            wire.decode(bytes(base))
+            outcomes["decoded"] += 1
+        except wire.WireError:
+            outcomes["wire_error"] += 1
+        except Exception as exc:  # a bug: record it
+            outcomes["other_exception"] += 1
+            if len(other) < 5:
+                other.append(f"{type(exc).__name__}: {exc}"[:200])
+        max_s = max(max_s, time.perf_counter() - t)
+    return {"inputs": n_inputs, "outcomes": dict(outcomes), "other_exceptions": other,
+            "max_input_ms": max_s * 1e3, "wall_s": time.perf_counter() - t0}
+
+
+# ----------------------------------------------------------------------------------------------
+# the recorder killed mid-flight
+
+
+def _publish_until(stop: threading.Event, pub: Any, sent: list[int], rate_hz: float) -> None:
+    """Publish stamped force commands at ``rate_hz`` until ``stop``; record each send time (UNIX ns)."""
+    from blimp import wire
+
+    while not stop.is_set():
+        t = time.time_ns()
+        pub.put(wire.encode(wire.ForceCommand(t, (0.0, 0.0, -1.8), "pid", True)))
+        sent.append(t)
+        stop.wait(1.0 / rate_hz)
+
+
+def recorder_crash(trials: int = 3, rate_hz: float = 100.0, seed: int = 1) -> dict[str, Any]:
+    """SIGKILL a ``blimp log record`` process mid-flight, salvage its log: messages and seconds lost."""
+    import random
+    import signal
+
+    import zenoh
+
+    from blimp import wire
+    from blimp.zenoh_session import open_session
+    from gcs.log_cli import salvage
+
+    rng = random.Random(seed)
+    out: list[dict[str, Any]] = []
+    tmp = Path(tempfile.mkdtemp(prefix="bench-crash-"))
+    for trial in range(trials):
+        with socket.socket() as s:
+            s.bind(("127.0.0.1", 0))
+            port = s.getsockname()[1]
+        endpoint = f"tcp/127.0.0.1:{port}"
+        router = open_session("router", listen=[endpoint])
+        log_path = tmp / f"crash{trial}.mcap"
+        rec_log = tmp / f"record{trial}.log"
+        stop = threading.Event()
+        sent: list[int] = []
+        with open(rec_log, "wb") as lf:
+            proc = subprocess.Popen([*blimp_argv(), "log", "record", "--vehicle-id", "crash", "--out", str(log_path),
+                                     "--connect", endpoint], stdout=lf, stderr=subprocess.STDOUT,
+                                    stdin=subprocess.DEVNULL)
+        try:
+            pub = router.declare_publisher(wire.key("crash", wire.ForceCommand.TOPIC),
+                                           congestion_control=zenoh.CongestionControl.BLOCK)
+            deadline = time.monotonic() + STARTUP_S
+            while not pub.matching_status.matching and time.monotonic() < deadline and proc.poll() is None:
+                time.sleep(0.02)
+            th = threading.Thread(target=_publish_until, args=(stop, pub, sent, rate_hz), daemon=True)
+            th.start()
+            time.sleep(2.5 + rng.random())  # a random moment between two flushes
+            t_kill = time.time_ns()
+            os.kill(proc.pid, signal.SIGKILL)
+            proc.wait(5)
+            stop.set()
+            th.join(2)
+            res = salvage(log_path, tmp / f"crash{trial}.salvaged.mcap", overwrite=True)
+            before = [t for t in sent if t <= t_kill]
+            lost_s = None if res.end_ns is None or not before else (before[-1] - res.end_ns) * 1e-9
+            out.append({"published_before_kill": len(before), "salvaged": res.messages,
+                        "lost_messages": len(before) - res.messages, "lost_s": lost_s})
+        finally:
+            stop.set()
+            if proc.poll() is None:
+                proc.kill()
+                proc.wait(5)
+            router.close()
+    lost = [t["lost_s"] for t in out if t["lost_s"] is not None]
+    return {"trials": out, "flush_interval_s": 1.0, "rate_hz": rate_hz,
+            "max_lost_s": max(lost) if lost else None, "mean_lost_s": sum(lost) / len(lost) if lost else None}
+
+
+# ----------------------------------------------------------------------------------------------
 # the benchmark command
 
 
@@ -391,9 +541,13 @@ def run_bench(quick: bool = False, seed: int = 1) -> dict[str, Any]:
         "mean_input_us": r.mean_input_s * 1e6, "wall_s": r.wall_s, "answers_after": r.answers_after, "ok": r.ok}
     log.info("fuzzing the real UDP port")
     results["fuzz_udp"] = fuzz_udp(2_000 if quick else 10_000)
+    log.info("fuzzing the wire decoders")
+    results["fuzz_wire"] = fuzz_wire(10_000 if quick else 100_000, seed=seed)
     log.info("command link through the fault proxy")
     link = run_link_faults(phase_s=3.0 if quick else 8.0, seed=seed)
     results["link"] = dataclasses.asdict(link)
+    log.info("recorder killed with SIGKILL")
+    results["recorder_crash"] = recorder_crash(trials=1 if quick else 3, seed=seed)
     return results
 
 
@@ -410,6 +564,9 @@ def format_report(r: dict[str, Any]) -> str:
         f"fuzz real UDP port: {u['inputs']} datagrams in {u['wall_s']:.1f} s; emulator alive: {u['emulator_alive']}; "
         f"answers a command afterwards: {u['answers_command_after']} ({u['command_round_trip_after_s'] * 1e3:.0f} ms); "
         f"SYS_STATUS errors_comm {u['errors_comm_before']} -> {u['errors_comm_after']}",
+        f"fuzz wire decoders: {r['fuzz_wire']['inputs']} payloads: "
+        + ", ".join(f"{a}={v}" for a, v in sorted(r["fuzz_wire"]["outcomes"].items()))
+        + f"; slowest {r['fuzz_wire']['max_input_ms']:.2f} ms",
         f"command link (setpoints at {k['rate_hz']:g} Hz, FS_CMD_TMO {k['command_timeout_s']:g} s, "
         f"FS_RECOVER_N {k['recover_setpoints']}):",
         f"  baseline: {k['baseline']['setpoints_sent']} sent, {k['baseline']['up_forwarded']} delivered, failsafe "
@@ -421,9 +578,15 @@ def format_report(r: dict[str, Any]) -> str:
     ]
     for p in k["phases"]:
         lines.append(f"  {p['name']:<36} [{p['faults']}]: {p['setpoints_sent']} sent, {p['up_forwarded']} delivered, "
-                     f"{p['up_dropped']} dropped; failsafe entries {p['failsafe_entries']} -> "
+                     f"{p['up_dropped']} dropped, longest gap {p['longest_delivery_gap_s']:.2f} s; failsafe entries "
+                     f"{p['failsafe_entries']} -> "
                      + ("stayed out of failsafe" if p["stayed_out_of_failsafe"] else
                         f"FAILSAFE ({'recovered' if p['recovered_by_end'] else 'not recovered'})"))
+    c = r["recorder_crash"]
+    lines.append(f"recorder SIGKILLed mid-flight ({c['rate_hz']:g} Hz, flush every {c['flush_interval_s']:g} s), "
+                 f"{len(c['trials'])} trials: lost " + ", ".join(
+                     f"{t['lost_messages']} msgs / {_s(t['lost_s'])}" for t in c["trials"])
+                 + f"; max {_s(c['max_lost_s'])}")
     return "\n".join(lines)
 
 
@@ -440,5 +603,6 @@ def run(args: argparse.Namespace) -> int:
     args.out.write_text(json.dumps(r, indent=2, default=str))
     print(f"wrote {args.out}")  # noqa: T201
     ok = (r["fuzz_vehicle"]["ok"] and r["fuzz_udp"]["emulator_alive"] and r["fuzz_udp"]["answers_command_after"]
+          and r["fuzz_wire"]["outcomes"].get("other_exception", 0) == 0
           and r["link"]["time_to_failsafe_s"] is not None and r["link"]["time_to_recover_s"] is not None)
     return 0 if ok else 1

@@ -229,6 +229,9 @@ def test_emulator_fails_safe_on_a_cut_link_recovers_and_rides_out_degraded_links
     assert set(phases) == {name for name, _ in DEGRADED}
     for name in ("delay_200ms", "duplicate_30pct", "reorder_30pct"):
         assert phases[name].stayed_out_of_failsafe, phases[name]
+    for p in r.phases:  # the vehicle enters failsafe exactly when the link left a gap longer than its timeout
+        if p.longest_delivery_gap_s < timeout - 0.25:
+            assert p.failsafe_entries == 0, p
     assert phases["duplicate_30pct"].up_forwarded > phases["duplicate_30pct"].setpoints_sent
     drop = phases["drop_30pct"]
     assert drop.up_dropped > 0 and drop.recovered_by_end  # any failsafe it caused was left again
