@@ -8,7 +8,7 @@
   force rate limit (``force_rate_limit_n_s``), so no switch can jump the force by more than
   ``force_rate_limit_n_s / rate_hz`` per step.
 * **Design review**: a controller whose review verdict starts with "fail" is refused.
-* **Fallback**: ``max_failures`` steps in a row with ``ok=False``, or ``max_overruns`` deadline
+* **Fallback**: ``max_failures`` steps with ``ok=False`` among the last ``failure_window``, or ``max_overruns`` deadline
   misses in a row, switch to the fallback controller (bumpless too); the reason is kept in
   :attr:`ControllerRunner.events`. If the fallback also fails, the step reports ``ok=False`` and the
   supervisor holds the trim force.
@@ -18,6 +18,7 @@ Pure: no clock (step times are passed in), no I/O.
 
 from __future__ import annotations
 
+import collections
 import logging
 import math
 from collections.abc import Callable, Mapping
@@ -44,7 +45,10 @@ class RunnerConfig:
     force_limit_n: Vec3 = (5.0, 5.0, 5.0)
     """Per-axis force limit, N."""
     max_failures: int = 3
-    """Consecutive ok=False steps before falling back."""
+    """ok=False steps among the last ``failure_window`` steps before falling back (a failing controller
+    that recovers every other step must not keep the vehicle flapping between it and a hold)."""
+    failure_window: int = 10
+    """Steps over which failures are counted."""
     max_overruns: int = 5
     """Consecutive deadline misses before falling back."""
     fallback: str = "pid"
@@ -58,6 +62,8 @@ class RunnerConfig:
                 f"force_limit_n must be finite and > 0, got {self.force_limit_n}")
         require(self.max_failures >= 1, f"max_failures must be >= 1, got {self.max_failures}")
         require(self.max_overruns >= 1, f"max_overruns must be >= 1, got {self.max_overruns}")
+        require(self.failure_window >= self.max_failures,
+                f"failure_window ({self.failure_window}) must be >= max_failures ({self.max_failures})")
         require(bool(self.fallback), "fallback must name a controller")
 
     @property
@@ -131,6 +137,8 @@ class ControllerRunner:
         self.active = initial
         self.applied_force_body_n = np.zeros(3)
         self.failures = 0
+        self._recent: collections.deque[bool] = collections.deque(maxlen=self.config.failure_window)
+        self.last_status = "ok"
         self.overruns = 0
         self.deadline_misses = 0
         self.steps = 0
@@ -171,6 +179,7 @@ class ControllerRunner:
         self.controllers[name].reset(f)
         self.active = name
         self.failures = 0
+        self._recent.clear()
         self.overruns = 0
 
     def start(self, force_body_n: FloatArray | None = None) -> None:
@@ -206,10 +215,13 @@ class ControllerRunner:
         if ok and not bool(np.all(np.isfinite(raw))):
             ok, status = False, "non-finite force"
         self.steps += 1
+        self.last_status = f"{name}: {status}"
+        self._recent.append(not ok)
         if not ok:
             self.failures += 1
-            if self.failures >= self.config.max_failures:
-                self._fallback(f"failed {self.failures} steps in a row ({status})", events)
+            n_bad = sum(self._recent)
+            if n_bad >= self.config.max_failures:
+                self._fallback(f"failed {n_bad} of its last {len(self._recent)} steps ({status})", events)
             self.last_ok = False
             return RunnerStep(self.applied_force_body_n.copy(), raw, False, status, name, None, events)
         self.failures = 0

@@ -399,7 +399,8 @@ class Station:
         armed = bool(self._status.armed) if self._status is not None else False
         prev_state = self.supervisor.state
         d = self.supervisor.update(Inputs(now_ns, age, bool(est is not None and est.healthy), self.link_ok(now_ns),
-                                          armed, self.runner.last_ok, position, self.guidance.landed))
+                                          armed, self.runner.last_ok, position, self.guidance.landed,
+                                          self.runner.last_status))
         if d.armed_now and est is not None:
             self.guidance.reset(est.position_ned_m, now_ns, est.attitude_rpy_rad[2])
             self.runner.start(None)

@@ -110,6 +110,8 @@ class Inputs:
     position_ned_m: Vec3
     landed: bool = False
     """Guidance finished a landing."""
+    controller_status: str = ""
+    """The controller's last status (for the hold reason)."""
 
 
 @dataclass(frozen=True)
@@ -307,7 +309,8 @@ class Supervisor:
                          + ("" if inp.estimate_healthy else " (unhealthy)"), now)
             elif not inp.controller_ok:
                 self._hold_kind = "trim"
-                self._go(HOLD, "controller failure: holding the trim force", now)
+                self._go(HOLD, "controller failure: holding the trim force"
+                         + (f" ({inp.controller_status})" if inp.controller_status else ""), now)
             elif not c.geofence.contains(inp.position_ned_m):
                 if not (self.state == HOLD and self._hold_kind == "return"):
                     d.return_point_ned_m = c.geofence.return_point(inp.position_ned_m)

@@ -80,7 +80,8 @@ def test_fallback_after_failures_and_after_overruns() -> None:
     for _ in range(3):
         s = r.step(est, ref)
         assert not s.ok and s.force_body_n == pytest.approx([0.0, 0.0, -1.5])  # holds what was applied
-    assert r.active == "pid" and "failed 3 steps in a row (solver: max iterations): fell back to pid" in r.events[-1]
+    assert r.active == "pid"
+    assert "failed 3 of its last 3 steps (solver: max iterations): fell back to pid" in r.events[-1]
     assert pid.resets[-1] == pytest.approx([0.0, 0.0, -1.5])
     assert r.step(est, ref).ok
 
@@ -138,3 +139,20 @@ def test_review_verdict_of_a_real_mpc() -> None:
 
     assert review_verdict("mpc", mpc, review=lambda c: Report()) == "fail: QP Hessian matrix validity"
     assert review_verdict("mpc", mpc) in ("pass", "warn")
+
+
+def test_a_flapping_controller_falls_back() -> None:
+    """ok, fail, ok, fail, ...: never twice in a row, but 3 failures within 10 steps -> fallback."""
+
+    class Flappy(Fake):
+        def step(self, estimate: StateEstimate, reference: Reference, dt_s: float) -> ControlResult:
+            self.steps += 1
+            return ControlResult(self.force.copy(), self.steps % 2 == 0, "ok" if self.steps % 2 == 0 else "diverged")
+
+    r = ControllerRunner({"pid": Fake("pid", (0.0, 0.0, -1.8)), "tv": Flappy("tv", (0.0, 0.0, -1.8))}, {}, "tv",
+                         RunnerConfig(max_failures=3, failure_window=10))
+    est, ref = hover()
+    results = [r.step(est, ref).ok for _ in range(5)]
+    assert results == [False, True, False, True, False] and r.active == "pid"
+    assert "failed 3 of its last 5 steps (diverged)" in r.events[-1]
+    assert r.last_status == "tv: diverged"
