@@ -39,9 +39,11 @@ Reference modes (``blimp.wire.Reference``):
   the levelled heading frame (along / lateral / vertical), each with its PID, and rotated into the
   body with the pitch and roll; ``fx`` and ``fz`` take their components, ``fy`` the lateral one
   (weighted by the lateral share of the heading mode) plus the heading loop (tail moment ``M = fy·x_tail``).
-  Desired heading (cascade): the reference yaw when given; otherwise into the wind when the wind
-  estimate exceeds ``into_wind_min_m_s`` (plus a crab angle ``crab_rad_per_m · e_lateral`` that lets
-  the wind push the hull sideways toward the target); otherwise toward the target when it is farther
+  Desired heading (cascade): the reference yaw when given; otherwise, for a moving reference (line
+  track), along its velocity with a line-of-sight correction toward the path; otherwise into the wind
+  (by default tail first, ``steering.tail_into_wind``) when the wind estimate exceeds
+  ``into_wind_min_m_s`` (plus a crab angle ``crab_rad_per_m · e_lateral`` that lets the wind push the
+  hull sideways toward the target); otherwise toward the target when it is farther
   than ``far_radius_m`` (the strong main propeller then does the travelling); otherwise the heading
   held only loosely (``hold_heading_share`` of the heading loop's P and I, the full yaw-rate damping)
   until the target is again farther than ``far_radius_m`` (hysteresis down to ``near_radius_m``).
@@ -50,10 +52,11 @@ The heading error can be limited (``steering.max_heading_error_deg``; the PID's 
 limit). Heading management lives in :func:`steer`, shared with the sliding-mode controller.
 
 Wind: no trim holds a fixed heading in a crosswind (the tail force that balances the side drag also
-yaws the hull), so any wind above ``into_wind_min_m_s`` turns the nose into it. Above about 2.2 m/s
-head wind the hover trim's nose-down branch ends (the Munk moment beats the pendulum) and no
-trim exists up to about 2.85 m/s; this PID holds station up to 2 m/s (``controllers.smc`` with its
-LQR surface holds up to the 8.35 m/s force limit).
+yaws the hull), so any wind above ``into_wind_min_m_s`` turns the hull's axis into it (tail first by
+default: see ``SteeringConfig.tail_into_wind``). Above about 2.2 m/s head wind the hover trim's
+nose-down branch ends (the Munk moment beats the pendulum) and no trim exists up to about 2.85 m/s;
+this PID holds station at 2 m/s from every direction (``blimp scenario station_wind``, RMS 0.2-0.5 m),
+not at 4 m/s.
 
 Bumpless switching: ``reset(F)`` makes the first step solve the integrators so that the output is
 exactly ``F`` for that step's inputs.
@@ -95,12 +98,12 @@ G_LIMIT = 18  # [3]
 G_TRIM_W = 21  # trim force, world NED [3]
 G_TAIL_X = 24
 G_TRACK_YAW = 25  # start of the steering block [N_STEER] (S_* layout)
-G_ILIM = 41  # [5] integrator limits in output units (G_TRACK_YAW + N_STEER)
-G_KROLL = 46
-G_KPITCH = 47
-G_KTHETA = 48
-G_WASHOUT = 49
-N_GAINS = 50
+G_ILIM = 42  # [5] integrator limits in output units (G_TRACK_YAW + N_STEER)
+G_KROLL = 47
+G_KPITCH = 48
+G_KTHETA = 49
+G_WASHOUT = 50
+N_GAINS = 51
 
 # steering vector (heading management; a block of the PID gains, and the SMC's own)
 S_TRACK_YAW = 0
@@ -119,7 +122,8 @@ S_HOLD_P = 12
 S_MAX_HEAD_ERR = 13
 S_WIND_P = 14
 S_WIND_D = 15
-N_STEER = 16
+S_TAIL_FIRST = 16
+N_STEER = 17
 
 # memory vector
 M_I = 0  # integrators [5]
@@ -195,15 +199,31 @@ def steer(mode, ref, x, wind_ned, st, state, out):  # pragma: no cover - compile
         ee = ref[1] - x[7]
         dist = math.sqrt(en * en + ee * ee)
         wh = math.sqrt(wind_ned[0] * wind_ned[0] + wind_ned[1] * wind_ned[1])
+        vrn = ref[4] if math.isfinite(ref[4]) else 0.0
+        vre = ref[5] if math.isfinite(ref[5]) else 0.0
+        vr = math.sqrt(vrn * vrn + vre * vre)
         if math.isfinite(ref[3]):
             hmode = H_REF
             yaw_d = ref[3]
             w_lat = st[S_LAT_REF]
+        elif vr > st[S_SIGMA_LO]:
+            # a moving reference (line track): nose along its velocity, turned by a line-of-sight angle
+            # toward the path; the blend to the heading loop is the speed mode's cruise blend
+            hmode = H_TRACK
+            track = math.atan2(vre, vrn)
+            e_cross = -math.sin(track) * en + math.cos(track) * ee
+            los = math.atan(e_cross / st[S_LOOKAHEAD])
+            yaw_d = track + _clip(los, -st[S_LOS_MAX], st[S_LOS_MAX])
+            sigma = _clip((vr - st[S_SIGMA_LO]) / (st[S_SIGMA_HI] - st[S_SIGMA_LO]), 0.0, 1.0)
+            w_lat = 1.0 - sigma
         elif wh > st[S_WIND_MIN]:
             hmode = H_WIND
             e_lat = -math.sin(yaw) * en + math.cos(yaw) * ee
             crab = _clip(st[S_CRAB] * e_lat, -st[S_CRAB_MAX], st[S_CRAB_MAX])
-            yaw_d = math.atan2(-wind_ned[1], -wind_ned[0]) + crab
+            if st[S_TAIL_FIRST] != 0.0:  # tail into the wind: the nose points downwind
+                yaw_d = math.atan2(wind_ned[1], wind_ned[0]) - crab
+            else:
+                yaw_d = math.atan2(-wind_ned[1], -wind_ned[0]) + crab
             w_lat = st[S_LAT_WIND]
             w_head_p = st[S_WIND_P]
             w_head_d = st[S_WIND_D]
@@ -483,12 +503,11 @@ class SteeringConfig:
     """Position mode in still air: turn toward the target when it is farther than this, m."""
     near_radius_m: float = 1.0
     """... and keep doing so until it is nearer than this (hysteresis), m."""
-    lateral_share_wind: float = 0.0
-    """Weight of the lateral position loop on ``fy`` while the heading is held into the wind (tuned: 0,
-    the crab angle does the lateral work; tail force spent sideways upsets the yaw-unstable heading)."""
+    lateral_share_wind: float = 0.998
+    """Weight of the lateral position loop on ``fy`` while the heading is held in the wind (tuned)."""
     lateral_share_reference: float = 0.5
     """Weight of the lateral position loop on ``fy`` while a reference heading is held."""
-    crab_rad_per_m: float = 0.0907
+    crab_rad_per_m: float = 0.5
     """Into-wind mode: heading offset per metre of lateral error (the wind then pushes toward the target;
     tuned)."""
     max_crab_deg: float = 20.0
@@ -497,12 +516,18 @@ class SteeringConfig:
     """(Tuned.) Position mode in still air near the target: fraction of the heading loop's P (and I) term that
     holds the latched heading (0: the heading is free, only its rate is damped; it then wanders,
     because every sideways correction by the tail force also yaws the hull)."""
-    wind_heading_share: float = 1.0
-    """Fraction of the heading loop's P (and I) term while the nose is turned into the wind (tuned: the
-    tail force that turns the hull also pushes it downwind, so a stiff heading loop in a side wind
-    fights the position; the crab angle and the lateral loop then do most of the work)."""
+    wind_heading_share: float = 0.944
+    """Fraction of the heading loop's P (and I) term while the heading is held in the wind (tuned)."""
     wind_heading_damping_share: float = 1.0
-    """Fraction of the heading loop's D term (yaw-rate damping) while the nose is turned into the wind."""
+    """Fraction of the heading loop's D term (yaw-rate damping) while the heading is held in the wind."""
+    tail_into_wind: bool = True
+    """Position mode in wind: hold the tail, not the nose, into the wind (the nose points downwind). Measured
+    (PSO cost and ``blimp scenario station_wind``): with the nose into a 2 m/s side or tail wind the
+    heading loop and the position fight (the tail force that holds the nose up-wind pushes the hull
+    downwind) and the PID lost the vehicle at every heading-loop stiffness tried; with the tail up-wind
+    the tail force that corrects the lateral position also turns the hull the right way. The model's
+    propeller and hull are symmetric fore and aft, so holding either way costs the same drag. False:
+    the nose into the wind, as the thesis and DESIGN.md assume."""
     max_heading_error_deg: float = 180.0
     """Heading error the heading loop (and the sliding surface) acts on is limited to this, degrees:
     a large turn (into a wind from behind) then goes at a bounded rate instead of a saturated tail
@@ -549,6 +574,7 @@ class SteeringConfig:
         v[S_MAX_HEAD_ERR] = math.radians(self.max_heading_error_deg)
         v[S_WIND_P] = self.wind_heading_share
         v[S_WIND_D] = self.wind_heading_damping_share
+        v[S_TAIL_FIRST] = 1.0 if self.tail_into_wind else 0.0
         return v
 
 
@@ -556,21 +582,26 @@ class SteeringConfig:
 class PidConfig:
     """PID gains and the heading-management settings (loadable from TOML with ``blimp.config``).
 
-    The default gains (and the steering values marked "tuned") are the PSO result of ``blimp tune pid
-    --scenario y_step_0_5m,y_step_1m,y_step_2m,forward_1m_s,wind_1_5m_s_step --seed 2 --iterations 80
-    --overshoot-weight 300`` with the heading and speed loops, the pitch stiffness and the steering
-    shares and crab gain added to the default search, rounded to 3 digits. Tuned on several step sizes
-    and a windy step, because gains tuned on the 2 m step alone overshoot 0.5 m steps by 19 % and lose
-    the heading in a 1 m/s wind.
+    The default gains (and the steering values marked "tuned") come from two PSO runs, rounded to 3
+    digits. First ``blimp tune pid --scenario y_step_0_5m,y_step_1m,y_step_2m,forward_1m_s,
+    wind_1_5m_s_step --seed 2 --iterations 80 --overshoot-weight 300`` (heading and speed loops, pitch
+    stiffness, steering shares added to the search): several step sizes and a windy step, because
+    gains tuned on the 2 m step alone overshoot 0.5 m steps by 19 % and lose the heading in a 1 m/s
+    wind. Then, with ``steering.tail_into_wind``, the lateral and along loops, the roll damper and the
+    in-wind steering (lateral share, crab gain, wind heading shares) on ``y_step_2m,y_step_0_5m,
+    forward_1m_s,wind_side_2m_s,wind_tail_2m_s,wind_head_2m_s,wind_1_5m_s_step`` (40 × 40, seed 6; the
+    result is ``config/pid_tuned.toml``): before, a 2 m/s wind from the side or behind, ramped up from
+    a hover nose north, was lost (the tail force that turns the nose into the wind also pushes the
+    hull downwind, and the stiff heading loop rolled it onto the ground).
     """
 
     speed_u: LoopGains = field(default_factory=lambda: LoopGains(kp=13.2, ki=2.80, kd=0.674))
     """Forward air speed ``u`` → ``fx`` (speed mode): N/(m/s), N/m, N/(m/s²)."""
-    lateral: LoopGains = field(default_factory=lambda: LoopGains(kp=3.59, ki=0.930, kd=1.54))
+    lateral: LoopGains = field(default_factory=lambda: LoopGains(kp=6.61, ki=1.00, kd=9.32))
     """East (speed mode) / lateral (position mode) position → ``fy``: N/m, N/(m s), N s/m."""
     altitude: LoopGains = field(default_factory=lambda: LoopGains(kp=8.91, ki=0.461, kd=19.3))
     """Altitude → world vertical force: N/m, N/(m s), N s/m."""
-    along: LoopGains = field(default_factory=lambda: LoopGains(kp=7.90, ki=0.329, kd=13.1))
+    along: LoopGains = field(default_factory=lambda: LoopGains(kp=15.0, ki=0.685, kd=24.8))
     """Position along the heading → ``fx`` (position mode): N/m, N/(m s), N s/m."""
     heading: LoopGains = field(default_factory=lambda: LoopGains(kp=10.7, ki=0.00898, kd=39.2))
     """Heading → tail yaw moment (``fy = M / x_tail``): N m/rad, N m/(rad s), N m s/rad."""
@@ -586,7 +617,7 @@ class PidConfig:
     """Heading management (cascade: which heading to hold, how the tail force is shared)."""
     integrator_limit_n: float = 5.0
     """Bound on each integral term (force loops N; the heading loop ×|x_tail|, N m)."""
-    roll_damping_n_s_rad: float = 4.62
+    roll_damping_n_s_rad: float = 2.12
     """Roll damper: tail force per roll rate, N/(rad/s) (the tail hangs below the centre of volume, so
     ``fy`` rolls the hull; the pendulum roll mode at 2.1 rad/s has a damping ratio under 0.01)."""
     pitch_damping_n_s_rad: float = 1.77

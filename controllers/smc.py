@@ -92,6 +92,8 @@ from controllers.pid import (
 )
 
 SURFACES = ("thesis", "lqr")
+_PID_STEERING_NOSE_FIRST = SteeringConfig(tail_into_wind=False)
+"""The PID's heading management with the nose (not the tail) into the wind, as the thesis assumes."""
 
 
 @dataclass(frozen=True)
@@ -181,7 +183,8 @@ class SmcConfig:
     bumpless_time_s: float = 1.0
     """Decay time of the offset that makes a switch onto this controller bumpless, s."""
     steering: SteeringConfig = field(default_factory=lambda: SteeringConfig(crab_rad_per_m=0.0,
-                                                                           max_heading_error_deg=20.0))
+                                                                           max_heading_error_deg=20.0,
+                                                                           tail_into_wind=False))
     """Heading management (the PID's rules: reference yaw, into the wind, toward the target, hold). No
     crab angle by default: the LQR surface regulates the lateral position itself; heading errors
     limited to 20° (the thesis presets use the PID's steering)."""
@@ -189,7 +192,7 @@ class SmcConfig:
     @staticmethod
     def thesis() -> SmcConfig:
         """The thesis's surfaces and values (section 3.2): C = 0.6, λ = 0.15, ζ = 8 and 150."""
-        return SmcConfig(surface="thesis", steering=SteeringConfig())
+        return SmcConfig(surface="thesis", steering=_PID_STEERING_NOSE_FIRST)
 
     @staticmethod
     def tuned() -> SmcConfig:
@@ -204,7 +207,7 @@ class SmcConfig:
         """
         return replace(SmcConfig.thesis(), lambda_position_1_s=0.3, zeta_position_1_s=5.0,
                        roll_damping_n_s_rad=10.0, pitch_damping_n_s_rad=5.0, wind_filter_s=3.0,
-                       rate_filter_s=0.1, steering=SteeringConfig(into_wind_min_m_s=0.6))
+                       rate_filter_s=0.1, steering=replace(_PID_STEERING_NOSE_FIRST, into_wind_min_m_s=0.6))
 
     @staticmethod
     def thesis_wind() -> SmcConfig:
