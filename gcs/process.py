@@ -303,14 +303,26 @@ def _json_default(o: Any) -> Any:
 
 def run_gcs(config: GcsConfig, options: ProcessOptions, ready: Any = print) -> int:
     """Build the station, open zenoh, print the readiness line, loop until a signal or the duration."""
-    t0 = time.monotonic()
-    proc = GcsProcess(config, options)
-    build_s = time.monotonic() - t0
+    stop_early = threading.Event()
+    holder: list[GcsProcess] = []
 
     def on_signal(signum: int, frame: FrameType | None) -> None:
-        proc.stop()
+        stop_early.set()
+        for p in holder:
+            p.stop()
 
     old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+    t0 = time.monotonic()
+    try:
+        proc = GcsProcess(config, options)  # builds and reviews the controllers (seconds for an MPC)
+    except BaseException:
+        for s, h in old.items():
+            signal.signal(s, h)
+        raise
+    holder.append(proc)
+    build_s = time.monotonic() - t0
+    if stop_early.is_set():
+        proc.stop()
     try:
         proc.open()
         r = proc.station.runner
