@@ -115,6 +115,12 @@ def test_series_window_is_relative_to_now_and_decimated() -> None:
         s.add(200.0, (1.0,))
 
 
+def test_fill_gaps_leaves_no_nan_for_uplot() -> None:
+    nan = math.nan
+    assert sc.fill_gaps(np.array([nan, 1.0, nan, 3.0, nan]), np.zeros(5)).tolist() == [1.0, 1.0, 1.0, 3.0, 3.0]
+    assert sc.fill_gaps(np.array([nan, nan]), np.array([7.0, 8.0])).tolist() == [7.0, 8.0]
+
+
 def test_state_stale_status_and_plots() -> None:
     st = sc.DashboardState()
     st.on_message(wire.Reference(0, "position", math.nan, 1.0, 2.0, 1.5, math.nan, (math.nan,) * 3), 0.0)

@@ -328,6 +328,8 @@ class Dashboard:
             h["clear"].on_click(lambda e: self._edit_queue(p, "clear"))
             h["top"] = gui.add_button("Top view")
             h["top"].on_click(lambda e: self.top_view(p.client))
+            h["chase"] = gui.add_button("Perspective view")
+            h["chase"].on_click(lambda e: self.perspective_view(p.client))
         with tabs.add_tab("Plots"):
             h["window"] = gui.add_dropdown("Window (s)", PLOT_WINDOWS_S, initial_value="30")
             self._build_plots(p)
@@ -356,7 +358,7 @@ class Dashboard:
             p.plots.append(p.client.gui.add_uplot(
                 data=z, series=(up.Series(label="t (s)"), up.Series(label=f"{axis} est", stroke="#1f77b4", width=2),
                                 up.Series(label=f"{axis} ref", stroke="#2ca02c", width=1, dash=(6.0, 4.0))),
-                title=f"{axis} (m)", height=150, scales={"x": up.Scale(time=False)}))
+                title=f"{axis} (m)", height=150, scales=self._scales(30.0)))
         lim = self.config.force_limit_n
         p.plots.append(p.client.gui.add_uplot(
             data=(np.zeros(1),) * 6,
@@ -364,7 +366,12 @@ class Dashboard:
                     up.Series(label="Fy", stroke="#9467bd", width=2), up.Series(label="Fz", stroke="#8c564b", width=2),
                     up.Series(label=f"+{lim[0]:g} N", stroke="#999", dash=(3.0, 3.0)),
                     up.Series(label=f"-{lim[0]:g} N", stroke="#999", dash=(3.0, 3.0))),
-            title="commanded force, body FRD (N)", height=170, scales={"x": up.Scale(time=False)}))
+            title="commanded force, body FRD (N)", height=170, scales=self._scales(30.0)))
+
+    @staticmethod
+    def _scales(window_s: float) -> Any:
+        """A fixed x range (seconds before now): uPlot's own x auto-range does not follow later data."""
+        return {"x": {"time": False, "auto": False, "range": (-window_s, 0.0)}}
 
     def _banner_html(self) -> str:
         if self.replay is not None:
@@ -386,7 +393,7 @@ class Dashboard:
             f'<tr><td style="padding:1px 6px;color:#555">{html.escape(k)}</td>'
             f'<td style="padding:1px 6px;color:{LEVEL_COLOURS[lvl]};font-weight:600">{html.escape(v)}</td></tr>'
             for k, v, lvl in rows)
-        status = ('<div style="height:11.5em;overflow-y:auto">'
+        status = ('<div style="height:14em;overflow-y:auto">'
                   f'<table id="blimp-status" style="font-size:0.8em;width:100%">{cells}</table></div>')
         h = p.handles
         if status != p.last_status_html:
@@ -448,13 +455,19 @@ class Dashboard:
             window = float(p.handles["window"].value)
             pos = state.position.window(now, window)
             frc = state.force.window(now, window)
+        if p.handles.get("_window") != window:
+            p.handles["_window"] = window
+            for plot in p.plots:
+                plot.scales = self._scales(window)
         if len(pos[0]) >= 2:
             for i, plot in enumerate(p.plots[:3]):
-                plot.data = (pos[0], pos[1 + i], pos[4 + i])
+                est = sc.fill_gaps(pos[1 + i], np.zeros_like(pos[0]))
+                plot.data = (pos[0], est, sc.fill_gaps(pos[4 + i], est))
         if len(frc[0]) >= 2:
             lim = self.config.force_limit_n[0]
             ones = np.ones_like(frc[0])
-            p.plots[3].data = (frc[0], frc[1], frc[2], frc[3], ones * lim, -ones * lim)
+            zero = np.zeros_like(frc[0])
+            p.plots[3].data = (frc[0], *(sc.fill_gaps(f, zero) for f in frc[1:4]), ones * lim, -ones * lim)
 
     # -------------------------------------------------------------------------- actions
 
@@ -623,6 +636,16 @@ class Dashboard:
         with client.atomic():
             client.camera.position = (float(c[0]) - 0.05 * height_m, float(c[1]), height_m)
             client.camera.look_at = (float(c[0]), float(c[1]), 0.0)
+
+    def perspective_view(self, client: Any, distance_m: float = 9.0) -> None:
+        """Look at the blimp from the south-west, above (north up-right on screen)."""
+        with self.lock:
+            est = self.shown_state()[0].get(wire.StateEstimate)
+        c = sc.ned_to_viser(est.position_ned_m if isinstance(est, wire.StateEstimate) else (0.0, 0.0, -1.0))
+        offset = np.array([-0.7, 0.55, 0.45]) * distance_m
+        with client.atomic():
+            client.camera.position = tuple(float(v) for v in c + offset)
+            client.camera.look_at = tuple(float(v) for v in c)
 
     # -------------------------------------------------------------------------- replay
 

@@ -344,6 +344,25 @@ def polyline_segments(points_ned: Iterable[Sequence[float]]) -> FloatArray:
     return np.stack([a[:-1], a[1:]], axis=1)
 
 
+def fill_gaps(values: FloatArray, fallback: FloatArray) -> FloatArray:
+    """NaN entries replaced by the last finite value before them (or the first after); all NaN: ``fallback``.
+
+    uPlot's auto-scaling breaks on NaN (no axis, no line), so plotted series carry no NaN.
+    """
+    v = np.asarray(values, dtype=float)
+    ok = np.isfinite(v)
+    if ok.all():
+        return v
+    if not ok.any():
+        return np.asarray(fallback, dtype=float).copy()
+    idx = np.where(ok, np.arange(len(v)), 0)
+    np.maximum.accumulate(idx, out=idx)
+    out = v[idx]
+    first = int(np.argmax(ok))
+    out[:first] = v[first]
+    return out
+
+
 def fmt_age(age_s: float) -> str:
     if not math.isfinite(age_s):
         return "never"
