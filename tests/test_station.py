@@ -309,3 +309,18 @@ def test_outdoor_estimator_in_the_loop() -> None:
     assert abs(x[8] + 1.5) < 0.3  # the altimeter holds the height
     assert math.dist(x[6:8], (0.0, 0.0)) < 4.0  # GPS-grade horizontal hold
     assert f.st.supervisor.state == "armed"
+
+
+def test_geofence_breach_flies_back_inside() -> None:
+    from gcs.supervisor import GeofenceConfig, SupervisorConfig
+
+    fence = GeofenceConfig(north_m=(-2.0, 2.0), east_m=(-3.0, 3.0), down_m=(-4.0, 1.0), return_margin_m=1.0)
+    f = Flight(supervisor=SupervisorConfig(geofence=fence))
+    f.arm([(0.0, 0.0, -1.5), (4.0, 0.0, -1.5)], [0.0, 0.0])  # the second target is outside the box
+    f.run(40.0)
+    breach = next(t for t in f.st.supervisor.transitions if t.to_state == "hold")
+    assert "geofence breach" in breach.reason and "returning to (1.0," in breach.reason
+    back = next(t for t in f.st.supervisor.transitions if t.from_state == "hold")
+    assert back.to_state == "armed" and back.stamp_ns > breach.stamp_ns
+    assert f.st.guidance.active_target is not None and f.st.guidance.active_target.position_ned_m[0] == 1.0
+    assert f.sim.state[6] < 2.0 and f.st.supervisor.state == "armed"
