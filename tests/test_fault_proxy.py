@@ -236,3 +236,14 @@ def test_emulator_fails_safe_on_a_cut_link_recovers_and_rides_out_degraded_links
     drop = phases["drop_30pct"]
     assert drop.up_dropped > 0 and drop.recovered_by_end  # any failsafe it caused was left again
     assert r.emulator_alive_at_end
+
+
+def test_bench_faults_is_a_blimp_bench_target() -> None:
+    import argparse
+
+    from plant_emulator import bench
+
+    parser = argparse.ArgumentParser()
+    bench.add_parser(parser.add_subparsers(dest="command"))
+    args = parser.parse_args(["bench", "faults", "--quick"])
+    assert args.target == "faults" and args.quick
