@@ -19,6 +19,7 @@ so the transitions can be timed. Times are wall-clock seconds on this (shared, 2
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 import logging
 import os
@@ -331,10 +332,19 @@ def run_link_faults(phase_s: float = 5.0, outage_s: float = 2.0, seed: int = 1, 
 # fuzzing the real UDP port
 
 
-def fuzz_udp(n_inputs: int = 10_000, seed: int = 21, batch: int = 50) -> dict[str, Any]:
-    """Hostile datagrams at a running emulator's UDP port; its SYS_STATUS ``errors_comm`` before and after."""
-    from plant_emulator.fuzz import DatagramFuzzer
+def _is_ping(m: Any, marker: int) -> bool:
+    return bool(m.time_usec == marker)
 
+
+def fuzz_udp(n_inputs: int = 10_000, seed: int = 21, batch: int = 50) -> dict[str, Any]:
+    """Hostile datagrams at a running emulator's UDP port; its SYS_STATUS ``errors_comm`` before and after.
+
+    After every ``batch`` datagrams a PING round trip makes sure the vehicle has read them (so the
+    socket buffer of a slow, loaded emulator drops none and every one is counted).
+    """
+    from plant_emulator.fuzz import DatagramFuzzer, datagram_rejections
+
+    expected = datagram_rejections(n_inputs, seed)
     port = _free_udp_port()
     gcs = LinkSender(port)
     with tempfile.TemporaryFile() as log_file:
@@ -349,9 +359,10 @@ def fuzz_udp(n_inputs: int = 10_000, seed: int = 21, batch: int = 50) -> dict[st
             t0 = time.perf_counter()
             for i in range(n_inputs):
                 gcs.sock.sendto(fz.next()[1], gcs.peer)
-                if i % batch == batch - 1:
-                    time.sleep(0.005)
-                    gcs.pump(0.0)
+                if i % batch == batch - 1:  # a PING round trip per batch: all read, none lost in the socket buffer
+                    marker = 777_000_000 + i
+                    gcs.send(gcs.mav.ping_encode(marker, i % 256, 0, 0))
+                    gcs.wait_type("PING", 10.0, functools.partial(_is_ping, marker=marker))
             wall = time.perf_counter() - t0
             alive = proc.poll() is None
             for msg_id in (M.MAVLINK_MSG_ID_HEARTBEAT, M.MAVLINK_MSG_ID_SYS_STATUS):
@@ -360,11 +371,14 @@ def fuzz_udp(n_inputs: int = 10_000, seed: int = 21, batch: int = 50) -> dict[st
             t_ask = time.perf_counter()
             answered = gcs.command(M.MAV_CMD_REQUEST_MESSAGE, M.MAVLINK_MSG_ID_AUTOPILOT_VERSION, timeout_s=3.0) == 0
             answer_s = time.perf_counter() - t_ask
-            time.sleep(1.1)
-            after = int(gcs.wait_type("SYS_STATUS", 3.0).errors_comm)
+            try:
+                after = int(gcs.wait_type("SYS_STATUS", 5.0, lambda m: m.errors_comm >= before + expected).errors_comm)
+            except TimeoutError:
+                after = int(gcs.last["SYS_STATUS"].errors_comm)
             return {"inputs": n_inputs, "wall_s": wall, "emulator_alive": alive, "answers_command_after": answered,
                     "command_round_trip_after_s": answer_s, "errors_comm_before": before,
-                    "errors_comm_after": after, "datagram_rejections_counted": after - before}
+                    "errors_comm_after": after, "datagram_rejections_counted": after - before,
+                    "datagram_rejections_expected_from_core": expected}
         finally:
             gcs.close()
             proc.terminate()
@@ -563,7 +577,8 @@ def format_report(r: dict[str, Any]) -> str:
         "  rejections by kind: " + ", ".join(f"{a}={v}" for a, v in f["rejections"].items()),
         f"fuzz real UDP port: {u['inputs']} datagrams in {u['wall_s']:.1f} s; emulator alive: {u['emulator_alive']}; "
         f"answers a command afterwards: {u['answers_command_after']} ({u['command_round_trip_after_s'] * 1e3:.0f} ms); "
-        f"SYS_STATUS errors_comm {u['errors_comm_before']} -> {u['errors_comm_after']}",
+        f"SYS_STATUS errors_comm {u['errors_comm_before']} -> {u['errors_comm_after']} (the sans-I/O core counts "
+        f"{u['datagram_rejections_expected_from_core']} for the same datagrams)",
         f"fuzz wire decoders: {r['fuzz_wire']['inputs']} payloads: "
         + ", ".join(f"{a}={v}" for a, v in sorted(r["fuzz_wire"]["outcomes"].items()))
         + f"; slowest {r['fuzz_wire']['max_input_ms']:.2f} ms",

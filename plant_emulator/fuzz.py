@@ -411,3 +411,16 @@ def fuzz_vehicle(n_inputs: int, seed: int = 0, settings: VehicleSettings | None 
         exceptions=exceptions, first_exception=first_exc, invariant_violations=violations, max_input_s=max_dt,
         mean_input_s=total / max(1, n_inputs), wall_s=wall, answers_after=answers,
         counters=dict(sorted(counters.items())))
+
+
+def datagram_rejections(n_inputs: int, seed: int, system_id: int = 1) -> int:
+    """How many framing-level rejections (SYS_STATUS ``errors_comm``) the first ``n_inputs`` datagrams of
+    ``DatagramFuzzer(seed)`` cause in an unsigned vehicle: what a real emulator must count for them."""
+    from plant_emulator.vehicle import _DATAGRAM_ERRORS
+
+    logging.getLogger("plant_emulator.vehicle").setLevel(logging.ERROR)
+    vehicle = Vehicle(VehicleSettings(system_id=system_id))
+    fuzzer = DatagramFuzzer(seed, system_id)
+    for i in range(n_inputs):
+        vehicle.receive(fuzzer.next()[1], (i + 1) * 1_000_000)
+    return sum(n for k, n in vehicle.counters.items() if k in _DATAGRAM_ERRORS)

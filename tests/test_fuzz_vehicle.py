@@ -25,6 +25,7 @@ from plant_emulator.fuzz import (
     KINDS,
     DatagramFuzzer,
     check_invariants,
+    datagram_rejections,
     feed_plant,
     fuzz_vehicle,
     reframe_v2,
@@ -205,10 +206,6 @@ class _Gcs:
                     return m
         raise AssertionError(f"timed out after {timeout_s} s waiting for {name}")
 
-    def drain(self) -> None:
-        while select.select([self.sock], [], [], 0)[0]:
-            self.sock.recvfrom(65535)
-
 
 @pytest.mark.e2e
 def test_fuzz_over_the_real_udp_port(processes: Processes) -> None:
@@ -223,9 +220,9 @@ def test_fuzz_over_the_real_udp_port(processes: Processes) -> None:
         n = 3000
         for i in range(n):
             gcs.sock.sendto(fz.next()[1], gcs.peer)
-            if i % 50 == 49:  # pace it so the socket buffer does not drop what we want counted
-                time.sleep(0.005)
-                gcs.drain()
+            if i % 50 == 49:  # a PING round trip per 50: the vehicle has read them all (no socket-buffer loss)
+                gcs.sock.sendto(vl.pack(gcs.mav, gcs.mav.ping_encode(777_000_000 + i, i % 256, 0, 0)), gcs.peer)
+                gcs.wait("PING", 10.0, lambda m, i=i: m.time_usec == 777_000_000 + i)
         assert proc.poll() is None, "the emulator died under fuzz"
         # it still answers a command (the fuzz may have turned streams off: restore the heartbeat first)
         gcs.sock.sendto(vl.pack(gcs.mav, gcs.mav.command_long_encode(1, 1, M.MAV_CMD_SET_MESSAGE_INTERVAL, 0, 0, 0,
@@ -237,8 +234,9 @@ def test_fuzz_over_the_real_udp_port(processes: Processes) -> None:
                                                                      0, 0, 0, 0)), gcs.peer)
         gcs.wait("AUTOPILOT_VERSION", 3.0)
         gcs.wait("HEARTBEAT", 3.0)
-        after = gcs.wait("SYS_STATUS", 3.0, lambda m: m.errors_comm > before + 1000)
-        assert after.errors_comm > before + 1000  # the datagram rejections were counted
+        expected = datagram_rejections(n, seed=21)
+        after = gcs.wait("SYS_STATUS", 5.0, lambda m: m.errors_comm >= before + expected)
+        assert after.errors_comm == before + expected > before + 1000  # every one counted, as the core counts
         assert Processes.stop(proc) == 0
         log = processes.log_text(proc)
         assert "bad_crc=" in log and "truncated=" in log and "Traceback" not in log
