@@ -46,6 +46,7 @@ class FakeGcs:
     position_ned_m: tuple[float, float, float] = (2.0, -1.0, -1.5)
     received: list[Any] = field(default_factory=list)
     stop: threading.Event = field(default_factory=threading.Event)
+    paused: threading.Event = field(default_factory=threading.Event)
 
     def __post_init__(self) -> None:
         self.pub_est = self.session.declare_publisher(wire.key(VID, wire.StateEstimate.TOPIC))
@@ -58,6 +59,8 @@ class FakeGcs:
     def _run(self) -> None:
         t0 = time.monotonic()
         while not self.stop.wait(0.02):  # 50 Hz, drifting on a 0.1 m circle so the scene changes
+            if self.paused.is_set():
+                continue
             a = time.monotonic() - t0
             n, e, d = self.position_ned_m
             self.pub_est.put(wire.encode(wire.StateEstimate(
@@ -139,6 +142,16 @@ def test_estop_publishes_at_once(stack: dict[str, Any]) -> None:
     click_button(page, "E-STOP")
     m = wait_for(lambda: gcs.operator_msgs(wire.OperatorCommand, "estop"), 10, "estop on operator/command")[-1]
     assert m.operator == "operator-0"
+
+
+def test_a_silent_estimator_greys_out_and_says_for_how_long(stack: dict[str, Any]) -> None:
+    page, gcs = stack["page"], stack["gcs"]
+    gcs.paused.set()
+    try:
+        wait_for(lambda: "s STALE" in panel_text(page), 10, "the estimate marked stale")
+    finally:
+        gcs.paused.clear()
+    wait_for(lambda: "s STALE" not in panel_text(page), 10, "fresh again")
 
 
 def test_controller_switch_publishes_select_controller(stack: dict[str, Any]) -> None:

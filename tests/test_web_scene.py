@@ -146,6 +146,16 @@ def test_state_stale_status_and_plots() -> None:
     assert rows["lock"][0] == "ann"
 
 
+def test_link_down_from_the_report_or_its_silence() -> None:
+    st = sc.DashboardState()
+    assert sc.link_down(st, 0.0) == (False, 0.0)
+    st.on_message(wire.VehicleStatus(0, False, 4.2, False, 4, False, math.nan, math.nan, "", 0, 0, False), 10.0)
+    assert sc.link_down(st, 10.5) == (True, 4.2)
+    st.on_message(wire.VehicleStatus(0, True, 0.1, False, 4, False, math.nan, math.nan, "", 0, 0, False), 11.0)
+    assert sc.link_down(st, 12.0) == (False, 0.0)
+    assert sc.link_down(st, 15.0) == (True, 4.0)  # the bridge went quiet
+
+
 def test_force_arrows_sit_at_the_propellers_and_scale_with_force() -> None:
     g = sc.BlimpGeometry.from_params()
     est = estimate(0, (1.0, 2.0, -1.5), rpy=(0.0, 0.0, math.pi / 2))

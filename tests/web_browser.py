@@ -81,7 +81,7 @@ def canvas_pixel_std(page: Any) -> float:
     return float(img.std())
 
 
-def click_button(page: Any, name: str, timeout_s: float = 10.0) -> None:
+def click_button(page: Any, name: str, timeout_s: float = 30.0) -> None:
     """Click an enabled button by its label. Two software-rendered WebGL pages on two cores can starve
     Playwright's stability check (animation frames), so after a short normal attempt the click is forced."""
     button = page.get_by_role("button", name=name, exact=True).first

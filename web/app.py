@@ -203,14 +203,16 @@ class Dashboard:
             self._set("wind_vis", wind is not None, lambda v: setattr(self.wind, "visible", v))
             if wind is not None:
                 self._set("wind", wind, lambda v: setattr(self.wind, "points", v.astype(np.float32)))
-        colour = REPLAY_HULL if replay else (STALE_HULL if stale else LIVE_HULL)
+        link_down, link_age = sc.link_down(state, now)
+        colour = REPLAY_HULL if replay else (STALE_HULL if stale or link_down else LIVE_HULL)
         self._set("hull_colour", colour, lambda v: setattr(self.hull, "color", v))
         age = state.age_s(wire.StateEstimate, now)
         label = f"STALE {sc.fmt_age(age)}" if stale else ""
+        if link_down:
+            label = (label + ", " if label else "") + f"LINK DOWN {sc.fmt_age(link_age)}"
         self._set("stale_vis", bool(label), lambda v: setattr(self.stale_label, "visible", v))
         if label:
-            self._set("stale_text", label if age < 10 else label.split(".")[0], lambda v: setattr(
-                self.stale_label, "text", v))
+            self._set("stale_text", label, lambda v: setattr(self.stale_label, "text", v))
         segs, cols = state.trail.segments(now)
         self._set("trail_vis", len(segs) > 0, lambda v: setattr(self.trail, "visible", v))
         if len(segs):

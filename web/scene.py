@@ -363,6 +363,25 @@ def fill_gaps(values: FloatArray, fallback: FloatArray) -> FloatArray:
     return out
 
 
+LINK_REPORT_STALE_S = 3.0
+"""A vehicle status (bridge, ~2 Hz) older than this means the bridge or its link is gone."""
+
+
+def link_down(state: DashboardState, now_s: float) -> tuple[bool, float]:
+    """(down, for how long in s): the bridge reports the link down, or its reports stopped. Unknown
+    (no report ever) is not "down" here; the status panel says so."""
+    vs = state.get(wire.VehicleStatus)
+    if not isinstance(vs, wire.VehicleStatus):
+        return False, 0.0
+    report_age = state.age_s(wire.VehicleStatus, now_s)
+    if report_age > LINK_REPORT_STALE_S:
+        return True, report_age
+    if not vs.link_ok:
+        hb = vs.heartbeat_age_s
+        return True, (hb if math.isfinite(hb) else report_age)
+    return False, 0.0
+
+
 def fmt_age(age_s: float) -> str:
     if not math.isfinite(age_s):
         return "never"
