@@ -333,7 +333,8 @@ SensorMessage = ViconMarkers | ImuSample | GpsFix | AltimeterSample
 MESSAGE_TYPES: dict[str, type] = {
     cls.__name__: cls
     for cls in (ViconMarkers, ImuSample, GpsFix, AltimeterSample, StateEstimate, Reference, ForceCommand,
-                VehicleAttitude, VehicleStatus, OperatorTargets, OperatorCommand, VehicleCommand, SupervisorStatus, SimClock)
+                VehicleAttitude, VehicleStatus, OperatorTargets, OperatorCommand, VehicleCommand, SupervisorStatus,
+                SimClock)
 }
 
 
