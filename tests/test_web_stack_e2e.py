@@ -1,8 +1,9 @@
 """The dashboard on the whole stack: emulator -> bridge -> gcs -> web, driven from Chromium.
 
 A click in the scene sets a target that the ground station flies the emulated blimp to; the
-controller switch takes effect in the supervisor; the e-stop puts it in "estop". Saves the
-dashboard screenshot of the README (docs/figures/dashboard.png) during the flight.
+controller switch takes effect in the supervisor; the e-stop puts it in "estop". Takes a dashboard
+screenshot during the flight; with BLIMP_UPDATE_FIGURES=1 it becomes the README's
+docs/figures/dashboard.png (otherwise it stays in the test's temp dir).
 """
 
 from __future__ import annotations
@@ -11,6 +12,7 @@ import contextlib
 import io
 import json
 import math
+import os
 import time
 from pathlib import Path
 from typing import Any
@@ -141,7 +143,8 @@ def test_click_flies_the_emulated_blimp_switch_controller_and_estop(tmp_path: Pa
             open_tab(page, "Plots")
             page.add_style_tag(content=".mantine-Notification-root { display: none !important; }")
             time.sleep(1.0)  # let the camera settle and the plots fill for the figure
-            size = save_small_png(page.screenshot(), FIGURE)
+            figure = FIGURE if os.environ.get("BLIMP_UPDATE_FIGURES") == "1" else tmp_path / "dashboard.png"
+            size = save_small_png(page.screenshot(), figure)
             open_tab(page, "Control")
             flown = {"from": start, "to": bus.estimate().position_ned_m, "target": target}
 
