@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import argparse
 import functools
+import itertools
 import json
 import logging
 import os
@@ -204,6 +205,9 @@ class PhaseResult:
     failsafe_entries: int
     stayed_out_of_failsafe: bool
     recovered_by_end: bool
+    emulator_stalled: bool = False
+    """The emulator process itself was starved of CPU during the phase (its log shows a lag or a gap of
+    more than 1.5 s between status lines): a failsafe then says nothing about the link."""
 
 
 @dataclass
@@ -234,6 +238,26 @@ DEGRADED: list[tuple[str, dict[str, Any]]] = [
     ("duplicate_30pct", {"duplicate_fraction": 0.3}),
     ("delay_200ms_jitter_50ms_drop_10pct", {"delay_s": 0.2, "jitter_s": 0.05, "drop_fraction": 0.1}),
 ]
+
+
+def _stalled(log_path: Path, offset: int, max_gap_s: float = 1.5) -> bool:
+    """Whether the emulator's log from ``offset`` on shows it starved: a lag warning, or status lines
+    (one a second) further apart than ``max_gap_s``."""
+    import datetime as dt
+
+    with open(log_path, "rb") as f:
+        f.seek(offset)
+        text = f.read().decode(errors="replace")
+    if "behind real time" in text:
+        return True
+    stamps = []
+    for line in text.splitlines():
+        if " t=" in line and " rx=" in line:
+            try:
+                stamps.append(dt.datetime.strptime(line[:23], "%Y-%m-%d %H:%M:%S,%f").timestamp())
+            except ValueError:
+                continue
+    return any(b - a > max_gap_s for a, b in itertools.pairwise(stamps))
 
 
 def run_link_faults(phase_s: float = 5.0, outage_s: float = 2.0, seed: int = 1, rate_hz: float = 10.0,
@@ -273,6 +297,7 @@ def run_link_faults(phase_s: float = 5.0, outage_s: float = 2.0, seed: int = 1, 
             proxy.set_faults(up=spec)
             proxy.max_gap_s("up", reset=True)
             c0, n0, k0 = counters(), sender.setpoints_sent, len(sender.transitions)
+            log0 = log_path.stat().st_size
             t0 = sender.clock()
             sender.stream(duration, rate_hz)
             gap = proxy.max_gap_s("up")
@@ -283,7 +308,7 @@ def run_link_faults(phase_s: float = 5.0, outage_s: float = 2.0, seed: int = 1, 
             return PhaseResult(name, spec.describe(), sender.clock() - t0, sender.setpoints_sent - n0,
                                c1.get("forwarded", 0) - c0.get("forwarded", 0),
                                c1.get("dropped", 0) - c0.get("dropped", 0), gap, entries, entries == 0,
-                               not sender.failsafe)
+                               not sender.failsafe, _stalled(log_path, log0))
 
         baseline = phase("baseline", PASS, phase_s)
 
@@ -585,7 +610,8 @@ def format_report(r: dict[str, Any]) -> str:
         f"command link (setpoints at {k['rate_hz']:g} Hz, FS_CMD_TMO {k['command_timeout_s']:g} s, "
         f"FS_RECOVER_N {k['recover_setpoints']}):",
         f"  baseline: {k['baseline']['setpoints_sent']} sent, {k['baseline']['up_forwarded']} delivered, failsafe "
-        f"entries {k['baseline']['failsafe_entries']}",
+        f"entries {k['baseline']['failsafe_entries']}"
+        + (" [the emulator itself was starved of CPU]" if k["baseline"]["emulator_stalled"] else ""),
         f"  drop all -> failsafe (CRITICAL) after {_s(k['time_to_failsafe_s'])} ("
         f"{_s(k['failsafe_after_last_delivered_s'])} after the last delivered setpoint); stayed in failsafe for the "
         f"{k['outage_s']:.1f} s outage: {k['stayed_in_failsafe_during_outage']}",
@@ -596,7 +622,8 @@ def format_report(r: dict[str, Any]) -> str:
                      f"{p['up_dropped']} dropped, longest gap {p['longest_delivery_gap_s']:.2f} s; failsafe entries "
                      f"{p['failsafe_entries']} -> "
                      + ("stayed out of failsafe" if p["stayed_out_of_failsafe"] else
-                        f"FAILSAFE ({'recovered' if p['recovered_by_end'] else 'not recovered'})"))
+                        f"FAILSAFE ({'recovered' if p['recovered_by_end'] else 'not recovered'})")
+                     + (" [the emulator itself was starved of CPU]" if p["emulator_stalled"] else ""))
     c = r["recorder_crash"]
     lines.append(f"recorder SIGKILLed mid-flight ({c['rate_hz']:g} Hz, flush every {c['flush_interval_s']:g} s), "
                  f"{len(c['trials'])} trials: lost " + ", ".join(
