@@ -109,8 +109,9 @@ def test_page_loads_and_the_scene_renders(stack: dict[str, Any]) -> None:
     wait_for(lambda: "1 browsers, scene" in procs.log_text(web).splitlines()[-1], 10, "a status line with the browser")
     line = procs.log_text(web).splitlines()[-1]
     sent_hz = float(line.split("Hz (")[1].split(" Hz sent")[0])
+    frame_ms = float(line.split("Hz sent, ")[1].split(" ms/frame")[0])
     print(json.dumps({"page_load_s": round(load_s, 2), "canvas_std": round(std, 1),  # noqa: T201
-                      "scene_updates_sent_hz": sent_hz}))
+                      "scene_updates_sent_hz": sent_hz, "scene_frame_ms": frame_ms}))
     assert sent_hz > 0
     assert "LIVE: webtest" in panel_text(page)
 
@@ -216,6 +217,11 @@ def test_replay_moves_the_blimp_through_the_recorded_poses(stack: dict[str, Any]
 
     wait_for(lambda: (north_shown() or -9) >= 2.9, 15, "the replayed blimp at the end of the log")
     assert min(seen) <= 0.0 and len(seen) >= 3, seen  # passed through intermediate poses
+    # seek back to 1.0 s on the timeline: the blimp jumps back to north -1.0 m (and plays on from there)
+    timeline = gui_input(page, "Time (s)")
+    timeline.fill("1")
+    timeline.press("Enter")
+    wait_for(lambda: (north_shown() or 9) < 0.0, 15, "the blimp back at the seek point")
     open_tab(page, "Control")
     assert page.get_by_role("button", name="Arm", exact=True).is_disabled()
     assert gcs.received[before:] == []  # replay publishes nothing

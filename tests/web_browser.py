@@ -105,4 +105,4 @@ def panel_text(page: Any) -> str:
 def gui_input(page: Any, label: str) -> Any:
     """The input next to a viser GUI label (viser's text inputs are not linked to their label element)."""
     return page.locator(f'xpath=//label[normalize-space(text())="{label}"]'
-                        '/ancestor::div[contains(@class, "mantine-Flex-root")][1]//input').first
+                        '/ancestor::div[contains(@class, "mantine-Flex-root")][1]//input[not(@type="hidden")]').first

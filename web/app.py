@@ -88,6 +88,8 @@ class Dashboard:
         self.draft_queue: list[sc.Vec3] = []
         self.frames = 0
         self.changed_frames = 0
+        self.frame_time_s = 0.0
+        """Total time spent building scene frames, s (for the status line)."""
         self._changed = False
         self.published: dict[str, int] = {}
         self.stop_event = threading.Event()
@@ -174,6 +176,7 @@ class Dashboard:
 
     def render_scene(self) -> None:
         """One scene frame (called by the render loop; safe to call from tests)."""
+        t0 = time.perf_counter()
         with self.lock:
             while self.inbox:
                 msg, at = self.inbox.popleft()
@@ -190,6 +193,7 @@ class Dashboard:
                 self._draw(state, now)
             self.frames += 1
             self.changed_frames += self._changed
+            self.frame_time_s += time.perf_counter() - t0
 
     def _draw(self, state: sc.DashboardState, now: float) -> None:
         est = state.get(wire.StateEstimate)

@@ -127,16 +127,18 @@ def run(args: argparse.Namespace) -> int:
         dash.start()
         print(f"web ready: http://{args.host}:{server.get_port()}", flush=True)  # noqa: T201 - readiness line
         t0 = time.monotonic()
-        last_frames, last_changed, last_t = 0, 0, t0
+        last_frames, last_changed, last_t, last_cost = 0, 0, t0, 0.0
         while not stop.wait(1.0):
             now = time.monotonic()
             rate = (dash.frames - last_frames) / (now - last_t)
             changed = (dash.changed_frames - last_changed) / (now - last_t)
-            last_frames, last_changed, last_t = dash.frames, dash.changed_frames, now
+            cost_ms = 1e3 * (dash.frame_time_s - last_cost) / max(1, dash.frames - last_frames)
+            last_frames, last_changed, last_t, last_cost = dash.frames, dash.changed_frames, now, dash.frame_time_s
             state, shown_now = dash.shown_state()
             est_age = state.age_s(wire.StateEstimate, shown_now)
-            log.info("web: %d browsers, scene %.1f Hz (%.1f Hz sent), messages %d, estimate age %s, %s, published %s",
-                     len(dash.panels), rate, changed, dash.live.messages,
+            log.info("web: %d browsers, scene %.1f Hz (%.1f Hz sent, %.2f ms/frame), messages %d, estimate age %s, "
+                     "%s, published %s",
+                     len(dash.panels), rate, changed, cost_ms, dash.live.messages,
                      f"{est_age:.1f} s" if est_age < 1e9 else "never",
                      "REPLAY" if dash.replay is not None else "live", dash.published or "nothing")
             if args.duration is not None and now - t0 >= args.duration:
