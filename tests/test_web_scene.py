@@ -236,3 +236,25 @@ def test_bind_check_refuses_remote_without_the_flag() -> None:
     with pytest.raises(ValueError, match="--allow-remote"):
         check_bind("0.0.0.0", False)
     assert check_bind("0.0.0.0", True) is False
+
+
+def test_geofence_drawn_is_the_supervisors(tmp_path: Path) -> None:
+    from web.cli import gcs_geofence
+
+    assert gcs_geofence(None) == sc.Box((-20.0, -20.0, -10.0), (20.0, 20.0, 0.0))  # gcs defaults, ground at 0
+    cfg = tmp_path / "gcs.toml"
+    cfg.write_text("[gcs.supervisor.geofence]\nnorth_m = [-3.0, 4.0]\neast_m = [-2.0, 2.0]\ndown_m = [-5.0, 1.0]\n")
+    assert gcs_geofence(str(cfg)) == sc.Box((-3.0, -2.0, -5.0), (4.0, 2.0, 0.0))
+    cfg.write_text("[gcs.supervisor.geofence]\nnorth_m = [4.0, -3.0]\n")
+    with pytest.raises(ValueError, match="north_m"):
+        gcs_geofence(str(cfg))
+
+
+def test_web_refuses_a_remote_bind_without_the_flag() -> None:
+    import subprocess
+    import sys
+
+    out = subprocess.run([sys.executable, "-m", "blimp.cli", "web", "--host", "0.0.0.0", "--no-zenoh"],
+                         capture_output=True, text=True, timeout=60)
+    assert out.returncode == 2
+    assert "--allow-remote" in out.stderr

@@ -120,7 +120,9 @@ class Dashboard:
     def _build_scene(self) -> None:
         s = self.server.scene
         s.set_up_direction("+z")
-        s.add_grid("/ground", width=20.0, height=20.0, cell_size=1.0, section_size=5.0, plane="xy")
+        extent = 2.0 * max(10.0, *(abs(v) for v in (*self.config.geofence.min_ned_m[:2],
+                                                    *self.config.geofence.max_ned_m[:2]))) + 4.0
+        s.add_grid("/ground", width=extent, height=extent, cell_size=1.0, section_size=5.0, plane="xy")
         s.add_line_segments("/geofence", self.config.geofence.edges_viser(), colors=(0.85, 0.2, 0.2), thickness=0.03)
         s.add_line_segments("/vicon_volume", self.config.vicon_volume.edges_viser(), colors=(0.3, 0.6, 0.3),
                             thickness=0.015)

@@ -62,11 +62,31 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
     p.add_argument("--log-dir", metavar="DIR", help="folder of MCAP logs offered in the Replay tab")
     p.add_argument("--replay", metavar="FILE", help="start in replay of this MCAP log")
     p.add_argument("--no-zenoh", action="store_true", help="open no zenoh session (replay only)")
-    p.add_argument("--geofence", type=_box, metavar="N0,E0,D0,N1,E1,D1", help="geofence box drawn, NED m")
+    p.add_argument("--gcs-config", metavar="FILE", help="draw the geofence of this gcs TOML file "
+                   "([gcs.supervisor.geofence]; default: the gcs defaults)")
+    p.add_argument("--geofence", type=_box, metavar="N0,E0,D0,N1,E1,D1", help="geofence box drawn, NED m "
+                   "(overrides --gcs-config)")
     p.add_argument("--vicon-volume", type=_box, metavar="N0,E0,D0,N1,E1,D1", help="VICON capture volume, NED m")
     p.add_argument("--scene-rate", type=float, default=30.0, metavar="HZ", help="scene updates per second (30)")
     p.add_argument("--duration", type=float, metavar="S", help="stop after S seconds")
     return p
+
+
+def gcs_geofence(path: str | None) -> Any:
+    """The supervisor's geofence (from a gcs TOML file, or its defaults) as a drawn box."""
+    import tomllib
+
+    from blimp.config import load
+    from gcs.supervisor import GeofenceConfig
+    from web.scene import Box
+
+    fence = GeofenceConfig()
+    if path is not None:
+        data = tomllib.loads(Path(path).read_text())
+        table = data.get("gcs", {}).get("supervisor", {}).get("geofence")
+        if table is not None:
+            fence = load(GeofenceConfig, table, "gcs.supervisor.geofence")
+    return Box((fence.north_m[0], fence.east_m[0], fence.down_m[0]), (fence.north_m[1], fence.east_m[1], 0.0))
 
 
 def check_bind(host: str, allow_remote: bool) -> bool:
@@ -98,7 +118,7 @@ def run(args: argparse.Namespace) -> int:
     from blimp import wire
     from blimp.zenoh_session import open_session
     from web.app import Dashboard, DashboardConfig, ZenohLink
-    from web.scene import DEFAULT_GEOFENCE, DEFAULT_VICON_VOLUME
+    from web.scene import DEFAULT_VICON_VOLUME
 
     stop = threading.Event()
 
@@ -107,7 +127,12 @@ def run(args: argparse.Namespace) -> int:
 
     for s in (signal.SIGINT, signal.SIGTERM):
         signal.signal(s, on_signal)
-    config = DashboardConfig(vehicle_id=args.vehicle_id, geofence=args.geofence or DEFAULT_GEOFENCE,
+    try:
+        geofence = args.geofence or gcs_geofence(args.gcs_config)
+    except (OSError, ValueError) as exc:
+        log.error("cannot read the geofence of --gcs-config %s: %s", args.gcs_config, exc)
+        return 2
+    config = DashboardConfig(vehicle_id=args.vehicle_id, geofence=geofence,
                              vicon_volume=args.vicon_volume or DEFAULT_VICON_VOLUME,
                              log_dir=Path(args.log_dir) if args.log_dir else None, scene_rate_hz=args.scene_rate)
     session = None
