@@ -233,3 +233,19 @@ def test_turns_into_a_2_m_s_wind_ramped_up_from_a_hover_and_holds_station(name: 
     tail_yaw = math.atan2(sc.wind_ned_m_s[1], sc.wind_ned_m_s[0])  # the nose points downwind
     assert abs(math.remainder(run.x[-1, 11] - tail_yaw, 2 * math.pi)) < 0.1
     assert np.abs(run.force_cmd_body_n).max() <= 5.0 + 1e-12
+
+
+@pytest.mark.parametrize("name,max_rms_m,max_final_m", [("forward", 0.1, 0.1), ("track", 0.3, 0.2),
+                                                          ("targets3d", 2.0, 0.6)])
+def test_flies_the_harness_scenarios_with_the_vicon_estimate(name: str, max_rms_m: float, max_final_m: float) -> None:
+    # measured (seed 1): forward 0.036 / 0.03 m, track 0.155 / 0.03 m, targets3d 1.32 / 0.33 m (RMS / final)
+    from controllers.harness import ScenarioResult, metrics, run_named
+
+    r = run_named(name, "pid")
+    assert isinstance(r, ScenarioResult)
+    m = metrics(r)
+    assert m["controller_failures"] == 0
+    assert m["position_error_m"]["rms"] < max_rms_m and m["position_error_m"]["final"] < max_final_m
+    assert max(m["forces"]["peak_command_n"]) <= 5.0 + 1e-12
+    if name == "forward":
+        assert m["outputs"]["u_m_s"]["steady_state_error_percent"] < 1.0  # measured 0.38 %
