@@ -198,14 +198,18 @@ class SmcConfig:
     def tuned() -> SmcConfig:
         """The thesis's surfaces made to fly our scenarios (what ``blimp scenario --controller smc`` flies).
 
-        Changed from :meth:`thesis` (tuned by hand on the harness's hover, y-step, line-track and 3-D
-        target scenarios with the VICON estimate): λ = 0.3 (the thesis's 0.15 needs ~27 s per e-fold),
-        ζ = 5 on the position surfaces (ζ = 150 is dead-beat at 10 Hz and saturates on every step), the
+        Changed from :meth:`thesis` (tuned by hand on the harness's hover, forward, y-step, line-track,
+        3-D target and 2 m/s station-keeping scenarios with the VICON estimate): λ = 0.3 (an error time
+        constant of 3.3 s on the surface instead of the thesis's 6.7 s), ζ = 3 on the position surfaces
+        and 2 on the speed surface (ζ = 150 is dead-beat at 10 Hz and saturates on every step), a gentler
+        heading surface (ζ_ψ = 1, λ_ψ = 0.4: at 3 and 0.8 the tail force chattered between the limits
+        on the VICON estimate's yaw-rate noise, and forward flight missed 1 m/s by 23 %), the
         PID's roll and pitch dampers (the attitude is zero dynamics of these surfaces), a 0.1 s low-pass on
         the estimated velocities and rates, a 3 s one on the wind estimate and a 0.6 m/s into-wind
         threshold (the VICON estimate is noisy, and its wind observer more so).
         """
-        return replace(SmcConfig.thesis(), lambda_position_1_s=0.3, zeta_position_1_s=5.0,
+        return replace(SmcConfig.thesis(), lambda_position_1_s=0.3, zeta_position_1_s=3.0, zeta_speed_1_s=2.0,
+                       zeta_heading_1_s=1.0, lambda_heading_1_s=0.4,
                        roll_damping_n_s_rad=10.0, pitch_damping_n_s_rad=5.0, wind_filter_s=3.0,
                        rate_filter_s=0.1, steering=replace(_PID_STEERING_NOSE_FIRST, into_wind_min_m_s=0.6))
 
