@@ -16,7 +16,8 @@ time, solver time percentiles, deadline misses, failures) and :func:`write_outpu
 ``metrics.json`` and the PNG figures (``controllers.plots``).
 
 Controllers are built by name with :func:`build_controller` (lazy imports, so a controller being
-written does not break the others). Model mismatch (:class:`Mismatch`) perturbs the parameters the
+written does not break the others); :class:`SwitchingController` flies several in turn, switching
+bumplessly at given flight times. Model mismatch (:class:`Mismatch`) perturbs the parameters the
 *controller* is built with; the plant keeps ``plant_params``.
 """
 

@@ -8,7 +8,8 @@
 
 A run writes ``DIR/metrics.json`` and PNG figures (``controllers.plots``). ``compare`` writes one
 sub-directory per controller and scenario plus ``DIR/compare.md`` and ``DIR/compare.json`` (one
-table: every controller on every scenario) and prints the table. Progress lines go to stdout.
+table: every controller on every scenario), ``DIR/compare_<scenario>.png`` (every controller on one
+figure per scenario) and prints the table. Progress lines go to stdout.
 """
 
 from __future__ import annotations

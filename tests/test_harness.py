@@ -397,3 +397,17 @@ def test_cli_single_run_with_an_unavailable_controller_fails_cleanly(tmp_path: P
     lines: list[str] = []
     assert scenario_cli.run(_Args(out=tmp_path), print_fn=lines.append) == 2  # type: ignore[arg-type]
     assert "unknown controller 'nosuch'" in lines[-1]
+
+
+def test_compare_writes_one_figure_per_scenario_with_every_controller(tmp_path: Path) -> None:
+    family = station_wind(speeds_m_s=(1.0,), directions_deg=(0.0, 180.0), duration_s=5.0, ramp_s=2.0)
+    runs: dict[str, dict[str, object]] = {"hover": {}, "station_wind": {}}
+    for c in ("pid", "smc"):
+        hover = run_scenario(replace(get_scenario("hover"), duration_s=5.0),  # type: ignore[arg-type]
+                             build_controller(c), estimator="truth")
+        runs["hover"][c] = hover
+        runs["station_wind"][c] = run_scenario(family, build_controller(c), estimator="truth")
+    names = scenario_cli.compare_figures(runs, tmp_path)
+    assert names == ["compare_hover.png", "compare_station_wind.png"]
+    for n in names:
+        assert (tmp_path / n).read_bytes().startswith(PNG_MAGIC)
