@@ -13,8 +13,8 @@ reference carries its own rate of change as the velocity feed-forward.
 Arrival: the *measured* position within ``arrival_radius_m`` of the active target for ``dwell_s``
 → the next target becomes active. After the last one guidance keeps station on it. Takeoff is the
 operator's first target at altitude. :meth:`Guidance.land` clears the queue and descends, at the
-present north/east, to ``land_height_m`` above home (the position at :meth:`Guidance.reset`, i.e.
-at arming); on arrival :attr:`Guidance.landed` turns True and the supervisor disarms.
+present north/east, to ``land_height_m`` above the ground (``ground_down_m``, 0: the NED origin is on
+the floor); on arrival :attr:`Guidance.landed` turns True and the supervisor disarms.
 
 Pure: no clock, every time comes from the caller's stamps.
 """
@@ -50,7 +50,10 @@ class GuidanceConfig:
     dwell_s: float = 1.0
     """... for this long without leaving the radius, s."""
     land_height_m: float = 0.2
-    """"land" descends to this height above home, m."""
+    """"land" descends to this height above the ground, m."""
+    ground_down_m: float = 0.0
+    """Where the ground is, world NED down, m. The NED origin is on the floor (VICON's origin, the
+    emulator's home), so 0; not the arming position, which after a re-arm in the air is not the ground."""
     max_targets: int = 100
     """Longest queue accepted."""
 
@@ -64,6 +67,8 @@ class GuidanceConfig:
         require(math.isfinite(self.dwell_s) and self.dwell_s >= 0, f"dwell_s must be >= 0, got {self.dwell_s}")
         require(math.isfinite(self.land_height_m) and 0 <= self.land_height_m <= 5,
                 f"land_height_m must be in [0, 5], got {self.land_height_m}")
+        require(math.isfinite(self.ground_down_m) and abs(self.ground_down_m) <= 100,
+                f"ground_down_m must be within 100 m of the origin, got {self.ground_down_m}")
         require(1 <= self.max_targets <= 10_000, f"max_targets must be in [1, 10000], got {self.max_targets}")
 
 
@@ -159,9 +164,8 @@ class Guidance:
     def land(self, stamp_ns: int) -> None:
         """Clear the queue and descend to ``land_height_m`` above home at the present north/east."""
         self._queue.clear()
-        home_down = float(self.home_ned_m[2]) if self.home_ned_m is not None else 0.0
         here = self._ref if self._ref is not None else np.zeros(3)
-        self._activate(Target((float(here[0]), float(here[1]), home_down - self.config.land_height_m),
+        self._activate(Target((float(here[0]), float(here[1]), self.config.ground_down_m - self.config.land_height_m),
                               math.nan, "land"), stamp_ns)
 
     def go_to(self, point_ned_m: Vec3, stamp_ns: int, kind: str = "return") -> None:

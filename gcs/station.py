@@ -88,6 +88,14 @@ class GcsConfig:
     sim_vicon_period_s: float = 0.01
     """Clock "sim": the VICON frame interval. A control period's tick fires on its last frame (stamp at
     least the period's end minus this), so the lockstep emulator gets that period's command at once."""
+    ground_contact_m: float = 0.15
+    """Below this height above the ground (``guidance.ground_down_m``) the hull is taken to rest on the
+    floor: the station sits still or lifts off on the trim force (``lift_off_margin_n``) instead of running
+    the controller, whose integrators and disturbance observer would wind up against the floor, m."""
+    lift_off_margin_n: float = 0.8
+    """Lift-off: straight-up force beyond the hover trim's magnitude while the hull rests on the floor and
+    the reference climbs (slew-limited like every command), N. The emulated floor holds the hull until
+    about 2.5 N (0.65 N beyond the net weight): the pitching pendulum presses it down."""
     predicted_points: int = 20
     """MPC predicted positions published in the status (subsampled from the horizon)."""
     estimator_source: str = "vicon"
@@ -101,6 +109,10 @@ class GcsConfig:
 
     def validate(self) -> None:
         wire.key(self.vehicle_id, "x")  # raises naming the bad id
+        require(math.isfinite(self.ground_contact_m) and 0 <= self.ground_contact_m <= 1,
+                f"ground_contact_m must be in [0, 1], got {self.ground_contact_m}")
+        require(math.isfinite(self.lift_off_margin_n) and 0 <= self.lift_off_margin_n <= 2,
+                f"lift_off_margin_n must be in [0, 2] N, got {self.lift_off_margin_n}")
         require(self.estimator_source in ("vicon", "gps_imu"),
                 f"estimator_source must be vicon or gps_imu, got {self.estimator_source!r}")
         require(self.clock in CLOCKS, f"clock must be one of {', '.join(CLOCKS)}, got {self.clock!r}")
@@ -215,6 +227,7 @@ class Station:
         self.config = config
         self.runner = runner
         self.trim_force_body_n = np.asarray(trim_force_body_n, dtype=float).reshape(3)
+        self._on_ground = False
         self.estimator = ViconEstimator(config.estimator)
         self.gps = GpsImuEstimator(config.gps) if config.estimator_source == "gps_imu" else None
         self.wind = WindEstimator(params, config.wind)
@@ -322,6 +335,7 @@ class Station:
     def on_command(self, msg: OperatorCommand, rx_ns: int, replay: bool = False) -> list[Output]:
         """Apply an operator command at once; e-stop and disarm produce their orders immediately."""
         self._mark(replay, rx_ns)
+        self.supervisor.note_link(self.link_ok(rx_ns))
         reply = self.supervisor.command(msg, rx_ns)
         text = reply.reason
         if reply.accepted and self.supervisor.may_edit(msg.operator):
@@ -422,11 +436,31 @@ class Station:
                 ref = self.guidance.step(now_ns, est.position_ned_m)
                 if d.force == "controller":
                     out.append((wire.Reference.TOPIC, replace(ref, stamp_ns=stamp)))
-                step = self._run_controller(est, ref, stamp)
-                for e in step.events:
-                    self._note(now_ns, e)
-                if d.force == "controller":
-                    force, ok = step.force_body_n, step.ok
+                ground = self.guidance.config.ground_down_m
+                on_ground = ground - est.position_ned_m[2] < self.config.ground_contact_m
+                if on_ground and d.force == "controller":
+                    # resting on the floor the plant cannot follow the controller's model, and an
+                    # integrator or disturbance observer learning from it launches the hull at full
+                    # thrust when it lifts off (seen with the MPC). Sit still, or lift off on the trim
+                    # force plus a margin when the reference climbs; the controller takes over
+                    # bumplessly once airborne.
+                    climb = ref.altitude_m - (-ground) > self.config.ground_contact_m
+                    lift_n = float(np.linalg.norm(self.trim_force_body_n)) + self.config.lift_off_margin_n
+                    want = np.array([0.0, 0.0, -lift_n]) if climb else np.zeros(3)
+                    lim = self.runner.config.force_rate_limit_n_s * self.runner.period_s
+                    a = self.runner.applied_force_body_n
+                    force = np.clip(want, a - lim, a + lim)
+                    self.runner.set_applied(force)
+                    self._on_ground = True
+                else:
+                    if self._on_ground:
+                        self._on_ground = False
+                        self.runner.start(self.runner.applied_force_body_n)  # airborne: bumpless hand-over
+                    step = self._run_controller(est, ref, stamp)
+                    for e in step.events:
+                        self._note(now_ns, e)
+                    if d.force == "controller":
+                        force, ok = step.force_body_n, step.ok
             elif d.force == "controller":
                 force, ok = self.runner.applied_force_body_n.copy(), False
         if d.force == "trim":

@@ -21,7 +21,7 @@ publishes them). Pure: the caller passes the time and every input; nothing is re
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 from blimp.config import require
 from blimp.frames import FloatArray
@@ -242,6 +242,11 @@ class Supervisor:
         self._pending_cmds.append(("arm", f"arm by {who}"))
         self._go(DISARMED, f"arming: requested by {who}, waiting for the vehicle", now_ns, same_state=True)
         return CommandReply(True, "arming")
+
+    def note_link(self, link_ok: bool) -> None:
+        """The link state as of now (an operator command between ticks sees the latest bridge report)."""
+        if self._last is not None and self._last.link_ok != link_ok:
+            self._last = replace(self._last, link_ok=link_ok)
 
     def _not_armable(self) -> str:
         last = self._last

@@ -117,9 +117,9 @@ def test_queue_edits() -> None:
         Guidance(GuidanceConfig(max_targets=2)).edit(targets([(0.0, 0.0, -1.0)] * 3))
 
 
-def test_land_descends_to_height_above_home_then_landed() -> None:
-    g = Guidance(GuidanceConfig(dwell_s=0.5, land_height_m=0.2))
-    g.reset((1.0, 1.0, -0.5), 0)  # home: where it was armed
+def test_land_descends_to_height_above_the_ground_then_landed() -> None:
+    g = Guidance(GuidanceConfig(dwell_s=0.5, land_height_m=0.2, ground_down_m=-0.5))
+    g.reset((1.0, 1.0, -1.5), 0)  # armed in the air (after a failsafe): not the ground
     g.edit(targets([(1.0, 1.0, -2.0)]))
     t = 0
     for _ in range(50):

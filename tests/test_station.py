@@ -209,7 +209,11 @@ def test_overruns_fall_back_to_pid() -> None:
         return clock[0]
 
     f = Flight(("smc", "pid"), stopwatch=stopwatch, runner=replace(GcsConfig().runner, fallback="pid"))
-    f.arm()
+    f.arm([(0.0, 0.0, -1.0)], [0.0])
+    clock[1] = 0.0
+    f.run(6.0)  # airborne: the controller flies (on the floor the station sits or lifts off itself)
+    clock[1] = 0.001
+    f.run(0.2)
     assert f.st.runner.deadline_misses == 0
     clock[1] = 0.15  # of a 0.1 s period
     f.run(0.4)
@@ -324,3 +328,28 @@ def test_geofence_breach_flies_back_inside() -> None:
     assert back.to_state == "armed" and back.stamp_ns > breach.stamp_ns
     assert f.st.guidance.active_target is not None and f.st.guidance.active_target.position_ned_m[0] == 1.0
     assert f.sim.state[6] < 2.0 and f.st.supervisor.state == "armed"
+
+
+def test_mpc_lifts_off_the_floor_without_winding_up() -> None:
+    """Found in the HIL flight: an MPC running while the hull rests on the floor wound its disturbance
+    observer up and launched the hull at full thrust (10 m up, out of the geofence). The station now sits
+    or lifts off on the trim force and hands over once airborne."""
+    f = Flight(("mpc", "pid"))
+    assert f.sim.state[8] == 0.0  # resting on the floor
+    f.arm([(0.0, 0.0, -1.5)], [0.0])
+    heights, norths = [], []
+    for _ in range(150):
+        f.run(0.1)
+        heights.append(-f.sim.state[8])
+        norths.append(abs(f.sim.state[6]))
+    assert max(heights) < 1.9 and abs(heights[-1] - 1.5) < 0.2, (max(heights), heights[-1])
+    assert max(norths) < 0.5
+    assert f.st.guidance.arrivals and f.st.guidance.arrivals[0].target.position_ned_m == (0.0, 0.0, -1.5)
+
+
+def test_armed_on_the_floor_without_a_climb_it_sits_still() -> None:
+    f = Flight(("pid",))
+    f.arm()
+    f.run(5.0)
+    assert -f.sim.state[8] < 0.01
+    assert np.abs(f.force).max() < 1e-9
