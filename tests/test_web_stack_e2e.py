@@ -124,20 +124,23 @@ def test_click_flies_the_emulated_blimp_switch_controller_and_estop(tmp_path: Pa
 
             # arm with confirmation
             open_tab(page, "Control")
-            yes = page.get_by_role("button", name="Yes, arm", exact=True).first
+            yes = page.get_by_role("button", name="Yes, arm", exact=True)
+            click_button(page, "Arm")
 
             def confirm_shown() -> bool:
-                if yes.is_visible():
-                    return True
-                click_button(page, "Arm")  # again if the first click was lost on a busy machine
                 with contextlib.suppress(Exception):
-                    yes.wait_for(state="visible", timeout=5000)
-                return bool(yes.is_visible())
-            wait_for(confirm_shown, 30, "the arm confirmation")
-            click_button(page, "Yes, arm")
+                    yes.last.wait_for(state="visible", timeout=10_000)
+                    return True
+                click_button(page, "Arm")  # again: the first click was lost on a busy machine
+                return False
+            wait_for(confirm_shown, 40, "the arm confirmation")
+            yes.last.dispatch_event("click")  # the top dialog's button, without waiting for a still frame
             wait_for(lambda: bus.status().state == "armed", 30, "armed through gcs, bridge and vehicle")
-            wait_for(lambda: math.dist(bus.estimate().position_ned_m, target) < 0.5 * d0, 60,
-                     "the blimp halfway to the clicked target")
+            try:
+                wait_for(lambda: math.dist(bus.estimate().position_ned_m, target) < 0.5 * d0, 60,
+                         "the blimp halfway to the clicked target")
+            except AssertionError as exc:
+                raise AssertionError(f"{exc}; last status {bus.status()}, estimate {bus.estimate()}") from None
             open_tab(page, "Targets")
             click_button(page, "Perspective view")
             open_tab(page, "Plots")

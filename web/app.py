@@ -517,7 +517,11 @@ class Dashboard:
         words = {"arm": "Arm the vehicle? The controller starts commanding force.",
                  "disarm": "Disarm? The motors stop at once.",
                  "reset_estop": "Reset the e-stop? The vehicle stays disarmed until armed."}
+        previous = p.handles.pop("_modal", None)
+        if previous is not None and not previous.closed:
+            previous.close()  # one confirmation at a time per browser
         with p.client.gui.add_modal(f"Confirm {action}") as modal:
+            p.handles["_modal"] = modal
             p.client.gui.add_markdown(words.get(action, action))
             yes = p.client.gui.add_button(f"Yes, {action}", color="red" if action == "arm" else None)
             no = p.client.gui.add_button("Cancel")
