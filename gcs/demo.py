@@ -1,13 +1,21 @@
-"""``blimp demo``: the whole stack against the emulator, on embedded defaults.
+"""``blimp demo``: the whole stack against the emulator, as separate processes, on embedded defaults.
 
-For now the stack is the plant emulator (a separate process, MAVLink 2 over UDP on loopback) and
-the scripted hover (``gcs.scripted_hover``) in this process, printing live telemetry. Ctrl-C stops
-everything; the emulator is stopped by its PID.
+Starts, each as its own process with its log in ``--log-dir``: the zenoh router (``blimp router``;
+skipped when ``--zenoh`` names an external one), the plant emulator (MAVLink 2 on loopback UDP,
+VICON markers on zenoh), the bridge, the ground station, the MCAP recorder and (unless
+``--headless``) the web UI. It then acts as an operator over the same ``operator/*`` topics the
+web UI uses: runs a mission from :mod:`gcs.missions` and prints one telemetry line per second.
+
+Interactive (default): take off to a hover with ``--controller``, then release the control lock so
+an operator can take over in the browser. ``--headless --duration S --scenario NAME`` runs a
+mission unattended and exits with a summary (exit 1 if the mission failed), for CI and HIL tests.
+Ctrl-C stops everything; every process is stopped by its PID (SIGTERM, then SIGKILL).
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import logging
 import math
 import os
@@ -15,14 +23,22 @@ import signal
 import socket
 import subprocess
 import sys
+import threading
+import time
 from pathlib import Path
-from typing import Any
+from types import FrameType
+from typing import IO, Any
+
+from blimp import wire
+from gcs.missions import MissionRunner, mission_names
 
 log = logging.getLogger(__name__)
 
+READY_TIMEOUT_S = 60.0
 
-def _free_udp_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+
+def _free_port(kind: int) -> int:
+    with socket.socket(socket.AF_INET, kind) as s:
         s.bind(("127.0.0.1", 0))
         return int(s.getsockname()[1])
 
@@ -30,42 +46,251 @@ def _free_udp_port() -> int:
 def add_parser(subparsers: Any) -> None:
     p = subparsers.add_parser(
         "demo",
-        help="run the whole stack against the emulator (emulator + scripted hover), live telemetry",
-        description="Start the plant emulator as a MAVLink vehicle on loopback and fly a scripted hover "
-        "against it, printing telemetry once per second. Ctrl-C stops everything.",
+        help="run the whole stack against the emulator (router, emulator, bridge, gcs, recorder, web UI)",
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter,
     )
-    p.add_argument("--altitude", type=float, default=2.0, help="hover altitude, m (default 2)")
-    p.add_argument("--duration", type=float, default=math.inf, help="stop after S seconds (default: until Ctrl-C)")
-    p.add_argument("--seed", type=int, default=1, help="emulator seed")
-    p.add_argument("--log-dir", default="out", help="where the emulator's log goes (default out/)")
+    p.add_argument("--headless", action="store_true", help="no web UI; run --scenario unattended and exit")
+    p.add_argument("--scenario", default=None, choices=mission_names(),
+                   help="operator mission (default: hover; headless default: two_targets)")
+    p.add_argument("--duration", type=float, default=math.inf, metavar="S",
+                   help="stop after S seconds (default: interactive until Ctrl-C; headless: when the mission ends)")
+    p.add_argument("--controller", default="mpc", help="controller to fly with (default mpc)")
+    p.add_argument("--seed", type=int, default=1, help="emulator seed (wind and sensor noise)")
+    p.add_argument("--wind", type=float, nargs=3, default=None, metavar=("N", "E", "D"),
+                   help="steady wind, NED m/s (default still air)")
+    p.add_argument("--vehicle-id", default="blimp1", help="zenoh key space blimp/ID/** (default blimp1)")
+    p.add_argument("--zenoh", default=None, metavar="ENDPOINT",
+                   help="use this zenoh router (e.g. tcp/127.0.0.1:7447) instead of starting the embedded one")
+    p.add_argument("--web-port", type=int, default=8080, help="web UI port on 127.0.0.1 (default 8080)")
+    p.add_argument("--log-dir", default="out/demo", help="process logs and the flight log go here (default out/demo)")
+
+
+@dataclasses.dataclass
+class Child:
+    """A process of the stack and where its output goes."""
+
+    name: str
+    argv: list[str]
+    ready_text: str
+    log_path: Path
+    proc: subprocess.Popen[bytes] | None = None
+    log_file: IO[bytes] | None = None
+
+    def start(self) -> None:
+        self.log_file = self.log_path.open("wb")
+        env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+        self.proc = subprocess.Popen(self.argv, stdout=self.log_file, stderr=subprocess.STDOUT,
+                                     stdin=subprocess.DEVNULL, start_new_session=True, env=env)
+
+    def text(self) -> str:
+        try:
+            return self.log_path.read_text(errors="replace")
+        except OSError:
+            return ""
+
+    def stop(self, timeout_s: float = 8.0) -> int | None:
+        if self.proc is None:
+            return None
+        if self.proc.poll() is None:
+            with _suppress_lookup():
+                os.killpg(self.proc.pid, signal.SIGTERM)
+            try:
+                self.proc.wait(timeout=timeout_s)
+            except subprocess.TimeoutExpired:
+                log.warning("%s (pid %d) ignored SIGTERM for %.0f s: killing it", self.name, self.proc.pid, timeout_s)
+                with _suppress_lookup():
+                    os.killpg(self.proc.pid, signal.SIGKILL)
+                self.proc.wait()
+        if self.log_file is not None:
+            self.log_file.close()
+        return self.proc.returncode
+
+
+class _suppress_lookup:  # noqa: N801 - used like contextlib.suppress
+    def __enter__(self) -> None:
+        return None
+
+    def __exit__(self, *exc: object) -> bool:
+        return exc[0] is ProcessLookupError
+
+
+def stack(args: argparse.Namespace, endpoint: str, log_dir: Path, blimp: list[str]) -> list[Child]:
+    """The processes of the stack, in start order (each waits for the previous one's readiness line)."""
+    vid = ["--vehicle-id", args.vehicle_id]
+    zc = ["--connect", endpoint, "--mode", "client"]
+    mav_port = _free_port(socket.SOCK_DGRAM)
+    children: list[Child] = []
+    if args.zenoh is None:
+        children.append(Child("router", [*blimp, "router", "--listen", endpoint], "router listening",
+                              log_dir / "router.log"))
+    emu = [*blimp, "emulator", "--link", f"udpout:127.0.0.1:{mav_port}", "--seed", str(args.seed), *vid,
+           "--zenoh-connect", endpoint, "--zenoh-mode", "client"]
+    if args.wind is not None:
+        config = log_dir / "emulator-wind.toml"
+        wind = ", ".join(str(float(w)) for w in args.wind)
+        config.write_text(f"[emulator.plant.wind]\nsteady_ned_m_s = [{wind}]\n")
+        emu += ["--config", str(config)]
+    children += [
+        Child("emulator", emu, "emulator", log_dir / "emulator.log"),
+        Child("bridge", [*blimp, "bridge", "--mavlink", f"udpin:127.0.0.1:{mav_port}", *vid, *zc], "bridge ready",
+              log_dir / "bridge.log"),
+        Child("gcs", [*blimp, "gcs", "--controller", args.controller, *vid, *zc], "gcs ready", log_dir / "gcs.log"),
+        Child("recorder", [*blimp, "log", "record", *vid, "--out", str(log_dir / "flight.mcap"), "--force", *zc],
+              "recording", log_dir / "recorder.log"),
+    ]
+    if not args.headless:
+        children.append(Child("web", [*blimp, "web", "--port", str(args.web_port), "--log-dir", str(log_dir), *vid,
+                                      *zc], "web ready", log_dir / "web.log"))
+    return children
+
+
+class Telemetry:
+    """The latest status, estimate and vehicle status, fed from zenoh callbacks."""
+
+    def __init__(self) -> None:
+        self.lock = threading.Lock()
+        self.status: wire.SupervisorStatus | None = None
+        self.estimate: wire.StateEstimate | None = None
+        self.vehicle: wire.VehicleStatus | None = None
+        self.transitions: list[str] = []
+        self.max_error_m = 0.0
+
+    def on_sample(self, sample: Any) -> None:
+        try:
+            msg = wire.decode(sample.payload.to_bytes())
+        except wire.WireError as exc:
+            log.warning("undecodable sample on %s: %s", sample.key_expr, exc)
+            return
+        with self.lock:
+            if isinstance(msg, wire.SupervisorStatus):
+                if self.status is None or (msg.state, msg.reason) != (self.status.state, self.status.reason):
+                    self.transitions.append(f"{msg.state}: {msg.reason}")
+                self.status = msg
+            elif isinstance(msg, wire.StateEstimate):
+                self.estimate = msg
+            elif isinstance(msg, wire.VehicleStatus):
+                self.vehicle = msg
+
+    def line(self, t_s: float) -> str:
+        with self.lock:
+            st, est, veh = self.status, self.estimate, self.vehicle
+        parts = [f"t={t_s:6.1f}s"]
+        if est is not None:
+            n, e, d = est.position_ned_m
+            parts.append(f"pos N {n:6.2f} E {e:6.2f} alt {-d:5.2f} m yaw {math.degrees(est.attitude_rpy_rad[2]):6.1f}°")
+        if st is not None:
+            parts.append(f"{st.state.upper()} {st.controller} {st.solve_time_ms:.2f} ms misses {st.deadline_misses}")
+            tgt = st.active_target_ned_m
+            if all(math.isfinite(v) for v in tgt):
+                parts.append(f"target ({tgt[0]:g}, {tgt[1]:g}, alt {-tgt[2]:g})")
+        if veh is not None:
+            parts.append(("link ok" if veh.link_ok else "LINK LOST") + (" ARMED" if veh.armed else "")
+                         + (" FAILSAFE" if veh.failsafe else "") + f" batt {veh.battery_remaining_pct:.0f}%")
+        return "  ".join(parts)
 
 
 def run(args: argparse.Namespace) -> int:
-    from gcs.scripted_hover import run_hover
+    from blimp.zenoh_session import open_session
 
-    port = _free_udp_port()
-    cmd = [sys.executable, "-m", "blimp.cli", "emulator", "--link", f"udpout:127.0.0.1:{port}",
-           "--seed", str(args.seed), "--no-zenoh"]
-    if math.isfinite(args.duration):
-        cmd += ["--duration", str(args.duration + 5.0)]
-    log_path = Path(args.log_dir) / "demo-emulator.log"
-    log_path.parent.mkdir(parents=True, exist_ok=True)
-    with log_path.open("w") as log_file:
-        emulator = subprocess.Popen(cmd, start_new_session=True, stdout=log_file, stderr=subprocess.STDOUT)
-    print(f"emulator started (pid {emulator.pid}, log {log_path}), sending MAVLink to 127.0.0.1:{port}; "  # noqa: T201
-          f"flying a scripted hover at {args.altitude} m. Ctrl-C to stop.")
+    scenario = args.scenario or ("two_targets" if args.headless else "hover")
+    log_dir = Path(args.log_dir)
+    log_dir.mkdir(parents=True, exist_ok=True)
+    endpoint = args.zenoh or f"tcp/127.0.0.1:{_free_port(socket.SOCK_STREAM)}"
+    blimp = [sys.executable, "-m", "blimp.cli"]
+    children = stack(args, endpoint, log_dir, blimp)
+    stop = threading.Event()
+
+    def on_signal(signum: int, frame: FrameType | None) -> None:
+        stop.set()
+
+    old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+    session = None
+    t0 = time.monotonic()
     try:
-        summary = run_hover(f"udpin:127.0.0.1:{port}", args.altitude, args.duration)
-        print(f"demo finished: final altitude {summary['final_altitude_m']:.2f} m, "  # noqa: T201
-              f"max position error over the last 10 s {summary['max_error_last_10s_m']:.2f} m")
-        return 0
-    except KeyboardInterrupt:
-        return 130
+        for child in children:
+            child.start()
+            deadline = time.monotonic() + READY_TIMEOUT_S
+            while child.ready_text not in child.text():
+                if child.proc is not None and child.proc.poll() is not None:
+                    print(f"{child.name} exited with {child.proc.returncode} before it was ready; its log "  # noqa: T201
+                          f"({child.log_path}):\n{child.text()[-3000:]}", file=sys.stderr)
+                    return 1
+                if time.monotonic() > deadline or stop.is_set():
+                    print(f"{child.name} not ready after {READY_TIMEOUT_S:.0f} s; see {child.log_path}",  # noqa: T201
+                          file=sys.stderr)
+                    return 1
+                time.sleep(0.05)
+            print(f"{child.name:9s} pid {child.proc.pid if child.proc else '-':>7}  log {child.log_path}")  # noqa: T201
+        session = open_session("client", connect=[endpoint])
+        telemetry = Telemetry()
+        subs = [session.declare_subscriber(wire.key(args.vehicle_id, t), telemetry.on_sample)
+                for t in (wire.SupervisorStatus.TOPIC, wire.StateEstimate.TOPIC, wire.VehicleStatus.TOPIC)]
+        pubs: dict[type, Any] = {cls: session.declare_publisher(wire.key(args.vehicle_id, cls.TOPIC))
+                                 for cls in (wire.OperatorCommand, wire.OperatorTargets)}
+        if not args.headless:
+            print(f"web UI: http://127.0.0.1:{args.web_port}   zenoh router: {endpoint}   "  # noqa: T201
+                  f"flight log: {log_dir / 'flight.mcap'}")
+        print(f"flying mission {scenario!r} with {args.controller}; Ctrl-C stops everything", flush=True)  # noqa: T201
+        mission = MissionRunner(scenario)
+        printed = 0
+        next_line = time.monotonic() + 1.0
+        released = False
+        t_fly = time.monotonic()
+        while not stop.is_set():
+            now = time.monotonic()
+            with telemetry.lock:
+                status, estimate = telemetry.status, telemetry.estimate
+            for msg in mission.tick(time.time_ns(), status, estimate):
+                pubs[type(msg)].put(wire.encode(msg))
+            for entry in mission.log[printed:]:
+                print(f"mission: {entry}", flush=True)  # noqa: T201
+            printed = len(mission.log)
+            if mission.done and not released:
+                released = True
+                if mission.failed:
+                    print(f"mission failed: {mission.failed}", flush=True)  # noqa: T201
+                else:
+                    print(f"mission {scenario!r} complete after {now - t_fly:.1f} s", flush=True)  # noqa: T201
+                if not args.headless:
+                    pubs[wire.OperatorCommand].put(wire.encode(
+                        wire.OperatorCommand(time.time_ns(), "demo", "release_lock", "")))
+                    print("control lock released: take control in the web UI", flush=True)  # noqa: T201
+            if now >= next_line:
+                next_line += 1.0
+                print(telemetry.line(now - t0), flush=True)  # noqa: T201
+            for child in children:
+                if child.proc is not None and child.proc.poll() is not None:
+                    print(f"{child.name} exited unexpectedly ({child.proc.returncode}); see {child.log_path}",  # noqa: T201
+                          file=sys.stderr)
+                    stop.set()
+            if (args.headless and mission.done) or now - t0 >= args.duration:
+                break
+            stop.wait(0.02)
+        for sub in subs:
+            sub.undeclare()
+        ok = _summary(scenario, mission, telemetry, log_dir)
+        crashed = [c.name for c in children if c.proc is not None and c.proc.poll() is not None]
+        if crashed:
+            return 1
+        return 0 if ok or not args.headless else 1
     finally:
-        if emulator.poll() is None:
-            os.killpg(emulator.pid, signal.SIGTERM)
-            try:
-                emulator.wait(timeout=5)
-            except subprocess.TimeoutExpired:
-                os.killpg(emulator.pid, signal.SIGKILL)
-                emulator.wait()
+        if session is not None:
+            session.close()
+        for child in reversed(children):
+            child.stop()
+        for s, h in old.items():
+            signal.signal(s, h)
+
+
+def _summary(scenario: str, mission: MissionRunner, telemetry: Telemetry, log_dir: Path) -> bool:
+    with telemetry.lock:
+        transitions = list(telemetry.transitions)
+        est = telemetry.estimate
+    print("supervisor transitions: " + (" -> ".join(transitions) or "none"))  # noqa: T201
+    if est is not None:
+        n, e, d = est.position_ned_m
+        print(f"final estimate: N {n:.2f} E {e:.2f} alt {-d:.2f} m")  # noqa: T201
+    ok = mission.done and not mission.failed
+    verdict = "complete" if ok else (mission.failed or "not finished")
+    print(f"demo finished: mission {scenario!r} {verdict}; flight log {log_dir / 'flight.mcap'}", flush=True)  # noqa: T201
+    return ok

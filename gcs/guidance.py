@@ -246,6 +246,8 @@ class Guidance:
         if target is None or target.kind == "hold":
             return
         err = float(np.linalg.norm(np.asarray(target.position_ned_m) - position))
+        if target.kind == "land":  # landing is about height: where it touches down is where it is
+            err = abs(float(target.position_ned_m[2]) - float(position[2]))
         if not math.isfinite(err) or err > self.config.arrival_radius_m:
             self._inside_since_ns = None
             return

@@ -444,7 +444,8 @@ class Station:
                     # thrust when it lifts off (seen with the MPC). Sit still, or lift off on the trim
                     # force plus a margin when the reference climbs; the controller takes over
                     # bumplessly once airborne.
-                    climb = ref.altitude_m - (-ground) > self.config.ground_contact_m
+                    # (a reference below twice the contact height is a landing: sit down, do not bounce)
+                    climb = ref.altitude_m - (-ground) > 2.0 * self.config.ground_contact_m
                     lift_n = float(np.linalg.norm(self.trim_force_body_n)) + self.config.lift_off_margin_n
                     want = np.array([0.0, 0.0, -lift_n]) if climb else np.zeros(3)
                     lim = self.runner.config.force_rate_limit_n_s * self.runner.period_s
