@@ -24,6 +24,7 @@ from typing import Any
 
 from controllers.harness import (
     CONTROLLER_NAMES,
+    EXTRA_CONTROLLER_NAMES,
     ControllerUnavailableError,
     Mismatch,
     build_controller,
@@ -42,7 +43,8 @@ def add_parser(subparsers: Any) -> None:
         "VICON estimator in the loop. NAME is one of: " + ", ".join(scenario_names()) +
         "; 'compare' runs every controller on every scenario; 'list' lists the scenarios.")
     p.add_argument("name", metavar="NAME", help="scenario name, 'compare' or 'list'")
-    p.add_argument("--controller", "-c", default="pid", help=f"controller ({', '.join(CONTROLLER_NAMES)})")
+    p.add_argument("--controller", "-c", default="pid",
+                   help=f"controller ({', '.join(CONTROLLER_NAMES + EXTRA_CONTROLLER_NAMES)})")
     p.add_argument("--out", "-o", type=Path, default=None, help="output directory (default: scenario_out/NAME)")
     p.add_argument("--seed", type=int, default=1, help="seed of wind and sensor noise (default 1)")
     p.add_argument("--truth", action="store_true", help="feed the controller the true state instead of the estimate")
