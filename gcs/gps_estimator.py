@@ -60,10 +60,13 @@ class GpsImuConfig:
     """Unhealthy after this long without an IMU sample, s."""
     max_position_std_m: float = 5.0
     """Unhealthy when a position σ exceeds this, m."""
+    gate_nis: float = 25.0
+    """A GPS fix whose position innovation has a normalised square above this per axis (5σ) is a jump:
+    refused and counted (``gps_refused``, ``last_refusal``), not followed."""
 
     def validate(self) -> None:
         for name in ("accel_noise_m_s2_sqrt_hz", "gps_velocity_std_m_s", "altimeter_std_m", "tilt_time_constant_s",
-                     "gravity_tolerance", "gps_timeout_s", "imu_timeout_s", "max_position_std_m"):
+                     "gravity_tolerance", "gps_timeout_s", "imu_timeout_s", "max_position_std_m", "gate_nis"):
             v = getattr(self, name)
             require(math.isfinite(v) and v > 0, f"{name} must be finite and > 0, got {v}")
         require(math.isfinite(self.bias_calibration_s) and self.bias_calibration_s >= 0,
@@ -93,6 +96,8 @@ class GpsImuEstimator:
         self.t_ns: int | None = None
         self._fix_ns: int | None = None
         self.rejected = 0
+        self.gps_refused = 0
+        self.last_refusal = ""
 
     @property
     def initialised(self) -> bool:
@@ -162,13 +167,20 @@ class GpsImuEstimator:
         self.P = F @ self.P @ F.T + Q
         self.t_ns = t_ns
 
-    def _correct(self, H: np.ndarray, z: np.ndarray, R: np.ndarray) -> None:
+    def _correct(self, H: np.ndarray, z: np.ndarray, R: np.ndarray, gate_nis: float = math.inf) -> bool:
         assert self.x is not None
         S = H @ self.P @ H.T + R
-        K = self.P @ H.T @ np.linalg.inv(S)
-        self.x = self.x + K @ (z - H @ self.x)
+        S_inv = np.linalg.inv(S)
+        innovation = z - H @ self.x
+        nis = float(innovation @ S_inv @ innovation)
+        if not nis <= gate_nis * len(z):
+            self.last_refusal = f"innovation {np.round(innovation, 2).tolist()} m (NIS {nis:.0f}) refused"
+            return False
+        K = self.P @ H.T @ S_inv
+        self.x = self.x + K @ innovation
         I_KH = np.eye(6) - K @ H
         self.P = I_KH @ self.P @ I_KH.T + K @ R @ K.T
+        return True
 
     def update_gps(self, fix: GpsFix) -> bool:
         c = self.config
@@ -192,7 +204,10 @@ class GpsImuEstimator:
         H = np.zeros((3, 6))
         H[:, 0:3] = np.eye(3)
         z = p + self.x[3:6] * lag
-        self._correct(H, z, np.diag([fix.eph_m**2, fix.eph_m**2, fix.epv_m**2]))
+        if not self._correct(H, z, np.diag([fix.eph_m**2, fix.eph_m**2, fix.epv_m**2]), c.gate_nis):
+            self.gps_refused += 1
+            self.last_refusal = "GPS " + self.last_refusal
+            return False
         if np.all(np.isfinite(v)):
             Hv = np.zeros((3, 6))
             Hv[:, 3:6] = np.eye(3)

@@ -69,3 +69,42 @@ def test_health_and_rejection() -> None:
     assert not est.update_imu(ImuSample(10_000_000, (0.0, 0.0, 0.0), (0.0, 0.0, -9.8)))  # out of order
     with pytest.raises(ValueError, match="gps_timeout_s"):
         GpsImuEstimator(GpsImuConfig(gps_timeout_s=0.0))
+
+
+def test_a_gps_jump_is_refused_and_a_gap_is_flagged_then_recovered() -> None:
+    """Issue 6's sensor faults: a 30 m GPS jump is refused (not followed), a 6 s GPS outage turns the
+    estimate unhealthy (the supervisor then holds / fails safe) and it recovers when fixes return."""
+    import dataclasses
+
+    sim = PlantSimulator(PlantConfig(seed=6))
+    pid = build_controller("pid")
+    est = GpsImuEstimator()
+    force = np.zeros(3)
+    rows: list[tuple[float, float, bool, float]] = []  # t, north error, healthy, north sigma
+    for k in range(450):
+        chunk = sim.advance(force, 10)
+        t_s = (k + 1) * 0.1
+        for m in chunk.messages:
+            if isinstance(m, ImuSample):
+                est.update_imu(m)
+            elif isinstance(m, GpsFix):
+                t_fix = m.valid_at_ns * 1e-9
+                if 28.0 <= t_fix < 34.0:
+                    continue  # outage
+                if abs(t_fix - 20.0) < 0.1:
+                    m = dataclasses.replace(m, lat_deg=m.lat_deg + math.degrees(30.0 / 6378137.0))  # jump north
+                est.update_gps(m)
+            elif isinstance(m, AltimeterSample):
+                est.update_altimeter(m)
+        if t_s > 2.0:
+            force = pid.step(estimate_from_state(sim.state), position_reference(0.0, 0.0, 2.0), 0.1).force_body_n
+        e = est.estimate_at(sim.t_ns)
+        if e is not None and t_s > 10.0:
+            rows.append((t_s, e.position_ned_m[0] - sim.state[6], e.healthy, e.position_std_m[0]))
+    assert est.gps_refused >= 1 and "GPS innovation" in est.last_refusal
+    assert max(abs(r[1]) for r in rows if 20.0 <= r[0] <= 22.0) < 4.0  # not pulled 30 m north
+    gap = [r for r in rows if 31.0 <= r[0] <= 34.0]
+    assert gap and not any(r[2] for r in gap)  # stale GPS flagged
+    assert gap[-1][3] > gap[0][3]  # and the reported uncertainty grows while coasting
+    after = [r for r in rows if r[0] >= 36.0]
+    assert after and all(r[2] for r in after) and max(abs(r[1]) for r in after) < 4.0
