@@ -35,6 +35,28 @@ TOPICS: dict[str, str] = {
 }
 """Topic -> Foxglove schema name (MCAP schema encoding ``jsonschema``, message encoding ``json``)."""
 
+_TIME = {"type": "object", "properties": {"sec": {"type": "integer"}, "nsec": {"type": "integer"}}}
+_VEC3 = {"type": "object", "properties": {k: {"type": "number"} for k in "xyz"}}
+_QUAT = {"type": "object", "properties": {k: {"type": "number"} for k in "xyzw"}}
+_TRANSFORM = {"type": "object", "properties": {"timestamp": _TIME, "parent_frame_id": {"type": "string"},
+                                               "child_frame_id": {"type": "string"}, "translation": _VEC3,
+                                               "rotation": _QUAT}}
+_SCHEMAS: dict[str, dict[str, Any]] = {
+    "foxglove.PoseInFrame": {"timestamp": _TIME, "frame_id": {"type": "string"},
+                             "pose": {"type": "object", "properties": {"position": _VEC3, "orientation": _QUAT}}},
+    "foxglove.FrameTransforms": {"transforms": {"type": "array", "items": _TRANSFORM}},
+    "foxglove.SceneUpdate": {"deletions": {"type": "array", "items": {"type": "object"}},
+                             "entities": {"type": "array", "items": {"type": "object"}}},
+}
+
+
+def json_schema(schema_name: str) -> dict[str, Any]:
+    """The JSON schema the recorder registers for a Foxglove type (its top level, after Foxglove's
+    published schema; Foxglove recognises the type by the schema name)."""
+    return {"title": schema_name, "description": f"Foxglove well-known schema {schema_name} (JSON encoding)",
+            "type": "object", "properties": _SCHEMAS[schema_name]}
+
+
 ROOT_FRAME = "map"
 WORLD_FRAME = "world_ned"
 BODY_FRAME = "base_link"

@@ -7,7 +7,9 @@ Two parts, as everywhere in this project:
   its schema the ``blimp.wire`` JSON schema of the message type, registered once per type (name =
   the type's ``_type``, encoding ``jsonschema``). The type is read from the payload's envelope
   (``{"_type":"ImuSample","_v":1,...}``) or, when that is missing, from the key's topic suffix.
-  Unknown types are recorded too, under a permissive schema, and counted. Samples a replay
+  Unknown types are recorded too, under a permissive schema, and counted. Keys of
+  ``gcs.foxglove.TOPICS`` (no envelope) get their Foxglove schema name (``foxglove.PoseInFrame``, ...),
+  so Foxglove shows the flight in 3-D without set-up. Samples a replay
   published (``blimp.zenoh_session.REPLAY_ATTACHMENT``) go to their own channel on the same topic
   with channel metadata ``replay=1``. :meth:`McapRecorder.maybe_flush` closes the chunk in progress
   and flushes the stream once per flush interval, so a crash loses at most about that interval
@@ -41,6 +43,7 @@ from mcap.writer import LIBRARY_IDENTIFIER, CompressionType, Writer
 
 from blimp import wire
 from blimp.zenoh_session import is_replay, open_session
+from gcs import foxglove
 
 log = logging.getLogger(__name__)
 
@@ -223,7 +226,11 @@ class McapRecorder:
                 version = cls.VERSION  # type: ignore[attr-defined]
         known = cls is not None and version == cls.VERSION  # type: ignore[attr-defined]
         encoding = MESSAGE_ENCODING
-        if known:
+        fox = foxglove.TOPICS.get(key.split("/", 2)[2]) if type_name is None and key.count("/") >= 2 else None
+        if fox is not None:  # a Foxglove well-known schema (no wire envelope): Foxglove knows it by name
+            known = True
+            schema_id = self._schema_id((fox, None), lambda: foxglove.json_schema(fox))
+        elif known:
             assert cls is not None
             schema_key: tuple[str, int | None] = (cls.__name__, version)
             schema_id = self._schema_id(schema_key, lambda: wire.json_schema(cls))

@@ -456,3 +456,22 @@ def test_operator_commands() -> None:
     assert apply_command(p, "speed -1", 2.0).startswith("error")
     assert apply_command(p, "jump", 2.0).startswith("error: unknown command")
     assert apply_command(p, "q", 2.0) == "quit" and apply_command(p, "  ", 2.0) == ""
+
+
+def test_foxglove_topics_get_their_well_known_schema_names() -> None:
+    from gcs import foxglove
+
+    est = wire.StateEstimate(1_500_000_000, (1.0, 2.0, -3.0), (0.0, 0.0, 0.0), (0.0, 0.0, 0.5), (0.0, 0.0, 0.0),
+                             (math.nan,) * 3, (0.01,) * 3, True, "vicon")
+    buf = io.BytesIO()
+    rec = McapRecorder(buf)
+    rec.write(wire.key("b1", foxglove.POSE_TOPIC), foxglove.pose_in_frame(est), 1)
+    rec.write(wire.key("b1", foxglove.TRANSFORMS_TOPIC), foxglove.frame_transforms(est), 2)
+    rec.write(wire.key("b1", foxglove.SCENE_TOPIC), foxglove.scene_update(1), 3)
+    rec.close()
+    summary, msgs = read_back(buf.getvalue())
+    names = {ch.topic: summary.schemas[ch.schema_id].name for ch in summary.channels.values()}
+    assert names == {wire.key("b1", t): n for t, n in foxglove.TOPICS.items()}
+    for s in summary.schemas.values():
+        assert s.encoding == "jsonschema" and json.loads(s.data)["type"] == "object"
+    assert rec.stats.unknown_type_messages == 0 and len(msgs) == 3
