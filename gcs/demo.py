@@ -123,6 +123,9 @@ def stack(args: argparse.Namespace, endpoint: str, log_dir: Path, blimp: list[st
     if args.zenoh is None:
         children.append(Child("router", [*blimp, "router", "--listen", endpoint], "router listening",
                               log_dir / "router.log"))
+    # the recorder first, so the log holds the whole flight from the first sample
+    children.append(Child("recorder", [*blimp, "log", "record", *vid, "--out", str(log_dir / "flight.mcap"), "--force",
+                                       *zc], "recording", log_dir / "recorder.log"))
     emu = [*blimp, "emulator", "--link", f"udpout:127.0.0.1:{mav_port}", "--seed", str(args.seed), *vid,
            "--zenoh-connect", endpoint, "--zenoh-mode", "client"]
     if args.wind is not None:
@@ -135,8 +138,6 @@ def stack(args: argparse.Namespace, endpoint: str, log_dir: Path, blimp: list[st
         Child("bridge", [*blimp, "bridge", "--mavlink", f"udpin:127.0.0.1:{mav_port}", *vid, *zc], "bridge ready",
               log_dir / "bridge.log"),
         Child("gcs", [*blimp, "gcs", "--controller", args.controller, *vid, *zc], "gcs ready", log_dir / "gcs.log"),
-        Child("recorder", [*blimp, "log", "record", *vid, "--out", str(log_dir / "flight.mcap"), "--force", *zc],
-              "recording", log_dir / "recorder.log"),
     ]
     if not args.headless:
         children.append(Child("web", [*blimp, "web", "--port", str(args.web_port), "--log-dir", str(log_dir), *vid,
