@@ -86,6 +86,9 @@ INF = math.inf
 IntArray = NDArray[np.intp]
 MODES = ("speed", "position")
 _OK_STATUSES = ("solved", "solved inaccurate")
+MOVING_REFERENCE_MIN_M_S = 0.3
+"""Position mode: a reference moving at least this fast horizontally is flown nose along its air
+velocity, with the moving-reference schedule hysteresis, m/s."""
 
 
 @dataclass(frozen=True)
@@ -183,6 +186,10 @@ class MpcConfig:
     2.4-2.8 m/s band where the model has no trim within ±5 N)."""
     schedule_hysteresis_m_s: float = 0.1
     """A switch to another operating point needs this much more closeness, m/s."""
+    moving_reference_hysteresis_m_s: float = 0.4
+    """Position mode with a moving reference (``Reference.velocity_ned_m_s``): the switching
+    hysteresis, m/s. Measured on the 1 m/s line: with 0.1 the points of 0.5, 1 and 1.5 m/s chatter
+    around the line speed and the pitch mode diverges (RMS 22 m); with 0.4, RMS 0.29 m."""
     speed_yaw_schedule_deg: float = 30.0
     """Speed mode (world frame): low-speed operating points are also built at headings this far apart
     (0: none). Lateral moves at hover yaw the hull far from the trim heading (the tail's force yaws it),
@@ -280,6 +287,7 @@ class MpcConfig:
         require(list(self.operating_airspeeds_m_s) == sorted(set(self.operating_airspeeds_m_s)),
                 "operating_airspeeds_m_s must be strictly increasing")
         require(self.schedule_hysteresis_m_s >= 0, "schedule_hysteresis_m_s must be >= 0")
+        require(self.moving_reference_hysteresis_m_s >= 0, "moving_reference_hysteresis_m_s must be >= 0")
         require(self.speed_yaw_schedule_deg == 0 or 5.0 <= self.speed_yaw_schedule_deg <= 180.0,
                 f"speed_yaw_schedule_deg must be 0 or in [5, 180], got {self.speed_yaw_schedule_deg}")
         require(self.yaw_schedule_hysteresis_deg >= 0, "yaw_schedule_hysteresis_deg must be >= 0")
@@ -729,6 +737,7 @@ class LinearMpc:
         self.last_mode: str | None = None
         self._kf_point: _Point | None = None
         self._turning = False
+        self._v_ref_f = np.zeros(3)
         self.last_qp: dict[str, Any] | None = None
         """The last QP's parameters and solution (for the benchmark's cvxpy peer and the tests)."""
         self.net_weight_error_n = 0.0
@@ -748,12 +757,13 @@ class LinearMpc:
             d.solver.warm_start(x=np.zeros(d.layout.n_vars), y=np.zeros(d.layout.n_rows))
 
     # -- helpers --------------------------------------------------------------------------------
-    def _schedule(self, s: float, mode: str, yaw_rad: float) -> int:
+    def _schedule(self, s: float, mode: str, yaw_rad: float, hysteresis_m_s: float | None = None) -> int:
         """Operating point for air speed ``s`` (and, in speed mode, heading), with hysteresis."""
+        hyst = self.config.schedule_hysteresis_m_s if hysteresis_m_s is None else hysteresis_m_s
         dist = np.abs(self._group_values - s)
         best = int(np.argmin(dist))
         cur = self._group[self.op_index] if self.op_index is not None else None
-        g = best if cur is None or best == cur or dist[best] < dist[cur] - self.config.schedule_hysteresis_m_s else cur
+        g = best if cur is None or best == cur or dist[best] < dist[cur] - hyst else cur
         base = self._group_base[g]
         if mode != "speed":
             return base
@@ -808,6 +818,12 @@ class LinearMpc:
             self.heading_choice = float(ref.yaw_rad)
             return self.heading_choice
         h = self.config.heading
+        v_ref_w = _reference_velocity(ref)
+        if float(math.hypot(v_ref_w[0], v_ref_w[1])) >= MOVING_REFERENCE_MIN_M_S:
+            # a moving reference: nose into the air the reference point flies through
+            self.heading_source = "along reference"
+            self.heading_choice = math.atan2(v_ref_w[1] - wind_w[1], v_ref_w[0] - wind_w[0])
+            return self.heading_choice
         wind_speed = float(math.hypot(wind_w[0], wind_w[1]))
         dn, de = ref.north_m - x_w[6], ref.east_m - x_w[7]
         dist = float(math.hypot(dn, de))
@@ -946,7 +962,10 @@ class LinearMpc:
             return invalid(f"dt_s {dt_s} differs from the MPC sample time {self.dt_s}")
         x_w = model_state(estimate)
         wind_w = wind_of(estimate)
-        i_op = self._schedule(schedule_variable(x_w), mode, float(x_w[YAW_IDX]))
+        v_ref_w = _reference_velocity(reference) if mode == "position" else np.zeros(3)
+        moving = float(math.hypot(v_ref_w[0], v_ref_w[1])) >= MOVING_REFERENCE_MIN_M_S
+        i_op = self._schedule(schedule_variable(x_w), mode, float(x_w[YAW_IDX]),
+                              self.config.moving_reference_hysteresis_m_s if moving else None)
         fr = self._frame(mode, x_w, reference)
         x_f = _to_frame(x_w, fr)
         wind_f = fr.R.T @ wind_w
@@ -980,9 +999,13 @@ class LinearMpc:
             turning = self._turning = (self.heading_source in ("into wind", "into disturbance") and err_yaw > limit
                                        and self.config.heading.turn_first_rad < math.pi)
         design = self._design(i_op, "turn" if turning else mode)
+        # position mode with a moving reference: the frame moves with the reference point, so the
+        # target is a steady state moving at the reference velocity (a feed-forward), not a hover
+        self._v_ref_f = fr.R.T @ v_ref_w
         # steady-state target on the scheduled trim family (offset-free through d)
         op, Bdist = pt.op, pt.Bdist
         e_op = self._e_trim(op, wind_f)
+        e_op[6:9] -= self.dt_s * self._v_ref_f
         dx_op = x_hat_f - op.x
         dx_op[YAW_IDX] = wrap_pi(float(dx_op[YAW_IDX]))
         xi0_op = np.concatenate([dx_op, self.u_applied - op.u])
@@ -1007,6 +1030,8 @@ class LinearMpc:
         val[lay.u_rows] += u_ss_abs[lay.u_axis]
         if lay.y_rows.size:
             val[lay.y_rows] += (design.C @ x_ss_abs + y_off)[lay.y_out]
+            if mode == "position":  # the altitude of the moving origin at each constrained stage
+                val[lay.y_rows] += np.where(lay.y_out == 2, -v_ref_w[2] * self.dt_s * lay.y_stage, 0.0)
             val[-1] = 0.0
         solver = design.solver
         solver.update(q=q, l=lay.l_const - val, u=lay.u_const - val)
@@ -1046,7 +1071,7 @@ class LinearMpc:
             x_ss = ss_op[:N_STATES]
             drift = float((op.disc.Ad @ x_ss + op.disc.Bd @ ss_op[N_STATES:] + Bdist @ d_op + e_op - x_ss)[6])
             p_f[:, 0] += drift * np.arange(1, p_f.shape[0] + 1)
-        pred = fr.origin + p_f @ fr.R.T
+        pred = fr.origin + p_f @ fr.R.T + np.outer(self.dt_s * np.arange(1, p_f.shape[0] + 1), v_ref_w)
         diag.update({
             "disturbance": self.d_w.copy(),
             "target_force_n": u_ss_abs,
@@ -1114,6 +1139,7 @@ class TimeVaryingMpc(LinearMpc):
         # the target is an equilibrium of the trim family, not of this linearisation: carry the drift
         drift = A_xi @ xi_ss - xi_ss
         drift[:N_STATES] += pt.Bdist @ d_hat + sm.e
+        drift[6:9] -= self.dt_s * self._v_ref_f  # position mode: the frame moves with the reference
         for i in design.free:
             drift[i] = 0.0
         if self.config.prediction == "prestabilized" and self.config.tv_riccati_iterations > 0:
@@ -1157,6 +1183,12 @@ class TimeVaryingMpc(LinearMpc):
                                disc=replace(pt.op.disc, Ad=sm.Ad, Bd=sm.Bd, dd=sm.e)), pt.obs, pt.Bdist, pt.version)
         dx = x_hat_f - sm.x_lin
         return self._transfer_disturbance_exact(local, pt, dx, d_hat, wind_f)
+
+
+def _reference_velocity(reference: Reference) -> FloatArray:
+    """The reference's velocity feed-forward (world NED, m/s); NaN components count as 0."""
+    v = np.asarray(reference.velocity_ned_m_s, dtype=float).reshape(3)
+    return np.where(np.isfinite(v), v, 0.0)
 
 
 def _small_lstsq(M: FloatArray, b: FloatArray, regularisation: float = 1e-9) -> FloatArray:

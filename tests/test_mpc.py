@@ -317,3 +317,24 @@ def test_time_varying_mpc_relinearises_every_step() -> None:
         tr = model.simulate(x, np.tile(r.force_body_n, (10, 1)), 0.01, motor_force0_n=f)
         x, f = tr.x[-1], tr.force_body_n[-1]
     assert np.max(np.abs(hessians[-1] - hessians[-2])) > 1e-9  # a new linearisation each step
+
+
+@pytest.mark.parametrize(("time_varying", "north_rms_max_m"), [(False, 0.45), (True, 0.4)])
+def test_tracks_the_thesis_line_with_the_reference_velocity(time_varying: bool, north_rms_max_m: float) -> None:
+    """Fig. 18: position mode along north = t · 1 m/s. The target moves with the reference
+    (``Reference.velocity_ned_m_s`` is the feed-forward); measured north RMS 0.29 m (mpc) and 0.25 m
+    (tvmpc), final error < 0.01 m. Before: a hover target 0.5 m ahead, 0.2 m/s, 80 m behind at 100 s."""
+    from controllers.harness import metrics, run_scenario
+    from controllers.scenarios import track
+
+    ctrl = mpc_from_config(MpcConfig(modes=("position",)), time_varying=time_varying)
+    res = run_scenario(track(), ctrl, seed=1)
+    m = metrics(res)
+    assert m["controller_failures"] == 0
+    assert m["outputs"]["north_m"]["rms_error"] < north_rms_max_m
+    assert m["outputs"]["east_m"]["rms_error"] < 0.7
+    assert m["outputs"]["altitude_m"]["rms_error"] < 0.3
+    assert m["position_error_m"]["final"] < 0.2
+    # it flew the line at the line's speed (not at the 0.2 m/s of a hover target 0.5 m ahead)
+    v_north = res.ground_velocity_ned_m_s[res.t_s > 50.0, 0]
+    assert float(np.mean(v_north)) == pytest.approx(1.0, abs=0.05)
