@@ -324,11 +324,12 @@ def test_tracks_the_thesis_line_with_the_reference_velocity(time_varying: bool, 
     """Fig. 18: position mode along north = t · 1 m/s. The target moves with the reference
     (``Reference.velocity_ned_m_s`` is the feed-forward); measured north RMS 0.29 m (mpc) and 0.25 m
     (tvmpc), final error < 0.01 m. Before: a hover target 0.5 m ahead, 0.2 m/s, 80 m behind at 100 s."""
-    from controllers.harness import metrics, run_scenario
+    from controllers.harness import ScenarioResult, metrics, run_scenario
     from controllers.scenarios import track
 
     ctrl = mpc_from_config(MpcConfig(modes=("position",)), time_varying=time_varying)
     res = run_scenario(track(), ctrl, seed=1)
+    assert isinstance(res, ScenarioResult)
     m = metrics(res)
     assert m["controller_failures"] == 0
     assert m["outputs"]["north_m"]["rms_error"] < north_rms_max_m
@@ -336,5 +337,5 @@ def test_tracks_the_thesis_line_with_the_reference_velocity(time_varying: bool, 
     assert m["outputs"]["altitude_m"]["rms_error"] < 0.3
     assert m["position_error_m"]["final"] < 0.2
     # it flew the line at the line's speed (not at the 0.2 m/s of a hover target 0.5 m ahead)
-    v_north = res.ground_velocity_ned_m_s[res.t_s > 50.0, 0]
+    v_north = res.ground_velocity_ned_m_s[np.flatnonzero(res.t_s > 50.0), 0]
     assert float(np.mean(v_north)) == pytest.approx(1.0, abs=0.05)
