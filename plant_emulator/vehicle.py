@@ -655,7 +655,7 @@ class Vehicle:
         return self.mav.message_interval_encode(msg_id, interval_us)
 
     def _cmd_get_message_interval(self, p: tuple[float, ...], now_ns: int) -> tuple[int, list[Any]]:
-        msg_id = _int_param(p[0])
+        msg_id = _message_id_param(p[0])
         if msg_id is None:
             return M.MAV_RESULT_DENIED, []
         return M.MAV_RESULT_ACCEPTED, [self._message_interval(msg_id)]
@@ -667,7 +667,7 @@ class Vehicle:
         if msg_id == M.MAVLINK_MSG_ID_HOME_POSITION:
             return M.MAV_RESULT_ACCEPTED, [self._home_position(now_ns)]
         if msg_id == M.MAVLINK_MSG_ID_MESSAGE_INTERVAL:
-            other = _int_param(p[1])
+            other = _message_id_param(p[1])
             if other is None:
                 return M.MAV_RESULT_DENIED, []
             return M.MAV_RESULT_ACCEPTED, [self._message_interval(other)]
@@ -828,6 +828,18 @@ def _int_param(value: float) -> int | None:
     if not math.isfinite(value) or value != round(value):
         return None
     return int(value)
+
+
+MESSAGE_INTERVAL_ID_MAX = 65535
+"""MESSAGE_INTERVAL.message_id is a uint16: a larger id cannot be reported (refused, not ACKed)."""
+
+
+def _message_id_param(value: float) -> int | None:
+    """A message id that MESSAGE_INTERVAL can carry (an integer in 0..65535); None otherwise."""
+    msg_id = _int_param(value)
+    if msg_id is None or not 0 <= msg_id <= MESSAGE_INTERVAL_ID_MAX:
+        return None
+    return msg_id
 
 
 def _clamp_i16(value: float) -> int:

@@ -368,6 +368,24 @@ def test_set_message_interval_changes_a_rate(gcs: Gcs) -> None:
     assert gcs.ack(replies, M.MAV_CMD_SET_MESSAGE_INTERVAL) == M.MAV_RESULT_DENIED
 
 
+@pytest.mark.parametrize("msg_id", [65536, 70000, -1, 2.0**40, 1.5])
+def test_message_interval_of_an_id_outside_uint16_is_denied(gcs: Gcs, vehicle: Vehicle, msg_id: float) -> None:
+    """MESSAGE_INTERVAL.message_id is a uint16: such an id was ACKed ACCEPTED, then failed to pack."""
+    replies = gcs.command(M.MAV_CMD_GET_MESSAGE_INTERVAL, msg_id)
+    assert gcs.ack(replies, M.MAV_CMD_GET_MESSAGE_INTERVAL) == M.MAV_RESULT_DENIED
+    assert types(replies, "MESSAGE_INTERVAL") == []
+    replies = gcs.command(M.MAV_CMD_REQUEST_MESSAGE, M.MAVLINK_MSG_ID_MESSAGE_INTERVAL, msg_id)
+    assert gcs.ack(replies, M.MAV_CMD_REQUEST_MESSAGE) == M.MAV_RESULT_DENIED
+    assert types(replies, "MESSAGE_INTERVAL") == []
+    assert vehicle.counters["handler_error"] == 0
+    # the edges of the range are answered
+    for edge, interval_us in ((0, 1_000_000), (65535, 0)):
+        replies = gcs.command(M.MAV_CMD_REQUEST_MESSAGE, M.MAVLINK_MSG_ID_MESSAGE_INTERVAL, edge)
+        assert gcs.ack(replies, M.MAV_CMD_REQUEST_MESSAGE) == M.MAV_RESULT_ACCEPTED
+        (iv,) = types(replies, "MESSAGE_INTERVAL")
+        assert (iv.message_id, iv.interval_us) == (edge, interval_us)
+
+
 def test_request_message_answers_autopilot_version_and_home(gcs: Gcs) -> None:
     replies = gcs.command(M.MAV_CMD_REQUEST_MESSAGE, M.MAVLINK_MSG_ID_AUTOPILOT_VERSION)
     assert gcs.ack(replies, M.MAV_CMD_REQUEST_MESSAGE) == M.MAV_RESULT_ACCEPTED
