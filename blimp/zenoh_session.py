@@ -19,6 +19,10 @@ REPLAY_ATTACHMENT = b"replay=1"
 a sample carrying it to a real vehicle; the recorder marks such samples' channels ``replay=1``."""
 
 
+CONNECT_RETRY = {"period_init_ms": 100, "period_max_ms": 500, "period_increase_factor": 1.5}
+"""How often a session retries a lost connect endpoint (a restarted router): after 0.1 s, then at most 0.5 s apart."""
+
+
 def is_replay(attachment: bytes | None) -> bool:
     """True when a sample's attachment marks it as replayed (``replay=1`` among ``;``/``&`` separated items)."""
     if not attachment:
@@ -40,6 +44,9 @@ def session_config(mode: str = "peer", connect: Iterable[str] = (), listen: Iter
     connect, listen = list(connect), list(listen)
     if connect:
         conf.insert_json5("connect/endpoints", json.dumps(connect))
+        # zenoh's default retry backs off 1 s, 2 s, 4 s: after a router restart a client would wait up to 4 s
+        # to reconnect. Retry every 0.1-0.5 s instead, so a restarted router has everyone back within 2 s.
+        conf.insert_json5("connect/retry", json.dumps(CONNECT_RETRY))
     if listen:
         conf.insert_json5("listen/endpoints", json.dumps(listen))
     return conf
