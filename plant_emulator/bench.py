@@ -183,12 +183,16 @@ def add_parser(subparsers: Any) -> None:
         "interpreted peer. 'blimp bench controllers' measures every controller's step time on the thesis "
         "MPC size over a closed-loop run, against the same MPC through cvxpy.",
     )
-    p.add_argument("target", choices=["emulator", "controllers", "faults"], help="what to benchmark ('faults': "
-                   "fuzzed inputs and rejections, failsafe and recovery times through a UDP fault proxy)")
+    p.add_argument("target", choices=["emulator", "controllers", "faults", "soak"], help="what to benchmark "
+                   "('faults': fuzzed inputs and rejections, failsafe and recovery times through a UDP fault proxy; "
+                   "'soak': the whole stack in lockstep for --sim-seconds, memory growth and latency drift)")
     p.add_argument("--out", type=Path, default=None, help="JSON file to write (default out/bench_TARGET.json)")
     p.add_argument("--quick", action="store_true", help="short run (CI smoke test)")
     p.add_argument("--duration-s", type=float, default=60.0, help="closed-loop run length for 'controllers', s")
     p.add_argument("--no-peer", action="store_true", help="skip the cvxpy peer ('controllers')")
+    p.add_argument("--sim-seconds", type=float, default=None,
+                   help="simulated run length for 'soak', s (default 3600; --quick 120)")
+    p.add_argument("--wall-limit-s", type=float, default=None, help="'soak': stop after this much wall time, s")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -202,6 +206,10 @@ def run(args: argparse.Namespace) -> int:
         from plant_emulator import bench_faults
 
         return bench_faults.run(args)
+    if args.target == "soak":
+        from plant_emulator import bench_soak
+
+        return bench_soak.run(args)
     if args.quick:
         r = run_emulator_bench(sim_seconds=5.0, batch=8, batch_seconds=5.0, repeat=2)
     else:

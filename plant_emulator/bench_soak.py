@@ -1,0 +1,309 @@
+"""``blimp bench soak``: the whole stack in lockstep for a long simulated run; memory growth and latency drift.
+
+Processes (each a real ``blimp`` subprocess, stopped by PID): ``blimp router``, ``blimp emulator
+--clock lockstep`` (control period 0.02 s), ``blimp bridge``, ``blimp gcs --clock sim --rate-hz 50``
+and ``blimp log record``. This process is the operator: it takes the lock, arms, and flies a loop of
+four targets (the next one when the current one is reached or after 60 simulated seconds). It samples
+every second of wall time the RSS of every process (``/proc/PID/status`` VmRSS), and from zenoh the
+gcs's controller solve time (``gcs/status``) and the command latency (wall time from the VICON frame
+that completes a control period to the force command of that period, both as seen on the router).
+
+Reported: per process, RSS growth (least-squares slope after the first 10 % warm-up) in MB per
+simulated hour and per wall hour; latency and solve time, median of the first vs the last 10 % of the
+run. It lives beside ``bench_faults`` in ``plant_emulator`` because it drives the emulator's lockstep
+clock and the ``bench`` dispatch is here; it imports nothing of the gcs (it only talks zenoh to it).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import shutil
+import signal
+import socket
+import statistics
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from pathlib import Path
+from typing import Any
+
+LOOP_NED_M = ((0.0, 0.0, -1.5), (2.0, 0.0, -1.5), (2.0, 2.0, -2.0), (0.0, 2.0, -1.5))
+TARGET_DWELL_SIM_S = 60.0
+OPERATOR = "soak"
+VEHICLE = "soak"
+
+
+def _free_port(kind: int) -> int:
+    with socket.socket(socket.AF_INET, kind) as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def _blimp() -> list[str]:
+    exe = Path(sys.executable).with_name("blimp")
+    if exe.exists():
+        return [str(exe)]
+    found = shutil.which("blimp")
+    return [found] if found else [sys.executable, "-m", "blimp.cli"]
+
+
+def rss_mb(pid: int) -> float:
+    """Resident set size of process ``pid`` from ``/proc/PID/status`` (VmRSS), MB; NaN if gone."""
+    try:
+        for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+            if line.startswith("VmRSS:"):
+                return int(line.split()[1]) / 1024.0
+    except (FileNotFoundError, ProcessLookupError, ValueError):
+        pass
+    return math.nan
+
+
+def slope_per_hour(t_s: list[float], y: list[float]) -> float:
+    """Least-squares slope of ``y`` over ``t_s`` (seconds), per hour; NaN with fewer than 3 points."""
+    pts = [(t, v) for t, v in zip(t_s, y, strict=True) if math.isfinite(v)]
+    if len(pts) < 3:
+        return math.nan
+    mt = statistics.fmean(t for t, _ in pts)
+    mv = statistics.fmean(v for _, v in pts)
+    den = sum((t - mt) ** 2 for t, _ in pts)
+    return math.nan if den == 0 else 3600.0 * sum((t - mt) * (v - mv) for t, v in pts) / den
+
+
+def first_last_median(values: list[float], fraction: float = 0.1) -> tuple[float, float]:
+    """Median of the first and of the last ``fraction`` of ``values`` (NaN when empty)."""
+    if not values:
+        return math.nan, math.nan
+    n = max(1, int(len(values) * fraction))
+    return statistics.median(values[:n]), statistics.median(values[-n:])
+
+
+class _Operator:
+    """Zenoh side of the bench: watch the vehicle, fly the loop, collect latency and solve times."""
+
+    def __init__(self, endpoint: str) -> None:
+        from blimp import wire
+        from blimp.zenoh_session import open_session
+
+        self.wire = wire
+        self.lock = threading.Lock()
+        self.latest: dict[type, Any] = {}
+        self.vicon_arrivals: dict[int, float] = {}
+        self.vicon_max_stamp = 0
+        self.latency_ms: list[tuple[float, float]] = []  # (sim s, ms)
+        self.solve_ms: list[tuple[float, float]] = []
+        self.session = open_session("client", connect=[endpoint])
+        self.sub = self.session.declare_subscriber(wire.key(VEHICLE, "**"), self._on_sample)
+        self.cmd = self.session.declare_publisher(wire.key(VEHICLE, wire.OperatorCommand.TOPIC))
+        self.tgt = self.session.declare_publisher(wire.key(VEHICLE, wire.OperatorTargets.TOPIC))
+
+    def _on_sample(self, sample: Any) -> None:
+        wire = self.wire
+        now = time.monotonic()
+        try:
+            msg = wire.decode(sample.payload.to_bytes())
+        except wire.WireError:
+            return
+        with self.lock:
+            self.latest[type(msg)] = msg
+            if isinstance(msg, wire.ViconMarkers):
+                self.vicon_arrivals[msg.stamp_ns] = now
+                self.vicon_max_stamp = max(self.vicon_max_stamp, msg.stamp_ns)
+                if len(self.vicon_arrivals) > 400:
+                    for k in sorted(self.vicon_arrivals)[:200]:
+                        del self.vicon_arrivals[k]
+            elif isinstance(msg, wire.ForceCommand) and msg.controller:
+                # the period's last VICON frame is stamped just before the command's tick
+                earlier = [k for k in self.vicon_arrivals if k < msg.stamp_ns]
+                if earlier:
+                    self.latency_ms.append((msg.stamp_ns * 1e-9, (now - self.vicon_arrivals[max(earlier)]) * 1e3))
+            elif isinstance(msg, wire.SupervisorStatus) and msg.state == "armed" and math.isfinite(msg.solve_time_ms):
+                self.solve_ms.append((msg.stamp_ns * 1e-9, msg.solve_time_ms))
+
+    def get(self, cls: type) -> Any:
+        with self.lock:
+            return self.latest.get(cls)
+
+    def sim_s(self) -> float:
+        with self.lock:
+            return self.vicon_max_stamp * 1e-9
+
+    def command(self, action: str) -> None:
+        self.cmd.put(self.wire.encode(self.wire.OperatorCommand(time.time_ns(), OPERATOR, action, "")))
+
+    def target(self, point: tuple[float, float, float]) -> None:
+        self.tgt.put(self.wire.encode(self.wire.OperatorTargets(time.time_ns(), OPERATOR, "replace", (point,),
+                                                                (math.nan,))))
+
+    def close(self) -> None:
+        self.sub.undeclare()
+        self.session.close()
+
+
+def run_soak(sim_seconds: float, workdir: Path, wall_limit_s: float | None = None) -> dict[str, Any]:
+    """Run the soak; return the figures (see the module docstring)."""
+    endpoint = f"tcp/127.0.0.1:{_free_port(socket.SOCK_STREAM)}"
+    udp = _free_port(socket.SOCK_DGRAM)
+    zc = ["--connect", endpoint, "--mode", "client", "--vehicle-id", VEHICLE]
+    emu_cfg = workdir / "emulator.toml"
+    emu_cfg.write_text("[emulator]\ncontrol_period_s = 0.02\n")
+    logs: dict[str, Path] = {}
+    procs: dict[str, subprocess.Popen[bytes]] = {}
+    env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+
+    def start(name: str, argv: list[str], ready: str) -> None:
+        logs[name] = workdir / f"{name}.log"
+        with logs[name].open("wb") as f:
+            procs[name] = subprocess.Popen(argv, stdout=f, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
+                                           env=env)
+        deadline = time.monotonic() + 90
+        while ready not in logs[name].read_text(errors="replace"):
+            if procs[name].poll() is not None or time.monotonic() > deadline:
+                raise RuntimeError(f"{name} did not start:\n{logs[name].read_text(errors='replace')[-2000:]}")
+            time.sleep(0.05)
+
+    op: _Operator | None = None
+    samples: list[dict[str, Any]] = []
+    t_wall0 = time.monotonic()
+    try:
+        start("router", [*_blimp(), "router", "--listen", endpoint], "router listening")
+        start("recorder", [*_blimp(), "log", "record", "--vehicle-id", VEHICLE, "--out", str(workdir / "soak.mcap"),
+                           "--connect", endpoint, "--mode", "client"], "recording")
+        start("bridge", [*_blimp(), "bridge", "--mavlink", f"udpin:127.0.0.1:{udp}", *zc], "bridge ready")
+        start("gcs", [*_blimp(), "gcs", "--clock", "sim", "--rate-hz", "50", "--controller", "pid",
+                      "--controllers", "pid", "--stats-out", str(workdir / "gcs_stats.json"), *zc], "gcs ready")
+        op = _Operator(endpoint)
+        logs["emulator"] = workdir / "emulator.log"
+        with logs["emulator"].open("wb") as f:
+            procs["emulator"] = subprocess.Popen(
+                [*_blimp(), "emulator", "--config", str(emu_cfg), "--clock", "lockstep", "--link",
+                 f"udpout:127.0.0.1:{udp}", "--vehicle-id", VEHICLE, "--zenoh-connect", endpoint, "--zenoh-mode",
+                 "client", "--seed", "5", "--duration", str(sim_seconds + 30.0)],
+                stdout=f, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, env=env)
+        wire = op.wire
+        t_start_sim: float | None = None
+        k = 0
+        target_since = 0.0
+        next_sample = time.monotonic()
+        next_arm = 0.0
+        while True:
+            now = time.monotonic()
+            if wall_limit_s is not None and now - t_wall0 > wall_limit_s:
+                break
+            for name, p in procs.items():
+                if p.poll() is not None and not (name == "emulator" and t_start_sim is not None
+                                                 and op.sim_s() - t_start_sim >= sim_seconds):
+                    raise RuntimeError(f"{name} exited ({p.returncode}):\n"
+                                       f"{logs[name].read_text(errors='replace')[-2000:]}")
+            st, est = op.get(wire.SupervisorStatus), op.get(wire.StateEstimate)
+            sim = op.sim_s()
+            if st is not None and st.state != "armed" and now >= next_arm:
+                next_arm = now + 1.0
+                if st.lock_holder != OPERATOR:
+                    op.command("take_lock")
+                elif st.estimator_healthy and st.link_ok:
+                    op.target(LOOP_NED_M[k])
+                    op.command("disarm" if st.state == "failsafe" else "arm")
+            if st is not None and st.state == "armed":
+                if t_start_sim is None:
+                    t_start_sim, target_since = sim, sim
+                    op.target(LOOP_NED_M[k])
+                at = est is not None and math.dist(est.position_ned_m, LOOP_NED_M[k]) < 0.4
+                if (at and sim - target_since > 10.0) or sim - target_since > TARGET_DWELL_SIM_S:
+                    k = (k + 1) % len(LOOP_NED_M)
+                    target_since = sim
+                    op.target(LOOP_NED_M[k])
+            if now >= next_sample:
+                next_sample = now + 1.0
+                samples.append({"wall_s": now - t_wall0, "sim_s": sim,
+                                "rss_mb": {n: rss_mb(p.pid) for n, p in procs.items()}})
+            if t_start_sim is not None and sim - t_start_sim >= sim_seconds:
+                break
+            time.sleep(0.02)
+        wall = time.monotonic() - t_wall0
+        sim_flown = 0.0 if t_start_sim is None else op.sim_s() - t_start_sim
+    finally:
+        if op is not None:
+            op.close()
+        codes = {}
+        for name in ("emulator", "gcs", "bridge", "recorder", "router"):
+            if name not in procs:
+                continue
+            p = procs[name]
+            if p.poll() is None:
+                os.kill(p.pid, signal.SIGTERM)
+                try:
+                    p.wait(10)
+                except subprocess.TimeoutExpired:
+                    os.kill(p.pid, signal.SIGKILL)
+                    p.wait(5)
+            codes[name] = p.returncode
+    assert op is not None
+    warm = samples[len(samples) // 10:]
+    memory = {}
+    for name in procs:
+        sim_t = [s["sim_s"] for s in warm]
+        wall_t = [s["wall_s"] for s in warm]
+        rss = [s["rss_mb"][name] for s in warm]
+        finite = [v for v in rss if math.isfinite(v)]
+        memory[name] = {"rss_first_mb": finite[0] if finite else math.nan,
+                        "rss_last_mb": finite[-1] if finite else math.nan,
+                        "rss_max_mb": max(finite) if finite else math.nan,
+                        "growth_mb_per_sim_h": slope_per_hour(sim_t, rss),
+                        "growth_mb_per_wall_h": slope_per_hour(wall_t, rss)}
+    lat = [v for _, v in op.latency_ms]
+    solve = [v for _, v in op.solve_ms]
+    lat_first, lat_last = first_last_median(lat)
+    solve_first, solve_last = first_last_median(solve)
+    stats_path = workdir / "gcs_stats.json"
+    gcs_stats = json.loads(stats_path.read_text()) if stats_path.exists() else {}
+    return {
+        "sim_seconds_requested": sim_seconds, "sim_seconds_flown": sim_flown, "wall_s": wall,
+        "speed_x_realtime": sim_flown / wall if wall > 0 else math.nan,
+        "samples": len(samples), "memory": memory,
+        "command_latency_ms": {"n": len(lat), "first_10pct_median": lat_first, "last_10pct_median": lat_last,
+                               "drift": lat_last - lat_first,
+                               "p99": sorted(lat)[int(0.99 * (len(lat) - 1))] if lat else math.nan},
+        "solve_time_ms": {"n": len(solve), "first_10pct_median": solve_first, "last_10pct_median": solve_last,
+                          "drift": solve_last - solve_first},
+        "gcs_step_time_ms": gcs_stats.get("step_time_ms"),
+        "exit_codes": codes,
+        "rss_series": [{"sim_s": round(s["sim_s"], 2), **{k: round(v, 2) for k, v in s["rss_mb"].items()}}
+                       for s in samples[:: max(1, len(samples) // 200)]],
+    }
+
+
+def format_report(r: dict[str, Any]) -> str:
+    lines = [f"soak: {r['sim_seconds_flown']:.0f} simulated s in {r['wall_s']:.0f} wall s "
+             f"({r['speed_x_realtime']:.1f}x real time), {r['samples']} RSS samples"]
+    for name, m in r["memory"].items():
+        lines.append(f"  {name:9s} RSS {m['rss_first_mb']:7.1f} -> {m['rss_last_mb']:7.1f} MB "
+                     f"(max {m['rss_max_mb']:.1f})"
+                     f"  growth {m['growth_mb_per_sim_h']:+8.2f} MB/sim-h  {m['growth_mb_per_wall_h']:+8.2f} MB/wall-h")
+    c, s = r["command_latency_ms"], r["solve_time_ms"]
+    lines.append(f"  command latency (VICON frame -> force cmd, {c['n']} cmds): median first 10 % "
+                 f"{c['first_10pct_median']:.2f} ms, last 10 % {c['last_10pct_median']:.2f} ms "
+                 f"(drift {c['drift']:+.2f} ms), p99 {c['p99']:.2f} ms")
+    lines.append(f"  controller solve time ({s['n']} ticks): median first 10 % {s['first_10pct_median']:.3f} ms, "
+                 f"last 10 % {s['last_10pct_median']:.3f} ms (drift {s['drift']:+.3f} ms)")
+    lines.append(f"  gcs step time: {json.dumps(r['gcs_step_time_ms'])}; exit codes {r['exit_codes']}")
+    return "\n".join(lines)
+
+
+def run(args: argparse.Namespace) -> int:
+    sim_s = float(args.sim_seconds) if getattr(args, "sim_seconds", None) else (120.0 if args.quick else 3600.0)
+    with tempfile.TemporaryDirectory(prefix="blimp-soak-") as tmp:
+        r = run_soak(sim_s, Path(tmp), wall_limit_s=getattr(args, "wall_limit_s", None))
+    print(format_report(r))  # noqa: T201 - the benchmark's output
+    out = Path(args.out) if args.out else Path("out/bench_soak.json")
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(json.dumps(r, indent=1))
+    print(f"wrote {out}")  # noqa: T201
+    bad = [n for n, c in r["exit_codes"].items() if c != 0]
+    if bad:
+        print(f"processes that did not stop cleanly: {bad}", file=sys.stderr)  # noqa: T201
+    return 1 if bad or r["sim_seconds_flown"] <= 0 else 0
