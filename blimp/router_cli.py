@@ -13,6 +13,8 @@ import signal
 import threading
 from types import FrameType
 
+from blimp.zenoh_session import CONFIG_FILE_HELP
+
 log = logging.getLogger(__name__)
 
 DEFAULT_LISTEN = "tcp/127.0.0.1:7447"
@@ -25,12 +27,22 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
                    help=f"zenoh endpoint to listen on (repeatable; default {DEFAULT_LISTEN})")
     p.add_argument("--connect", action="append", default=[], metavar="ENDPOINT",
                    help="another router to join (repeatable)")
+    p.add_argument("--zenoh-config", metavar="FILE", help=CONFIG_FILE_HELP + "; without --listen, its listen/endpoints")
 
 
 def run(args: argparse.Namespace) -> int:
-    from blimp.zenoh_session import open_session
+    from blimp.zenoh_session import configured_listen, open_session
 
     listen = args.listen or [DEFAULT_LISTEN]
+    if args.zenoh_config and not args.listen:
+        try:  # the file's own endpoints; never zenoh's default (every interface)
+            listen = configured_listen(args.zenoh_config)
+        except ValueError as exc:
+            log.error("%s", exc)
+            return 2
+        if not listen:
+            log.error("zenoh config %s sets no listen/endpoints list: pass --listen", args.zenoh_config)
+            return 2
     stop = threading.Event()
 
     def on_signal(signum: int, frame: FrameType | None) -> None:
@@ -38,7 +50,11 @@ def run(args: argparse.Namespace) -> int:
 
     for s in (signal.SIGINT, signal.SIGTERM):
         signal.signal(s, on_signal)
-    session = open_session("router", connect=args.connect, listen=listen)
+    try:
+        session = open_session("router", connect=args.connect, listen=listen, config_file=args.zenoh_config)
+    except ValueError as exc:  # unreadable config file, wrong mode in it
+        log.error("%s", exc)
+        return 2
     try:
         print(f"zenoh router listening on {', '.join(listen)}", flush=True)  # noqa: T201 - readiness line
         stop.wait()

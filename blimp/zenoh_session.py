@@ -4,15 +4,25 @@ Multicast scouting is always off: peers find each other only through the endpoin
 at ``tcp/HOST:7447``, or the embedded router, a session opened with ``mode="router"``), so tests and
 separate vehicles on one LAN never discover each other by accident. ``zenoh`` is imported only when
 a session is opened, so importing this module costs nothing.
+
+Security (TLS, user/password, access control; docs/security.md): every process takes
+``--zenoh-config FILE``, a zenoh JSON5 configuration file that is the base of its session config; the
+mode, endpoints and scouting set here from the command line are written on top of it. Without a file
+the config is exactly what it was before (zenoh defaults plus those keys).
 """
 
 from __future__ import annotations
 
 import json
+import os
 from collections.abc import Iterable
+from pathlib import Path
 from typing import Any
 
 MODES = ("peer", "client", "router")
+
+CONFIG_FILE_HELP = ("zenoh JSON5 config file merged under the mode and endpoint options: TLS, user/password, "
+                    "access control (see config/zenoh/ and docs/security.md)")
 
 REPLAY_ATTACHMENT = b"replay=1"
 """Zenoh attachment of every sample a replay publishes (``bridge.replay``). A bridge must never forward
@@ -32,28 +42,60 @@ def is_replay(attachment: bytes | None) -> bool:
     return REPLAY_ATTACHMENT in attachment.replace(b"&", b";").split(b";")
 
 
-def session_config(mode: str = "peer", connect: Iterable[str] = (), listen: Iterable[str] = ()) -> Any:
-    """A ``zenoh.Config`` for ``mode`` with these connect/listen endpoints and multicast scouting off."""
+def session_config(mode: str = "peer", connect: Iterable[str] = (), listen: Iterable[str] = (),
+                   config_file: str | os.PathLike[str] | None = None) -> Any:
+    """A ``zenoh.Config`` for ``mode`` with these connect/listen endpoints and multicast scouting off.
+
+    ``config_file``: a zenoh JSON5 config (TLS certificates, ``transport/auth/usrpwd`` credentials,
+    ``access_control``...) loaded first; ``mode``, scouting and the endpoints given here override it.
+    Endpoints not given here are left as the file sets them. A file whose ``mode`` differs from ``mode``
+    is refused (ValueError): a secure deployment runs its processes as clients of the router, and a
+    process silently run as a peer could connect to other peers around the router's access control.
+    """
     import zenoh
 
     if mode not in MODES:
         raise ValueError(f"zenoh mode {mode!r} is not one of {', '.join(MODES)}")
-    conf = zenoh.Config()
+    if config_file is None:
+        conf = zenoh.Config()
+    else:
+        conf = load_config_file(config_file)
+        file_mode = json.loads(conf.get_json("mode"))
+        if file_mode is not None and file_mode != mode:
+            raise ValueError(f"zenoh config {config_file}: sets mode {file_mode!r} but this process runs in zenoh mode "
+                             f"{mode!r}; pass the matching mode option (e.g. --mode {file_mode})")
     conf.insert_json5("mode", json.dumps(mode))
     conf.insert_json5("scouting/multicast/enabled", "false")
     connect, listen = list(connect), list(listen)
     if connect:
         conf.insert_json5("connect/endpoints", json.dumps(connect))
-        # zenoh's default retry backs off 1 s, 2 s, 4 s: after a router restart a client would wait up to 4 s
-        # to reconnect. Retry every 0.1-0.5 s instead, so a restarted router has everyone back within 2 s.
-        conf.insert_json5("connect/retry", json.dumps(CONNECT_RETRY))
     if listen:
         conf.insert_json5("listen/endpoints", json.dumps(listen))
     return conf
 
 
-def open_session(mode: str = "peer", connect: Iterable[str] = (), listen: Iterable[str] = ()) -> Any:
+def load_config_file(path: str | os.PathLike[str]) -> Any:
+    """A ``zenoh.Config`` read from a JSON5 (``.json5``/``.json``) or YAML file; ValueError naming the file."""
+    import zenoh
+
+    file = Path(path)
+    if not file.is_file():
+        raise ValueError(f"zenoh config {file}: no such file")
+    try:
+        return zenoh.Config.from_file(str(file))
+    except Exception as exc:  # zenoh.ZError: syntax, unknown key, wrong type
+        raise ValueError(f"zenoh config {file}: {exc}") from None
+
+
+def configured_listen(path: str | os.PathLike[str]) -> list[str]:
+    """The ``listen/endpoints`` list a config file sets ([] when it sets none or a per-mode table)."""
+    endpoints = json.loads(load_config_file(path).get_json("listen/endpoints"))
+    return [str(e) for e in endpoints] if isinstance(endpoints, list) else []
+
+
+def open_session(mode: str = "peer", connect: Iterable[str] = (), listen: Iterable[str] = (),
+                 config_file: str | os.PathLike[str] | None = None) -> Any:
     """Open a ``zenoh.Session`` (see :func:`session_config`); the caller closes it."""
     import zenoh
 
-    return zenoh.open(session_config(mode, connect, listen))
+    return zenoh.open(session_config(mode, connect, listen, config_file))

@@ -7,6 +7,8 @@ import logging
 import sys
 from typing import Any
 
+from blimp.zenoh_session import CONFIG_FILE_HELP
+
 log = logging.getLogger("bridge")
 
 DESCRIPTION = """\
@@ -42,6 +44,7 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
                    help="zenoh endpoint to connect to, e.g. tcp/127.0.0.1:7447 (repeatable)")
     p.add_argument("--listen", action="append", default=[], metavar="ENDPOINT", help="zenoh endpoint to listen on")
     p.add_argument("--mode", choices=("peer", "client"), default="peer", help="zenoh session mode (default peer)")
+    p.add_argument("--zenoh-config", metavar="FILE", help=CONFIG_FILE_HELP)
     p.add_argument("--signing-key", metavar="FILE", help="MAVLink 2 signing key file (32 raw bytes or 64 hex digits, "
                    "as the emulator's): sign everything sent, reject unsigned or wrongly signed frames")
     p.add_argument("--link-timeout", type=float, default=1.5, metavar="S",
@@ -134,7 +137,7 @@ def run(args: argparse.Namespace) -> int:
         return 2
     try:
         return run_bridge(settings, link_url, args.vehicle_id, args.mode, args.connect, args.listen, vicon,
-                          args.status_period)
+                          args.status_period, zenoh_config=args.zenoh_config)
     except Exception as exc:  # port in use, zenoh cannot open its session
         log.error("cannot start: %s: %s", type(exc).__name__, exc)
         return 1

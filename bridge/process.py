@@ -231,7 +231,8 @@ class BridgeProcess:
 
 
 def run_bridge(settings: BridgeSettings, link_url: str | None, vehicle_id: str, mode: str, connect: list[str],
-               listen: list[str], vicon: dict[str, Any] | None = None, status_period_s: float = 1.0) -> int:
+               listen: list[str], vicon: dict[str, Any] | None = None, status_period_s: float = 1.0,
+               zenoh_config: str | None = None) -> int:
     """Open the socket, zenoh and VICON; run until SIGINT/SIGTERM; close everything (exit code)."""
     url = parse_link_url(link_url) if link_url is not None else None
     link = UdpLink(url) if url is not None else None
@@ -239,7 +240,7 @@ def run_bridge(settings: BridgeSettings, link_url: str | None, vehicle_id: str, 
     source = None
     proc = None
     try:
-        session = open_session(mode, connect, listen)
+        session = open_session(mode, connect, listen, zenoh_config)
         proc = BridgeProcess(settings, link, session, vehicle_id, status_period_s)
 
         def on_signal(signum: int, frame: FrameType | None) -> None:

@@ -7,6 +7,8 @@ import logging
 import sys
 from typing import Any
 
+from blimp.zenoh_session import CONFIG_FILE_HELP
+
 DESCRIPTION = """\
 Run the ground station: VICON markers (sensor/vicon) -> pose and wind estimate -> guidance toward the
 operator's targets (operator/targets) -> the selected controller at a fixed rate -> force commands
@@ -39,6 +41,7 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
     p.add_argument("--listen", action="append", metavar="ENDPOINT", default=None,
                    help="zenoh endpoint to listen on (repeatable)")
     p.add_argument("--mode", choices=("peer", "client"), default="peer", help="zenoh session mode (default peer)")
+    p.add_argument("--zenoh-config", metavar="FILE", help=CONFIG_FILE_HELP)
     p.add_argument("--duration", type=float, metavar="S", help="stop after S wall seconds")
     p.add_argument("--stats-out", metavar="FILE", help="write step times, transitions and arrivals (JSON) at exit")
     p.add_argument("-v", "--verbose", dest="sub_verbose", action="count", default=0, help="more log output")
@@ -85,5 +88,5 @@ def run(args: argparse.Namespace) -> int:
         sys.stderr.write(f"blimp gcs: {exc}\n")
         return 2
     opts = ProcessOptions(mode=args.mode, connect=tuple(args.connect or ()), listen=tuple(args.listen or ()),
-                          duration_s=args.duration, stats_out=args.stats_out)
+                          duration_s=args.duration, stats_out=args.stats_out, zenoh_config=args.zenoh_config)
     return run_gcs(cfg, opts)

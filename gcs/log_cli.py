@@ -26,6 +26,8 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import IO, Any
 
+from blimp.zenoh_session import CONFIG_FILE_HELP
+
 log = logging.getLogger(__name__)
 
 MCAP_MAGIC = b"\x89MCAP0\r\n"
@@ -383,6 +385,7 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
                    help="zenoh endpoint to connect to, e.g. tcp/127.0.0.1:7447 (repeatable)")
     r.add_argument("--listen", action="append", default=[], metavar="ENDPOINT", help="zenoh endpoint to listen on")
     r.add_argument("--mode", choices=("peer", "client"), default="peer", help="zenoh session mode (default peer)")
+    r.add_argument("--zenoh-config", metavar="FILE", help=CONFIG_FILE_HELP)
     r.add_argument("--duration", type=float, metavar="S", help="stop after S seconds")
     r.add_argument("--flush-interval", type=float, default=1.0, metavar="S",
                    help="close the chunk and flush (fsync) the file every S seconds (default 1)")
@@ -434,7 +437,8 @@ def run(args: argparse.Namespace, out: IO[str] | None = None) -> int:
 
             result = run_recorder(args.vehicle_id, args.out, mode=args.mode, connect=args.connect, listen=args.listen,
                                   duration_s=args.duration, flush_interval_s=args.flush_interval,
-                                  replayed=args.replayed, overwrite=args.force)
+                                  replayed=args.replayed, overwrite=args.force,
+                                  zenoh_config=args.zenoh_config)
             out.write(f"recorded {result.stats.messages} messages on {result.stats.channels} channels to "
                       f"{result.path} in {result.duration_s:.1f} s\n")
             return EXIT_OK

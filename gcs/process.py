@@ -73,6 +73,8 @@ class ProcessOptions:
     stats_out: str | None = None
     """Write the exit summary (step times, transitions, arrivals) to this JSON file."""
     status_period_s: float = 1.0
+    zenoh_config: str | None = None
+    """Zenoh JSON5 config file under the session (TLS, credentials; blimp.zenoh_session.session_config)."""
 
 
 class _Inbox:
@@ -125,7 +127,7 @@ class GcsProcess:
 
     def open(self) -> None:
         o = self.options
-        self._session = open_session(o.mode, o.connect, o.listen)
+        self._session = open_session(o.mode, o.connect, o.listen, o.zenoh_config)
         vid = self.config.vehicle_id
         for topic in INPUTS:
             self._subscribers.append(self._session.declare_subscriber(wire.key(vid, topic), self.inbox.callback(topic)))

@@ -332,11 +332,13 @@ class RecordResult:
 def run_recorder(vehicle_id: str, out_path: str | os.PathLike[str], *, mode: str = "peer",
                  connect: Iterable[str] = (), listen: Iterable[str] = (), duration_s: float | None = None,
                  flush_interval_s: float = 1.0, replayed: str = "mark", status_period_s: float = 1.0,
-                 overwrite: bool = False, fsync: bool = True, stop: threading.Event | None = None) -> RecordResult:
+                 overwrite: bool = False, fsync: bool = True, stop: threading.Event | None = None,
+                 zenoh_config: str | None = None) -> RecordResult:
     """Record ``blimp/<vehicle_id>/**`` to ``out_path`` until the duration, SIGINT/SIGTERM or ``stop``.
 
     ``replayed``: ``"mark"`` records replayed samples on ``replay=1`` channels, ``"skip"`` drops them.
-    Signal handlers are installed only when called from the main thread.
+    Signal handlers are installed only when called from the main thread. ``zenoh_config``: a zenoh JSON5
+    config file under the session (TLS, credentials; :func:`blimp.zenoh_session.session_config`).
     """
     if replayed not in ("mark", "skip"):
         raise ValueError(f"replayed must be 'mark' or 'skip', got {replayed!r}")
@@ -359,7 +361,7 @@ def run_recorder(vehicle_id: str, out_path: str | os.PathLike[str], *, mode: str
     with path.open("wb") as f:
         rec = McapRecorder(f, flush_interval_s=flush_interval_s)
         try:
-            session = open_session(mode, connect, listen)
+            session = open_session(mode, connect, listen, zenoh_config)
             sub = session.declare_subscriber(key_expr, queue.on_sample)
             log.info("recording %s to %s (flush every %g s)", key_expr, path, flush_interval_s)
             t_start = time.monotonic()

@@ -8,6 +8,8 @@ import logging
 import sys
 from typing import Any
 
+from blimp.zenoh_session import CONFIG_FILE_HELP
+
 log = logging.getLogger("plant_emulator")
 
 DESCRIPTION = """\
@@ -53,6 +55,7 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
     p.add_argument("--zenoh-listen", action="append", metavar="ENDPOINT", default=None,
                    help="zenoh endpoint to listen on (repeatable)")
     p.add_argument("--zenoh-mode", choices=("peer", "client", "router"), help="zenoh session mode (default peer)")
+    p.add_argument("--zenoh-config", metavar="FILE", help=CONFIG_FILE_HELP)
     p.add_argument("--no-zenoh", action="store_true", help="do not open a zenoh session")
     p.add_argument("--signing-key", metavar="FILE", help="MAVLink 2 signing key file (32 raw bytes or 64 hex "
                    "digits): sign everything sent, reject unsigned or wrongly signed messages")
@@ -101,6 +104,8 @@ def build_config(args: argparse.Namespace) -> Any:
         changes["zenoh_listen"] = tuple(args.zenoh_listen)
     if args.zenoh_mode is not None:
         changes["zenoh_mode"] = args.zenoh_mode
+    if getattr(args, "zenoh_config", None) is not None:  # getattr: hand-built Namespaces in tests lack it
+        changes["zenoh_config_file"] = args.zenoh_config
     if args.no_zenoh:
         changes["zenoh_enabled"] = False
     if args.signing_key is not None:

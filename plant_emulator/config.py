@@ -123,6 +123,8 @@ class EmulatorConfig:
     """Zenoh endpoints to connect to (e.g. ``tcp/127.0.0.1:7447``). Multicast scouting is always off."""
     zenoh_listen: tuple[str, ...] = ()
     """Zenoh endpoints to listen on."""
+    zenoh_config_file: str | None = None
+    """Zenoh JSON5 config file under the session (TLS, credentials; docs/security.md); none: zenoh defaults."""
     zenoh_publish_sensors: bool = False
     """Also publish IMU, GPS and altimeter samples on zenoh (normally the bridge does that from MAVLink)."""
     telemetry: TelemetryRatesConfig = field(default_factory=TelemetryRatesConfig)

@@ -128,9 +128,10 @@ class UdpLink:
 class ZenohPublisher:
     """Publishes wire messages on ``blimp/<vehicle_id>/<topic>``; multicast scouting off."""
 
-    def __init__(self, vehicle_id: str, mode: str, connect: Iterable[str], listen: Iterable[str]) -> None:
+    def __init__(self, vehicle_id: str, mode: str, connect: Iterable[str], listen: Iterable[str],
+                 config_file: str | None = None) -> None:
         self.vehicle_id = vehicle_id
-        self.session = open_session(mode, connect, listen)
+        self.session = open_session(mode, connect, listen, config_file)
         self._publishers: dict[str, Any] = {}
         self.published = 0
 
@@ -343,7 +344,8 @@ def run_emulator(config: EmulatorConfig) -> int:
     publisher = None
     try:
         if config.zenoh_enabled:
-            publisher = ZenohPublisher(config.vehicle_id, config.zenoh_mode, config.zenoh_connect, config.zenoh_listen)
+            publisher = ZenohPublisher(config.vehicle_id, config.zenoh_mode, config.zenoh_connect, config.zenoh_listen,
+                                       config.zenoh_config_file)
         emulator = Emulator(config, link, publisher, signing_key=key)
 
         def on_signal(signum: int, frame: FrameType | None) -> None:

@@ -12,6 +12,8 @@ from pathlib import Path
 from types import FrameType
 from typing import Any
 
+from blimp.zenoh_session import CONFIG_FILE_HELP
+
 log = logging.getLogger("web")
 
 DESCRIPTION = """\
@@ -55,6 +57,7 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
                    help="zenoh endpoint to connect to, e.g. tcp/127.0.0.1:7447 (repeatable)")
     p.add_argument("--listen", action="append", default=[], metavar="ENDPOINT", help="zenoh endpoint to listen on")
     p.add_argument("--mode", choices=("peer", "client"), default="peer", help="zenoh session mode (default peer)")
+    p.add_argument("--zenoh-config", metavar="FILE", help=CONFIG_FILE_HELP)
     p.add_argument("--host", default="127.0.0.1", help="HTTP bind address (default 127.0.0.1)")
     p.add_argument("--port", type=int, default=8080, help="HTTP port (default 8080)")
     p.add_argument("--allow-remote", action="store_true",
@@ -137,7 +140,7 @@ def run(args: argparse.Namespace) -> int:
                              log_dir=Path(args.log_dir) if args.log_dir else None, scene_rate_hz=args.scene_rate)
     session = None
     if not args.no_zenoh:
-        session = open_session(args.mode, args.connect, args.listen)
+        session = open_session(args.mode, args.connect, args.listen, args.zenoh_config)
     server = viser.ViserServer(host=args.host, port=args.port, label=f"blimp {args.vehicle_id}", verbose=False)
     link: ZenohLink | None = None
     dash = Dashboard(server, config, publish=None)

@@ -1,0 +1,314 @@
+"""Who gets in: the secure router of config/zenoh/ (TLS, user/password, access control), real processes.
+
+Certificates are made at test time by config/zenoh/make-certs.sh in a temp copy of config/zenoh/ (the
+processes run there, so the files' relative paths hold). In-test sessions use the same credentials
+with absolute paths. The access-control test checks every (user, key) pair against the policy of
+docs/security.md; the stack test shows an authenticated user without rights cannot command the
+vehicle while the legitimate operator can take the lock, arm and fly it.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import math
+import shutil
+import subprocess
+import threading
+import time
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import pytest
+from conftest import REPO_ROOT, Processes, blimp_command, free_tcp_port, free_udp_port, wait_for
+
+from blimp import wire
+from blimp.zenoh_session import session_config
+
+pytestmark = pytest.mark.e2e
+VEHICLE = "sec"
+READY_S = 60.0
+PASSWORD = "{}-example-password"  # config/zenoh/users.txt
+INTRUDER_MARK = b"intruder-test"
+log = logging.getLogger(__name__)
+
+
+class SecureSite:
+    """A temp working directory holding config/zenoh/ with fresh certificates, and a running router."""
+
+    def __init__(self, root: Path) -> None:
+        self.root = root
+        self.dir = root / "config" / "zenoh"
+        shutil.copytree(REPO_ROOT / "config" / "zenoh", self.dir, ignore=shutil.ignore_patterns("certs"))
+        for where in ("config/zenoh/certs", "wrong-ca"):
+            subprocess.run(["sh", str(self.dir / "make-certs.sh"), where], cwd=root, check=True,
+                           capture_output=True, timeout=30)
+        self.port = free_tcp_port()
+        self.endpoint = f"tls/127.0.0.1:{self.port}"
+
+    def client_config(self, user: str | None, password: str | None = None, ca: Path | None = None,
+                      endpoint: str | None = None) -> Any:
+        conf = session_config("client", [endpoint or self.endpoint])
+        conf.insert_json5("transport/link/tls/root_ca_certificate", json.dumps(str(ca or self.dir / "certs/ca.pem")))
+        if user is not None:
+            conf.insert_json5("transport/auth/usrpwd/user", json.dumps(user))
+            conf.insert_json5("transport/auth/usrpwd/password", json.dumps(password or PASSWORD.format(user)))
+        return conf
+
+    def open(self, user: str | None, password: str | None = None, ca: Path | None = None,
+             endpoint: str | None = None) -> Any:
+        import zenoh
+
+        return zenoh.open(self.client_config(user, password, ca, endpoint))
+
+    def args(self, user: str, mode_flag: str = "--mode", connect_flag: str = "--connect") -> list[str]:
+        return ["--zenoh-config", f"config/zenoh/client-{user}.json5", mode_flag, "client", connect_flag, self.endpoint,
+                "--vehicle-id", VEHICLE]
+
+
+def _ready(processes: Processes, proc: Any, text: str, what: str) -> None:
+    wait_for(lambda: text in processes.log_text(proc) or proc.poll() is not None, READY_S, f"{what} to be ready")
+    assert proc.poll() is None, f"{what} exited:\n{processes.log_text(proc)[-3000:]}"
+
+
+@pytest.fixture
+def site(processes: Processes, tmp_path: Path) -> Iterator[SecureSite]:
+    s = SecureSite(tmp_path / "site")
+    router = processes.start([*blimp_command(), "router", "--zenoh-config", "config/zenoh/router.json5",
+                              "--listen", s.endpoint], name="router", cwd=s.root)
+    _ready(processes, router, "router listening", "router")
+    yield s
+    assert Processes.stop(router) == 0, processes.log_text(router)[-3000:]
+
+
+def _open_error(site: SecureSite, **kw: Any) -> tuple[str, float]:
+    t0 = time.monotonic()
+    try:
+        session = site.open(**kw)
+    except Exception as exc:  # zenoh.ZError
+        return f"{type(exc).__name__}: {exc}", time.monotonic() - t0
+    session.close()
+    return "", time.monotonic() - t0
+
+
+def test_who_may_connect(site: SecureSite) -> None:
+    t0 = time.monotonic()
+    ok = site.open("gcs")
+    t_ok = time.monotonic() - t0
+    ok.close()
+    refused = {
+        "no credentials": _open_error(site, user=None),
+        "wrong password": _open_error(site, user="gcs", password="guess"),
+        "unknown user": _open_error(site, user="mallory", password="x"),
+        "wrong CA": _open_error(site, user="gcs", ca=site.root / "wrong-ca" / "ca.pem"),
+        "plain tcp": _open_error(site, user="gcs", endpoint=f"tcp/127.0.0.1:{site.port}"),
+    }
+    log.info(f"legitimate TLS + usrpwd open: {t_ok * 1e3:.0f} ms")
+    for what, (err, dt) in refused.items():
+        log.info(f"refused ({what}) in {dt * 1e3:.0f} ms: {err[:100]}")
+    assert all(err for err, _ in refused.values()), refused
+    assert all("Unable to connect" in err for err, _ in refused.values()), refused
+
+
+# (user, key) pairs the policy of config/zenoh/router.json5 lets through; every other pair is denied.
+KEYS = ("gcs/force_cmd", "gcs/vehicle_cmd", "gcs/status", "operator/targets", "operator/command",
+        "sensor/imu", "sensor/vicon", "vehicle/status", "foxglove/pose", "other/thing")
+ALLOWED = {
+    "gcs": {"gcs/force_cmd", "gcs/vehicle_cmd", "gcs/status", "foxglove/pose"},
+    "bridge": {"sensor/imu", "sensor/vicon", "vehicle/status"},
+    "web": {"operator/targets", "operator/command"},
+    "emulator": {"sensor/vicon"},
+    "recorder": set(),
+    "intruder": set(),
+}
+
+
+def _add_unless_own(into: set[str], own: bytes) -> Any:
+    return lambda sample: into.add(str(sample.key_expr)) if sample.payload.to_bytes() != own else None
+
+
+def test_access_control_matrix(site: SecureSite) -> None:
+    """Each user puts on every key, interleaved; the recorder (reads all) sees exactly the allowed pairs."""
+    got: set[tuple[str, str]] = set()
+    lock = threading.Lock()
+
+    def on_sample(sample: Any) -> None:
+        user = sample.payload.to_bytes().decode()
+        with lock:
+            got.add((user, str(sample.key_expr).removeprefix(f"blimp/{VEHICLE}/")))
+
+    monitor = site.open("recorder")
+    sessions = {u: site.open(u) for u in ALLOWED}
+    try:
+        sub = monitor.declare_subscriber(wire.key(VEHICLE, "**"), on_sample)
+        # a web dashboard's subscribers too, to check a reader gets only its part (its own puts are
+        # delivered inside its session, not through the router: not counted)
+        web_got: set[str] = set()
+        web_subs = [sessions["web"].declare_subscriber(wire.key(VEHICLE, k), _add_unless_own(web_got, b"web"))
+                    for k in KEYS]
+        pubs = {(u, k): s.declare_publisher(wire.key(VEHICLE, k)) for u, s in sessions.items() for k in KEYS}
+        expected = {(u, k) for u, keys in ALLOWED.items() for k in keys}
+        deadline = time.monotonic() + 10.0
+        rounds = 0
+        while True:
+            for (u, _k), pub in pubs.items():
+                pub.put(u.encode())
+            rounds += 1
+            time.sleep(0.02)
+            with lock:
+                if expected <= got and rounds >= 20:
+                    break
+            assert time.monotonic() < deadline, f"allowed puts missing: {sorted(expected - got)}"
+        time.sleep(0.3)  # the last round's samples in flight
+        with lock:
+            seen = set(got)
+        log.info(f"{rounds} rounds of {len(pubs)} puts; delivered pairs: {len(seen)} of {len(pubs)}")
+        assert seen == expected, f"denied but delivered: {sorted(seen - expected)}"
+        # the dashboard reads gcs/* and vehicle/* (what someone may write there), not sensors or operator/*
+        assert {k.removeprefix(f"blimp/{VEHICLE}/") for k in web_got} == {
+            "gcs/force_cmd", "gcs/vehicle_cmd", "gcs/status", "vehicle/status"}, web_got
+        # an intruder's subscriber receives nothing even though data flows
+        intruder_got: list[str] = []
+        isub = sessions["intruder"].declare_subscriber(wire.key(VEHICLE, "**"), lambda s: intruder_got.append("x"))
+        for _ in range(20):
+            pubs[("gcs", "gcs/status")].put(b"gcs")
+            time.sleep(0.01)
+        time.sleep(0.3)
+        assert intruder_got == []
+        for s in [sub, isub, *web_subs]:
+            s.undeclare()
+    finally:
+        for s in [monitor, *sessions.values()]:
+            s.close()
+
+
+class Watch:
+    """What the recorder user sees: latest message per type, whether anything marked by the intruder passed."""
+
+    def __init__(self) -> None:
+        self.lock = threading.Lock()
+        self.latest: dict[type, Any] = {}
+        self.intruder_samples = 0
+        self.armed_seen = False
+        self.forces = 0
+        self.lock_holders: set[str] = set()
+
+    def on_sample(self, sample: Any) -> None:
+        att = sample.attachment
+        if att is not None and att.to_bytes() == INTRUDER_MARK:
+            with self.lock:
+                self.intruder_samples += 1
+            return
+        try:
+            msg = wire.decode(sample.payload.to_bytes())
+        except wire.WireError:
+            return
+        with self.lock:
+            self.latest[type(msg)] = msg
+            if isinstance(msg, wire.VehicleStatus):
+                self.armed_seen |= msg.armed
+            elif isinstance(msg, wire.ForceCommand):
+                self.forces += 1
+            elif isinstance(msg, wire.SupervisorStatus):
+                self.lock_holders.add(msg.lock_holder)
+
+    def get(self, cls: type) -> Any:
+        with self.lock:
+            return self.latest.get(cls)
+
+
+def test_intruder_cannot_command_the_vehicle_operator_can(site: SecureSite, processes: Processes,
+                                                          tmp_path: Path) -> None:
+    vehicle_port = free_udp_port()
+    cwd = site.root
+    emulator = processes.start([*blimp_command(), "emulator", "--link", f"udpout:127.0.0.1:{vehicle_port}",
+                                "--seed", "3", *site.args("emulator", "--zenoh-mode", "--zenoh-connect")],
+                               name="emulator", cwd=cwd)
+    bridge = processes.start([*blimp_command(), "bridge", "--mavlink", f"udpin:127.0.0.1:{vehicle_port}",
+                              *site.args("bridge")], name="bridge", cwd=cwd)
+    gcs = processes.start([*blimp_command(), "gcs", *site.args("gcs")], name="gcs", cwd=cwd)
+    log_path = tmp_path / "secure.mcap"
+    recorder = processes.start([*blimp_command(), "log", "record", "--out", str(log_path), *site.args("recorder")],
+                               name="recorder", cwd=cwd)
+    for proc, text, what in ((bridge, "bridge ready", "bridge"), (gcs, "gcs ready", "gcs"),
+                             (recorder, "recording", "recorder")):
+        _ready(processes, proc, text, what)
+
+    watcher = site.open("recorder")
+    watch = Watch()
+    sub = watcher.declare_subscriber(wire.key(VEHICLE, "**"), watch.on_sample)
+    intruder = site.open("intruder")
+    operator = site.open("web")
+    try:
+        wait_for(lambda: (watch.get(wire.VehicleStatus) is not None and watch.get(wire.VehicleStatus).link_ok
+                          and watch.get(wire.StateEstimate) is not None and watch.get(wire.StateEstimate).healthy
+                          and watch.get(wire.SupervisorStatus) is not None),
+                 40.0, "vehicle link up, a healthy estimate and the supervisor's status through the secure router")
+        est0 = watch.get(wire.StateEstimate)
+
+        # the intruder (authenticated, no rights) tries everything for 2 s
+        def iput(topic: str, msg: Any) -> None:
+            intruder.put(wire.key(VEHICLE, topic), wire.encode(msg), attachment=INTRUDER_MARK)
+
+        t_end = time.monotonic() + 2.0
+        attempts = 0
+        while time.monotonic() < t_end:
+            now = time.time_ns()
+            iput(wire.OperatorCommand.TOPIC, wire.OperatorCommand(now, "intruder", "take_lock", ""))
+            iput(wire.OperatorCommand.TOPIC, wire.OperatorCommand(now, "intruder", "arm", ""))
+            iput(wire.OperatorTargets.TOPIC, wire.OperatorTargets(now, "intruder", "replace", ((5.0, 5.0, -3.0),),
+                                                                  (math.nan,)))
+            iput(wire.VehicleCommand.TOPIC, wire.VehicleCommand(now, "arm", "intruder"))
+            iput(wire.ForceCommand.TOPIC, wire.ForceCommand(now, (8.0, 0.0, -8.0), "intruder", True))
+            attempts += 5
+            time.sleep(0.05)
+        time.sleep(0.5)
+        status = watch.get(wire.SupervisorStatus)
+        vstatus = watch.get(wire.VehicleStatus)
+        est1 = watch.get(wire.StateEstimate)
+        moved_m = math.dist(est0.position_ned_m, est1.position_ned_m)
+        log.info(f"intruder: {attempts} puts in 2 s; delivered {watch.intruder_samples}; lock holders seen "
+                 f"{sorted(watch.lock_holders)}; vehicle armed {vstatus.armed}; supervisor {status.state}; "
+                 f"moved {moved_m:.3f} m; force commands seen {watch.forces}")
+        assert watch.intruder_samples == 0
+        assert "intruder" not in watch.lock_holders
+        assert not watch.armed_seen and status.state != "armed"
+        assert watch.forces == 0  # the gcs never flew (it only publishes force commands when armed)
+        assert moved_m < 0.1
+
+        # the operator (user "web") takes the lock and arms; the gcs's force commands reach the vehicle
+        t_op = time.monotonic()
+        cmd_pub = operator.declare_publisher(wire.key(VEHICLE, wire.OperatorCommand.TOPIC))
+        tgt_pub = operator.declare_publisher(wire.key(VEHICLE, wire.OperatorTargets.TOPIC))
+
+        def command(action: str) -> bool:
+            """Send (again; the operator repeats until the station answers); False, for use in ``or``."""
+            cmd_pub.put(wire.encode(wire.OperatorCommand(time.time_ns(), "operator", action, "")))
+            return False
+
+        wait_for(lambda: command("take_lock") or watch.get(wire.SupervisorStatus).lock_holder == "operator", 10.0,
+                 "the operator's control lock", poll_s=0.5)
+        t_lock = time.monotonic() - t_op
+        wait_for(lambda: command("arm") or (watch.get(wire.SupervisorStatus).state == "armed"
+                                            and watch.get(wire.VehicleStatus).armed), 20.0,
+                 f"armed (supervisor: {watch.get(wire.SupervisorStatus).reason})", poll_s=1.0)
+        t_armed = time.monotonic() - t_op
+        tgt_pub.put(wire.encode(wire.OperatorTargets(time.time_ns(), "operator", "replace", ((0.0, 0.0, -1.5),),
+                                                     (math.nan,))))
+        wait_for(lambda: -watch.get(wire.StateEstimate).position_ned_m[2] > 0.5, 40.0,
+                 "the vehicle to climb above 0.5 m on the gcs's force commands", poll_s=0.1)
+        t_climb = time.monotonic() - t_op
+        log.info(f"operator: lock after {t_lock:.1f} s, armed after {t_armed:.1f} s, above 0.5 m after "
+                 f"{t_climb:.1f} s; force commands seen {watch.forces}")
+        assert watch.forces > 5
+        command("disarm")
+        wait_for(lambda: not watch.get(wire.VehicleStatus).armed, 10.0, "disarmed")
+        assert watch.intruder_samples == 0
+    finally:
+        sub.undeclare()
+        for s in (watcher, intruder, operator):
+            s.close()
+    for proc in (gcs, bridge, emulator, recorder):
+        assert Processes.stop(proc) == 0, processes.log_text(proc)[-3000:]
+    assert log_path.stat().st_size > 0
