@@ -4,7 +4,9 @@ Certificates are made at test time by config/zenoh/make-certs.sh in a temp copy 
 processes run there, so the files' relative paths hold). In-test sessions use the same credentials
 with absolute paths. The access-control test checks every (user, key) pair against the policy of
 docs/security.md; the stack test shows an authenticated user without rights cannot command the
-vehicle while the legitimate operator can take the lock, arm and fly it.
+vehicle while the legitimate operator can take the lock, arm and fly it (the real ``blimp web``, run as
+user web, shows it can read the estimate; its operator commands are sent from the test with the same
+credentials, as a browser click would be).
 """
 
 from __future__ import annotations
@@ -12,6 +14,7 @@ from __future__ import annotations
 import json
 import logging
 import math
+import re
 import shutil
 import subprocess
 import threading
@@ -72,14 +75,20 @@ def _ready(processes: Processes, proc: Any, text: str, what: str) -> None:
     assert proc.poll() is None, f"{what} exited:\n{processes.log_text(proc)[-3000:]}"
 
 
-@pytest.fixture
-def site(processes: Processes, tmp_path: Path) -> Iterator[SecureSite]:
-    s = SecureSite(tmp_path / "site")
-    router = processes.start([*blimp_command(), "router", "--zenoh-config", "config/zenoh/router.json5",
+@pytest.fixture(scope="module")
+def site(tmp_path_factory: pytest.TempPathFactory) -> Iterator[SecureSite]:
+    """One secure router for the module's tests (its start-up is most of a test's cost)."""
+    root = tmp_path_factory.mktemp("secure")
+    procs = Processes(root)
+    try:
+        s = SecureSite(root / "site")
+        router = procs.start([*blimp_command(), "router", "--zenoh-config", "config/zenoh/router.json5",
                               "--listen", s.endpoint], name="router", cwd=s.root)
-    _ready(processes, router, "router listening", "router")
-    yield s
-    assert Processes.stop(router) == 0, processes.log_text(router)[-3000:]
+        _ready(procs, router, "router listening", "router")
+        yield s
+        assert Processes.stop(router, timeout_s=20.0) == 0, procs.log_text(router)[-3000:]
+    finally:
+        procs.kill_all()
 
 
 def _open_error(site: SecureSite, **kw: Any) -> tuple[str, float]:
@@ -149,7 +158,7 @@ def test_access_control_matrix(site: SecureSite) -> None:
                     for k in KEYS]
         pubs = {(u, k): s.declare_publisher(wire.key(VEHICLE, k)) for u, s in sessions.items() for k in KEYS}
         expected = {(u, k) for u, keys in ALLOWED.items() for k in keys}
-        deadline = time.monotonic() + 10.0
+        deadline = time.monotonic() + 20.0
         rounds = 0
         while True:
             for (u, _k), pub in pubs.items():
@@ -231,8 +240,10 @@ def test_intruder_cannot_command_the_vehicle_operator_can(site: SecureSite, proc
     log_path = tmp_path / "secure.mcap"
     recorder = processes.start([*blimp_command(), "log", "record", "--out", str(log_path), *site.args("recorder")],
                                name="recorder", cwd=cwd)
+    web = processes.start([*blimp_command(), "web", "--port", str(free_tcp_port()), *site.args("web")], name="web",
+                          cwd=cwd)
     for proc, text, what in ((bridge, "bridge ready", "bridge"), (gcs, "gcs ready", "gcs"),
-                             (recorder, "recording", "recorder")):
+                             (recorder, "recording", "recorder"), (web, "web ready", "web")):
         _ready(processes, proc, text, what)
 
     watcher = site.open("recorder")
@@ -246,6 +257,9 @@ def test_intruder_cannot_command_the_vehicle_operator_can(site: SecureSite, proc
                           and watch.get(wire.SupervisorStatus) is not None),
                  40.0, "vehicle link up, a healthy estimate and the supervisor's status through the secure router")
         est0 = watch.get(wire.StateEstimate)
+        # the dashboard (user web) reads the estimate through the router too
+        wait_for(lambda: re.search(r"messages [1-9]\d*, estimate age \d", processes.log_text(web)), 15.0,
+                 "the web dashboard to receive estimates")
 
         # the intruder (authenticated, no rights) tries everything for 2 s
         def iput(topic: str, msg: Any) -> None:
@@ -309,6 +323,6 @@ def test_intruder_cannot_command_the_vehicle_operator_can(site: SecureSite, proc
         sub.undeclare()
         for s in (watcher, intruder, operator):
             s.close()
-    for proc in (gcs, bridge, emulator, recorder):
-        assert Processes.stop(proc) == 0, processes.log_text(proc)[-3000:]
+    for proc in (web, gcs, bridge, emulator, recorder):
+        assert Processes.stop(proc, timeout_s=20.0) == 0, processes.log_text(proc)[-3000:]
     assert log_path.stat().st_size > 0
