@@ -9,6 +9,9 @@ Clocks:
 
 * ``realtime``: physics is paced to ``time.monotonic``; a datagram is handled when it arrives,
   stamped with the current simulated time, and a new setpoint applies from the next physics step.
+  After a stall (the loop woke late), the missed steps are run with the datagrams that waited in the
+  socket handed over at the step of their arrival (kernel receive stamp), not after the catch-up:
+  a clean link never trips the command-loss failsafe because the process was not scheduled.
   If the loop falls more than 0.5 s behind, it drops the lag (counted as ``realtime_overruns``).
 * ``lockstep``: at ``t = 0`` and after every control period the emulator has sent all telemetry of
   the period, ending with a LOCAL_POSITION_NED stamped with the period's end (time_boot_ms =
@@ -27,6 +30,8 @@ import math
 import select
 import signal
 import socket
+import struct
+import sys
 import time
 from collections.abc import Callable, Iterable
 from types import FrameType
@@ -51,6 +56,21 @@ MAX_DATAGRAM = 65535
 LOCAL_POSITION_NED_ID = 32
 
 
+_SO_TIMESTAMPNS: int | None = getattr(socket, "SO_TIMESTAMPNS", 35 if sys.platform == "linux" else None)
+"""Kernel receive stamps (``struct timespec``, wall clock); Python does not name the Linux option."""
+_TIMESPEC = struct.Struct("@ll")
+_CMSG_SPACE = socket.CMSG_SPACE(_TIMESPEC.size) if hasattr(socket, "CMSG_SPACE") else 0
+
+
+def _arrival(ancdata: list[tuple[int, int, bytes]], now: float) -> float:
+    """Arrival time of a datagram on the clock that reads ``now``, from its kernel receive stamp."""
+    for level, kind, data in ancdata:
+        if level == socket.SOL_SOCKET and kind == _SO_TIMESTAMPNS and len(data) >= _TIMESPEC.size:
+            sec, nsec = _TIMESPEC.unpack_from(data)
+            return now - max(0.0, time.time() - (sec + nsec * 1e-9))
+    return now
+
+
 class UdpLink:
     """The vehicle's UDP socket: sends every datagram to the target (udpout) and to recent peers."""
 
@@ -69,6 +89,9 @@ class UdpLink:
             self.target = (str(resolved[0]), int(resolved[1]))
         self.peers: dict[Any, float] = {}
         self.send_errors = 0
+        if _SO_TIMESTAMPNS is not None:
+            with contextlib.suppress(OSError):
+                self.sock.setsockopt(socket.SOL_SOCKET, _SO_TIMESTAMPNS, 1)
 
     @property
     def local_address(self) -> tuple[str, int]:
@@ -84,19 +107,29 @@ class UdpLink:
 
     def receive_all(self) -> list[bytes]:
         """Every datagram waiting now (never blocks)."""
-        out: list[bytes] = []
+        return [data for data, _ in self.receive_all_stamped()]
+
+    def receive_all_stamped(self) -> list[tuple[bytes, float]]:
+        """Every datagram waiting now with its arrival time on this link's clock, s (never blocks).
+
+        The arrival time is the kernel's receive stamp (``SO_TIMESTAMPNS``, wall clock, mapped onto
+        the link's clock) where the platform gives one, else the time it is read. It matters after a
+        stall: datagrams that waited in the socket arrived while the process was not running.
+        """
+        out: list[tuple[bytes, float]] = []
         while True:
             try:
-                data, addr = self.sock.recvfrom(MAX_DATAGRAM)
+                data, ancdata, _, addr = self.sock.recvmsg(MAX_DATAGRAM, _CMSG_SPACE)
             except (BlockingIOError, InterruptedError):
                 return out
             except ConnectionRefusedError:  # ICMP port unreachable from an earlier send
                 continue
             except OSError as exc:
-                log.debug("recvfrom: %s", exc)
+                log.debug("recvmsg: %s", exc)
                 return out
-            self.peers[addr] = self._clock()
-            out.append(data)
+            now = self._clock()
+            self.peers[addr] = now
+            out.append((data, min(now, _arrival(ancdata, now))))
 
     def destinations(self) -> list[Any]:
         now = self._clock()
@@ -221,11 +254,28 @@ class Emulator:
                 log.warning("emulator is %.2f s behind real time; dropping the lag", due * dt)
                 t0 = now - self.sim.step_index * dt
                 due = 1
-            if due > 0:
+            if due > 1:  # late (a stall): what arrived meanwhile is handled at its arrival
+                self._catch_up(due, t0)
+            elif due > 0:
                 self._advance(due)
             self._maybe_status()
             deadline = t0 + (self.sim.step_index + 1) * dt
             self._service_until(deadline)
+
+    def _catch_up(self, due: int, t0: float) -> None:
+        """Run ``due`` missed physics steps, handing each datagram that waited in the socket to the
+        vehicle at the step it arrived (so a clean link does not look lost to the failsafe clock and a
+        setpoint sent during the stall applies from when it was sent)."""
+        dt = self.sim.dt_s
+        end = self.sim.step_index + due
+        waiting = sorted(self.link.receive_all_stamped(), key=lambda item: item[1])
+        for datagram, arrival in waiting:
+            at = min(end, max(self.sim.step_index, math.ceil((arrival - t0) / dt - 1e-9)))
+            if at > self.sim.step_index:
+                self._advance(at - self.sim.step_index)
+            self.link.send(self.vehicle.receive(datagram, self.sim.t_ns))
+        if end > self.sim.step_index:
+            self._advance(end - self.sim.step_index)
 
     def _run_lockstep(self) -> None:
         n = self.config.steps_per_control_period
