@@ -326,3 +326,75 @@ def test_intruder_cannot_command_the_vehicle_operator_can(site: SecureSite, proc
     for proc in (web, gcs, bridge, emulator, recorder):
         assert Processes.stop(proc, timeout_s=20.0) == 0, processes.log_text(proc)[-3000:]
     assert log_path.stat().st_size > 0
+
+
+def _openssl_cert(where: Path, name: str, ca: str = "ca") -> None:
+    """An ECDSA key and a certificate with CN=name signed by ``ca`` (made first with ``name == ca``)."""
+    key, pem = where / f"{name}.key", where / f"{name}.pem"
+    ec = ["-newkey", "ec", "-pkeyopt", "ec_paramgen_curve:prime256v1", "-nodes", "-subj", f"/CN={name}"]
+    if name == ca:
+        subprocess.run(["openssl", "req", "-x509", *ec, "-days", "2", "-keyout", key, "-out", pem], check=True,
+                       capture_output=True, timeout=30)
+        return
+    ext = where / f"{name}.ext"
+    ext.write_text("subjectAltName=IP:127.0.0.1\nextendedKeyUsage=serverAuth,clientAuth\n")
+    subprocess.run(["openssl", "req", *ec, "-keyout", key, "-out", where / f"{name}.csr"], check=True,
+                   capture_output=True, timeout=30)
+    subprocess.run(["openssl", "x509", "-req", "-in", where / f"{name}.csr", "-CA", where / f"{ca}.pem", "-CAkey",
+                    where / f"{ca}.key", "-CAcreateserial", "-days", "2", "-extfile", ext, "-out", pem], check=True,
+                   capture_output=True, timeout=30)
+
+
+def test_certificate_authentication_mtls_common_names(tmp_path: Path) -> None:
+    """The alternative to usrpwd: mTLS, ACL subjects by certificate common name (in-process router)."""
+    import zenoh
+
+    for name in ("ca", "router", "gcs", "intruder"):
+        _openssl_cert(tmp_path, name)
+    endpoint = f"tls/127.0.0.1:{free_tcp_port()}"
+    tls = {"root_ca_certificate": str(tmp_path / "ca.pem"), "enable_mtls": True}
+    acl = {"enabled": True, "default_permission": "deny", "rules": [
+        {"id": "learn", "messages": ["declare_subscriber"], "flows": ["egress"], "permission": "allow",
+         "key_exprs": ["blimp/**"]},
+        {"id": "put-gcs", "messages": ["put"], "flows": ["ingress"], "permission": "allow",
+         "key_exprs": ["blimp/*/gcs/*"]},
+        {"id": "sub", "messages": ["declare_subscriber"], "flows": ["ingress"], "permission": "allow",
+         "key_exprs": ["blimp/**"]},
+        {"id": "recv", "messages": ["put"], "flows": ["egress"], "permission": "allow", "key_exprs": ["blimp/**"]}],
+        "subjects": [{"id": "gcs", "cert_common_names": ["gcs"]},
+                     {"id": "intruder", "cert_common_names": ["intruder"]}],
+        "policies": [{"rules": ["put-gcs"], "subjects": ["gcs"]},
+                     {"rules": ["learn", "sub", "recv"], "subjects": ["gcs", "intruder"]}]}
+    rconf = session_config("router", listen=[endpoint])
+    rconf.insert_json5("transport/link/tls", json.dumps({**tls, "listen_private_key": str(tmp_path / "router.key"),
+                                                         "listen_certificate": str(tmp_path / "router.pem")}))
+    rconf.insert_json5("access_control", json.dumps(acl))
+    router = zenoh.open(rconf)
+
+    def client(name: str | None) -> Any:
+        conf = session_config("client", [endpoint])
+        extra = {} if name is None else {"connect_private_key": str(tmp_path / f"{name}.key"),
+                                         "connect_certificate": str(tmp_path / f"{name}.pem")}
+        conf.insert_json5("transport/link/tls", json.dumps({**tls, **extra}))
+        return zenoh.open(conf)
+
+    sessions: list[Any] = [router]
+    try:
+        with pytest.raises(zenoh.ZError, match="Unable to connect"):
+            client(None)  # TLS without a client certificate
+        gcs, intruder, monitor = client("gcs"), client("intruder"), client("intruder")
+        sessions += [gcs, intruder, monitor]
+        got: list[bytes] = []
+        monitor.declare_subscriber(wire.key(VEHICLE, "**"), lambda s: got.append(s.payload.to_bytes()))
+        pubs = [s.declare_publisher(wire.key(VEHICLE, wire.ForceCommand.TOPIC)) for s in (gcs, intruder)]
+        wait_for(lambda: [p.put(who) for p, who in zip(pubs, (b"gcs", b"intruder"), strict=True)] and b"gcs" in got,
+                 10.0, "the gcs certificate's puts")
+        for _ in range(20):
+            for p, who in zip(pubs, (b"gcs", b"intruder"), strict=True):
+                p.put(who)
+            time.sleep(0.01)
+        time.sleep(0.3)
+        assert got.count(b"gcs") >= 20 and b"intruder" not in got
+    finally:
+        for s in reversed(sessions):
+            s.close()
