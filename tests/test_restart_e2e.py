@@ -30,6 +30,8 @@ from blimp import wire
 
 pytestmark = pytest.mark.e2e
 HOVER = (0.0, 0.0, -1.5)
+STOP_S = 15.0
+"""SIGTERM to exit, s: once at load average 12 a gcs logged "gcs stopped" and was still alive 5 s later."""
 RE_HOVER_M = 0.75
 """After a crash and a re-arm "it hovers" means back within this distance of the hover point (m)."""
 
@@ -113,7 +115,7 @@ def test_router_restart_mid_flight(processes: Processes, tmp_path: Path) -> None
     finally:
         op.close()
     for proc in (v.gcs, v.bridge, v.emulator, v.recorder):
-        assert Processes.stop(proc) == 0, processes.log_text(proc)[-3000:]
+        assert Processes.stop(proc, STOP_S) == 0, processes.log_text(proc)[-3000:]
     # the recorder wrote on after the restart
     assert v.log_path is not None
     with v.log_path.open("rb") as f:
@@ -197,7 +199,7 @@ def test_sigkill_recorder_gcs_bridge_during_hover(processes: Processes, tmp_path
     finally:
         op.close()
     for proc in (v.gcs, v.bridge, v.emulator):
-        assert Processes.stop(proc) == 0, processes.log_text(proc)[-3000:]
+        assert Processes.stop(proc, STOP_S) == 0, processes.log_text(proc)[-3000:]
     figures["rearms_after_spurious_failsafe"] = list(REARMS)
     _report("sigkill", figures, tmp_path)
     for k in ("gcs_sigkill", "bridge_sigkill"):
