@@ -189,7 +189,8 @@ class MpcConfig:
     moving_reference_hysteresis_m_s: float = 0.4
     """Position mode with a moving reference (``Reference.velocity_ned_m_s``): the switching
     hysteresis, m/s. Measured on the 1 m/s line: with 0.1 the points of 0.5, 1 and 1.5 m/s chatter
-    around the line speed and the pitch mode diverges (RMS 22 m); with 0.4, RMS 0.29 m."""
+    around the line speed and the pitch mode diverges (RMS 22 m); with 0.4, RMS 0.29 m (seed 1; seeds
+    2 and 4 0.22 and 0.26 m, seed 3 still diverges after the start: the linear MPC is marginal there)."""
     speed_yaw_schedule_deg: float = 30.0
     """Speed mode (world frame): low-speed operating points are also built at headings this far apart
     (0: none). Lateral moves at hover yaw the hull far from the trim heading (the tail's force yaws it),
