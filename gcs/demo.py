@@ -34,7 +34,7 @@ from gcs.missions import MissionRunner, mission_names
 
 log = logging.getLogger(__name__)
 
-READY_TIMEOUT_S = 60.0
+READY_TIMEOUT_S = 120.0
 
 
 def _free_port(kind: int) -> int:

@@ -384,7 +384,10 @@ class Station:
         t_filter = self.estimator.time_ns
         if t_filter is None:
             return None
-        return self.estimator.estimate_at(max(self.sensor_time_ns(now_ns), t_filter))
+        # extrapolate over a short gap only: with the markers gone the estimate is flagged stale and
+        # must not fly off on its last velocity (seen: 5.5 m of made-up climb in 12 s without VICON)
+        horizon_ns = round(self.config.supervisor.stale_hold_s * 1e9)
+        return self.estimator.estimate_at(min(max(self.sensor_time_ns(now_ns), t_filter), t_filter + horizon_ns))
 
     def estimate_age_s(self, now_ns: int) -> float:
         return math.nan if self._good_rx_ns is None else max(0.0, (now_ns - self._good_rx_ns) * 1e-9)

@@ -123,11 +123,14 @@ def tcp_port() -> int:
 def warm_compiled_kernels() -> None:
     """Compile the numba kernels once, into the on-disk cache, before any subprocess needs them.
 
-    A fresh clone has no cache; without this the first emulator process would spend ~10 s compiling
-    inside some test's deadline.
+    A fresh clone has no cache; without this the first emulator process would spend ~10 s, and the first
+    ground station (every controller, its design review, the estimators) much longer on a loaded machine,
+    compiling inside some test's readiness deadline (seen in a fresh-clone CI run: "gcs not ready after 60 s").
     """
     from blimp.linearize import hover_trim
     from blimp.model import AirshipModel
+    from controllers.base import estimate_from_state, position_reference
+    from gcs.station import GcsConfig, make_station
     from plant_emulator.sim import PlantConfig, PlantSimulator
 
     model = AirshipModel()
@@ -135,3 +138,8 @@ def warm_compiled_kernels() -> None:
     sim = PlantSimulator(PlantConfig(initial_altitude_m=1.0))
     sim.advance(h.u, 1)
     sim.advance(h.u, 10)
+    station = make_station(GcsConfig())
+    est = estimate_from_state(sim.state)
+    for ctrl in station.runner.controllers.values():
+        ctrl.reset(None)
+        ctrl.step(est, position_reference(0.0, 0.0, 1.0), 0.1)

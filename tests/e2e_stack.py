@@ -23,7 +23,7 @@ from conftest import Processes, blimp_command, free_udp_port, wait_for
 from blimp import wire
 from blimp.zenoh_session import open_session
 
-READY_S = 60.0
+READY_S = 120.0
 OPERATOR = "restart-test"
 
 

@@ -38,7 +38,7 @@ from blimp.zenoh_session import REPLAY_ATTACHMENT
 pytestmark = pytest.mark.e2e
 log = logging.getLogger(__name__)
 
-STARTUP_S = 60.0
+STARTUP_S = 120.0
 """gcs start (builds and reviews the MPC) and a cold numba cache on a shared 2-core machine."""
 VID = "gcse2e"
 VICON_SRC = "gcse2e_vicon"

@@ -26,7 +26,7 @@ from bridge.fault_proxy import FaultProxy, FaultSpec
 pytestmark = pytest.mark.e2e
 VEHICLE = "hil"
 OPERATOR = "hil-test"
-READY_S = 60.0
+READY_S = 120.0
 
 
 class Watch:

@@ -26,7 +26,7 @@ from blimp.zenoh_session import open_session
 
 pytestmark = [pytest.mark.e2e, pytest.mark.skipif(bool(have_browser()), reason=have_browser() or "ok")]
 VID = "webstack"
-STARTUP_S = 60.0
+STARTUP_S = 120.0
 FIGURE = REPO_ROOT / "docs" / "figures" / "dashboard.png"
 
 
