@@ -23,8 +23,10 @@ class Step:
 
     kind: str
     """"command" (OperatorCommand ``action``/``argument``), "targets" (replace the queue with ``points``),
+    "ready" (wait until the ground station reports the vehicle link up and a healthy estimate),
     "arrive" (wait until the vehicle is within ``radius_m`` of ``points[-1]``), "state" (wait for supervisor
-    ``argument``), "wait" (``timeout_s`` of flight)."""
+    ``argument``; with ``action`` set, that command is sent again every second meanwhile, as an operator
+    clicks again when the station refused), "wait" (``timeout_s`` of flight)."""
     action: str = ""
     argument: str = ""
     points: tuple[Vec3, ...] = ()
@@ -41,14 +43,16 @@ TAKEOFF_NED_M: Vec3 = (0.0, 0.0, -2.0)
 MISSIONS: dict[str, tuple[Step, ...]] = {
     # take off to 2 m and hold; the interactive demo then leaves the vehicle to the web operator
     "hover": (
-        _cmd("take_lock"), _cmd("arm"), Step("state", argument="armed", timeout_s=15.0),
+        _cmd("take_lock"), Step("ready", timeout_s=60.0), _cmd("arm"),
+        Step("state", "arm", argument="armed", timeout_s=20.0),
         Step("targets", points=(TAKEOFF_NED_M,)), Step("arrive", points=(TAKEOFF_NED_M,), radius_m=0.3,
                                                        timeout_s=60.0),
         Step("wait", timeout_s=10.0),
     ),
     # the issue's HIL flight: hover, two targets, a controller switch in flight, land
     "two_targets": (
-        _cmd("take_lock"), _cmd("arm"), Step("state", argument="armed", timeout_s=15.0),
+        _cmd("take_lock"), Step("ready", timeout_s=60.0), _cmd("arm"),
+        Step("state", "arm", argument="armed", timeout_s=20.0),
         Step("targets", points=(TAKEOFF_NED_M,)), Step("arrive", points=(TAKEOFF_NED_M,), radius_m=0.3),
         Step("targets", points=((3.0, 0.0, -2.0), (3.0, 3.0, -2.0))),
         Step("arrive", points=((3.0, 0.0, -2.0),), radius_m=0.5, timeout_s=60.0),
@@ -72,6 +76,7 @@ class MissionRunner:
     steps: tuple[Step, ...] = ()
     index: int = 0
     step_started_ns: int | None = None
+    last_resend_ns: int = 0
     failed: str = ""
     log: list[str] = field(default_factory=list)
 
@@ -100,8 +105,18 @@ class MissionRunner:
             elif step.kind == "targets":
                 out.append(wire.OperatorTargets(now_ns, self.operator, "replace", step.points,
                                                 tuple(math.nan for _ in step.points)))
+            elif step.kind == "ready":
+                if status is None or not (status.link_ok and status.estimator_healthy):
+                    if elapsed_s > step.timeout_s:
+                        self.failed = (f"the ground station did not see the vehicle link and a healthy estimate "
+                                       f"within {step.timeout_s:g} s")
+                    break
             elif step.kind == "state":
                 if status is None or status.state != step.argument:
+                    if step.action and (now_ns - max(self.last_resend_ns, self.step_started_ns)) * 1e-9 >= 1.0:
+                        self.last_resend_ns = now_ns
+                        out.append(wire.OperatorCommand(now_ns, self.operator, step.action, step.argument
+                                                        if step.action == "select_controller" else ""))
                     if elapsed_s > step.timeout_s:
                         self.failed = (f"supervisor did not reach {step.argument!r} within {step.timeout_s:g} s "
                                        f"(state {status.state if status else 'unknown'!r}: "
@@ -141,4 +156,6 @@ def _describe(step: Step) -> str:
         return f"arrive within {step.radius_m:g} m of ({n:g}, {e:g}, alt {-d:g})"
     if step.kind == "state":
         return f"wait for supervisor state {step.argument}"
+    if step.kind == "ready":
+        return "wait for the vehicle link and a healthy estimate"
     return f"fly {step.timeout_s:g} s"
