@@ -30,6 +30,8 @@ class Step:
     action: str = ""
     argument: str = ""
     points: tuple[Vec3, ...] = ()
+    yaws_rad: tuple[float, ...] = ()
+    """Heading per target point (empty: free, the controller chooses)."""
     radius_m: float = 0.5
     timeout_s: float = 60.0
 
@@ -54,7 +56,7 @@ MISSIONS: dict[str, tuple[Step, ...]] = {
         _cmd("take_lock"), Step("ready", timeout_s=60.0), _cmd("arm"),
         Step("state", "arm", argument="armed", timeout_s=20.0),
         Step("targets", points=(TAKEOFF_NED_M,)), Step("arrive", points=(TAKEOFF_NED_M,), radius_m=0.3),
-        Step("targets", points=((3.0, 0.0, -2.0), (3.0, 3.0, -2.0))),
+        Step("targets", points=((3.0, 0.0, -2.0), (3.0, 3.0, -2.0)), yaws_rad=(0.0, math.pi / 2)),
         Step("arrive", points=((3.0, 0.0, -2.0),), radius_m=0.5, timeout_s=60.0),
         _cmd("select_controller", "pid"),
         Step("arrive", points=((3.0, 3.0, -2.0),), radius_m=0.5, timeout_s=60.0),
@@ -104,7 +106,7 @@ class MissionRunner:
                 out.append(wire.OperatorCommand(now_ns, self.operator, step.action, step.argument))
             elif step.kind == "targets":
                 out.append(wire.OperatorTargets(now_ns, self.operator, "replace", step.points,
-                                                tuple(math.nan for _ in step.points)))
+                                                step.yaws_rad or tuple(math.nan for _ in step.points)))
             elif step.kind == "ready":
                 if status is None or not (status.link_ok and status.estimator_healthy):
                     if elapsed_s > step.timeout_s:

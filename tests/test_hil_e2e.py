@@ -115,9 +115,9 @@ def test_hil_flight_two_targets_switch_link_cut_land_then_replay(processes: Proc
     def command(action: str, argument: str = "") -> None:
         cmd_pub.put(wire.encode(wire.OperatorCommand(time.time_ns(), OPERATOR, action, argument)))
 
-    def targets(*points: tuple[float, float, float]) -> None:
+    def targets(*points: tuple[float, float, float], yaws: tuple[float, ...] = ()) -> None:
         tgt_pub.put(wire.encode(wire.OperatorTargets(time.time_ns(), OPERATOR, "replace", points,
-                                                     tuple(math.nan for _ in points))))
+                                                     yaws or tuple(math.nan for _ in points))))
 
     def fly_to(point: tuple[float, float, float], radius_m: float, timeout_s: float) -> None:
         wait_for(lambda: watch.distance_to(point) < radius_m, timeout_s,
@@ -150,7 +150,7 @@ def test_hil_flight_two_targets_switch_link_cut_land_then_replay(processes: Proc
         targets(hover)
         fly_to(hover, 0.3, 60.0)
         first, second = (3.0, 0.0, -2.0), (3.0, 3.0, -2.0)
-        targets(first, second)
+        targets(first, second, yaws=(0.0, math.pi / 2))  # a heading per leg, as an operator sets it
         fly_to(first, 0.6, 60.0)
         with watch.lock:
             n_before = len(watch.forces)
