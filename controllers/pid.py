@@ -150,6 +150,15 @@ D_UNSAT = 24  # [3]
 D_DAMP = 27  # [2] pitch damper on fx, roll damper on fy
 N_DIAG = 29
 
+WIND_EXIT_FRACTION = 0.5
+"""Into-wind steering starts above ``into_wind_min_m_s`` and ends below this fraction of it (hysteresis:
+a wind estimate hovering at the threshold must not flip the heading mode every step)."""
+WIND_FULL_FACTOR = 2.5
+"""The into-wind heading set-point turns all the way into the wind from this multiple of ``into_wind_min_m_s``
+on, and proportionally less below it, from the heading held when the wind came up. With a full turn
+at the threshold, a VICON-fed wind estimate of 0.2-0.5 m/s in still air (the lift-off transient) sent
+the PID's tail to full force toward a wrong direction and the hull round in circles."""
+
 MODE_SPEED = 0
 MODE_POSITION = 1
 HEADING_MODES = ("hold", "target", "wind", "reference", "track")
@@ -216,14 +225,20 @@ def steer(mode, ref, x, wind_ned, st, state, out):  # pragma: no cover - compile
             yaw_d = track + _clip(los, -st[S_LOS_MAX], st[S_LOS_MAX])
             sigma = _clip((vr - st[S_SIGMA_LO]) / (st[S_SIGMA_HI] - st[S_SIGMA_LO]), 0.0, 1.0)
             w_lat = 1.0 - sigma
-        elif wh > st[S_WIND_MIN]:
+        elif wh > st[S_WIND_MIN] or (state[0] == H_WIND and wh > WIND_EXIT_FRACTION * st[S_WIND_MIN]):
             hmode = H_WIND
             e_lat = -math.sin(yaw) * en + math.cos(yaw) * ee
             crab = _clip(st[S_CRAB] * e_lat, -st[S_CRAB_MAX], st[S_CRAB_MAX])
             if st[S_TAIL_FIRST] != 0.0:  # tail into the wind: the nose points downwind
-                yaw_d = math.atan2(wind_ned[1], wind_ned[0]) - crab
+                yaw_w = math.atan2(wind_ned[1], wind_ned[0]) - crab
             else:
-                yaw_d = math.atan2(-wind_ned[1], -wind_ned[0]) + crab
+                yaw_w = math.atan2(-wind_ned[1], -wind_ned[0]) + crab
+            if int(state[0]) != H_WIND and int(state[0]) != H_HOLD:
+                state[1] = yaw
+            # a weak wind (whose estimated direction is also the least sure) moves the set-point only
+            # part of the way from the heading held when it came up: full at WIND_FULL_FACTOR × threshold
+            ramp = _clip((wh - st[S_WIND_MIN]) / ((WIND_FULL_FACTOR - 1.0) * st[S_WIND_MIN] + 1e-9), 0.0, 1.0)
+            yaw_d = state[1] + ramp * wrap_pi(yaw_w - state[1])
             w_lat = st[S_LAT_WIND]
             w_head_p = st[S_WIND_P]
             w_head_d = st[S_WIND_D]

@@ -57,6 +57,11 @@ from gcs.wind_estimator import WindEstimator, WindEstimatorConfig
 log = logging.getLogger(__name__)
 
 CLOCKS = ("realtime", "sim")
+WIND_FLOOR_MARGIN_M = 0.1
+"""The wind filter holds while the hull is within ground contact plus this of the floor (the floor's
+reaction, and the lift-off law's force, are not in its model), m."""
+WIND_LIFT_OFF_SETTLE_S = 2.0
+"""... and for this long after it left that height (the lift-off transient made up 0.5-1 m/s of wind), s."""
 Output = tuple[str, Any]
 """(topic, message): a blimp.wire message, or bytes for a Foxglove topic."""
 
@@ -245,6 +250,7 @@ class Station:
         self._status: VehicleStatus | None = None
         self._status_rx_ns: int | None = None
         self._sent_force = np.zeros(3)
+        self._wind_hold_until_ns = 0
         self._last_estimate: StateEstimate | None = None
         self._predicted: tuple[wire.Vec3, ...] = ()
         self._next_status_ns: int | None = None
@@ -404,7 +410,10 @@ class Station:
         stamp = self.sensor_time_ns(now_ns)
         est = self.estimate(now_ns)
         if est is not None:
-            est = self.wind.update(est, self._sent_force)
+            if (self.guidance.config.ground_down_m - est.position_ned_m[2]
+                    < self.config.ground_contact_m + WIND_FLOOR_MARGIN_M):
+                self._wind_hold_until_ns = now_ns + round(WIND_LIFT_OFF_SETTLE_S * 1e9)
+            est = self.wind.update(est, self._sent_force, frozen=now_ns < self._wind_hold_until_ns)
             self._last_estimate = est
             out.append((StateEstimate.TOPIC, est))
             if self.config.foxglove:

@@ -7,6 +7,12 @@ velocity with the model's prediction and corrects the wind estimate along the mo
 ``∂a/∂W`` (three extra right-hand-side calls). Horizontal wind only: a vertical wind would be
 indistinguishable from a ballast error.
 
+The force in the model is the *motor* force: the commanded force through the vehicle's first-order
+motor lag (``AirshipParams.motor_time_constant_s``), averaged over the period. With the raw command
+a controller working its tail hard made up 0.3-1.7 m/s of "wind" in still air, and a PID in
+into-wind mode chased it in circles. On the floor (``update(..., frozen=True)``) the floor's reaction
+is not in the model, so the filter holds its estimate there and restarts its differences after lift-off.
+
 Pure: stamps come from the estimates; ``update`` returns the estimate with ``wind_ned_m_s`` filled.
 """
 
@@ -32,7 +38,7 @@ class WindEstimatorConfig:
     """How fast the wind may change (random walk), m/s per √s."""
     accel_noise_m_s2: float = 0.1
     """Noise of the measured ground acceleration (velocity differences over one period), m/s²."""
-    initial_std_m_s: float = 2.0
+    initial_std_m_s: float = 0.5
     """Prior uncertainty of the wind per axis, m/s."""
     max_wind_m_s: float = 20.0
     """Estimates beyond this are clipped (the filter is then reset on the next gap)."""
@@ -52,13 +58,16 @@ class WindEstimator:
         self.config = config or WindEstimatorConfig()
         self.config.validate()
         self.model = AirshipModel(params)
+        self.motor_time_constant_s = params.motor_time_constant_s
         self.reset()
 
     def reset(self) -> None:
         self.wind_ne_m_s = np.zeros(2)
         self.P = np.eye(2) * self.config.initial_std_m_s**2
         self._prev: StateEstimate | None = None
+        self._motor_force_n = np.zeros(3)
         self.updates = 0
+        self.frozen_updates = 0
 
     @property
     def std_m_s(self) -> FloatArray:
@@ -75,23 +84,47 @@ class WindEstimator:
         # d/dt (R_wb v_air) = R_wb (v̇_air + ω × v_air) in steady wind
         return R_wb @ (xd[0:3] + np.cross(omega, v_air_body))
 
-    def update(self, estimate: StateEstimate, applied_force_body_n: FloatArray) -> StateEstimate:
-        """Fold in a new estimate; ``applied_force_body_n`` is the force applied since the previous one."""
+    def update(self, estimate: StateEstimate, applied_force_body_n: FloatArray, frozen: bool = False) -> StateEstimate:
+        """Fold in a new estimate; ``applied_force_body_n`` is the force commanded since the previous one.
+
+        ``frozen``: the hull rests on (or touches) the floor; the estimate is held and not corrected.
+        """
         prev = self._prev
-        self._prev = estimate
-        force = np.asarray(applied_force_body_n, dtype=float)
-        if prev is not None and estimate.healthy and prev.healthy:
-            dt = (estimate.stamp_ns - prev.stamp_ns) * 1e-9
-            if 0.0 < dt <= self.config.max_gap_s:
-                self._correct(prev, estimate, force, dt)
+        cmd = np.asarray(applied_force_body_n, dtype=float)
+        if frozen:
+            self._prev = None
+            self._motor_force_n = cmd.copy()
+            self.frozen_updates += 1
+        else:
+            self._prev = estimate
+            dt = (estimate.stamp_ns - prev.stamp_ns) * 1e-9 if prev is not None else math.nan
+            if prev is None or not 0.0 < dt <= self.config.max_gap_s:
+                self._motor_force_n = cmd.copy()  # no interval to integrate over: assume it settled
+            else:
+                force = self._motor_mean(cmd, dt)
+                if estimate.healthy and prev.healthy:
+                    self._correct(prev, estimate, force, dt)
         w = (float(self.wind_ne_m_s[0]), float(self.wind_ne_m_s[1]), 0.0)
         return replace(estimate, wind_ned_m_s=w)
+
+    def _motor_mean(self, cmd: FloatArray, dt: float) -> FloatArray:
+        """Mean motor force over ``dt`` under ``cmd`` through the first-order lag; advances the lag state."""
+        tau = self.motor_time_constant_s
+        f0 = self._motor_force_n
+        if tau <= 0.0:
+            self._motor_force_n = cmd.copy()
+            return cmd
+        decay = math.exp(-dt / tau)
+        mean = cmd + (f0 - cmd) * (tau / dt) * (1.0 - decay)
+        self._motor_force_n = cmd + (f0 - cmd) * decay
+        return mean
 
     def _correct(self, prev: StateEstimate, now: StateEstimate, force: FloatArray, dt: float) -> None:
         cfg = self.config
         wind = np.array([self.wind_ne_m_s[0], self.wind_ne_m_s[1], 0.0])
         a_pred = self._ground_accel(prev, force, wind)
         a_meas = (np.asarray(now.velocity_ned_m_s) - np.asarray(prev.velocity_ned_m_s)) / dt
+        # horizontal rows only: a vertical residual is mostly ballast, floor or vertical-thrust error
         H = np.empty((3, 2))
         h = 1e-4
         for j in range(2):

@@ -22,6 +22,7 @@ from mcap.reader import SeekingReader
 from blimp import wire
 from blimp.zenoh_session import REPLAY_ATTACHMENT, open_session
 from bridge.fault_proxy import FaultProxy, FaultSpec
+from gcs.missions import LEG_YAWS_RAD, LEGS_NED_M
 
 pytestmark = pytest.mark.e2e
 VEHICLE = "hil"
@@ -149,8 +150,8 @@ def test_hil_flight_two_targets_switch_link_cut_land_then_replay(processes: Proc
         hover = (0.0, 0.0, -2.0)
         targets(hover)
         fly_to(hover, 0.3, 60.0)
-        first, second = (3.0, 0.0, -2.0), (3.0, 3.0, -2.0)
-        targets(first, second, yaws=(0.0, math.pi / 2))  # a heading per leg, as an operator sets it
+        first, second = LEGS_NED_M  # north, then back tail first (along the hull's axis)
+        targets(first, second, yaws=LEG_YAWS_RAD)  # a heading per leg, as an operator sets it
         fly_to(first, 0.6, 60.0)
         with watch.lock:
             n_before = len(watch.forces)

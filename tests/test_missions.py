@@ -38,9 +38,10 @@ def test_waits_for_the_link_then_arms_asking_again_each_second_until_armed() -> 
     out = m.tick(10 * S, status("armed"), estimate(0.0, 0.0, -1.9))
     assert actions(out) == ["replace"] and len(out[0].points_ned_m) == 2  # type: ignore[attr-defined]
     assert actions(m.tick(20 * S, status("armed"), estimate(3.0, 0.1, -2.0))) == ["select_controller"]
-    assert actions(m.tick(30 * S, status("armed"), estimate(3.0, 2.9, -2.0))) == ["land"]
+    assert m.tick(25 * S, status("armed"), estimate(3.0, 0.0, -2.0)) == []  # still on the way back
+    assert actions(m.tick(30 * S, status("armed"), estimate(0.1, 0.0, -1.6))) == ["land"]
     assert not m.done
-    m.tick(40 * S, status("landed"), estimate(3.0, 2.9, -0.2))
+    m.tick(40 * S, status("landed"), estimate(0.1, 0.0, -0.2))
     assert m.done and not m.failed
 
 

@@ -353,3 +353,33 @@ def test_armed_on_the_floor_without_a_climb_it_sits_still() -> None:
     f.run(5.0)
     assert -f.sim.state[8] < 0.01
     assert np.abs(f.force).max() < 1e-9
+
+
+@pytest.mark.parametrize("seed", range(1, 9))
+def test_pid_takes_off_in_still_air_and_holds_without_turning_into_a_phantom_wind(seed: int) -> None:
+    """A CI run's PID flew 2.3 m off the hover point: its wind filter read 0.3-1.7 m/s in still air at
+    lift-off and the into-wind steering chased it. Measured now (8 seeds): within 0.4 m 11 s after arming,
+    RMS 0.04 m over the last 20 s of 60, wind estimate at most 0.35 m/s."""
+    f = Flight(("pid",))
+    f.sim = PlantSimulator(PlantConfig(seed=seed))
+    f.arm([(0.0, 0.0, -1.5)], [math.nan])
+    err, wind, modes = [], [], set()
+    ctl = f.st.runner.controllers["pid"]
+    step = ctl.step
+
+    def spy(est: Any, ref: Any, dt: float) -> Any:
+        r = step(est, ref, dt)
+        modes.add(r.diagnostics["heading_mode"])
+        return r
+
+    ctl.step = spy  # type: ignore[method-assign,assignment]
+    for _ in range(600):
+        f.run(0.1)
+        x = f.sim.state
+        err.append(math.dist((x[6], x[7], x[8]), (0.0, 0.0, -1.5)))
+        est = f.st._last_estimate
+        if est is not None:
+            wind.append(math.hypot(*est.wind_ned_m_s[:2]))
+    assert min(i for i, e in enumerate(err) if e < 0.4) < 200  # within 0.4 m in 20 s
+    assert max(err[200:]) < 0.5 and math.sqrt(np.mean(np.square(err[-200:]))) < 0.15
+    assert max(wind) < 0.45

@@ -54,3 +54,23 @@ def test_still_air_stays_near_zero() -> None:
 def test_config_is_validated() -> None:
     with pytest.raises(ValueError, match="accel_noise_m_s2"):
         WindEstimator(config=WindEstimatorConfig(accel_noise_m_s2=0.0))
+
+
+def test_motor_lag_mean_and_floor_freeze() -> None:
+    from dataclasses import replace
+
+    from blimp.params import THESIS_BLIMP
+    from blimp.wire import StateEstimate
+
+    w = WindEstimator(replace(THESIS_BLIMP, motor_time_constant_s=0.1))
+    # a 1 N step through a 0.1 s lag, averaged over 0.1 s: 1 - (1 - e^-1) = e^-1 short of 1
+    mean = w._motor_mean(np.array([1.0, 0.0, 0.0]), 0.1)
+    assert mean[0] == pytest.approx(1.0 - (1.0 - np.exp(-1.0)), rel=1e-9)
+    assert w._motor_force_n[0] == pytest.approx(1.0 - np.exp(-1.0), rel=1e-9)
+    # on the floor nothing is learnt, however the hull is pushed (the floor's reaction is not modelled)
+    est = StateEstimate(0, (0.0, 0.0, 0.0), (0.0,) * 3, (0.0,) * 3, (0.0,) * 3, (np.nan,) * 3, (0.01,) * 3, True,
+                        "vicon")
+    for k in range(50):
+        moved = replace(est, stamp_ns=k * 100_000_000, velocity_ned_m_s=(0.3 * (k % 2), 0.0, 0.0))
+        out = w.update(moved, np.array([0.0, 5.0, -5.0]), frozen=True)
+    assert out.wind_ned_m_s == (0.0, 0.0, 0.0) and w.updates == 0 and w.frozen_updates == 50
