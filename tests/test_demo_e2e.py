@@ -9,6 +9,8 @@ import pytest
 from conftest import Processes, blimp_command
 from mcap.reader import SeekingReader
 
+from gcs.missions import LEGS_NED_M
+
 
 @pytest.mark.e2e
 def test_headless_demo_flies_two_targets_and_lands(processes: Processes, tmp_path: Path) -> None:
@@ -25,7 +27,8 @@ def test_headless_demo_flies_two_targets_and_lands(processes: Processes, tmp_pat
     assert "-> landed: " in out.split("supervisor transitions:")[1]
     final = re.search(r"final estimate: N ([-\d.]+) E ([-\d.]+) alt ([-\d.]+) m", out)
     assert final and float(final.group(3)) < 0.6
-    assert abs(float(final.group(1)) - 3.0) < 1.5 and abs(float(final.group(2)) - 3.0) < 1.5
+    north, east, _ = LEGS_NED_M[-1]  # landed below the last target
+    assert abs(float(final.group(1)) - north) < 1.0 and abs(float(final.group(2)) - east) < 1.0
     for name in ("emulator", "bridge", "gcs", "recorder"):
         log = (tmp_path / f"{name}.log").read_text()
         assert "Traceback" not in log, (name, log[-2000:])
