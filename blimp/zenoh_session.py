@@ -13,6 +13,7 @@ the config is exactly what it was before (zenoh defaults plus those keys).
 
 from __future__ import annotations
 
+import argparse
 import json
 import os
 from collections.abc import Iterable
@@ -23,6 +24,34 @@ MODES = ("peer", "client", "router")
 
 CONFIG_FILE_HELP = ("zenoh JSON5 config file merged under the mode and endpoint options: TLS, user/password, "
                     "access control (see config/zenoh/ and docs/security.md)")
+
+
+
+def add_zenoh_arguments(parser: argparse.ArgumentParser, *, vehicle_id: bool = True,
+                        vehicle_id_default: str | None = "blimp1", vehicle_id_help: str | None = None,
+                        unset_defaults: bool = False, mode: bool = True) -> None:
+    """The zenoh options every process shares: ``--vehicle-id``, ``--connect``, ``--listen``, ``--mode``,
+    ``--zenoh-config``; one spelling, one help text.
+
+    ``vehicle_id_default`` None with ``vehicle_id`` True: ``--vehicle-id`` is required unless
+    ``unset_defaults``. ``unset_defaults``: ``--vehicle-id``, ``--connect`` and ``--listen`` default to None so
+    a config file's values apply when they are not given (``blimp gcs --config``).
+    """
+    if vehicle_id:
+        required = vehicle_id_default is None and not unset_defaults
+        default = None if unset_defaults else vehicle_id_default
+        text = vehicle_id_help or "zenoh key space blimp/ID/... (default blimp1)"
+        parser.add_argument("--vehicle-id", default=default, required=required, metavar="ID", help=text)
+    lists: dict[str, Any] = {"default": None} if unset_defaults else {"default": []}
+    parser.add_argument("--connect", action="append", metavar="ENDPOINT", **lists,
+                        help="zenoh endpoint to connect to, e.g. tcp/127.0.0.1:7447 (repeatable)")
+    parser.add_argument("--listen", action="append", metavar="ENDPOINT", **lists,
+                        help="zenoh endpoint to listen on (repeatable)")
+    if mode:
+        parser.add_argument("--mode", choices=("peer", "client"), default="peer",
+                            help="zenoh session mode (default peer)")
+    parser.add_argument("--zenoh-config", metavar="FILE", help=CONFIG_FILE_HELP)
+
 
 REPLAY_ATTACHMENT = b"replay=1"
 """Zenoh attachment of every sample a replay publishes (``bridge.replay``). A bridge must never forward

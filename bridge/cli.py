@@ -7,7 +7,7 @@ import logging
 import sys
 from typing import Any
 
-from blimp.zenoh_session import CONFIG_FILE_HELP
+from blimp.zenoh_session import add_zenoh_arguments
 
 log = logging.getLogger("bridge")
 
@@ -39,12 +39,7 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
                    help="udpin:HOST:PORT (listen; the vehicle sends to us; default udpin:127.0.0.1:14540) or "
                    "udpout:HOST:PORT (send to a vehicle that listens)")
     p.add_argument("--no-mavlink", action="store_true", help="no vehicle link (e.g. VICON only)")
-    p.add_argument("--vehicle-id", default="blimp1", metavar="ID", help="zenoh key space blimp/ID/... (default blimp1)")
-    p.add_argument("--connect", action="append", default=[], metavar="ENDPOINT",
-                   help="zenoh endpoint to connect to, e.g. tcp/127.0.0.1:7447 (repeatable)")
-    p.add_argument("--listen", action="append", default=[], metavar="ENDPOINT", help="zenoh endpoint to listen on")
-    p.add_argument("--mode", choices=("peer", "client"), default="peer", help="zenoh session mode (default peer)")
-    p.add_argument("--zenoh-config", metavar="FILE", help=CONFIG_FILE_HELP)
+    add_zenoh_arguments(p)
     p.add_argument("--signing-key", metavar="FILE", help="MAVLink 2 signing key file (32 raw bytes or 64 hex digits, "
                    "as the emulator's): sign everything sent, reject unsigned or wrongly signed frames")
     p.add_argument("--link-timeout", type=float, default=1.5, metavar="S",

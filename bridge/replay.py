@@ -345,13 +345,15 @@ class _LineReader:
 def run_replay(path: str | Path, *, speed: float = 1.0, mode: str = "peer", connect: Iterable[str] = (),
                listen: Iterable[str] = (), start_s: float = 0.0, loop: bool = False,
                wait_subscribers_s: float = 1.0, status_period_s: float = 1.0, controls: IO[str] | None = None,
-               stop: threading.Event | None = None, clock: Callable[[], float] = time.monotonic) -> ReplayStats:
+               stop: threading.Event | None = None, clock: Callable[[], float] = time.monotonic,
+               zenoh_config: str | None = None) -> ReplayStats:
     """Publish the log at ``path`` on zenoh: recorded bytes, recorded keys, attachment ``replay=1``.
 
     ``start_s``: seconds after the first message. ``wait_subscribers_s``: before the first message, wait
     up to this long until every key has a matching subscriber (so a consumer started just before
     misses nothing). ``controls``: a text stream of operator commands (see :func:`apply_command`), e.g.
-    an interactive stdin. Stops at the end (unless ``loop``), on SIGINT/SIGTERM or when ``stop`` is set.
+    an interactive stdin. ``zenoh_config``: a zenoh JSON5 file (TLS, credentials) merged under the options.
+    Stops at the end (unless ``loop``), on SIGINT/SIGTERM or when ``stop`` is set.
     """
     import zenoh
 
@@ -369,7 +371,7 @@ def run_replay(path: str | Path, *, speed: float = 1.0, mode: str = "peer", conn
 
         old_handlers = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
     reader = _LineReader(controls) if controls is not None else None
-    session = open_session(mode, connect, listen)
+    session = open_session(mode, connect, listen, zenoh_config)
     sent = errors = 0
     first_sent_ns: int | None = None
     last_sent_ns: int | None = None

@@ -6,6 +6,8 @@ import argparse
 import sys
 from typing import Any
 
+from blimp.zenoh_session import add_zenoh_arguments
+
 DESCRIPTION = """\
 Publish every message of an MCAP log (as written by 'blimp log record') on the zenoh key it was
 recorded from, byte for byte, paced by the recorded log times (1x by default, --speed N, or --max for
@@ -32,10 +34,7 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
     pace.add_argument("--max", action="store_true", help="as fast as possible")
     p.add_argument("--start", type=float, default=0.0, metavar="S", help="start S seconds after the first message")
     p.add_argument("--loop", action="store_true", help="start again from --start at the end")
-    p.add_argument("--connect", action="append", default=[], metavar="ENDPOINT",
-                   help="zenoh endpoint to connect to, e.g. tcp/127.0.0.1:7447 (repeatable)")
-    p.add_argument("--listen", action="append", default=[], metavar="ENDPOINT", help="zenoh endpoint to listen on")
-    p.add_argument("--mode", choices=("peer", "client"), default="peer", help="zenoh session mode (default peer)")
+    add_zenoh_arguments(p, vehicle_id=False)
     p.add_argument("--wait-subscribers", type=float, default=1.0, metavar="S",
                    help="wait up to S seconds for subscribers on every key before the first message (default 1)")
     rs = p.add_argument_group("re-simulation (offline: publishes nothing)")
@@ -92,7 +91,7 @@ def run(args: argparse.Namespace) -> int:
     try:
         stats = run_replay(args.log, speed=speed, mode=args.mode, connect=args.connect, listen=args.listen,
                            start_s=args.start, loop=args.loop, wait_subscribers_s=args.wait_subscribers,
-                           controls=stdin_controls())
+                           controls=stdin_controls(), zenoh_config=args.zenoh_config)
     except LogReadError as exc:
         sys.stderr.write(f"blimp replay: {exc}\n")
         return 2

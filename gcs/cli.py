@@ -7,7 +7,7 @@ import logging
 import sys
 from typing import Any
 
-from blimp.zenoh_session import CONFIG_FILE_HELP
+from blimp.zenoh_session import add_zenoh_arguments
 
 DESCRIPTION = """\
 Run the ground station: VICON markers (sensor/vicon) -> pose and wind estimate -> guidance toward the
@@ -35,13 +35,7 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
     p.add_argument("--controllers", metavar="A,B", help="controllers to build (comma separated)")
     p.add_argument("--rate-hz", type=float, metavar="HZ", help="control rate, 1..50 Hz (default 10)")
     p.add_argument("--clock", choices=("realtime", "sim"), help="loop clock (default realtime)")
-    p.add_argument("--vehicle-id", metavar="ID", help="zenoh key space blimp/ID/... (default blimp1)")
-    p.add_argument("--connect", action="append", metavar="ENDPOINT", default=None,
-                   help="zenoh endpoint to connect to, e.g. tcp/127.0.0.1:7447 (repeatable)")
-    p.add_argument("--listen", action="append", metavar="ENDPOINT", default=None,
-                   help="zenoh endpoint to listen on (repeatable)")
-    p.add_argument("--mode", choices=("peer", "client"), default="peer", help="zenoh session mode (default peer)")
-    p.add_argument("--zenoh-config", metavar="FILE", help=CONFIG_FILE_HELP)
+    add_zenoh_arguments(p, unset_defaults=True)
     p.add_argument("--duration", type=float, metavar="S", help="stop after S wall seconds")
     p.add_argument("--stats-out", metavar="FILE", help="write step times, transitions and arrivals (JSON) at exit")
     p.add_argument("-v", "--verbose", dest="sub_verbose", action="count", default=0, help="more log output")

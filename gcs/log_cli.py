@@ -26,7 +26,7 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import IO, Any
 
-from blimp.zenoh_session import CONFIG_FILE_HELP
+from blimp.zenoh_session import add_zenoh_arguments
 
 log = logging.getLogger(__name__)
 
@@ -379,13 +379,8 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
         epilog="exit codes: 0 ok; 1 'info' on a truncated file; 2 missing, empty or non-MCAP input")
     actions = p.add_subparsers(dest="log_action", metavar="ACTION", required=True)
     r = actions.add_parser("record", help="record blimp/<vehicle-id>/** until Ctrl-C, SIGTERM or --duration")
-    r.add_argument("--vehicle-id", required=True, metavar="ID", help="key space blimp/ID/** to record")
+    add_zenoh_arguments(r, vehicle_id_default=None, vehicle_id_help="key space blimp/ID/** to record")
     r.add_argument("--out", required=True, metavar="FILE", help="MCAP file to write (must not exist unless --force)")
-    r.add_argument("--connect", action="append", default=[], metavar="ENDPOINT",
-                   help="zenoh endpoint to connect to, e.g. tcp/127.0.0.1:7447 (repeatable)")
-    r.add_argument("--listen", action="append", default=[], metavar="ENDPOINT", help="zenoh endpoint to listen on")
-    r.add_argument("--mode", choices=("peer", "client"), default="peer", help="zenoh session mode (default peer)")
-    r.add_argument("--zenoh-config", metavar="FILE", help=CONFIG_FILE_HELP)
     r.add_argument("--duration", type=float, metavar="S", help="stop after S seconds")
     r.add_argument("--flush-interval", type=float, default=1.0, metavar="S",
                    help="close the chunk and flush (fsync) the file every S seconds (default 1)")

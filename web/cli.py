@@ -12,7 +12,7 @@ from pathlib import Path
 from types import FrameType
 from typing import Any
 
-from blimp.zenoh_session import CONFIG_FILE_HELP
+from blimp.zenoh_session import add_zenoh_arguments
 
 log = logging.getLogger("web")
 
@@ -52,12 +52,7 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
     p: argparse.ArgumentParser = subparsers.add_parser(
         "web", help="operator dashboard in the browser (viser)", description=DESCRIPTION, epilog=EPILOG,
         formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--vehicle-id", default="blimp1", metavar="ID", help="zenoh key space blimp/ID/... (default blimp1)")
-    p.add_argument("--connect", action="append", default=[], metavar="ENDPOINT",
-                   help="zenoh endpoint to connect to, e.g. tcp/127.0.0.1:7447 (repeatable)")
-    p.add_argument("--listen", action="append", default=[], metavar="ENDPOINT", help="zenoh endpoint to listen on")
-    p.add_argument("--mode", choices=("peer", "client"), default="peer", help="zenoh session mode (default peer)")
-    p.add_argument("--zenoh-config", metavar="FILE", help=CONFIG_FILE_HELP)
+    add_zenoh_arguments(p)
     p.add_argument("--host", default="127.0.0.1", help="HTTP bind address (default 127.0.0.1)")
     p.add_argument("--port", type=int, default=8080, help="HTTP port (default 8080)")
     p.add_argument("--allow-remote", action="store_true",
