@@ -10,7 +10,7 @@ import contextlib
 import io
 import shutil
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -49,17 +49,6 @@ def browser_context(profile_dir: Path, width: int = 1280, height: int = 800) -> 
             yield pw, ctx
         finally:
             ctx.close()
-
-
-def wait_until(condition: Callable[[], Any], timeout_s: float, what: str, poll_s: float = 0.05) -> Any:
-    deadline = time.monotonic() + timeout_s
-    while True:
-        value = condition()
-        if value:
-            return value
-        if time.monotonic() >= deadline:
-            raise AssertionError(f"timed out after {timeout_s} s waiting for {what}")
-        time.sleep(poll_s)
 
 
 def open_dashboard(page: Any, url: str, timeout_s: float = 60.0) -> float:
