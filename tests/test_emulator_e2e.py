@@ -12,11 +12,9 @@ import functools
 import json
 import logging
 import math
-import select
-import socket
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -26,6 +24,7 @@ from pymavlink.dialects.v20 import common as M  # noqa: N812 - MAVLink's own con
 
 from blimp import vehicle_link as vl
 from blimp import wire
+from bridge.udp_ground import LinkSender
 
 pytestmark = pytest.mark.e2e
 log = logging.getLogger(__name__)
@@ -34,64 +33,15 @@ STARTUP_S = 20.0
 """First heartbeat deadline (a cold numba cache compiles the model on first start)."""
 
 
-class MavClient:
-    """A minimal GCS on a raw UDP socket: listens on ``port`` (the emulator's udpout target)."""
+class MavClient(LinkSender):
+    """A minimal GCS on a raw UDP socket (``bridge.udp_ground``): listens on ``port`` (the emulator's
+    udpout target) and keeps every message it decodes in ``received``."""
 
     def __init__(self, port: int, key: bytes | None = None) -> None:
-        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        self.sock.bind(("127.0.0.1", port))
-        self.mav = M.MAVLink(None, 255, vl.GCS_COMPONENT_ID)
-        self.decoder = vl.DatagramDecoder(M.MAVLink(None, 255, vl.GCS_COMPONENT_ID))
-        if key is not None:
-            t0 = vl.signing_timestamp(time.time_ns())
-            vl.setup_signing(self.mav, key, 2, t0)
-            vl.setup_signing(self.decoder.mav, key, 2, t0)
-        self.peer: tuple[str, int] | None = None
-        self.received: list[Any] = []
+        super().__init__(port, key, keep_received=True)
 
-    def close(self) -> None:
-        self.sock.close()
-
-    def poll(self, timeout_s: float) -> list[Any]:
-        """Datagrams arriving within ``timeout_s`` (returns after the first batch)."""
-        out: list[Any] = []
-        readable, _, _ = select.select([self.sock], [], [], max(0.0, timeout_s))
-        while readable:
-            data, addr = self.sock.recvfrom(65535)
-            self.peer = addr
-            out.extend(self.decoder.decode(data).messages)
-            readable, _, _ = select.select([self.sock], [], [], 0)
-        self.received.extend(out)
-        return out
-
-    def wait(self, predicate: Callable[[Any], bool], timeout_s: float, what: str) -> Any:
-        deadline = time.monotonic() + timeout_s
-        while True:
-            for m in self.poll(min(0.05, max(0.0, deadline - time.monotonic()))):
-                if predicate(m):
-                    return m
-            if time.monotonic() >= deadline:
-                raise AssertionError(f"timed out after {timeout_s} s waiting for {what}")
-
-    def wait_type(self, name: str, timeout_s: float, cond: Callable[[Any], bool] = lambda m: True) -> Any:
-        return self.wait(lambda m: m.get_type() == name and cond(m), timeout_s, name)
-
-    def send(self, msg: Any) -> None:
-        assert self.peer is not None, "no datagram from the emulator yet"
-        self.sock.sendto(vl.pack(self.mav, msg), self.peer)
-
-    def send_raw(self, data: bytes) -> None:
-        assert self.peer is not None
-        self.sock.sendto(data, self.peer)
-
-    def command(self, cmd: int, *params: float, timeout_s: float = 2.0) -> int:
-        p = [*params, *([0.0] * (7 - len(params)))]
-        self.send(self.mav.command_long_encode(1, 1, cmd, 0, *p))
-        ack = self.wait_type("COMMAND_ACK", timeout_s, lambda m: m.command == cmd)
-        return int(ack.result)
-
-    def setpoint(self, force: tuple[float, float, float]) -> None:
-        self.send(vl.encode_force_setpoint(self.mav, 0, 1, 1, force))
+    def setpoint(self, force_body_n: Sequence[float] = (0.0, 0.0, -1.0)) -> None:
+        self.send(vl.encode_force_setpoint(self.mav, 0, self.system_id, 1, force_body_n))
 
 
 def start_emulator(processes: Processes, port: int, *extra: str, name: str = "emulator") -> Any:

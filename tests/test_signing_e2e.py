@@ -1,5 +1,5 @@
 """MAVLink 2 signing end to end: a real ``blimp emulator --signing-key``, our own sender
-(``plant_emulator.bench_faults.LinkSender`` on ``blimp.vehicle_link``) with the right key, intruders that
+(``bridge.udp_ground.LinkSender`` on ``blimp.vehicle_link``) with the right key, intruders that
 send unsigned and wrongly signed setpoints and arm/disarm commands, and MAVProxy with a wrong (and the
 right) passphrase.
 
@@ -24,7 +24,7 @@ from conftest import Processes, blimp_command, free_udp_port, wait_for
 from pymavlink.dialects.v20 import common as M  # noqa: N812
 
 from blimp import vehicle_link as vl
-from plant_emulator.bench_faults import LinkSender
+from bridge.udp_ground import LinkSender
 from plant_emulator.vehicle import FORCE_DISARM_MAGIC
 
 KEY = bytes(range(200, 232))
