@@ -4,6 +4,8 @@ States (``SupervisorStatus.state``)::
 
     disarmed --arm (lock holder; estimate fresh + healthy, link up, review not failed)--> [arming]
     [arming] --vehicle reports armed--> armed          (no confirmation in arm_timeout_s -> disarmed)
+    (a vehicle that already reports armed when this station has not ordered a disarm, e.g. after the
+    station was restarted while the vehicle sat in its own failsafe, is taken over by the same "arm")
     armed --estimate stale > stale_hold_s / unhealthy, or controller failure--> hold (trim force)
     armed --outside the geofence--> hold (return: the controller flies back inside)
     hold  --condition cleared--> armed
@@ -232,7 +234,8 @@ class Supervisor:
             return CommandReply(False, f"arm: already {self.state}")
         if self.state == ESTOP:
             return CommandReply(False, "arm refused: in estop (reset_estop first)")
-        if self._last is not None and self._last.vehicle_armed:
+        vehicle_armed = self._last is not None and self._last.vehicle_armed
+        if vehicle_armed and self._disarm_wanted:
             return CommandReply(False, "arm refused: the vehicle still reports armed (disarm pending)")
         why = self._not_armable()
         if why:
@@ -240,6 +243,12 @@ class Supervisor:
         self._arm_pending_ns = now_ns
         self._disarm_wanted = False
         self._pending_cmds.append(("arm", f"arm by {who}"))
+        if vehicle_armed:
+            # a vehicle armed with no station flying it (this station was restarted; the vehicle sits in its
+            # own command-loss failsafe at zero thrust): take it over, the setpoints bring it out of failsafe
+            self._go(DISARMED, f"arming: taking over the vehicle, which reports armed with no station flying "
+                               f"it (its own failsafe), requested by {who}", now_ns, same_state=True)
+            return CommandReply(True, "arming (take over)")
         self._go(DISARMED, f"arming: requested by {who}, waiting for the vehicle", now_ns, same_state=True)
         return CommandReply(True, "arming")
 

@@ -9,6 +9,7 @@ operator topics, as the web UI would.
 
 from __future__ import annotations
 
+import json
 import math
 import re
 import threading
@@ -18,13 +19,52 @@ from datetime import datetime
 from pathlib import Path
 from typing import Any
 
-from conftest import Processes, blimp_command, free_udp_port, wait_for
+from conftest import Processes, blimp_command, free_tcp_port, free_udp_port, wait_for
 
 from blimp import wire
 from blimp.zenoh_session import open_session
 
 READY_S = 120.0
 OPERATOR = "restart-test"
+
+
+class RecordingRouter:
+    """An in-test zenoh router on a free loopback port that records every wire message under ``key_expr``
+    (with its monotonic arrival time) and publishes on the vehicle topics given."""
+
+    def __init__(self, key_expr: str, vehicle_id: str, publish_topics: tuple[str, ...] = ()) -> None:
+        import zenoh
+
+        self.port = free_tcp_port()
+        self.endpoint = f"tcp/127.0.0.1:{self.port}"
+        conf = zenoh.Config()
+        conf.insert_json5("mode", '"router"')
+        conf.insert_json5("listen/endpoints", json.dumps([self.endpoint]))
+        conf.insert_json5("scouting/multicast/enabled", "false")
+        self.session = zenoh.open(conf)
+        self.vehicle_id = vehicle_id
+        self.lock = threading.Lock()
+        self.received: list[tuple[float, Any]] = []
+        self.subscribers = [self.session.declare_subscriber(key_expr, self._on_sample)]
+        self.pubs = {t: self.session.declare_publisher(wire.key(vehicle_id, t)) for t in publish_topics}
+
+    def _on_sample(self, sample: Any) -> None:
+        try:
+            msg = wire.decode(sample.payload.to_bytes())
+        except wire.WireError:
+            return
+        with self.lock:
+            self.received.append((time.monotonic(), msg))
+
+    def timed(self, cls: type, since: float = 0.0) -> list[tuple[float, Any]]:
+        """(arrival time, message) of every ``cls`` message received at or after ``since``."""
+        with self.lock:
+            return [(t, m) for t, m in self.received if isinstance(m, cls) and t >= since]
+
+    def close(self) -> None:
+        for s in self.subscribers:
+            s.undeclare()
+        self.session.close()
 
 
 def ready(processes: Processes, proc: Any, text: str, what: str, timeout_s: float = READY_S) -> None:
@@ -123,7 +163,8 @@ class Operator:
         wait_for(held, timeout_s, f"{self.vehicle}: the control lock", poll_s=0.3)
 
     def arm_until_armed(self, timeout_s: float = 20.0) -> None:
-        """Ask to arm once a second (a patient operator); disarm first while the vehicle still reports armed."""
+        """Ask to arm once a second (a patient operator). A fresh gcs takes over a vehicle still armed in its
+        own failsafe with that same "arm"; after the station's own disarm it refuses until the vehicle disarmed."""
         deadline = time.monotonic() + timeout_s
         while True:
             vs = self.get(wire.VehicleStatus)
@@ -131,10 +172,7 @@ class Operator:
                 return
             assert time.monotonic() < deadline, (f"{self.vehicle}: not armed after {timeout_s} s: "
                                                  f"{self.states[-4:]} vehicle {vs}")
-            if vs is not None and vs.armed and self.state() != "armed":
-                self.command("disarm")  # e.g. a fresh gcs meets a vehicle armed in its own failsafe
-            else:
-                self.command("arm")
+            self.command("arm")
             time.sleep(1.0)
 
     def fly_to(self, point: tuple[float, float, float], radius_m: float, timeout_s: float) -> float:

@@ -14,14 +14,14 @@ import select
 import signal
 import socket
 import statistics
-import threading
 import time
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
 import pytest
-from conftest import Processes, blimp_command, free_tcp_port, free_udp_port, wait_for
+from conftest import Processes, blimp_command, free_udp_port, wait_for
+from e2e_stack import RecordingRouter
 from pymavlink.dialects.v20 import common as M  # noqa: N812 - MAVLink's own constant names read best
 
 from blimp import vehicle_link as vl
@@ -36,41 +36,13 @@ VID = "e2e"
 HOME = (47.397742, 8.545594, 488.0)
 
 
-class Zenoh:
+class Zenoh(RecordingRouter):
     """An in-test zenoh router that records every message of the vehicle's key space and publishes commands."""
 
     def __init__(self, vehicle_id: str = VID) -> None:
-        import zenoh
+        super().__init__(f"blimp/{vehicle_id}/**", vehicle_id, (wire.ForceCommand.TOPIC, wire.VehicleCommand.TOPIC))
 
-        self.port = free_tcp_port()
-        self.endpoint = f"tcp/127.0.0.1:{self.port}"
-        conf = zenoh.Config()
-        conf.insert_json5("mode", '"router"')
-        conf.insert_json5("listen/endpoints", json.dumps([self.endpoint]))
-        conf.insert_json5("scouting/multicast/enabled", "false")
-        self.session = zenoh.open(conf)
-        self.vehicle_id = vehicle_id
-        self.lock = threading.Lock()
-        self.received: list[tuple[float, Any]] = []
-        self.sub = self.session.declare_subscriber(f"blimp/{vehicle_id}/**", self._on_sample)
-        self.pubs = {t: self.session.declare_publisher(wire.key(vehicle_id, t))
-                     for t in (wire.ForceCommand.TOPIC, wire.VehicleCommand.TOPIC)}
-
-    def _on_sample(self, sample: Any) -> None:
-        try:
-            msg = wire.decode(sample.payload.to_bytes())
-        except wire.WireError:
-            return
-        with self.lock:
-            self.received.append((time.monotonic(), msg))
-
-    def close(self) -> None:
-        self.sub.undeclare()
-        self.session.close()
-
-    def of(self, cls: type, since: float = 0.0) -> list[tuple[float, Any]]:
-        with self.lock:
-            return [(t, m) for t, m in self.received if isinstance(m, cls) and t >= since]
+    of = RecordingRouter.timed
 
     def wait(self, cls: type, pred: Callable[[Any], bool], timeout_s: float, what: str,
              since: float = 0.0) -> tuple[float, Any]:

@@ -30,7 +30,8 @@ from typing import Any
 
 import numpy as np
 import pytest
-from conftest import Processes, blimp_command, free_tcp_port, free_udp_port, wait_for
+from conftest import Processes, blimp_command, free_udp_port, wait_for
+from e2e_stack import RecordingRouter
 
 from blimp import wire
 from blimp.zenoh_session import REPLAY_ATTACHMENT
@@ -45,37 +46,18 @@ VICON_SRC = "gcse2e_vicon"
 OP = "tester"
 
 
-class Zenoh:
+class Zenoh(RecordingRouter):
     """An in-test zenoh router: records the vehicle's key space, publishes operator input, relays VICON."""
 
     def __init__(self) -> None:
-        import zenoh
-
-        self.port = free_tcp_port()
-        self.endpoint = f"tcp/127.0.0.1:{self.port}"
-        conf = zenoh.Config()
-        conf.insert_json5("mode", '"router"')
-        conf.insert_json5("listen/endpoints", json.dumps([self.endpoint]))
-        conf.insert_json5("scouting/multicast/enabled", "false")
-        self.session = zenoh.open(conf)
-        self.lock = threading.Lock()
-        self.received: list[tuple[float, Any]] = []
+        super().__init__(f"blimp/{VID}/gcs/**", VID,
+                         (wire.OperatorCommand.TOPIC, wire.OperatorTargets.TOPIC, wire.VehicleStatus.TOPIC))
         self.relay_on = True
         self.relayed = 0
         self.last_relayed_stamp_ns = 0
-        self.sub = self.session.declare_subscriber(f"blimp/{VID}/gcs/**", self._on_sample)
         self.vicon_pub = self.session.declare_publisher(wire.key(VID, wire.ViconMarkers.TOPIC))
-        self.relay_sub = self.session.declare_subscriber(wire.key(VICON_SRC, wire.ViconMarkers.TOPIC), self._relay)
-        self.pubs = {t: self.session.declare_publisher(wire.key(VID, t))
-                     for t in (wire.OperatorCommand.TOPIC, wire.OperatorTargets.TOPIC, wire.VehicleStatus.TOPIC)}
-
-    def _on_sample(self, sample: Any) -> None:
-        try:
-            msg = wire.decode(sample.payload.to_bytes())
-        except wire.WireError:
-            return
-        with self.lock:
-            self.received.append((time.monotonic(), msg))
+        self.subscribers.append(self.session.declare_subscriber(wire.key(VICON_SRC, wire.ViconMarkers.TOPIC),
+                                                                self._relay))
 
     def _relay(self, sample: Any) -> None:
         if self.relay_on:
@@ -85,12 +67,7 @@ class Zenoh:
             self.last_relayed_stamp_ns = json.loads(payload)["stamp_ns"]
 
     def of(self, cls: type) -> list[Any]:
-        with self.lock:
-            return [m for _, m in self.received if isinstance(m, cls)]
-
-    def timed(self, cls: type) -> list[tuple[float, Any]]:
-        with self.lock:
-            return [(t, m) for t, m in self.received if isinstance(m, cls)]
+        return [m for _, m in self.timed(cls)]
 
     def wait(self, cls: type, pred: Callable[[Any], bool], timeout_s: float, what: str, after: float = 0.0) -> Any:
         def find() -> Any:
@@ -108,11 +85,6 @@ class Zenoh:
     def targets(self, points: list[tuple[float, float, float]], yaws: list[float], action: str = "replace") -> None:
         msg = wire.OperatorTargets(time.time_ns(), OP, action, tuple(points), tuple(yaws))
         self.pubs[wire.OperatorTargets.TOPIC].put(wire.encode(msg))
-
-    def close(self) -> None:
-        for s in (self.sub, self.relay_sub):
-            s.undeclare()
-        self.session.close()
 
 
 @pytest.fixture

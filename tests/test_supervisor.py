@@ -40,8 +40,7 @@ def test_arm_needs_lock_fresh_healthy_estimate_link_and_review() -> None:
                      (replace(GOOD, estimate_age_s=0.5), "estimate stale"),
                      (replace(GOOD, estimate_healthy=False), "unhealthy"),
                      (replace(GOOD, link_ok=False), "link down"),
-                     (replace(GOOD, position_ned_m=(50.0, 0.0, -1.0)), "geofence"),
-                     (replace(GOOD, vehicle_armed=True), "still reports armed")):
+                     (replace(GOOD, position_ned_m=(50.0, 0.0, -1.0)), "geofence")):
         s.update(bad)
         r = s.command(cmd("arm"), 0)
         assert not r.accepted and why in r.reason, (why, r.reason)
@@ -51,6 +50,27 @@ def test_arm_needs_lock_fresh_healthy_estimate_link_and_review() -> None:
     assert not r.accepted and "design review failed" in r.reason
     s.set_review_failure(None)
     assert s.command(cmd("arm"), 0).accepted
+
+
+def test_a_fresh_station_takes_over_a_vehicle_armed_in_its_own_failsafe() -> None:
+    s = Supervisor()  # restarted: the vehicle kept its arming and sits at zero thrust in its failsafe
+    s.update(replace(GOOD, vehicle_armed=True))
+    assert s.state == "disarmed"
+    s.command(cmd("take_lock"), 0)
+    r = s.command(cmd("arm"), 0)
+    assert r.accepted and "take over" in r.reason and "taking over" in s.reason
+    d = s.update(replace(GOOD, now_ns=100 * MS, vehicle_armed=True))
+    assert s.state == "armed" and d.force == "controller"
+
+
+def test_after_its_own_disarm_the_station_waits_for_the_vehicle_to_disarm_before_arming() -> None:
+    s, t = armed_supervisor()
+    s.command(cmd("disarm"), t)
+    s.update(replace(GOOD, now_ns=t + MS, vehicle_armed=True))  # the disarm has not reached it yet
+    r = s.command(cmd("arm"), t + MS)
+    assert not r.accepted and "still reports armed (disarm pending)" in r.reason
+    s.update(replace(GOOD, now_ns=t + 2 * MS, vehicle_armed=False))
+    assert s.command(cmd("arm"), t + 2 * MS).accepted
 
 
 def test_arm_not_confirmed_times_out() -> None:
