@@ -34,6 +34,7 @@ from blimp.params import (
     K_DLIN,
     K_DPY,
     K_DROLL,
+    K_FIN,
     K_G,
     K_KAX,
     K_KCR,
@@ -126,6 +127,18 @@ def rhs_into(x, f, wind, wind_acc, c, out):  # pragma: no cover - compiled
     mx_t += kc * (v * za - w * ya)
     my_t += kc * (w * xa - u * za)
     mz_t += kc * (u * ya - v * xa)
+    # --- tail fins (FINNED_BLIMP): lift against the local cross-flow at the fins, -½ρSa |u| v_local
+    kf = c[K_FIN]
+    if kf != 0.0:
+        xf = c[K_FIN + 1]
+        v_loc = v + r * xf  # v + (ω × r_fin)_y with r_fin = (xf, 0, 0)
+        w_loc = w - q * xf
+        fyf = -kf * abs(u) * v_loc
+        fzf = -kf * abs(u) * w_loc
+        fy_t += fyf
+        fz_t += fzf
+        my_t += -xf * fzf
+        mz_t += xf * fyf
     # --- wind acceleration (thesis R·Ẇ terms; buoyancy of accelerating air)
     fx_t -= mnet * awx
     fy_t -= mnet * awy

@@ -115,6 +115,19 @@ class AirshipParams:
     20(2), 1983, use a hull efficiency factor for this); the thesis's added masses are also twice
     Lamb's values for a fineness-2 ellipsoid ((k2-k1) ρV = 2.1 kg vs 4.45 kg). 0.3 lets the thesis's
     1 m/s forward flight trim; 1.0 gives the ideal (energy-conserving) fluid."""
+    kirchhoff_couplings: bool = True
+    """True (the thesis): the Kirchhoff (Coriolis and Munk) terms use the momenta of the whole mass matrix,
+    including the added-mass translation-rotation coupling blocks from ``added_A2``/``added_M2`` (~11 kg m),
+    which add about 11·u N m s of pitch/yaw-rate anti-damping in forward flight. False: momenta without
+    those two blocks, so A2/M2 act on accelerations only, as in the thesis's own eq. (3)/(5); the
+    Kirchhoff terms still do no work (energy is conserved for any momenta). docs/model.md."""
+    fin_area_m2: float = 0.0
+    """Tail fin area per plane (one horizontal, one vertical), m². 0: no fins (the thesis's hull). The
+    finned variant (``FINNED_BLIMP``) uses 0.7 m²."""
+    fin_lift_slope_per_rad: float = 2.6
+    """Fin lift-curve slope, 1/rad (Helmbold's low-aspect-ratio formula for aspect ratio ≈ 1.5)."""
+    fin_arm_m: float = 1.3
+    """Distance of the fins' centre of pressure behind the centre of volume, m."""
     force_limit_n: Vector3 = (5.0, 5.0, 5.0)
     """Per-axis propulsive force limit (±), N. Thesis: ±5 N on every axis."""
     motor_time_constant_s: float = 0.1
@@ -152,6 +165,16 @@ class AirshipParams:
         b = math.sqrt(self.volume_m3 / (4.0 / 3.0 * math.pi * a))
         return a, b
 
+    def kirchhoff_matrix(self) -> FloatArray:
+        """The matrix whose momenta enter the Kirchhoff terms: :meth:`mass_matrix`, less the added-mass
+        coupling blocks when ``kirchhoff_couplings`` is False (the rigid body's ρ_cm coupling stays)."""
+        mm = self.mass_matrix()
+        if not self.kirchhoff_couplings:
+            coupling = 0.5 * (np.asarray(self.added_A2) + np.asarray(self.added_M2).T)
+            mm[:3, 3:] += coupling
+            mm[3:, :3] += coupling.T
+        return mm
+
     def mass_matrix(self) -> FloatArray:
         """Generalised 6×6 mass matrix (rigid body + added mass) about the centre of volume.
 
@@ -180,6 +203,10 @@ class AirshipParams:
             value = getattr(self, name)
             if not (value > 0):
                 raise ValueError(f"airship parameter {name} must be > 0, got {value!r}")
+        for name in ("fin_area_m2", "fin_lift_slope_per_rad", "fin_arm_m"):
+            value = getattr(self, name)
+            if not (value >= 0) or not math.isfinite(value):
+                raise ValueError(f"airship parameter {name} must be finite and >= 0, got {value!r}")
         for name in ("rho_gas_kg_m3", "munk_efficiency", "cd_axial_volumetric", "cd_crossflow", "damping_linear_n_s_m",
                      "damping_linear_roll_n_m_s", "damping_linear_pitch_yaw_n_m_s"):
             value = getattr(self, name)
@@ -211,6 +238,11 @@ class AirshipParams:
 THESIS_BLIMP = AirshipParams()
 """The thesis's blimp with this project's hull aerodynamics."""
 
+FINNED_BLIMP = AirshipParams(kirchhoff_couplings=False, fin_area_m2=0.7)
+"""The same hull with tail fins and without the added-mass couplings in the Kirchhoff momenta: the
+physically better model (head-wind trims exist up to the thrust limit); the controllers are tuned on
+``THESIS_BLIMP`` and not yet on this one (docs/model.md "Known limitations")."""
+
 
 @dataclass(frozen=True)
 class ModelConstants:
@@ -228,7 +260,7 @@ class ModelConstants:
         mm = params.mass_matrix()
         c = np.zeros(N_CONSTANTS)
         c[K_MINV : K_MINV + 36] = np.linalg.inv(mm).reshape(36)
-        c[K_MGEN : K_MGEN + 36] = mm.reshape(36)
+        c[K_MGEN : K_MGEN + 36] = params.kirchhoff_matrix().reshape(36)
         c[K_NET_MASS] = params.total_mass_kg - params.displaced_air_kg
         c[K_MASS] = params.mass_kg
         c[K_G] = params.gravity_m_s2
@@ -243,6 +275,8 @@ class ModelConstants:
         c[K_DPY] = params.damping_linear_pitch_yaw_n_m_s
         c[K_MUNK_CORR] = 1.0 - params.munk_efficiency
         c[K_ADDED_T : K_ADDED_T + 3] = -np.diag(np.asarray(params.added_A1))
+        c[K_FIN] = q * params.fin_area_m2 * params.fin_lift_slope_per_rad
+        c[K_FIN + 1] = -params.fin_arm_m
         return ModelConstants(c)
 
 
@@ -263,4 +297,5 @@ K_DROLL = 88
 K_DPY = 89
 K_MUNK_CORR = 90
 K_ADDED_T = 91
-N_CONSTANTS = 94
+K_FIN = 94  # [½ρ S a, fin x (body FRD, negative: behind the CV)]
+N_CONSTANTS = 96

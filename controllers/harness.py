@@ -758,16 +758,18 @@ def write_outputs(result: ScenarioResult | FamilyResult, out_dir: str | Path, pl
 
 def run_named(scenario_name: str, controller_name: str, *, seed: int = 1, truth: bool = False,
               mismatch: Mismatch | None = None, use_imu: bool = False, wind_sensor: bool = False,
-              progress: Callable[[str], None] | None = None) -> ScenarioResult | FamilyResult:
-    """Build the scenario and controller by name and run (what ``blimp scenario NAME`` does)."""
+              progress: Callable[[str], None] | None = None,
+              plant_params: AirshipParams = THESIS_BLIMP) -> ScenarioResult | FamilyResult:
+    """Build the scenario and controller by name and run (what ``blimp scenario NAME`` does); the plant
+    flies ``plant_params`` and the controller is built on them (on the mismatched copy with ``mismatch``)."""
     from controllers.scenarios import get_scenario
 
     scenario = get_scenario(scenario_name)
-    build_controller(controller_name, THESIS_BLIMP)  # fail early, with the clear message, if unavailable
+    build_controller(controller_name, plant_params)  # fail early, with the clear message, if unavailable
 
     def factory(params: AirshipParams) -> Controller:
         return build_controller(controller_name, params)
 
     return run_scenario(scenario, factory, seed=seed, estimator="truth" if truth else "vicon", mismatch=mismatch,
                         use_imu=use_imu, wind_sensor=wind_sensor, controller_name=controller_name,
-                        progress=progress)
+                        progress=progress, plant_params=plant_params)

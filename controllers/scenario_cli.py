@@ -22,6 +22,7 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+from blimp.params import FINNED_BLIMP, THESIS_BLIMP
 from controllers.harness import (
     CONTROLLER_NAMES,
     EXTRA_CONTROLLER_NAMES,
@@ -33,6 +34,9 @@ from controllers.harness import (
     write_outputs,
 )
 from controllers.scenarios import COMPARE_SCENARIOS, get_scenario, scenario_names
+
+AIRFRAMES = {"thesis": THESIS_BLIMP, "finned": FINNED_BLIMP}
+"""``--airframe`` choices: the plant (and controller) model of a run."""
 
 
 def add_parser(subparsers: Any) -> None:
@@ -59,6 +63,10 @@ def add_parser(subparsers: Any) -> None:
                    help="compare: comma-separated controllers")
     p.add_argument("--scenarios", default=",".join(COMPARE_SCENARIOS), help="compare: comma-separated scenarios")
     p.add_argument("--no-plots", action="store_true", help="write metrics only")
+    p.add_argument("--airframe", choices=tuple(AIRFRAMES), default="thesis",
+                   help="plant model (and the controllers' model): 'thesis' (default; the controllers are tuned on "
+                   "it) or 'finned' (tail fins, no added-mass couplings in the Kirchhoff terms: head-wind trims to "
+                   "7 m/s; docs/model.md)")
 
 
 def run(args: argparse.Namespace, print_fn: Callable[[str], None] = print) -> int:
@@ -76,14 +84,16 @@ def run(args: argparse.Namespace, print_fn: Callable[[str], None] = print) -> in
         out = args.out or Path("scenario_out") / "compare"
         return compare([c for c in args.controllers.split(",") if c], [s for s in args.scenarios.split(",") if s],
                        out, seed=args.seed, truth=args.truth, mismatch=mismatch, use_imu=args.imu,
-                       wind_sensor=args.wind_sensor, plots=not args.no_plots, print_fn=print_fn)
+                       wind_sensor=args.wind_sensor, plots=not args.no_plots, print_fn=print_fn,
+                       airframe=args.airframe)
     if args.name not in scenario_names():
         print_fn(f"error: unknown scenario {args.name!r}; choose from {', '.join(scenario_names())}, compare, list")
         return 2
     out = args.out or Path("scenario_out") / args.name
     try:
         m = run_one(args.name, args.controller, out, seed=args.seed, truth=args.truth, mismatch=mismatch,
-                    use_imu=args.imu, wind_sensor=args.wind_sensor, plots=not args.no_plots, print_fn=print_fn)
+                    use_imu=args.imu, wind_sensor=args.wind_sensor, plots=not args.no_plots, print_fn=print_fn,
+                    airframe=args.airframe)
     except ControllerUnavailableError as exc:
         print_fn(f"error: {exc}")
         return 2
@@ -94,17 +104,18 @@ def run(args: argparse.Namespace, print_fn: Callable[[str], None] = print) -> in
 
 def run_one(scenario: str, controller: str, out: Path, *, seed: int = 1, truth: bool = False,
             mismatch: Mismatch | None = None, use_imu: bool = False, wind_sensor: bool = False, plots: bool = True,
-            print_fn: Callable[[str], None] = print, keep: list[Any] | None = None) -> dict[str, Any]:
+            print_fn: Callable[[str], None] = print, keep: list[Any] | None = None,
+            airframe: str = "thesis") -> dict[str, Any]:
     """One scenario with one controller; writes the files and returns the metrics (the run itself is
     appended to ``keep`` when given)."""
     sc = get_scenario(scenario)
     n = len(getattr(sc, "members", ())) or 1
     print_fn(f"{scenario} with {controller}: {n} run{'s' if n > 1 else ''}, seed {seed}, "
              f"{'truth' if truth else 'vicon'} estimate{' + wind sensor' if wind_sensor and not truth else ''}"
-             f"{', model mismatch' if mismatch else ''}")
+             f"{', model mismatch' if mismatch else ''}{f', {airframe} airframe' if airframe != 'thesis' else ''}")
     t0 = time.perf_counter()
     result = run_named(scenario, controller, seed=seed, truth=truth, mismatch=mismatch, use_imu=use_imu,
-                       wind_sensor=wind_sensor, progress=print_fn)
+                       wind_sensor=wind_sensor, progress=print_fn, plant_params=AIRFRAMES[airframe])
     m = write_outputs(result, out, plots=plots)
     if keep is not None:
         keep.append(result)
@@ -190,7 +201,7 @@ def markdown_table(rows: list[dict[str, str]]) -> str:
 
 def compare(controllers: list[str], scenarios: list[str], out: Path, *, seed: int = 1, truth: bool = False,
             mismatch: Mismatch | None = None, use_imu: bool = False, wind_sensor: bool = False, plots: bool = True,
-            print_fn: Callable[[str], None] = print) -> int:
+            print_fn: Callable[[str], None] = print, airframe: str = "thesis") -> int:
     """Every controller on every scenario; one table as markdown + JSON, printed. Returns 0."""
     for s in scenarios:
         get_scenario(s)  # unknown names fail before anything runs
@@ -219,7 +230,7 @@ def compare(controllers: list[str], scenarios: list[str], out: Path, *, seed: in
             try:
                 m = run_one(s, c, out / c / s, seed=seed, truth=truth, mismatch=mismatch, use_imu=use_imu,
                             wind_sensor=wind_sensor, plots=plots, print_fn=lambda line: print_fn("    " + line),
-                            keep=kept)
+                            keep=kept, airframe=airframe)
             except Exception as exc:  # a controller crashing must not stop the comparison
                 print_fn(f"    failed: {type(exc).__name__}: {exc}")
                 rows.append(table_row(s, c, None, f"error: {type(exc).__name__}"))

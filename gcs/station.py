@@ -103,6 +103,10 @@ class GcsConfig:
     about 2.5 N (0.65 N beyond the net weight): the pitching pendulum presses it down."""
     predicted_points: int = 20
     """MPC predicted positions published in the status (subsampled from the horizon)."""
+    airship: AirshipParams = THESIS_BLIMP
+    """The model the controllers are built on (and the wind filter uses): the emulator's ``[emulator.airship]``
+    for an emulated flight, e.g. ``kirchhoff_couplings = false`` and ``fin_area_m2 = 0.7`` for the finned
+    variant (``blimp.params.FINNED_BLIMP``)."""
     estimator_source: str = "vicon"
     """"vicon" (the lab: markers on sensor/vicon) or "gps_imu" (outdoors: sensor/gps, sensor/imu, sensor/altimeter)."""
     gps: GpsImuConfig = field(default_factory=GpsImuConfig)
@@ -567,10 +571,12 @@ class Station:
         }
 
 
-def make_station(config: GcsConfig, params: AirshipParams = THESIS_BLIMP,
+def make_station(config: GcsConfig, params: AirshipParams | None = None,
                  stopwatch: Callable[[], float] | None = None,
                  controllers: Mapping[str, Controller] | None = None) -> Station:
-    """A station with every configured controller built and reviewed."""
+    """A station with every configured controller built and reviewed (on ``params``, default ``config.airship``)."""
+    if params is None:
+        params = config.airship
     if controllers is not None:
         runner = ControllerRunner(controllers, {n: review_verdict(n, c) for n, c in controllers.items()},
                                   config.controller, config.runner)

@@ -11,7 +11,7 @@ import scipy.signal
 from blimp.frames import R_world_body
 from blimp.linearize import discretize, hover_trim, linearize, trim
 from blimp.model import IPITCH, AirshipModel
-from blimp.params import THESIS_BLIMP, AirshipParams
+from blimp.params import FINNED_BLIMP, THESIS_BLIMP, AirshipParams
 
 DT = 0.01
 
@@ -69,12 +69,15 @@ def test_pendulum_swings_back_and_decays(model: AirshipModel) -> None:
     assert last < 0.8 * first  # the swing decays
 
 
-def test_energy_conserved_without_drag() -> None:
-    m = AirshipModel(ideal_fluid())
+@pytest.mark.parametrize("couplings", [True, False])
+def test_energy_conserved_without_drag(couplings: bool) -> None:
+    # also without the added-mass couplings in the Kirchhoff momenta (FINNED_BLIMP): those terms do no work
+    m = AirshipModel(dataclasses.replace(ideal_fluid(), kirchhoff_couplings=couplings))
     x0 = np.zeros(12)
     x0[[0, 1, 2, 3, 4, 5, 8, 9, 10, 11]] = [0.6, 0.2, -0.1, 0.1, 0.08, 0.05, -3.0, 0.1, 0.2, 0.3]
     errors = []
-    for dt in (0.02, 0.01):
+    # the coupling-free hull turns faster here (less rotational inertia through the couplings): a finer step
+    for dt in ((0.02, 0.01) if couplings else (0.01, 0.005)):
         n = round(30.0 / dt)
         tr = m.simulate(x0, np.zeros((n, 3)), dt, actuators=False)
         e = np.array([m.energy_j(x) for x in tr.x[:: max(1, n // 300)]])
@@ -248,3 +251,44 @@ def test_params_validation_names_the_field() -> None:
     heavier = THESIS_BLIMP.perturbed(mass_kg=1.1, added_mass=0.9)
     assert heavier.mass_kg == pytest.approx(3.964 * 1.1)
     assert heavier.added_A1[1][1] == pytest.approx(-4.9684579 * 0.9)
+
+
+def test_the_default_model_is_the_thesis_one_and_the_variant_differs_only_where_asked() -> None:
+    np.testing.assert_array_equal(THESIS_BLIMP.kirchhoff_matrix(), THESIS_BLIMP.mass_matrix())
+    k, mm = FINNED_BLIMP.kirchhoff_matrix(), FINNED_BLIMP.mass_matrix()
+    np.testing.assert_array_equal(k[:3, :3], mm[:3, :3])
+    np.testing.assert_array_equal(k[3:, 3:], mm[3:, 3:])
+    assert np.abs(k[:3, 3:] - mm[:3, 3:]).max() > 5.0  # the ~11 kg m coupling blocks are gone
+    x = np.zeros(12)
+    x[0], x[1], x[5] = 2.0, 0.1, 0.05
+    f = np.array([0.3, 0.2, -1.8])
+    plain = dataclasses.replace(FINNED_BLIMP, fin_area_m2=0.0, kirchhoff_couplings=True)
+    np.testing.assert_array_equal(AirshipModel(plain).f(x, f), AirshipModel().f(x, f))  # same code path
+
+
+def test_fins_turn_the_nose_into_the_relative_wind_and_damp_yaw() -> None:
+    fins = AirshipModel(dataclasses.replace(THESIS_BLIMP, fin_area_m2=0.7))
+    bare = AirshipModel()
+    x = np.zeros(12)
+    x[0], x[1] = 3.0, 0.3  # forward at 3 m/s, sliding to starboard (the relative wind from the right)
+    assert fins.f(x, np.zeros(3))[5] > bare.f(x, np.zeros(3))[5]  # yaw acceleration toward the wind
+    x = np.zeros(12)
+    x[0], x[5] = 3.0, 0.2  # turning right
+    assert fins.f(x, np.zeros(3))[5] < bare.f(x, np.zeros(3))[5]  # more yaw damping
+
+
+@pytest.mark.parametrize("wind_m_s", [1.0, 2.0, 2.6, 4.0, 6.0, 7.0])
+def test_finned_variant_trims_head_winds_within_the_force_limit_and_is_not_unstable(wind_m_s: float) -> None:
+    # measured: trims to 7 m/s head wind within ±5 N (pitch -15..+4°), largest open-loop growth rate
+    # <= 0.03/s; the thesis model has no trim within ±5 N at 2.6-2.8 m/s and grows at 0.27-2/s
+    free = ("u_m_s", "v_m_s", "w_m_s", "roll_rad", "pitch_rad")
+    held = {"north_m": 0.0, "east_m": 0.0, "altitude_m": 1.0}
+    finned = AirshipModel(FINNED_BLIMP)
+    wind = np.array([-wind_m_s, 0.0, 0.0])  # from the north
+    tr = trim(finned, held, free_states=free, wind_ned_m_s=wind)
+    assert np.abs(finned.f(tr.x, tr.u, wind)[[0, 1, 2, 3, 4, 5, 6, 7, 8]]).max() < 1e-6
+    assert np.abs(tr.u).max() <= 5.0
+    assert np.linalg.eigvals(linearize(finned, tr.x, tr.u, wind).A).real.max() < 0.03
+    thesis = AirshipModel()
+    tt = trim(thesis, held, free_states=free, wind_ned_m_s=wind)
+    assert np.linalg.eigvals(linearize(thesis, tt.x, tt.u, wind).A).real.max() > 0.25
