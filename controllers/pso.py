@@ -164,6 +164,10 @@ SCENARIOS: dict[str, Scenario] = {
     "wind_head_2m_s": Scenario("wind_head_2m_s", duration_s=60.0, wind_ned_m_s=(-2.0, 0.0, 0.0), wind_ramp_s=20.0),
     "wind_tail_2m_s": Scenario("wind_tail_2m_s", duration_s=60.0, wind_ned_m_s=(2.0, 0.0, 0.0), wind_ramp_s=20.0,
                                start_yaw_rad=0.05),
+    "wind_side_4m_s": Scenario("wind_side_4m_s", duration_s=80.0, wind_ned_m_s=(0.0, -4.0, 0.0), wind_ramp_s=30.0),
+    "wind_head_4m_s": Scenario("wind_head_4m_s", duration_s=80.0, wind_ned_m_s=(-4.0, 0.0, 0.0), wind_ramp_s=30.0),
+    "wind_tail_4m_s": Scenario("wind_tail_4m_s", duration_s=80.0, wind_ned_m_s=(4.0, 0.0, 0.0), wind_ramp_s=30.0,
+                               start_yaw_rad=0.05),
 }
 """Named scenarios (``y_step_2m``: the thesis's hover y-step in position mode; ``y_steps``: its
 0 → 1 → 3 → 6 m sequence; ``*_speed``: the thesis's own [u, py, pz] reference; ``wind_side_2m_s``,

@@ -39,6 +39,8 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
                    "damping and attitude dampers)")
     p.add_argument("--initial", type=Path, default=None, help="PID config TOML to start from (default: built-in)")
     p.add_argument("--out", type=Path, default=Path("pid_tuned.toml"), help="where to write the best gains")
+    p.add_argument("--airframe", choices=("thesis", "finned"), default="thesis",
+                   help="plant model the swarm flies: 'thesis' (default) or 'finned' (blimp.params.FINNED_BLIMP)")
     return p
 
 
@@ -62,6 +64,7 @@ def _fmt_gains(gains: dict[str, float]) -> str:
 
 def run(args: argparse.Namespace, out: TextIO | None = None) -> int:
     from blimp.config import ConfigError, load_toml
+    from blimp.params import FINNED_BLIMP, THESIS_BLIMP
     from controllers.pid import PidConfig, gains_vector
     from controllers.pso import (
         DEFAULT_BOUNDS,
@@ -77,6 +80,7 @@ def run(args: argparse.Namespace, out: TextIO | None = None) -> int:
         tune_pid,
     )
 
+    params = FINNED_BLIMP if args.airframe == "finned" else THESIS_BLIMP
     out = out if out is not None else sys.stdout
     if args.list:
         for name, sc in SCENARIOS.items():
@@ -106,23 +110,23 @@ def run(args: argparse.Namespace, out: TextIO | None = None) -> int:
           f"{pso.particles} particles × {pso.iterations} iterations, seed {pso.seed}, cost {cost.kind}"
           f" + {cost.overshoot_weight:g}·overshoot", file=out, flush=True)
     t0 = time.perf_counter()
-    SwarmEvaluator(scenarios[:1], cost=cost).costs(gains_vector(initial))  # JIT compilation (once per process)
+    SwarmEvaluator(scenarios[:1], params, cost=cost).costs(gains_vector(initial, params))  # JIT (once per process)
     t1 = time.perf_counter()
 
     def progress(rec: PsoIteration) -> None:
         print(f"iter {rec.iteration:3d}/{pso.iterations}  best {rec.best_cost:10.4f}  mean {rec.mean_cost:10.4f}  "
               f"{_fmt_gains(rec.best_gains)}", file=out, flush=True)
 
-    result = tune_pid(scenarios, pso, initial, progress=progress)
+    result = tune_pid(scenarios, pso, initial, params=params, progress=progress)
     t2 = time.perf_counter()
-    rescore = score_controller(result.config, scenarios, cost)
+    rescore = score_controller(result.config, scenarios, cost, params)
     print(f"wall time {t2 - t0:.2f} s: JIT compilation {t1 - t0:.2f} s, swarm {t2 - t1:.2f} s for "
           f"{result.evaluations} particle evaluations × {len(scenarios)} scenario(s) "
           f"({(t2 - t1) / result.evaluations * 1e3:.1f} ms per particle)", file=out)
     print(f"cost: initial {result.initial_cost:.4f} → best {result.best_cost:.4f} "
           f"(re-scored through the Python PidController: {rescore:.4f})", file=out)
-    evaluator = SwarmEvaluator(scenarios, cost=cost)
-    _, runs = evaluator.evaluate(gains_vector(result.config))
+    evaluator = SwarmEvaluator(scenarios, params, cost=cost)
+    _, runs = evaluator.evaluate(gains_vector(result.config, params))
     for sc, r in zip(scenarios, runs[0], strict=True):
         peak = abs(r.force_cmd_body_n).max(axis=0)
         print(f"{sc.name}: peak |F| body = {peak.round(3).tolist()} N", file=out)
@@ -138,7 +142,7 @@ def run(args: argparse.Namespace, out: TextIO | None = None) -> int:
                       f"overshoot {100 * m.overshoot_fraction:.2f} %, steady-state error {m.steady_state_error:.4f}",
                       file=out)
     header = [f"PID gains tuned by `blimp tune pid` (PSO {pso.particles}×{pso.iterations}, seed {pso.seed}, "
-              f"cost {cost.kind} + {cost.overshoot_weight:g}·overshoot)",
+              f"cost {cost.kind} + {cost.overshoot_weight:g}·overshoot, {args.airframe} airframe)",
               f"scenarios: {', '.join(s.name for s in scenarios)}; best cost {result.best_cost:.6g} "
               f"(initial {result.initial_cost:.6g})",
               "load with blimp.config.load_toml(controllers.pid.PidConfig, path)"]
