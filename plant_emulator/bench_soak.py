@@ -29,6 +29,7 @@ import sys
 import tempfile
 import threading
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -144,8 +145,10 @@ class _Operator:
         self.session.close()
 
 
-def run_soak(sim_seconds: float, workdir: Path, wall_limit_s: float | None = None) -> dict[str, Any]:
-    """Run the soak; return the figures (see the module docstring)."""
+def run_soak(sim_seconds: float, workdir: Path, wall_limit_s: float | None = None,
+             progress: Callable[[str], None] | None = None, progress_period_s: float = 60.0) -> dict[str, Any]:
+    """Run the soak; return the figures (see the module docstring). ``progress`` gets one line every
+    ``progress_period_s`` wall seconds: simulated seconds flown, speed, supervisor state, total RSS."""
     endpoint = f"tcp/127.0.0.1:{_free_port(socket.SOCK_STREAM)}"
     udp = _free_port(socket.SOCK_DGRAM)
     zc = ["--connect", endpoint, "--mode", "client", "--vehicle-id", VEHICLE]
@@ -189,6 +192,7 @@ def run_soak(sim_seconds: float, workdir: Path, wall_limit_s: float | None = Non
         k = 0
         target_since = 0.0
         next_sample = time.monotonic()
+        next_progress = next_sample + progress_period_s
         next_arm = 0.0
         while True:
             now = time.monotonic()
@@ -221,6 +225,13 @@ def run_soak(sim_seconds: float, workdir: Path, wall_limit_s: float | None = Non
                 next_sample = now + 1.0
                 samples.append({"wall_s": now - t_wall0, "sim_s": sim,
                                 "rss_mb": {n: rss_mb(p.pid) for n, p in procs.items()}})
+            if progress is not None and now >= next_progress and samples:
+                next_progress = now + progress_period_s
+                flown = 0.0 if t_start_sim is None else sim - t_start_sim
+                rss = sum(v for v in samples[-1]["rss_mb"].values() if math.isfinite(v))
+                progress(f"soak: {flown:7.0f} / {sim_seconds:.0f} simulated s after {now - t_wall0:6.0f} wall s "
+                         f"({flown / max(now - t_wall0, 1e-9):.2f}x real time), state "
+                         f"{st.state if st is not None else '-'}, RSS total {rss:.0f} MB")
             if t_start_sim is not None and sim - t_start_sim >= sim_seconds:
                 break
             time.sleep(0.02)
@@ -297,7 +308,9 @@ def format_report(r: dict[str, Any]) -> str:
 def run(args: argparse.Namespace) -> int:
     sim_s = float(args.sim_seconds) if getattr(args, "sim_seconds", None) else (120.0 if args.quick else 3600.0)
     with tempfile.TemporaryDirectory(prefix="blimp-soak-") as tmp:
-        r = run_soak(sim_s, Path(tmp), wall_limit_s=getattr(args, "wall_limit_s", None))
+        r = run_soak(sim_s, Path(tmp), wall_limit_s=getattr(args, "wall_limit_s", None),
+                     progress=lambda line: print(line, file=sys.stderr, flush=True),  # noqa: T201
+                     progress_period_s=min(60.0, max(5.0, sim_s / 12.0)))
     print(format_report(r))  # noqa: T201 - the benchmark's output
     out = Path(args.out) if args.out else Path("out/bench_soak.json")
     out.parent.mkdir(parents=True, exist_ok=True)

@@ -34,6 +34,7 @@ def test_soak_smoke_60_simulated_seconds(tmp_path: Path) -> None:
                          capture_output=True, text=True, timeout=400)
     assert res.returncode == 0, res.stdout[-3000:] + res.stderr[-3000:]
     assert "MB/sim-h" in res.stdout and "command latency" in res.stdout
+    assert "simulated s after" in res.stderr  # progress while it runs
     r = json.loads(out.read_text())
     assert r["sim_seconds_flown"] >= 60.0
     assert set(r["memory"]) == PROCESSES and set(r["exit_codes"].values()) == {0}
