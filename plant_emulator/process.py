@@ -17,8 +17,10 @@ Clocks:
   the period, ending with a LOCAL_POSITION_NED stamped with the period's end (time_boot_ms =
   k · period), and waits for the next force setpoint addressed to it (armed or not) or
   ``lockstep_wall_timeout_s`` of wall time; then it holds that command for one control period of
-  physics. Everything the vehicle sees is stamped in simulated time, so a GCS that answers every
-  period gets identical telemetry run after run, as fast as both sides can compute.
+  physics (after a timeout: for as many periods as fit in the timeout, so a silent GCS sees about
+  real-time pacing and heartbeats). Everything the vehicle sees is stamped in simulated time, so a
+  GCS that answers every period gets identical telemetry run after run, as fast as both sides can
+  compute.
 """
 
 from __future__ import annotations
@@ -282,21 +284,30 @@ class Emulator:
         t_ns = self.sim.t_ns
         self.link.send(self.vehicle.poll(t_ns, exclude=(LOCAL_POSITION_NED_ID,))
                        + self.vehicle.emit(LOCAL_POSITION_NED_ID, t_ns))
+        # a silent GCS (disarmed: no setpoints) gets about real-time pacing, not one period per timeout:
+        # at 0.02 s periods and a 0.25 s timeout that was 0.08x real time, heartbeats 12 s apart on the
+        # wall clock, and the bridge declared the link lost, so the station could never re-arm (soak)
+        periods_on_timeout = max(1, int(self.config.lockstep_wall_timeout_s / self.config.control_period_s))
         while not self._done():
-            self._wait_for_setpoint()
+            answered = self._wait_for_setpoint()
             if self._stop:
                 break
-            self._advance(n, period_marker=True)
+            for _ in range(1 if answered else periods_on_timeout):
+                self._advance(n, period_marker=True)
+                if self._done():
+                    break
             self._maybe_status()
 
-    def _wait_for_setpoint(self) -> None:
+    def _wait_for_setpoint(self) -> bool:
+        """Serve the link until a force setpoint arrives (True) or the lockstep wall timeout (False)."""
         before = self.vehicle.setpoint_count
         deadline = self.clock() + self.config.lockstep_wall_timeout_s
         while self.vehicle.setpoint_count == before and not self._stop:
             if self.clock() >= deadline:
                 self.counters["lockstep_timeouts"] += 1
-                return
+                return False
             self._service_until(deadline, stop_on_setpoint=True)
+        return True
 
     def _service_until(self, deadline: float, stop_on_setpoint: bool = False) -> None:
         """Handle datagrams until the wall-clock deadline (or the first setpoint if asked)."""

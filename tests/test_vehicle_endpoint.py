@@ -476,6 +476,23 @@ def test_lockstep_without_a_gcs_does_not_hang_and_the_failsafe_fires_in_sim_time
     assert wall < 1.0
 
 
+def test_lockstep_with_a_silent_gcs_keeps_about_real_time_pace() -> None:
+    # short control periods: after each wall timeout the emulator runs the periods that fit in it (5 here),
+    # so heartbeats keep coming about once a wall second and the bridge does not declare the link lost
+    import time
+
+    emu = _emulator(clock="lockstep", control_period_s=0.02, lockstep_wall_timeout_s=0.1, duration_s=2.0)
+    try:
+        t = time.monotonic()
+        assert emu.run() == 0
+        wall = time.monotonic() - t
+    finally:
+        emu.link.close()
+    assert emu.sim.t_s == pytest.approx(2.0)
+    assert emu.counters["lockstep_timeouts"] == 20  # 100 periods of 0.02 s, 5 per 0.1 s timeout: real-time pace
+    assert 1.5 < wall < 4.0  # (one period per timeout was 10 s here)
+
+
 def test_a_model_parameter_set_over_mavlink_rebuilds_the_plant() -> None:
     emu = _emulator(clock="lockstep")
     try:
