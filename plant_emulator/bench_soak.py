@@ -305,7 +305,14 @@ def format_report(r: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
+def _interrupt(signum: int, frame: Any) -> None:
+    raise KeyboardInterrupt(f"signal {signum}")
+
+
 def run(args: argparse.Namespace) -> int:
+    # SIGTERM unwinds like Ctrl-C, so run_soak's finally stops every process it started (a killed soak
+    # left its router and bridge running)
+    signal.signal(signal.SIGTERM, _interrupt)
     sim_s = float(args.sim_seconds) if getattr(args, "sim_seconds", None) else (120.0 if args.quick else 3600.0)
     with tempfile.TemporaryDirectory(prefix="blimp-soak-") as tmp:
         r = run_soak(sim_s, Path(tmp), wall_limit_s=getattr(args, "wall_limit_s", None),
