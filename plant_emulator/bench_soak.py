@@ -3,7 +3,7 @@
 Processes (each a real ``blimp`` subprocess, stopped by PID): ``blimp router``, ``blimp emulator
 --clock lockstep`` (control period 0.02 s), ``blimp bridge``, ``blimp gcs --clock sim --rate-hz 50``
 and ``blimp log record``. This process is the operator: it takes the lock, arms, and flies a loop of
-four targets (the next one when the current one is reached or after 60 simulated seconds). It samples
+four targets at heading 0 (the next one when the current one is reached or after 60 simulated seconds). It samples
 every second of wall time the RSS of every process (``/proc/PID/status`` VmRSS), and from zenoh the
 gcs's controller solve time (``gcs/status``) and the command latency (wall time from the VICON frame
 that completes a control period to the force command of that period, both as seen on the router).
@@ -33,7 +33,12 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-LOOP_NED_M = ((0.0, 0.0, -1.5), (2.0, 0.0, -1.5), (2.0, 2.0, -2.0), (0.0, 2.0, -1.5))
+LOOP_NED_M = ((0.0, 0.0, -1.5), (2.0, 0.0, -1.5), (2.0, 0.0, -2.0), (0.0, 0.0, -2.0))
+"""The loop, flown at heading 0 (north and back tail first, up and down). The soak measures memory and
+latency, so its flight must not end on the floor: the earlier square (sideways legs at a free heading,
+the hard case at hover: docs/controllers.md) made the PID at 50 Hz hit the floor every few minutes
+and the station fail safe; in-process this loop flew 600 s × 3 seeds without a floor contact."""
+LOOP_YAW_RAD = 0.0
 TARGET_DWELL_SIM_S = 60.0
 OPERATOR = "soak"
 VEHICLE = "soak"
@@ -138,7 +143,7 @@ class _Operator:
 
     def target(self, point: tuple[float, float, float]) -> None:
         self.tgt.put(self.wire.encode(self.wire.OperatorTargets(time.time_ns(), OPERATOR, "replace", (point,),
-                                                                (math.nan,))))
+                                                                (LOOP_YAW_RAD,))))
 
     def close(self) -> None:
         self.sub.undeclare()
