@@ -206,7 +206,7 @@ def test_signing_and_garbage_over_udp(processes: Processes, udp_port: int, tmp_p
         # an unsigned client: same socket, no key -> no ACK
         plain_mav = M.MAVLink(None, 255, vl.GCS_COMPONENT_ID)
         signed.send_raw(vl.pack(plain_mav, plain_mav.command_long_encode(1, 1, 400, 0, 1, 0, 0, 0, 0, 0, 0)))
-        with pytest.raises(AssertionError, match="timed out"):
+        with pytest.raises(TimeoutError, match="timed out"):
             signed.wait_type("COMMAND_ACK", 0.5)
         for junk in (b"\x00" * 20, b"\xfd\x09garbage", bytes(range(256))):
             signed.send_raw(junk)
