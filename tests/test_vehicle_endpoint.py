@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import logging
 import math
-from collections.abc import Iterable
+from collections.abc import Callable, Iterable
 from typing import Any
 
 import numpy as np
@@ -457,19 +457,27 @@ def _emulator(**changes: Any) -> Any:
     return Emulator(cfg, UdpLink(cfg.link))
 
 
-def test_lockstep_without_a_gcs_does_not_hang_and_the_failsafe_fires_in_sim_time() -> None:
+def _run_for_wall_s(emu: Any, before: Callable[[], None] = lambda: None) -> float:
+    """Run the emulator to its duration (after ``before``); the wall seconds it took."""
     import time
 
-    emu = _emulator(clock="lockstep", lockstep_wall_timeout_s=0.01, duration_s=1.5)
     try:
-        gcs = Gcs(emu.vehicle)
-        gcs.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1, 21196)
-        assert emu.vehicle.armed
+        before()
         t = time.monotonic()
         assert emu.run() == 0
-        wall = time.monotonic() - t
+        return time.monotonic() - t
     finally:
         emu.link.close()
+
+
+def test_lockstep_without_a_gcs_does_not_hang_and_the_failsafe_fires_in_sim_time() -> None:
+    emu = _emulator(clock="lockstep", lockstep_wall_timeout_s=0.01, duration_s=1.5)
+
+    def arm() -> None:
+        Gcs(emu.vehicle).command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1, 21196)
+        assert emu.vehicle.armed
+
+    wall = _run_for_wall_s(emu, arm)
     assert emu.sim.t_s == pytest.approx(1.5)
     assert emu.counters["lockstep_timeouts"] == 15
     assert emu.vehicle.failsafe and emu.vehicle.counters["failsafe_entries"] == 1
@@ -479,15 +487,8 @@ def test_lockstep_without_a_gcs_does_not_hang_and_the_failsafe_fires_in_sim_time
 def test_lockstep_with_a_silent_gcs_keeps_about_real_time_pace() -> None:
     # short control periods: after each wall timeout the emulator runs the periods that fit in it (5 here),
     # so heartbeats keep coming about once a wall second and the bridge does not declare the link lost
-    import time
-
     emu = _emulator(clock="lockstep", control_period_s=0.02, lockstep_wall_timeout_s=0.1, duration_s=2.0)
-    try:
-        t = time.monotonic()
-        assert emu.run() == 0
-        wall = time.monotonic() - t
-    finally:
-        emu.link.close()
+    wall = _run_for_wall_s(emu)
     assert emu.sim.t_s == pytest.approx(2.0)
     assert emu.counters["lockstep_timeouts"] == 20  # 100 periods of 0.02 s, 5 per 0.1 s timeout: real-time pace
     assert 1.5 < wall < 4.0  # (one period per timeout was 10 s here)
