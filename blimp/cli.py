@@ -28,6 +28,19 @@ SUBCOMMANDS = {
 }
 
 
+def blimp_argv() -> list[str]:
+    """How to start ``blimp`` as a subprocess of this environment: its console script beside the running
+    interpreter, else the one on PATH, else ``python -m blimp.cli``."""
+    import shutil
+    from pathlib import Path
+
+    exe = Path(sys.executable).with_name("blimp")
+    if exe.exists():
+        return [str(exe)]
+    found = shutil.which("blimp")
+    return [found] if found else [sys.executable, "-m", "blimp.cli"]
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="blimp",

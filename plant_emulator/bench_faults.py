@@ -27,7 +27,6 @@ import os
 import platform
 import socket
 import subprocess
-import sys
 import tempfile
 import threading
 import time
@@ -38,6 +37,7 @@ from typing import Any
 
 from pymavlink.dialects.v20 import common as M  # noqa: N812 - MAVLink's own constant names
 
+from blimp.cli import blimp_argv
 from bridge.udp_ground import LinkSender
 
 log = logging.getLogger(__name__)
@@ -53,11 +53,6 @@ def _free_udp_port() -> int:
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
         s.bind(("127.0.0.1", 0))
         return int(s.getsockname()[1])
-
-
-def blimp_argv() -> list[str]:
-    exe = Path(sys.executable).with_name("blimp")
-    return [str(exe)] if exe.exists() else [sys.executable, "-m", "blimp.cli"]
 
 
 @dataclass

@@ -20,7 +20,6 @@ import argparse
 import json
 import math
 import os
-import shutil
 import signal
 import socket
 import statistics
@@ -32,6 +31,8 @@ import time
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
+
+from blimp.cli import blimp_argv
 
 LOOP_NED_M = ((0.0, 0.0, -1.5), (2.0, 0.0, -1.5), (2.0, 0.0, -2.0), (0.0, 0.0, -2.0))
 """The loop, flown at heading 0 (north and back tail first, up and down). The soak measures memory and
@@ -48,14 +49,6 @@ def _free_port(kind: int) -> int:
     with socket.socket(socket.AF_INET, kind) as s:
         s.bind(("127.0.0.1", 0))
         return int(s.getsockname()[1])
-
-
-def _blimp() -> list[str]:
-    exe = Path(sys.executable).with_name("blimp")
-    if exe.exists():
-        return [str(exe)]
-    found = shutil.which("blimp")
-    return [found] if found else [sys.executable, "-m", "blimp.cli"]
 
 
 def rss_mb(pid: int) -> float:
@@ -178,17 +171,17 @@ def run_soak(sim_seconds: float, workdir: Path, wall_limit_s: float | None = Non
     samples: list[dict[str, Any]] = []
     t_wall0 = time.monotonic()
     try:
-        start("router", [*_blimp(), "router", "--listen", endpoint], "router listening")
-        start("recorder", [*_blimp(), "log", "record", "--vehicle-id", VEHICLE, "--out", str(workdir / "soak.mcap"),
+        start("router", [*blimp_argv(), "router", "--listen", endpoint], "router listening")
+        start("recorder", [*blimp_argv(), "log", "record", "--vehicle-id", VEHICLE, "--out", str(workdir / "soak.mcap"),
                            "--connect", endpoint, "--mode", "client"], "recording")
-        start("bridge", [*_blimp(), "bridge", "--mavlink", f"udpin:127.0.0.1:{udp}", *zc], "bridge ready")
-        start("gcs", [*_blimp(), "gcs", "--clock", "sim", "--rate-hz", "50", "--controller", "pid",
+        start("bridge", [*blimp_argv(), "bridge", "--mavlink", f"udpin:127.0.0.1:{udp}", *zc], "bridge ready")
+        start("gcs", [*blimp_argv(), "gcs", "--clock", "sim", "--rate-hz", "50", "--controller", "pid",
                       "--controllers", "pid", "--stats-out", str(workdir / "gcs_stats.json"), *zc], "gcs ready")
         op = _Operator(endpoint)
         logs["emulator"] = workdir / "emulator.log"
         with logs["emulator"].open("wb") as f:
             procs["emulator"] = subprocess.Popen(
-                [*_blimp(), "emulator", "--config", str(emu_cfg), "--clock", "lockstep", "--link",
+                [*blimp_argv(), "emulator", "--config", str(emu_cfg), "--clock", "lockstep", "--link",
                  f"udpout:127.0.0.1:{udp}", "--vehicle-id", VEHICLE, "--zenoh-connect", endpoint, "--zenoh-mode",
                  "client", "--seed", "5", "--duration", str(sim_seconds + 30.0)],
                 stdout=f, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, env=env)

@@ -3,11 +3,9 @@
 from __future__ import annotations
 
 import os
-import shutil
 import signal
 import socket
 import subprocess
-import sys
 import time
 from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
@@ -46,12 +44,10 @@ def wait_for(condition: Callable[[], T], timeout_s: float, what: str = "conditio
 
 
 def blimp_command() -> list[str]:
-    """The ``blimp`` console entry point of this environment (or ``python -m blimp.cli``)."""
-    exe = Path(sys.executable).with_name("blimp")
-    if exe.exists():
-        return [str(exe)]
-    found = shutil.which("blimp")
-    return [found] if found else [sys.executable, "-m", "blimp.cli"]
+    """The ``blimp`` console entry point of this environment (``blimp.cli.blimp_argv``)."""
+    from blimp.cli import blimp_argv
+
+    return blimp_argv()
 
 
 class Processes:
