@@ -23,7 +23,7 @@ from typing import Any
 
 import pytest
 from conftest import Processes, blimp_command, free_tcp_port, wait_for
-from e2e_stack import Operator, Stack, log_times, ready
+from e2e_stack import Operator, Stack, Vehicle, log_times, ready
 from mcap.reader import SeekingReader
 
 from blimp import wire
@@ -72,11 +72,16 @@ def _sigkill(proc: Any) -> float:
     return t
 
 
-def test_router_restart_mid_flight(processes: Processes, tmp_path: Path) -> None:
+def _stack_with_vehicle(processes: Processes, vehicle_id: str, tmp_path: Path) -> tuple[Stack, Vehicle, Operator]:
+    """A router, one vehicle's processes (recording to ``tmp_path/ID.mcap``) and an operator session."""
     stack = Stack(processes, f"tcp/127.0.0.1:{free_tcp_port()}")
     stack.start_router()
-    v = stack.vehicle("rr", log_path=tmp_path / "rr.mcap")
-    op = Operator(stack.endpoint, "rr")
+    v = stack.vehicle(vehicle_id, log_path=tmp_path / f"{vehicle_id}.mcap")
+    return stack, v, Operator(stack.endpoint, vehicle_id)
+
+
+def test_router_restart_mid_flight(processes: Processes, tmp_path: Path) -> None:
+    stack, v, op = _stack_with_vehicle(processes, "rr", tmp_path)
     figures: dict[str, Any] = {}
     try:
         op.wait_link_and_estimate()
@@ -133,10 +138,7 @@ def test_router_restart_mid_flight(processes: Processes, tmp_path: Path) -> None
 def test_sigkill_recorder_gcs_bridge_during_hover(processes: Processes, tmp_path: Path) -> None:
     from gcs.log_cli import salvage
 
-    stack = Stack(processes, f"tcp/127.0.0.1:{free_tcp_port()}")
-    stack.start_router()
-    v = stack.vehicle("kk", log_path=tmp_path / "kk.mcap")
-    op = Operator(stack.endpoint, "kk")
+    stack, v, op = _stack_with_vehicle(processes, "kk", tmp_path)
     figures: dict[str, Any] = {}
     try:
         op.wait_link_and_estimate()

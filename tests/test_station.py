@@ -363,16 +363,7 @@ def test_pid_takes_off_in_still_air_and_holds_without_turning_into_a_phantom_win
     f = Flight(("pid",))
     f.sim = PlantSimulator(PlantConfig(seed=seed))
     f.arm([(0.0, 0.0, -1.5)], [math.nan])
-    err, wind, modes = [], [], set()
-    ctl = f.st.runner.controllers["pid"]
-    step = ctl.step
-
-    def spy(est: Any, ref: Any, dt: float) -> Any:
-        r = step(est, ref, dt)
-        modes.add(r.diagnostics["heading_mode"])
-        return r
-
-    ctl.step = spy  # type: ignore[method-assign,assignment]
+    err, wind = [], []
     for _ in range(600):
         f.run(0.1)
         x = f.sim.state
