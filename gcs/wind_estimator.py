@@ -124,7 +124,6 @@ class WindEstimator:
         wind = np.array([self.wind_ne_m_s[0], self.wind_ne_m_s[1], 0.0])
         a_pred = self._ground_accel(prev, force, wind)
         a_meas = (np.asarray(now.velocity_ned_m_s) - np.asarray(prev.velocity_ned_m_s)) / dt
-        # horizontal rows only: a vertical residual is mostly ballast, floor or vertical-thrust error
         H = np.empty((3, 2))
         h = 1e-4
         for j in range(2):
