@@ -85,7 +85,7 @@ def run(args: argparse.Namespace, print_fn: Callable[[str], None] = print) -> in
         return compare([c for c in args.controllers.split(",") if c], [s for s in args.scenarios.split(",") if s],
                        out, seed=args.seed, truth=args.truth, mismatch=mismatch, use_imu=args.imu,
                        wind_sensor=args.wind_sensor, plots=not args.no_plots, print_fn=print_fn,
-                       airframe=getattr(args, "airframe", "thesis"))
+                       airframe=args.airframe)
     if args.name not in scenario_names():
         print_fn(f"error: unknown scenario {args.name!r}; choose from {', '.join(scenario_names())}, compare, list")
         return 2
@@ -93,7 +93,7 @@ def run(args: argparse.Namespace, print_fn: Callable[[str], None] = print) -> in
     try:
         m = run_one(args.name, args.controller, out, seed=args.seed, truth=args.truth, mismatch=mismatch,
                     use_imu=args.imu, wind_sensor=args.wind_sensor, plots=not args.no_plots, print_fn=print_fn,
-                    airframe=getattr(args, "airframe", "thesis"))
+                    airframe=args.airframe)
     except ControllerUnavailableError as exc:
         print_fn(f"error: {exc}")
         return 2

@@ -391,6 +391,7 @@ class _Args:
     controllers: str = ""
     scenarios: str = ""
     no_plots: bool = True
+    airframe: str = "thesis"
 
 
 def test_cli_single_run_with_an_unavailable_controller_fails_cleanly(tmp_path: Path) -> None:
