@@ -73,6 +73,10 @@ def _arrival(ancdata: list[tuple[int, int, bytes]], now: float) -> float:
     return now
 
 
+SILENT_TIMEOUTS_BEFORE_REALTIME = 4
+"""Lockstep: after this many wall timeouts in a row without a setpoint the GCS counts as silent and
+time moves at about real-time pace (about 1 s at the default 0.25 s timeout)."""
+
 class UdpLink:
     """The vehicle's UDP socket: sends every datagram to the target (udpout) and to recent peers."""
 
@@ -287,12 +291,16 @@ class Emulator:
         # a silent GCS (disarmed: no setpoints) gets about real-time pacing, not one period per timeout:
         # at 0.02 s periods and a 0.25 s timeout that was 0.08x real time, heartbeats 12 s apart on the
         # wall clock, and the bridge declared the link lost, so the station could never re-arm (soak)
+        # (only once it has been silent for SILENT_TIMEOUTS_BEFORE_REALTIME timeouts in a row: a station
+        # that is merely slow for a moment keeps one period per timeout, as before)
         periods_on_timeout = max(1, int(self.config.lockstep_wall_timeout_s / self.config.control_period_s))
+        silent = 0
         while not self._done():
             answered = self._wait_for_setpoint()
             if self._stop:
                 break
-            for _ in range(1 if answered else periods_on_timeout):
+            silent = 0 if answered else silent + 1
+            for _ in range(periods_on_timeout if silent > SILENT_TIMEOUTS_BEFORE_REALTIME else 1):
                 self._advance(n, period_marker=True)
                 if self._done():
                     break

@@ -490,7 +490,9 @@ def test_lockstep_with_a_silent_gcs_keeps_about_real_time_pace() -> None:
     emu = _emulator(clock="lockstep", control_period_s=0.02, lockstep_wall_timeout_s=0.1, duration_s=2.0)
     wall = _run_for_wall_s(emu)
     assert emu.sim.t_s == pytest.approx(2.0)
-    assert emu.counters["lockstep_timeouts"] == 20  # 100 periods of 0.02 s, 5 per 0.1 s timeout: real-time pace
+    # 100 periods of 0.02 s: one per timeout for the first 4 timeouts (a GCS slow for a moment), then 5 per
+    # 0.1 s timeout (a silent GCS): real-time pace
+    assert emu.counters["lockstep_timeouts"] == 4 + 20  # 4 periods, then 96 in 20 timeouts (the last one partial)
     assert 1.5 < wall < 4.0  # (one period per timeout was 10 s here)
 
 
