@@ -217,11 +217,20 @@ def test_replay_moves_the_blimp_through_the_recorded_poses(stack: dict[str, Any]
 
     wait_for(lambda: (north_shown() or -9) >= 2.9, 15, "the replayed blimp at the end of the log")
     assert min(seen) <= 0.0 and len(seen) >= 3, seen  # passed through intermediate poses
-    # seek back to 1.0 s on the timeline: the blimp jumps back to north -1.0 m (and plays on from there)
+    # pause, seek back to 1.0 s on the timeline: the blimp shows north -1.0 m and stays there (a paused seek is
+    # checked, not a playing one: on a loaded machine the browser may paint the 1 s below north 0 too late)
+    click_button(page, "Play / pause")
+    wait_for(lambda: "s, paused" in panel_text(page), 10, "the replay paused")
     timeline = gui_input(page, "Time (s)")
     timeline.fill("1")
     timeline.press("Enter")
-    wait_for(lambda: (north_shown() or 9) < 0.0, 15, "the blimp back at the seek point")
+    wait_for(lambda: "1.0 / 3.0 s, paused" in panel_text(page), 10, "the timeline at 1.0 s")
+    wait_for(lambda: abs((north_shown() or 9) + 1.0) < 0.15, 10, "the blimp at the seek point")
+    # and play on from there to the end of the log
+    seen.clear()
+    click_button(page, "Play / pause")
+    wait_for(lambda: (north_shown() or -9) >= 2.9, 15, "the replayed blimp at the end of the log again")
+    assert min(seen) < 0.0, seen
     open_tab(page, "Control")
     assert page.get_by_role("button", name="Arm", exact=True).is_disabled()
     assert gcs.received[before:] == []  # replay publishes nothing

@@ -65,6 +65,7 @@ class _Panel:
     handles: dict[str, Any] = field(default_factory=dict)
     plots: list[Any] = field(default_factory=list)
     last_status_html: str = ""
+    seek_to_s: float | None = None  # a timeline position the operator typed or dragged, applied by the render loop
     last_controllers: tuple[str, ...] = ()
 
 
@@ -354,7 +355,11 @@ class Dashboard:
             h["speed"] = gui.add_dropdown("Speed", SPEEDS, initial_value="1")
             h["speed"].on_update(lambda e: self._replay_speed(float(h["speed"].value)))
             h["timeline"] = gui.add_slider("Time (s)", min=0.0, max=1.0, step=0.1, initial_value=0.0)
-            h["timeline"].on_update(lambda e: self._seek(p))
+
+            async def on_timeline(event: Any) -> None:  # async: viser awaits it on its loop as the value arrives
+                self._on_timeline(p, event)
+
+            h["timeline"].on_update(on_timeline)
             h["replay_md"] = gui.add_markdown("")
         self.update_panel(p)
 
@@ -449,11 +454,8 @@ class Dashboard:
                 h["replay_md"].content = rtxt
             if h["timeline"].max != max(r.duration_s, 0.1):
                 h["timeline"].max = max(r.duration_s, 0.1)
-            p.handles["_seeking"] = True
-            try:
+            if p.seek_to_s is None:  # never write over a seek the render loop has not applied yet
                 h["timeline"].value = round(min(off, r.duration_s), 1)
-            finally:
-                p.handles["_seeking"] = False
         elif h["replay_md"].content:
             h["replay_md"].content = ""
 
@@ -706,16 +708,27 @@ class Dashboard:
             if self.replay is not None:
                 self.replay.set_speed(speed, self.clock())
 
-    def _seek(self, p: _Panel) -> None:
-        if p.handles.get("_seeking"):
+    def _on_timeline(self, p: _Panel, event: Any) -> None:
+        """The operator moved the timeline: note the value now, the render loop seeks (see ``_apply_seeks``).
+
+        A plain callback would run in viser's thread pool some time after the browser's value arrived, and
+        by then the render loop may have written the playing position back into the slider (a seek lost now
+        and then); awaited on viser's loop the value is taken as it arrives, and seeking stays with the one
+        thread that also writes the slider. The render loop's own
+        writes call this too (``event.client`` is None) and are ignored.
+        """
+        if event.client is None:
             return
-        with self.lock:
-            if self.replay is None:
-                return
-            off = float(p.handles["timeline"].value)
-            if abs(off - self.replay.offset_s(self.clock())) < 0.25:
-                return
-            self.replay.seek(self.replay_state, off, self.clock())
+        p.seek_to_s = float(event.target.value)
+
+    def _apply_seeks(self) -> None:
+        for p in list(self.panels.values()):
+            off, p.seek_to_s = p.seek_to_s, None
+            if off is None:
+                continue
+            with self.lock:
+                if self.replay is not None:
+                    self.replay.seek(self.replay_state, off, self.clock())
 
     # -------------------------------------------------------------------------- loop
 
@@ -743,6 +756,7 @@ class Dashboard:
         next_t = self.clock()
         while not self.stop_event.is_set():
             try:
+                self._apply_seeks()
                 self.render_scene()
                 if tick % panel_every == 0:
                     self._refresh_all_panels()
