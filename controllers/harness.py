@@ -97,7 +97,8 @@ def build_controller(name: str, params: AirshipParams = THESIS_BLIMP) -> Control
     ``"pid"`` → ``controllers.pid.PidController``, ``"smc"`` → ``controllers.smc.SmcController`` with
     ``SmcConfig.tuned()`` (``"smc_thesis"``: ``SmcConfig.thesis()``, ``"smc_lqr"``: ``SmcConfig()``),
     ``"mpc"`` (linear, scheduled) and ``"tvmpc"`` (re-linearised every step) →
-    ``controllers.mpc.mpc_from_config``; each with its module's default config.
+    ``controllers.mpc.mpc_from_config``; each with its module's default config (the MPC's for the
+    airframe: ``MpcConfig.for_airframe(params)``, the finned preset on a finned hull).
     Raises :class:`ControllerUnavailableError` naming what is missing.
     """
     if name == "pid":
@@ -111,7 +112,7 @@ def build_controller(name: str, params: AirshipParams = THESIS_BLIMP) -> Control
         return _with_params(cls, config, params)
     if name in ("mpc", "tvmpc"):
         mod = _load("controllers.mpc", name)
-        config = _default_config(mod, ("MpcConfig",))
+        config = mod.MpcConfig.for_airframe(params)
         build = getattr(mod, "mpc_from_config", None)
         if build is not None:
             built: Controller = build(config, params, time_varying=(name == "tvmpc"))

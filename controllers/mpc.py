@@ -246,6 +246,27 @@ class MpcConfig:
         return MpcConfig()
 
     @staticmethod
+    def finned() -> MpcConfig:
+        """The design for the finned airframe (``blimp.params.FINNED_BLIMP``; ``for_airframe`` picks it).
+
+        With the thesis weights the finned hull's roll mode is nearly undamped in the loop: at the
+        1.5-2 m/s operating points the lateral force rocks it ±30° and a 3 m offset or a VICON-noisy
+        hold diverges. Roll (and pitch) angle and rate weights of 10 and 1 damp it, and an along-axis
+        position weight of 3 holds a 6 m/s head wind: RMS 0.22 m (VICON estimate; 1.20 m with the
+        thesis weights), 0.20-0.25 m from every direction when the nose starts into the wind. No 8 m/s
+        operating point: the fins' drag makes that trim 6.4 N, past the ±5 N bounds (the design review
+        fails such a point).
+        """
+        return MpcConfig(position_output_weights=(3.0, 1.0, 1.0, 0.5),
+                         operating_airspeeds_m_s=(0.0, 0.5, 1.0, 1.5, 2.0, 3.0, 4.0, 5.0, 6.0, 7.0),
+                         state_weights=(0.0, 0.0, 0.0, 10.0, 1.0, 0.3, 0.0, 0.0, 0.0, 10.0, 1.0, 0.1))
+
+    @staticmethod
+    def for_airframe(params: AirshipParams) -> MpcConfig:
+        """The default design for an airframe: :meth:`finned` when it has fins, else :meth:`thesis`."""
+        return MpcConfig.finned() if params.fin_area_m2 > 0.0 else MpcConfig.thesis()
+
+    @staticmethod
     def thesis_matlab_weights() -> MpcConfig:
         """The thesis's literal MATLAB weights (OV 41.26·4.953, MVRate 0.00242/4.953): nearly free
         moves, a Hessian near singular; kept for comparison and for the design review."""

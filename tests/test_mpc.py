@@ -341,3 +341,27 @@ def test_tracks_the_thesis_line_with_the_reference_velocity(time_varying: bool, 
     # it flew the line at the line's speed (not at the 0.2 m/s of a hover target 0.5 m ahead)
     v_north = res.ground_velocity_ned_m_s[np.flatnonzero(res.t_s > 50.0), 0]
     assert float(np.mean(v_north)) == pytest.approx(1.0, abs=0.05)
+
+
+def test_finned_airframe_gets_its_preset_and_holds_a_6_m_s_head_wind_on_the_vicon_estimate() -> None:
+    """The finned preset (roll damped, along-axis weight 3) holds station in 6 m/s with the nose into it.
+
+    The scenario harness flies the nonlinear finned plant with VICON markers → estimator in the loop, the
+    wind ramped from 0 over 20 s. With the thesis weights the same run ends RMS 1.20 m, max 2.9 m.
+    """
+    from blimp.params import FINNED_BLIMP
+    from controllers.harness import FamilyResult, build_controller, family_metrics, run_scenario
+    from controllers.scenarios import station_wind
+
+    assert MpcConfig.for_airframe(FINNED_BLIMP) == MpcConfig.finned()
+    assert MpcConfig.for_airframe(THESIS_BLIMP) == MpcConfig.thesis()
+    from controllers.review import review  # the ground station refuses a design whose review fails
+    assert [c.name for c in review(MpcConfig.finned(), FINNED_BLIMP).checks if c.status == "fail"] == []
+    fam = station_wind((6.0,), (0.0, 135.0))
+    aligned = replace(fam.members[1], initial=replace(fam.members[1].initial, yaw_deg=135.0))
+    fam = replace(fam, members=(fam.members[0], aligned))
+    res = run_scenario(fam, lambda p: build_controller("mpc", p), plant_params=FINNED_BLIMP)
+    assert isinstance(res, FamilyResult)
+    runs = family_metrics(res)["runs"]
+    for m in runs:  # measured: RMS 0.22 / 0.23 m, max 0.70 / 0.74 m
+        assert m["held"] and m["rms_position_error_m"] < 0.5 and m["controller_failures"] == 0, m
