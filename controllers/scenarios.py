@@ -283,18 +283,32 @@ STATION_WIND_SPEEDS_M_S = (2.0, 4.0, 6.0, 8.0)
 
 def station_wind(speeds_m_s: Sequence[float] = STATION_WIND_SPEEDS_M_S,
                  directions_deg: Sequence[float] = STATION_WIND_DIRECTIONS_DEG,
-                 duration_s: float = 90.0, ramp_s: float = 20.0, hold_radius_m: float = 1.0) -> ScenarioFamily:
-    """Station keeping at (0, 0, 1 m), heading free, in steady wind ramped up over ``ramp_s``."""
+                 duration_s: float = 90.0, ramp_s: float = 20.0, hold_radius_m: float = 1.0,
+                 nose_into_wind: bool = False) -> ScenarioFamily:
+    """Station keeping at (0, 0, 1 m), heading free, in steady wind ramped up over ``ramp_s``.
+
+    The hull starts nose north (the wind then rises from the side or behind, and the controller must
+    turn into it), or with ``nose_into_wind`` already heading into the wind to come, as an operator
+    launches in a steady wind (``station_wind_aligned``).
+    """
+    family = "station_wind_aligned" if nose_into_wind else "station_wind"
     members = []
     for d in directions_deg:
         for s in speeds_m_s:
             members.append(Scenario(
-                f"station_wind/from{d:03.0f}_{s:g}mps", f"Station keeping in {s:g} m/s wind from {d:g}°.",
+                f"{family}/from{d:03.0f}_{s:g}mps", f"Station keeping in {s:g} m/s wind from {d:g}°.",
                 duration_s, StepProgram("position", (("north_m", 0.0), ("east_m", 0.0), ("altitude_m", 1.0))),
                 wind=ramped_steady_wind(wind_from(d, s), ramp_s), hold_radius_m=hold_radius_m,
+                initial=InitialState(yaw_deg=float(d) if nose_into_wind else 0.0),
                 labels=(("from_deg", float(d)), ("speed_m_s", float(s)))))
-    return ScenarioFamily("station_wind", "Station keeping in steady wind from 8 directions at several speeds.",
+    what = ", nose into the wind from the start" if nose_into_wind else ""
+    return ScenarioFamily(family, f"Station keeping in steady wind from 8 directions at several speeds{what}.",
                           tuple(members), figure="12 (what the thesis's MPC could not do)")
+
+
+def station_wind_aligned() -> ScenarioFamily:
+    """:func:`station_wind` with the hull heading into the wind from the start."""
+    return station_wind(nose_into_wind=True)
 
 
 _REGISTRY: dict[str, Callable[[], Scenario | ScenarioFamily]] = {
@@ -304,6 +318,7 @@ _REGISTRY: dict[str, Callable[[], Scenario | ScenarioFamily]] = {
     "ystep_wind": ystep_wind,
     "track": track,
     "station_wind": station_wind,
+    "station_wind_aligned": station_wind_aligned,
     "targets3d": targets3d,
 }
 

@@ -357,9 +357,9 @@ def test_finned_airframe_gets_its_preset_and_holds_a_6_m_s_head_wind_on_the_vico
     assert MpcConfig.for_airframe(THESIS_BLIMP) == MpcConfig.thesis()
     from controllers.review import review  # the ground station refuses a design whose review fails
     assert [c.name for c in review(MpcConfig.finned(), FINNED_BLIMP).checks if c.status == "fail"] == []
-    fam = station_wind((6.0,), (0.0, 135.0))
-    aligned = replace(fam.members[1], initial=replace(fam.members[1].initial, yaw_deg=135.0))
-    fam = replace(fam, members=(fam.members[0], aligned))
+    ahead, aligned = station_wind((6.0,), (0.0,)), station_wind((6.0,), (135.0,), nose_into_wind=True)
+    assert aligned.members[0].initial.yaw_deg == 135.0
+    fam = replace(ahead, members=ahead.members + aligned.members)
     res = run_scenario(fam, lambda p: build_controller("mpc", p), plant_params=FINNED_BLIMP)
     assert isinstance(res, FamilyResult)
     runs = family_metrics(res)["runs"]
