@@ -168,12 +168,19 @@ SCENARIOS: dict[str, Scenario] = {
     "wind_head_4m_s": Scenario("wind_head_4m_s", duration_s=80.0, wind_ned_m_s=(-4.0, 0.0, 0.0), wind_ramp_s=30.0),
     "wind_tail_4m_s": Scenario("wind_tail_4m_s", duration_s=80.0, wind_ned_m_s=(4.0, 0.0, 0.0), wind_ramp_s=30.0,
                                start_yaw_rad=0.05),
+    "wind_head_2m_s_yawed": Scenario("wind_head_2m_s_yawed", duration_s=60.0, wind_ned_m_s=(-2.0, 0.0, 0.0),
+                                     wind_ramp_s=20.0, start_yaw_rad=0.1),
+    "wind_head_4m_s_yawed": Scenario("wind_head_4m_s_yawed", duration_s=80.0, wind_ned_m_s=(-4.0, 0.0, 0.0),
+                                     wind_ramp_s=30.0, start_yaw_rad=0.1),
+    "wind_head_6m_s_yawed": Scenario("wind_head_6m_s_yawed", duration_s=90.0, wind_ned_m_s=(-6.0, 0.0, 0.0),
+                                     wind_ramp_s=20.0, start_yaw_rad=0.1),
 }
 """Named scenarios (``y_step_2m``: the thesis's hover y-step in position mode; ``y_steps``: its
 0 → 1 → 3 → 6 m sequence; ``*_speed``: the thesis's own [u, py, pz] reference; ``wind_side_2m_s``,
 ``wind_head_2m_s``, ``wind_tail_2m_s``: station keeping from a hover nose north while a 2 m/s wind from the
 east, the north or the south ramps up over 20 s, so the heading must turn into it, as in the harness's
-``station_wind``)."""
+``station_wind``; ``wind_head_*_yawed``: a head wind with the nose 0.1 rad off it at the start, so a
+lateral-yaw mode that a perfectly symmetric start never excites shows in the cost)."""
 
 
 @dataclass(frozen=True)
