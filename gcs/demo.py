@@ -61,6 +61,10 @@ def add_parser(subparsers: Any) -> None:
     p.add_argument("--vehicle-id", default="blimp1", help="zenoh key space blimp/ID/** (default blimp1)")
     p.add_argument("--zenoh", default=None, metavar="ENDPOINT",
                    help="use this zenoh router (e.g. tcp/127.0.0.1:7447) instead of starting the embedded one")
+    p.add_argument("--zenoh-config-dir", default=None, metavar="DIR",
+                   help="run the stack secured: each process with DIR/client-<user>.json5 (the embedded router "
+                        "with DIR/router.json5, TLS on 127.0.0.1), the demo's missions as user web; e.g. "
+                        "config/zenoh after config/zenoh/make-certs.sh (docs/security.md)")
     p.add_argument("--web-port", type=int, default=8080, help="web UI port on 127.0.0.1 (default 8080)")
     p.add_argument("--log-dir", default="out/demo", help="process logs and the flight log go here (default out/demo)")
 
@@ -118,16 +122,20 @@ def stack(args: argparse.Namespace, endpoint: str, log_dir: Path, blimp: list[st
     """The processes of the stack, in start order (each waits for the previous one's readiness line)."""
     vid = ["--vehicle-id", args.vehicle_id]
     zc = ["--connect", endpoint, "--mode", "client"]
+
+    def secured(user: str) -> list[str]:  # the process's own credentials file, when the stack is secured
+        return ["--zenoh-config", zenoh_config_file(args, user)] if args.zenoh_config_dir else []
+
     mav_port = _free_port(socket.SOCK_DGRAM)
     children: list[Child] = []
     if args.zenoh is None:
-        children.append(Child("router", [*blimp, "router", "--listen", endpoint], "router listening",
-                              log_dir / "router.log"))
+        children.append(Child("router", [*blimp, "router", "--listen", endpoint, *secured("router")],
+                              "router listening", log_dir / "router.log"))
     # the recorder first, so the log holds the whole flight from the first sample
     children.append(Child("recorder", [*blimp, "log", "record", *vid, "--out", str(log_dir / "flight.mcap"), "--force",
-                                       *zc], "recording", log_dir / "recorder.log"))
+                                       *zc, *secured("recorder")], "recording", log_dir / "recorder.log"))
     emu = [*blimp, "emulator", "--link", f"udpout:127.0.0.1:{mav_port}", "--seed", str(args.seed), *vid,
-           "--zenoh-connect", endpoint, "--zenoh-mode", "client"]
+           "--zenoh-connect", endpoint, "--zenoh-mode", "client", *secured("emulator")]
     if args.wind is not None:
         config = log_dir / "emulator-wind.toml"
         wind = ", ".join(str(float(w)) for w in args.wind)
@@ -135,14 +143,23 @@ def stack(args: argparse.Namespace, endpoint: str, log_dir: Path, blimp: list[st
         emu += ["--config", str(config)]
     children += [
         Child("emulator", emu, "emulator", log_dir / "emulator.log"),
-        Child("bridge", [*blimp, "bridge", "--mavlink", f"udpin:127.0.0.1:{mav_port}", *vid, *zc], "bridge ready",
-              log_dir / "bridge.log"),
-        Child("gcs", [*blimp, "gcs", "--controller", args.controller, *vid, *zc], "gcs ready", log_dir / "gcs.log"),
+        Child("bridge", [*blimp, "bridge", "--mavlink", f"udpin:127.0.0.1:{mav_port}", *vid, *zc, *secured("bridge")],
+              "bridge ready", log_dir / "bridge.log"),
+        Child("gcs", [*blimp, "gcs", "--controller", args.controller, *vid, *zc, *secured("gcs")], "gcs ready",
+              log_dir / "gcs.log"),
     ]
     if not args.headless:
         children.append(Child("web", [*blimp, "web", "--port", str(args.web_port), "--log-dir", str(log_dir), *vid,
-                                      *zc], "web ready", log_dir / "web.log"))
+                                      *zc, *secured("web")], "web ready", log_dir / "web.log"))
     return children
+
+
+def zenoh_config_file(args: argparse.Namespace, user: str) -> str:
+    """``DIR/router.json5`` or ``DIR/client-<user>.json5`` of ``--zenoh-config-dir`` (must exist)."""
+    path = Path(args.zenoh_config_dir) / ("router.json5" if user == "router" else f"client-{user}.json5")
+    if not path.is_file():
+        raise FileNotFoundError(f"--zenoh-config-dir {args.zenoh_config_dir}: no {path.name} for the {user} process")
+    return str(path)
 
 
 class Telemetry:
@@ -196,9 +213,15 @@ def run(args: argparse.Namespace) -> int:
     scenario = args.scenario or ("two_targets" if args.headless else "hover")
     log_dir = Path(args.log_dir)
     log_dir.mkdir(parents=True, exist_ok=True)
-    endpoint = args.zenoh or f"tcp/127.0.0.1:{_free_port(socket.SOCK_STREAM)}"
+    scheme = "tls" if args.zenoh_config_dir else "tcp"  # the secured router accepts TLS only
+    endpoint = args.zenoh or f"{scheme}/127.0.0.1:{_free_port(socket.SOCK_STREAM)}"
     blimp = [sys.executable, "-m", "blimp.cli"]
-    children = stack(args, endpoint, log_dir, blimp)
+    try:
+        children = stack(args, endpoint, log_dir, blimp)
+        operator_config = zenoh_config_file(args, "web") if args.zenoh_config_dir else None
+    except FileNotFoundError as exc:
+        print(f"blimp demo: {exc}", file=sys.stderr)  # noqa: T201
+        return 2
     stop = threading.Event()
 
     def on_signal(signum: int, frame: FrameType | None) -> None:
@@ -222,7 +245,7 @@ def run(args: argparse.Namespace) -> int:
                     return 1
                 time.sleep(0.05)
             print(f"{child.name:9s} pid {child.proc.pid if child.proc else '-':>7}  log {child.log_path}")  # noqa: T201
-        session = open_session("client", connect=[endpoint])
+        session = open_session("client", connect=[endpoint], config_file=operator_config)  # the operator: user web
         telemetry = Telemetry()
         subs = [session.declare_subscriber(wire.key(args.vehicle_id, t), telemetry.on_sample)
                 for t in (wire.SupervisorStatus.TOPIC, wire.StateEstimate.TOPIC, wire.VehicleStatus.TOPIC)]

@@ -398,3 +398,29 @@ def test_certificate_authentication_mtls_common_names(tmp_path: Path) -> None:
     finally:
         for s in reversed(sessions):
             s.close()
+
+
+def test_demo_runs_the_whole_stack_on_the_secured_router(site: SecureSite, processes: Processes,
+                                                          tmp_path: Path) -> None:
+    """`blimp demo --zenoh-config-dir`: every process with its own credentials, TLS only, the ACL in force.
+
+    The demo starts its own router (the site's files, a free TLS port) and flies the headless mission
+    as user web; the recorder, as user recorder, logs every topic. A directory without the files is
+    refused up front, naming the one missing.
+    """
+    out = tmp_path / "demo"
+    demo = processes.start([*blimp_command(), "demo", "--headless", "--zenoh-config-dir", "config/zenoh",
+                            "--log-dir", str(out)], name="demo", cwd=site.root)
+    wait_for(lambda: demo.poll() is not None, 240, "the secured demo to finish")
+    text = processes.log_text(demo)
+    assert demo.returncode == 0, text[-4000:]
+    assert "mission 'two_targets' complete" in text
+    assert re.search(r"listening on tls/127\.0\.0\.1:\d+", (out / "router.log").read_text()), "router not on TLS"
+    info = subprocess.run([*blimp_command(), "log", "info", str(out / "flight.mcap")], capture_output=True,
+                          text=True, timeout=60, check=True).stdout
+    for topic in ("gcs/force_cmd", "operator/targets", "sensor/vicon", "vehicle/status"):
+        assert f"blimp/blimp1/{topic}" in info, info
+
+    bad = subprocess.run([*blimp_command(), "demo", "--headless", "--zenoh-config-dir", str(tmp_path / "none"),
+                          "--log-dir", str(tmp_path / "bad")], capture_output=True, text=True, timeout=60)
+    assert bad.returncode == 2 and "no router.json5 for the router process" in bad.stderr, bad.stderr
