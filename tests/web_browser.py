@@ -83,8 +83,16 @@ def click_button(page: Any, name: str, timeout_s: float = 30.0) -> None:
         button.click(force=True, timeout=timeout_s * 1000)
 
 
-def open_tab(page: Any, name: str, timeout_s: float = 10.0) -> None:
-    page.get_by_role("tab", name=name).first.click(timeout=timeout_s * 1000)
+def open_tab(page: Any, name: str, timeout_s: float = 30.0) -> None:
+    """Select a tab of the GUI panel and wait until it is the selected one. As in :func:`click_button`, a
+    page busy rendering on two cores can hold a normal click past its deadline (a CI run waited 10 s at
+    "performing click action"), so after a short attempt the click is forced."""
+    tab = page.get_by_role("tab", name=name).first
+    try:
+        tab.click(timeout=5000)
+    except Exception:
+        tab.click(force=True, timeout=timeout_s * 1000)
+    page.get_by_role("tab", name=name, selected=True).first.wait_for(state="visible", timeout=timeout_s * 1000)
 
 
 def panel_text(page: Any) -> str:
