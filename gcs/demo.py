@@ -30,6 +30,7 @@ from types import FrameType
 from typing import IO, Any
 
 from blimp import wire
+from blimp.cli import blimp_argv
 from gcs.missions import MissionRunner, mission_names
 
 log = logging.getLogger(__name__)
@@ -215,7 +216,7 @@ def run(args: argparse.Namespace) -> int:
     log_dir.mkdir(parents=True, exist_ok=True)
     scheme = "tls" if args.zenoh_config_dir else "tcp"  # the secured router accepts TLS only
     endpoint = args.zenoh or f"{scheme}/127.0.0.1:{_free_port(socket.SOCK_STREAM)}"
-    blimp = [sys.executable, "-m", "blimp.cli"]
+    blimp = blimp_argv()
     try:
         children = stack(args, endpoint, log_dir, blimp)
         operator_config = zenoh_config_file(args, "web") if args.zenoh_config_dir else None

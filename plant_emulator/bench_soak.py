@@ -171,17 +171,18 @@ def run_soak(sim_seconds: float, workdir: Path, wall_limit_s: float | None = Non
     samples: list[dict[str, Any]] = []
     t_wall0 = time.monotonic()
     try:
-        start("router", [*blimp_argv(), "router", "--listen", endpoint], "router listening")
-        start("recorder", [*blimp_argv(), "log", "record", "--vehicle-id", VEHICLE, "--out", str(workdir / "soak.mcap"),
+        blimp = blimp_argv()
+        start("router", [*blimp, "router", "--listen", endpoint], "router listening")
+        start("recorder", [*blimp, "log", "record", "--vehicle-id", VEHICLE, "--out", str(workdir / "soak.mcap"),
                            "--connect", endpoint, "--mode", "client"], "recording")
-        start("bridge", [*blimp_argv(), "bridge", "--mavlink", f"udpin:127.0.0.1:{udp}", *zc], "bridge ready")
-        start("gcs", [*blimp_argv(), "gcs", "--clock", "sim", "--rate-hz", "50", "--controller", "pid",
+        start("bridge", [*blimp, "bridge", "--mavlink", f"udpin:127.0.0.1:{udp}", *zc], "bridge ready")
+        start("gcs", [*blimp, "gcs", "--clock", "sim", "--rate-hz", "50", "--controller", "pid",
                       "--controllers", "pid", "--stats-out", str(workdir / "gcs_stats.json"), *zc], "gcs ready")
         op = _Operator(endpoint)
         logs["emulator"] = workdir / "emulator.log"
         with logs["emulator"].open("wb") as f:
             procs["emulator"] = subprocess.Popen(
-                [*blimp_argv(), "emulator", "--config", str(emu_cfg), "--clock", "lockstep", "--link",
+                [*blimp, "emulator", "--config", str(emu_cfg), "--clock", "lockstep", "--link",
                  f"udpout:127.0.0.1:{udp}", "--vehicle-id", VEHICLE, "--zenoh-connect", endpoint, "--zenoh-mode",
                  "client", "--seed", "5", "--duration", str(sim_seconds + 30.0)],
                 stdout=f, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, env=env)

@@ -77,6 +77,7 @@ SILENT_TIMEOUTS_BEFORE_REALTIME = 4
 """Lockstep: after this many wall timeouts in a row without a setpoint the GCS counts as silent and
 time moves at about real-time pace (about 1 s at the default 0.25 s timeout)."""
 
+
 class UdpLink:
     """The vehicle's UDP socket: sends every datagram to the target (udpout) and to recent peers."""
 

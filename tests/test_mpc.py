@@ -351,11 +351,12 @@ def test_finned_airframe_gets_its_preset_and_holds_a_6_m_s_head_wind_on_the_vico
     """
     from blimp.params import FINNED_BLIMP
     from controllers.harness import FamilyResult, build_controller, family_metrics, run_scenario
+    from controllers.review import review
     from controllers.scenarios import station_wind
 
     assert MpcConfig.for_airframe(FINNED_BLIMP) == MpcConfig.finned()
     assert MpcConfig.for_airframe(THESIS_BLIMP) == MpcConfig.thesis()
-    from controllers.review import review  # the ground station refuses a design whose review fails
+    # the ground station refuses a design whose review fails
     assert [c.name for c in review(MpcConfig.finned(), FINNED_BLIMP).checks if c.status == "fail"] == []
     ahead, aligned = station_wind((6.0,), (0.0,)), station_wind((6.0,), (135.0,), nose_into_wind=True)
     assert aligned.members[0].initial.yaw_deg == 135.0

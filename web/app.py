@@ -714,8 +714,8 @@ class Dashboard:
         A plain callback would run in viser's thread pool some time after the browser's value arrived, and
         by then the render loop may have written the playing position back into the slider (a seek lost now
         and then); awaited on viser's loop the value is taken as it arrives, and seeking stays with the one
-        thread that also writes the slider. The render loop's own
-        writes call this too (``event.client`` is None) and are ignored.
+        thread that also writes the slider. The render loop's own writes call this too (``event.client``
+        is None) and are ignored.
         """
         if event.client is None:
             return
