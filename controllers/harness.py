@@ -372,8 +372,10 @@ def run_scenario(scenario: Scenario | ScenarioFamily, controller: Controller | C
             members.append(res)
             if progress is not None:
                 m = metrics(res)
-                progress(f"  [{i + 1}/{len(scenario.members)}] {member.name}: rms position error "
-                         f"{m['position_error_m']['rms']:.3f} m, held={m.get('held')}")
+                pe = m["position_error_m"]
+                progress(f"  [{i + 1}/{len(scenario.members)}] {member.name}: position error rms {pe['rms']:.3f} "
+                         f"max {pe['max']:.2f} final {pe['final']:.2f} m, held={m.get('held')}, "
+                         f"recovered={m.get('recovered')}")
         name = members[0].controller if members else (controller_name or "?")
         return FamilyResult(scenario, name, seed, estimator, members, time.perf_counter() - t0, mismatch)
     return _run_one(scenario, controller, seed=seed, estimator=estimator, plant_params=plant_params,
@@ -653,6 +655,8 @@ def metrics(result: ScenarioResult | FamilyResult) -> dict[str, Any]:
         within = bool(np.all(dist[judged] <= sc.hold_radius_m)) and bool(np.all(np.isfinite(result.x)))
         forces_ok = bool(np.all(np.abs(result.force_cmd_n) <= limit + 1e-9))
         out["held"] = within and forces_ok and not result.failures and int(np.sum(~called)) <= 5
+        # not held, but back: blown off (e.g. while turning into a rising wind) and on station at the end
+        out["recovered"] = bool(np.all(np.isfinite(result.x))) and float(dist[-1]) <= sc.hold_radius_m
     out["wall_time_s"] = result.wall_time_s
     out["realtime_factor"] = sc.duration_s / result.wall_time_s if result.wall_time_s > 0 else None
     return out
@@ -677,7 +681,9 @@ def family_metrics(result: FamilyResult) -> dict[str, Any]:
         runs.append({**dict(m.scenario.labels), "name": m.scenario.name,
                      "rms_position_error_m": mm["position_error_m"]["rms"],
                      "max_position_error_m": mm["position_error_m"]["max"],
-                     "held": mm.get("held"), "saturation_fraction": mm["forces"]["saturation_fraction"],
+                     "final_position_error_m": mm["position_error_m"]["final"],
+                     "held": mm.get("held"), "recovered": mm.get("recovered"),
+                     "saturation_fraction": mm["forces"]["saturation_fraction"],
                      "energy_total_n_s": mm["forces"]["energy_total_n_s"],
                      "controller_failures": mm["controller_failures"],
                      "solver_p99_s": mm["solver"]["p99_s"], "solver_max_s": mm["solver"]["max_s"],

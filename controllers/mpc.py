@@ -125,8 +125,9 @@ class HeadingConfig:
     turn_first_rad: float = math.pi
     """Farther than this from the chosen heading (into the wind or the disturbance), the position mode
     switches to its turning design (``MpcConfig.turn_output_weights``) and the heading has priority in
-    the steady-state target, rad. ``pi``: off. Measured: 0.35 turns the nose into a wind rising from
-    the side, but the drift during the turn is not recovered yet (see the report), so it is off."""
+    the steady-state target, rad. ``pi``: off (the thesis preset). ``MpcConfig.finned()`` turns first
+    beyond 1 rad (with ``max_heading_error_rad`` pi and ``into_wind_min_m_s`` 0.5): a wind rising from
+    the side or behind then costs a bounded excursion instead of the blimp (docs/controllers.md)."""
 
     def validate(self) -> None:
         require(self.into_wind_min_m_s >= 0, "heading into_wind_min_m_s must be >= 0")
@@ -256,10 +257,19 @@ class MpcConfig:
         thesis weights), 0.20-0.25 m from every direction when the nose starts into the wind. No 8 m/s
         operating point: the fins' drag makes that trim 6.4 N, past the ±5 N bounds (the design review
         fails such a point).
+
+        A wind rising from the side or behind while the nose points elsewhere: the into-wind heading
+        from 0.5 m/s of estimated wind, the whole heading error handed to the MPC, and its turning
+        design beyond 1 rad (the position nearly let go until the nose is round). With the thesis
+        heading settings (1 m/s, 0.5 rad, no turn) such a wind from 135° or 225° rising to 6 m/s in
+        20 s blew the hull 450 m away; now every direction stays within 25 m and comes back
+        (``station_wind``), within 12 m when the wind rises over 60 s (``station_wind_rising``).
         """
         return MpcConfig(position_output_weights=(3.0, 1.0, 1.0, 0.5),
                          operating_airspeeds_m_s=(0.0, 0.5, 1.0, 1.5, 2.0, 3.0, 4.0, 5.0, 6.0, 7.0),
-                         state_weights=(0.0, 0.0, 0.0, 10.0, 1.0, 0.3, 0.0, 0.0, 0.0, 10.0, 1.0, 0.1))
+                         state_weights=(0.0, 0.0, 0.0, 10.0, 1.0, 0.3, 0.0, 0.0, 0.0, 10.0, 1.0, 0.1),
+                         heading=HeadingConfig(into_wind_min_m_s=0.5, max_heading_error_rad=math.pi,
+                                               turn_first_rad=1.0))
 
     @staticmethod
     def for_airframe(params: AirshipParams) -> MpcConfig:

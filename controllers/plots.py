@@ -113,9 +113,10 @@ def plot_track(result: ScenarioResult, path: Path) -> Path:
 def plot_family(result: FamilyResult, path: Path, fm: dict[str, Any] | None = None) -> Path:
     fm = fm or family_metrics(result)
     runs = fm["runs"]
-    fig = Figure(figsize=(12, 5.2), layout="constrained")
-    ax_polar: Any = fig.add_subplot(1, 2, 1, projection="polar")
-    ax_grid = fig.add_subplot(1, 2, 2)
+    fig = Figure(figsize=(12, 9.0), layout="constrained")
+    ax_polar: Any = fig.add_subplot(2, 2, 1, projection="polar")
+    ax_grid = fig.add_subplot(2, 2, 2)
+    ax_time = fig.add_subplot(2, 1, 2)
     dirs = sorted({r["from_deg"] for r in runs})
     speeds = sorted({r["speed_m_s"] for r in runs})
     held = fm.get("max_held_speed_m_s", {})
@@ -134,19 +135,20 @@ def plot_family(result: FamilyResult, path: Path, fm: dict[str, Any] | None = No
                       label=f"drag = 5 N side-on ({lim['side_on_m_s']:.1f} m/s)")
     ax_polar.set_rmax(max([*speeds, lim.get("head_on_m_s", 0.0)]) * 1.1)
     ax_polar.set_title("wind from (deg) — highest steady speed held (m/s)", fontsize=9)
-    ax_polar.legend(loc="lower left", bbox_to_anchor=(-0.15, -0.18), fontsize=7)
+    ax_polar.legend(loc="upper left", bbox_to_anchor=(-0.45, 1.12), fontsize=7)
     grid = np.full((len(speeds), len(dirs)), np.nan)
-    ok = np.zeros_like(grid, dtype=bool)
+    verdict = np.full(grid.shape, "", dtype=object)
     for r in runs:
         i, j = speeds.index(r["speed_m_s"]), dirs.index(r["from_deg"])
         grid[i, j] = r["rms_position_error_m"]
-        ok[i, j] = bool(r["held"])
+        verdict[i, j] = ("held" if r["held"] else
+                         f"back\nmax {r['max_position_error_m']:.1f} m" if r.get("recovered") else "lost")
     im = ax_grid.imshow(np.log10(np.maximum(grid, 1e-3)), origin="lower", aspect="auto", cmap="viridis_r",
                         vmin=-2, vmax=1.5)
     for i in range(len(speeds)):
         for j in range(len(dirs)):
             if np.isfinite(grid[i, j]):
-                ax_grid.text(j, i, f"{grid[i, j]:.2f}\n{'held' if ok[i, j] else 'lost'}", ha="center", va="center",
+                ax_grid.text(j, i, f"{grid[i, j]:.2f}\n{verdict[i, j]}", ha="center", va="center",
                              fontsize=7, color="w" if grid[i, j] > 0.3 else "k")
     ax_grid.set_xticks(range(len(dirs)), [f"{d:g}" for d in dirs])
     ax_grid.set_yticks(range(len(speeds)), [f"{s:g}" for s in speeds])
@@ -154,6 +156,22 @@ def plot_family(result: FamilyResult, path: Path, fm: dict[str, Any] | None = No
     ax_grid.set_ylabel("wind speed (m/s)")
     ax_grid.set_title("RMS position error (m)", fontsize=9)
     fig.colorbar(im, ax=ax_grid, label="log10 RMS error (m)")
+    # how each direction went at the highest speed flown: off the point over time (and back?)
+    top = max(speeds)
+    for member in result.members:
+        lab = dict(member.scenario.labels)
+        if lab.get("speed_m_s") != top:
+            continue
+        ref = np.column_stack([member.reference_of("north_m"), member.reference_of("east_m"),
+                               -member.reference_of("altitude_m")])
+        err = np.linalg.norm(np.nan_to_num(member.x[:, 6:9] - ref), axis=1)
+        ax_time.plot(member.t_s, err, lw=1.0, label=f"from {lab['from_deg']:g}°")
+    ax_time.set_yscale("symlog", linthresh=1.0)
+    ax_time.set_xlabel("time (s)")
+    ax_time.set_ylabel("distance from the point (m)")
+    ax_time.set_title(f"position error at {top:g} m/s (wind ramped up from 0 at the start)", fontsize=9)
+    ax_time.grid(True, alpha=0.3)
+    ax_time.legend(loc="upper right", fontsize=7, ncol=4)
     fig.suptitle(f"{result.family.name} — {result.controller} ({result.estimator} estimate, seed {result.seed})",
                  fontsize=10)
     fig.savefig(path, dpi=100)

@@ -16,7 +16,8 @@ a status (``pass`` / ``warn`` / ``fail``), the numbers it is based on and a mess
   unit circle.
 * **Closed-loop steady-state gains**: simulated on the linear model, a step of each reference
   reaches its target (unit gain where the target is reachable) and a constant input disturbance
-  leaves no output error (offset-free).
+  leaves no output error (offset-free). Not the turning designs (``heading.turn_first_rad``): they
+  run only until the nose is round (and off the wind no heading is a steady state).
 * **Detectability**: rank test of the disturbance-augmented model at every operating point.
 * **Hard MV constraints**: force limits positive, every trim force inside them (with margin).
 * **Other hard constraints**: move limits can reach the trims within the control horizon.
@@ -135,7 +136,7 @@ def controller_matrices(ctrl: LinearMpc, i: int, mode: str, yaw_free: bool = Fal
     Lx, Ld = L[:n], L[n:]
     Ad, Bd, Bdist = pt.op.disc.Ad, pt.op.disc.Bd, pt.Bdist
     Hinv = np.linalg.inv(d.H)
-    T = d.T_free_yaw if yaw_free else d.T
+    T = d.T_free_yaw if yaw_free else (d.T_turn if mode == "turn" else d.T)  # as LinearMpc.step picks it
 
     def law(z: FloatArray, y: FloatArray, r: FloatArray) -> tuple[FloatArray, FloatArray]:
         xp, dp, up = z[:n], z[n:n + nd], z[n + nd:]
@@ -307,6 +308,8 @@ def _check_closed_loop(ctrl: LinearMpc, keys: list[tuple[int, str]]) -> list[Che
         rest = np.delete(mags, structural)
         nominal.append(float(rest.max()) if rest.size else 0.0)
         slowest.append(float(-ctrl.dt_s / math.log(rest.max())) if rest.size and 0 < rest.max() < 1 else math.inf)
+        if mode == "turn":  # runs only until the nose is round: judged for stability, not for its targets
+            continue
         ge, de, yg = _steady_state_errors(ctrl, d, cm, Acl, Br, Bw)
         (gain_err if ctrl._specs[i][2] == 0.0 else heading_gain_err).append(ge)
         if mode == "position":

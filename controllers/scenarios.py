@@ -28,7 +28,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Protocol
 
 from blimp.config import require
@@ -311,6 +311,19 @@ def station_wind_aligned() -> ScenarioFamily:
     return station_wind(nose_into_wind=True)
 
 
+def station_wind_rising() -> ScenarioFamily:
+    """:func:`station_wind` at 6 m/s from a nose-north start, the wind rising over 60 s (150 s runs).
+
+    How far a wind rising from the side or behind carries the hull off its point while it turns its
+    nose into it, and whether it comes back: "held" (within 1 m throughout) is not expected from the
+    side, the maximum and final errors are the figures.
+    """
+    fam = station_wind((6.0,), duration_s=150.0, ramp_s=60.0)
+    members = tuple(replace(m, name=m.name.replace("station_wind/", "station_wind_rising/")) for m in fam.members)
+    return ScenarioFamily("station_wind_rising", "Station keeping as the wind rises to 6 m/s over 60 s from 8 "
+                          "directions, the hull starting nose north.", members, figure=fam.figure)
+
+
 _REGISTRY: dict[str, Callable[[], Scenario | ScenarioFamily]] = {
     "hover": hover,
     "forward": forward,
@@ -319,6 +332,7 @@ _REGISTRY: dict[str, Callable[[], Scenario | ScenarioFamily]] = {
     "track": track,
     "station_wind": station_wind,
     "station_wind_aligned": station_wind_aligned,
+    "station_wind_rising": station_wind_rising,
     "targets3d": targets3d,
 }
 

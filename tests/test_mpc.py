@@ -366,3 +366,33 @@ def test_finned_airframe_gets_its_preset_and_holds_a_6_m_s_head_wind_on_the_vico
     runs = family_metrics(res)["runs"]
     for m in runs:  # measured: RMS 0.22 / 0.23 m, max 0.70 / 0.74 m
         assert m["held"] and m["rms_position_error_m"] < 0.5 and m["controller_failures"] == 0, m
+
+
+def test_finned_mpc_turns_into_a_wind_rising_from_behind_and_comes_back_to_its_point() -> None:
+    """A tail wind rising to 6 m/s over 60 s, and a side wind over 20 s, from a nose-north start.
+
+    The finned preset turns first (beyond 1 rad of heading error, the position nearly let go) and then
+    holds the point with the nose into the wind. With the thesis heading settings (into-wind from 1 m/s,
+    0.5 rad per step, no turning design) the same tail wind blew the hull 690 m away (RMS 349 m) and a
+    side wind from 135° rising over 20 s 450 m. VICON markers → estimator in the loop.
+    """
+    from blimp.params import FINNED_BLIMP
+    from controllers.harness import FamilyResult, build_controller, family_metrics, run_scenario
+    from controllers.scenarios import ScenarioFamily, get_scenario, station_wind
+
+    rising = get_scenario("station_wind_rising")
+    assert isinstance(rising, ScenarioFamily)
+    tail = [m for m in rising.members if dict(m.labels)["from_deg"] == 180.0]
+    assert len(rising.members) == 8 and tail[0].initial.yaw_deg == 0.0 and tail[0].duration_s == 150.0
+    side = station_wind((6.0,), (135.0,))
+    fam = replace(rising, members=(*tail, *side.members))
+    res = run_scenario(fam, lambda p: build_controller("mpc", p), plant_params=FINNED_BLIMP)
+    assert isinstance(res, FamilyResult)
+    runs = family_metrics(res)["runs"]
+    # measured: tail RMS 2.00 m, max 5.5 m, final 0.00 m; side (20 s ramp) RMS 9.6 m, max 18.7 m
+    assert runs[0]["max_position_error_m"] < 8.0 and runs[0]["rms_position_error_m"] < 3.0, runs[0]
+    assert runs[1]["max_position_error_m"] < 25.0, runs[1]
+    for m, member in zip(runs, res.members, strict=True):
+        assert m["recovered"] and m["final_position_error_m"] < 0.3 and m["controller_failures"] == 0, m
+        into_wind = math.radians(dict(member.scenario.labels)["from_deg"])
+        assert abs(math.remainder(float(member.x[-1, 11]) - into_wind, 2 * math.pi)) < 0.1
