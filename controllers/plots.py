@@ -7,7 +7,10 @@
 * ``wind.png``: the wind components and speed;
 * ``track.png``: the path in the horizontal plane (north up, east right) with the reference;
 * families (station keeping in wind): ``station_wind.png``, the highest wind speed held per
-  direction against the hull-drag limits, and the RMS position error per direction and speed.
+  direction against the hull-drag limits, the RMS position error per direction and speed, and the
+  error over time at the highest speed;
+* ``energy_<scenario>.png`` (``blimp scenario energy``): energy against tracking error of every
+  design of two controllers, with each one's least energy within an error.
 
 Figures are built on :class:`matplotlib.figure.Figure` directly (no pyplot, no global backend).
 """
@@ -15,12 +18,14 @@ Figures are built on :class:`matplotlib.figure.Figure` directly (no pyplot, no g
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 from matplotlib.figure import Figure
 
+from controllers.energy import FrontPoint, front, least_energy
 from controllers.harness import FamilyResult, ScenarioResult, family_metrics
 
 _LABELS = {"u_m_s": "u (m/s)", "north_m": "x = north (m)", "east_m": "y = east (m)", "altitude_m": "z = altitude (m)"}
@@ -243,5 +248,36 @@ def plot_compare_station(family: dict[str, dict[str, Any]], path: Path, dpi: int
     axes[0].set_ylabel("RMS position error (m)", fontsize=8)
     axes[0].legend(fontsize=7)
     fig.suptitle("station keeping in steady wind (filled: held within 1 m)", fontsize=9)
+    fig.savefig(path, dpi=dpi)
+    return path
+
+
+def plot_energy_fronts(points: Sequence[FrontPoint], controllers: Sequence[str], scenario: str, path: Path,
+                       dpi: int = 90) -> Path:
+    """``blimp scenario energy``: every design's tracking error against its energy, and each controller's
+    least energy within an error (its front, a step curve); designs with failures hollow."""
+    fig = Figure(figsize=(8, 5.2), layout="constrained")
+    ax = fig.add_subplot(1, 1, 1)
+    ok = [p for p in points if p.failures == 0 and math.isfinite(p.error)]
+    top = max((p.error for p in ok), default=1.0) * 1.1
+    for i, c in enumerate(controllers):
+        mine = [p for p in points if p.controller == c]
+        good = [p for p in mine if p.failures == 0 and math.isfinite(p.error)]
+        ax.scatter([p.error for p in good], [p.energy_n_s for p in good], color=f"C{i}", s=22, label=f"{c} designs")
+        bad = [p for p in mine if p not in good and math.isfinite(p.error)]
+        if bad:
+            ax.scatter([p.error for p in bad], [p.energy_n_s for p in bad], facecolors="none", edgecolors=f"C{i}",
+                       s=22, label=f"{c} with failures")
+        f = front(mine)
+        if f:
+            es = np.linspace(f[0].error, top, 200)
+            ax.step(es, [least_energy(mine, e).energy_n_s for e in es],  # type: ignore[union-attr]
+                    where="post", color=f"C{i}", lw=1.2, label=f"{c}: least energy within the error")
+    ax.set_xscale("log")
+    ax.set_xlabel("tracking error (root-sum-square of the outputs' RMS errors)")
+    ax.set_ylabel("energy ∫|F|dt (N s)")
+    ax.grid(True, alpha=0.3, which="both")
+    ax.legend(loc="best", fontsize=8)
+    ax.set_title(f"{scenario}: energy at equal tracking error", fontsize=10)
     fig.savefig(path, dpi=dpi)
     return path

@@ -5,11 +5,14 @@
     blimp scenario list
     blimp scenario NAME --controller C --out DIR [--seed N] [--truth] [--mismatch [SPEC]] [--imu] [--wind-sensor]
     blimp scenario compare --out DIR [--controllers pid,smc,mpc,tvmpc] [--scenarios ...] [--seed N]
+    blimp scenario energy --out DIR [--controllers mpc,smc] [--scenarios forward,track] [--seed N]
 
 A run writes ``DIR/metrics.json`` and PNG figures (``controllers.plots``). ``compare`` writes one
 sub-directory per controller and scenario plus ``DIR/compare.md`` and ``DIR/compare.json`` (one
 table: every controller on every scenario), ``DIR/compare_<scenario>.png`` (every controller on one
-figure per scenario) and prints the table. Progress lines go to stdout.
+figure per scenario) and prints the table. ``energy`` flies a sweep of designs of each controller
+(``controllers.energy``) and writes ``DIR/energy.json``, ``DIR/energy.md`` and ``DIR/energy_<scenario>.png``:
+the least energy each spends at equal tracking error. Progress lines go to stdout.
 """
 
 from __future__ import annotations
@@ -18,11 +21,13 @@ import argparse
 import math
 import sys
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
+from blimp.config import require
 from blimp.params import FINNED_BLIMP, THESIS_BLIMP
+from controllers.energy import DESIGN_SWEEPS, FrontPoint, compare_at_equal_error, front, point_of
 from controllers.harness import (
     CONTROLLER_NAMES,
     EXTRA_CONTROLLER_NAMES,
@@ -33,7 +38,10 @@ from controllers.harness import (
     write_json,
     write_outputs,
 )
-from controllers.scenarios import COMPARE_SCENARIOS, get_scenario, scenario_names
+from controllers.scenarios import COMPARE_SCENARIOS, ScenarioFamily, get_scenario, scenario_names
+
+ENERGY_SCENARIOS = ("forward", "track")
+"""``blimp scenario energy``'s default scenarios: the two the thesis flew where both controllers track."""
 
 AIRFRAMES = {"thesis": THESIS_BLIMP, "finned": FINNED_BLIMP}
 """``--airframe`` choices: the plant (and controller) model of a run."""
@@ -45,8 +53,9 @@ def add_parser(subparsers: Any) -> None:
         "scenario", help="closed-loop scenario on the emulated blimp (metrics.json + PNG figures)",
         description="Fly a scenario in closed loop on the nonlinear model with wind, sensor noise and the "
         "VICON estimator in the loop. NAME is one of: " + ", ".join(scenario_names()) +
-        "; 'compare' runs every controller on every scenario; 'list' lists the scenarios.")
-    p.add_argument("name", metavar="NAME", help="scenario name, 'compare' or 'list'")
+        "; 'compare' runs every controller on every scenario; 'energy' sweeps designs of the MPC and the "
+        "sliding-mode controller and compares their energy at equal tracking error; 'list' lists the scenarios.")
+    p.add_argument("name", metavar="NAME", help="scenario name, 'compare', 'energy' or 'list'")
     p.add_argument("--controller", "-c", default="pid",
                    help=f"controller ({', '.join(CONTROLLER_NAMES + EXTRA_CONTROLLER_NAMES)})")
     p.add_argument("--out", "-o", type=Path, default=None, help="output directory (default: scenario_out/NAME)")
@@ -59,9 +68,12 @@ def add_parser(subparsers: Any) -> None:
     p.add_argument("--mismatch", nargs="?", const="", default=None, metavar="SPEC",
                    help="perturb the controller's model: optional 'mass=1.02,added_mass=1.2,drag=0.8' "
                    "(these are the defaults)")
-    p.add_argument("--controllers", default=",".join(CONTROLLER_NAMES),
-                   help="compare: comma-separated controllers")
-    p.add_argument("--scenarios", default=",".join(COMPARE_SCENARIOS), help="compare: comma-separated scenarios")
+    p.add_argument("--controllers", default=None,
+                   help="compare: comma-separated controllers (default: all); energy: the two to sweep "
+                   f"({', '.join(DESIGN_SWEEPS)}; default mpc,smc)")
+    p.add_argument("--scenarios", default=None,
+                   help=f"compare: comma-separated scenarios (default {','.join(COMPARE_SCENARIOS)}); energy: "
+                   f"default {','.join(ENERGY_SCENARIOS)}")
     p.add_argument("--no-plots", action="store_true", help="write metrics only")
     p.add_argument("--airframe", choices=tuple(AIRFRAMES), default="thesis",
                    help="plant model (and the controllers' model): 'thesis' (default; the controllers are tuned on "
@@ -80,9 +92,25 @@ def run(args: argparse.Namespace, print_fn: Callable[[str], None] = print) -> in
     except ValueError as exc:
         print_fn(f"error: {exc}")
         return 2
+    if args.name == "energy":
+        controllers = _names(args.controllers, ("mpc", "smc"))
+        if len(controllers) != 2 or any(c not in DESIGN_SWEEPS for c in controllers):
+            print_fn(f"error: energy compares two of {', '.join(DESIGN_SWEEPS)}, got {','.join(controllers)}")
+            return 2
+        try:
+            scenarios = _names(args.scenarios, ENERGY_SCENARIOS)
+            for s in scenarios:
+                require(not isinstance(get_scenario(s), ScenarioFamily),
+                        f"energy needs single scenarios, {s!r} is a family")
+        except ValueError as exc:
+            print_fn(f"error: {exc}")
+            return 2
+        return energy(controllers[0], controllers[1], scenarios, args.out or Path("scenario_out") / "energy",
+                      seed=args.seed, truth=args.truth, plots=not args.no_plots, print_fn=print_fn,
+                      airframe=args.airframe)
     if args.name == "compare":
         out = args.out or Path("scenario_out") / "compare"
-        return compare([c for c in args.controllers.split(",") if c], [s for s in args.scenarios.split(",") if s],
+        return compare(_names(args.controllers, CONTROLLER_NAMES), _names(args.scenarios, COMPARE_SCENARIOS),
                        out, seed=args.seed, truth=args.truth, mismatch=mismatch, use_imu=args.imu,
                        wind_sensor=args.wind_sensor, plots=not args.no_plots, print_fn=print_fn,
                        airframe=args.airframe)
@@ -253,6 +281,64 @@ def compare(controllers: list[str], scenarios: list[str], out: Path, *, seed: in
                                       "columns": list(COLUMNS), "rows": rows, "results": results})
     print_fn(table)
     print_fn(f"wrote {out / 'compare.md'} and {out / 'compare.json'}")
+    return 0
+
+
+def _names(arg: str | None, default: Sequence[str]) -> list[str]:
+    return list(default) if arg is None else [n for n in arg.split(",") if n]
+
+
+def energy(a: str, b: str, scenarios: list[str], out: Path, *, seed: int = 1, truth: bool = False,
+           plots: bool = True, print_fn: Callable[[str], None] = print, airframe: str = "thesis") -> int:
+    """Sweep designs of controllers ``a`` and ``b`` on each scenario; their energy at equal error. Returns 0."""
+    from controllers.harness import metrics, run_scenario
+
+    params = AIRFRAMES[airframe]
+    designs = [*DESIGN_SWEEPS[a](params), *DESIGN_SWEEPS[b](params)]
+    out.mkdir(parents=True, exist_ok=True)
+    t0 = time.perf_counter()
+    total = len(designs) * len(scenarios)
+    report: dict[str, Any] = {"seed": seed, "estimator": "truth" if truth else "vicon", "airframe": airframe,
+                              "controllers": [a, b], "scenarios": {}}
+    lines = [f"# Energy at equal tracking error ({a} against {b})\n",
+             f"seed {seed}, {'truth' if truth else 'vicon'} estimate, {airframe} airframe. E(e): the least "
+             "∫|F|dt (N s) of any design tracking within e (root-sum-square of the outputs' RMS errors).\n"]
+    k = 0
+    for s in scenarios:
+        sc = get_scenario(s)
+        points: list[FrontPoint] = []
+        for d in designs:
+            k += 1
+            res = run_scenario(sc, d.build, seed=seed, estimator="truth" if truth else "vicon", plant_params=params,
+                               controller_name=d.controller)
+            pt = point_of(d, metrics(res))
+            points.append(pt)
+            print_fn(f"[{k}/{total}] {s} {d.controller} {d.label}: error {pt.error:.3f}, energy "
+                     f"{pt.energy_n_s:.1f} N s, failures {pt.failures} ({time.perf_counter() - t0:.0f} s elapsed)")
+        rows = compare_at_equal_error(points, a, b)
+        report["scenarios"][s] = {"points": [p.__dict__ for p in points], "rows": rows,
+                                  "fronts": {c: [p.__dict__ for p in front([q for q in points if q.controller == c])]
+                                             for c in (a, b)}}
+        lines.append(f"\n## {s}\n")
+        if not rows:
+            lines.append(f"no common error: one of {a}, {b} failed in every design\n")
+        else:
+            lines.append(f"| error ≤ | E {a} (N s) | design | E {b} (N s) | design | {a} / {b} |")
+            lines.append("|---|---|---|---|---|---|")
+            for r in rows:
+                lines.append(f"| {r['error_max']:.3f} | {r[a]:.1f} | {r[a + '_design']} | {r[b]:.1f} | "
+                             f"{r[b + '_design']} | {r['ratio']:.3f} |")
+        if plots:
+            from controllers import plots as plotting
+
+            name = f"energy_{s}.png"
+            plotting.plot_energy_fronts(points, (a, b), s, out / name)
+            report["scenarios"][s]["figure"] = name
+    table = "\n".join(lines) + "\n"
+    (out / "energy.md").write_text(table)
+    write_json(out / "energy.json", report)
+    print_fn(table)
+    print_fn(f"wrote {out / 'energy.md'} and {out / 'energy.json'} ({time.perf_counter() - t0:.0f} s)")
     return 0
 
 

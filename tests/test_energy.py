@@ -1,0 +1,80 @@
+"""Energy at equal tracking error (``controllers.energy``, ``blimp scenario energy``)."""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import pytest
+
+from blimp.params import THESIS_BLIMP
+from controllers.energy import FrontPoint, compare_at_equal_error, front, least_energy, mpc_designs, smc_designs
+from controllers.scenario_cli import energy
+from controllers.scenario_cli import main as scenario_main
+
+
+def _p(c: str, e: float, energy: float, failures: int = 0, label: str = "") -> FrontPoint:
+    return FrontPoint(c, label or f"{c} {e}", e, energy, failures)
+
+
+def test_front_keeps_the_designs_nothing_beats_and_skips_failures() -> None:
+    pts = [_p("a", 0.1, 300.0), _p("a", 0.2, 250.0), _p("a", 0.3, 260.0), _p("a", 0.05, 200.0, failures=3),
+           _p("a", 0.4, 240.0), _p("a", math.nan, 100.0)]
+    assert [(p.error, p.energy_n_s) for p in front(pts)] == [(0.1, 300.0), (0.2, 250.0), (0.4, 240.0)]
+    assert least_energy(pts, 0.25).energy_n_s == 250.0  # type: ignore[union-attr]
+    assert least_energy(pts, 0.39).energy_n_s == 250.0  # type: ignore[union-attr]
+    assert least_energy(pts, 0.09) is None  # the failing design tracks "better" but does not count
+
+
+def test_compare_at_equal_error_starts_at_the_best_error_both_reach() -> None:
+    pts = [_p("mpc", 0.3, 280.0), _p("mpc", 0.35, 250.0), _p("smc", 0.1, 265.0), _p("smc", 0.32, 259.0)]
+    rows = compare_at_equal_error(pts, "mpc", "smc")
+    assert [r["error_max"] for r in rows] == [0.3, 0.32, 0.35]
+    assert rows[0]["mpc"] == 280.0 and rows[0]["smc"] == 265.0 and rows[0]["ratio"] == pytest.approx(280 / 265)
+    assert rows[-1]["mpc"] == 250.0 and rows[-1]["smc"] == 259.0 and rows[-1]["smc_error"] == 0.32
+    assert compare_at_equal_error([_p("mpc", 0.3, 1.0, failures=1), *pts[2:]], "mpc", "smc") == []
+
+
+def test_design_sweeps_vary_what_they_say() -> None:
+    m = mpc_designs(THESIS_BLIMP, move_scales=(1.0, 3.0), input_weights=(0.0,))
+    s = smc_designs(THESIS_BLIMP, gain_scales=(0.5,), layer_scales=(1.0, 4.0))
+    assert [d.label for d in m] == ["move x1, input 0", "move x3, input 0"]
+    assert [d.label for d in s] == ["gain x0.5, layer x1", "gain x0.5, layer x4"]
+    m0, m1 = (d.build(THESIS_BLIMP) for d in m)
+    s0, s1 = (d.build(THESIS_BLIMP) for d in s)
+    assert m1.config.move_weights == tuple(3 * w for w in m0.config.move_weights)  # type: ignore[attr-defined]
+    assert s1.config.boundary_layer_position == 4 * s0.config.boundary_layer_position  # type: ignore[attr-defined]
+
+
+def test_blimp_scenario_energy_in_forward_flight_the_mpc_spends_less_at_equal_error(tmp_path: Path) -> None:
+    """The whole command on the thesis's forward flight (VICON estimate in the loop, 16 closed-loop runs).
+
+    Measured: the MPC's least energy 485-496 N s against the sliding-mode controller's 520.7 N s at every
+    error both reach (ratio 0.93-0.95); every design of both that does not fail tracks within 0.14.
+    """
+    lines: list[str] = []
+    rc = energy("mpc", "smc", ["forward"], tmp_path, print_fn=lines.append)
+    assert rc == 0
+    report = json.loads((tmp_path / "energy.json").read_text())
+    fwd = report["scenarios"]["forward"]
+    assert len(fwd["points"]) == 16
+    # the MPC with light move weights and no input weight diverges here (178 solver failures, error 8.5):
+    # flown, reported, and kept off its front
+    failed = [p["label"] for p in fwd["points"] if p["failures"] > 0]
+    assert failed == ["move x0.3, input 0"], failed
+    assert failed[0] not in [p["label"] for p in fwd["fronts"]["mpc"]]
+    assert all(p["error"] < 0.2 for p in fwd["points"] if p["failures"] == 0)
+    assert fwd["rows"] and all(r["ratio"] < 1.0 for r in fwd["rows"]), fwd["rows"]
+    assert (tmp_path / "energy_forward.png").stat().st_size > 10_000
+    assert "| error ≤ |" in (tmp_path / "energy.md").read_text()
+    assert any(line.startswith("[16/16] forward smc") for line in lines)
+
+
+def test_blimp_scenario_energy_refuses_what_it_cannot_compare(capsys: pytest.CaptureFixture[str]) -> None:
+    assert scenario_main(["energy", "--controllers", "mpc,pid"]) == 2
+    assert "energy compares two of mpc, smc, got mpc,pid" in capsys.readouterr().out
+    assert scenario_main(["energy", "--scenarios", "station_wind"]) == 2
+    assert "energy needs single scenarios, 'station_wind' is a family" in capsys.readouterr().out
+    assert scenario_main(["energy", "--scenarios", "nope"]) == 2
+    assert "unknown scenario 'nope'" in capsys.readouterr().out
