@@ -254,7 +254,8 @@ class MpcConfig:
         1.5-2 m/s operating points the lateral force rocks it ±30° and a 3 m offset or a VICON-noisy
         hold diverges. Roll (and pitch) angle and rate weights of 10 and 1 damp it, and an along-axis
         position weight of 3 holds a 6 m/s head wind: RMS 0.22 m (VICON estimate; 1.20 m with the
-        thesis weights), 0.20-0.25 m from every direction when the nose starts into the wind. No 8 m/s
+        thesis weights), 0.20-0.21 m from every direction when the nose starts into the wind (with the
+        1 m error cap below; 0.22-0.23 with 0.5). No 8 m/s
         operating point: the fins' drag makes that trim 6.4 N, past the ±5 N bounds (the design review
         fails such a point).
 
@@ -263,13 +264,19 @@ class MpcConfig:
         design beyond 1 rad (the position nearly let go until the nose is round). With the thesis
         heading settings (1 m/s, 0.5 rad, no turn) such a wind from 135° or 225° rising to 6 m/s in
         20 s blew the hull 450 m away; now every direction stays within 25 m and comes back
-        (``station_wind``), within 12 m when the wind rises over 60 s (``station_wind_rising``).
+        (``station_wind``), within 12 m when the wind rises over 60 s (``station_wind_rising``, RMS
+        0.6-3.0 m).
+
+        The error handed to the MPC capped at 1 m, not 0.5: back from a 3 m offset in a 6 m/s wind in
+        RMS 0.55-1.18 m instead of 0.61-1.58, the 2 m y step settled in 16 s instead of 51 s (1.4 %
+        overshoot), the 3-D targets 1.25 / 2.09 m RMS instead of 1.52 / 2.45 (a 3 m cap diverged).
         """
         return MpcConfig(position_output_weights=(3.0, 1.0, 1.0, 0.5),
                          operating_airspeeds_m_s=(0.0, 0.5, 1.0, 1.5, 2.0, 3.0, 4.0, 5.0, 6.0, 7.0),
                          state_weights=(0.0, 0.0, 0.0, 10.0, 1.0, 0.3, 0.0, 0.0, 0.0, 10.0, 1.0, 0.1),
                          heading=HeadingConfig(into_wind_min_m_s=0.5, max_heading_error_rad=math.pi,
-                                               turn_first_rad=1.0))
+                                               turn_first_rad=1.0),
+                         horizontal_error_max_m=1.0)
 
     @staticmethod
     def for_airframe(params: AirshipParams) -> MpcConfig:

@@ -364,7 +364,7 @@ def test_finned_airframe_gets_its_preset_and_holds_a_6_m_s_head_wind_on_the_vico
     res = run_scenario(fam, lambda p: build_controller("mpc", p), plant_params=FINNED_BLIMP)
     assert isinstance(res, FamilyResult)
     runs = family_metrics(res)["runs"]
-    for m in runs:  # measured: RMS 0.22 / 0.23 m, max 0.70 / 0.74 m
+    for m in runs:  # measured: RMS 0.20 / 0.21 m, max 0.6 m
         assert m["held"] and m["rms_position_error_m"] < 0.5 and m["controller_failures"] == 0, m
 
 
@@ -389,7 +389,7 @@ def test_finned_mpc_turns_into_a_wind_rising_from_behind_and_comes_back_to_its_p
     res = run_scenario(fam, lambda p: build_controller("mpc", p), plant_params=FINNED_BLIMP)
     assert isinstance(res, FamilyResult)
     runs = family_metrics(res)["runs"]
-    # measured: tail RMS 2.00 m, max 5.5 m, final 0.00 m; side (20 s ramp) RMS 9.6 m, max 18.7 m
+    # measured: tail RMS 1.38 m, max 5.4 m, final 0.00 m; side (20 s ramp) RMS 8.0 m, max 19.0 m
     assert runs[0]["max_position_error_m"] < 8.0 and runs[0]["rms_position_error_m"] < 3.0, runs[0]
     assert runs[1]["max_position_error_m"] < 25.0, runs[1]
     for m, member in zip(runs, res.members, strict=True):
