@@ -621,6 +621,7 @@ def metrics(result: ScenarioResult | FamilyResult) -> dict[str, Any]:
                                "final": float(dist[-1])}
     limit = result.force_limit_n
     sat = np.abs(result.force_cmd_n) >= limit * (1.0 - 1e-3)
+    steps = np.diff(np.nan_to_num(result.force_cmd_n), axis=0)
     out["forces"] = {
         "energy_n_s": result.energy_n_s.tolist(), "energy_total_n_s": float(result.energy_n_s.sum()),
         "peak_applied_n": result.peak_applied_n.tolist(),
@@ -628,6 +629,9 @@ def metrics(result: ScenarioResult | FamilyResult) -> dict[str, Any]:
         "saturation_time_s": (sat.sum(axis=0) * dt).tolist(),
         "saturation_fraction": sat.mean(axis=0).tolist(),
         "limit_n": limit.tolist(),
+        # chatter: how much the command changes from one control period to the next, per axis
+        "step_change_rms_n": (np.sqrt(np.mean(steps**2, axis=0)) if steps.size else np.zeros(3)).tolist(),
+        "step_change_max_n": (np.max(np.abs(steps), axis=0) if steps.size else np.zeros(3)).tolist(),
     }
     called = np.isfinite(result.ok)
     st = result.solve_time_s[called]
