@@ -168,6 +168,9 @@ def test_metrics_rms_max_steady_state_saturation_and_solver_figures_on_synthetic
     assert m["forces"]["energy_n_s"] == pytest.approx([200.0, 50.0, 0.0])
     assert m["forces"]["peak_command_n"] == pytest.approx([2.0, 5.0, 0.0])
     assert m["solver"]["median_s"] == pytest.approx(1e-3) and m["solver"]["deadline_misses"] == 0
+    # chatter: one 5 N drop in 999 period-to-period changes of fy, none in fx and fz
+    assert m["forces"]["step_change_max_n"] == pytest.approx([0.0, 5.0, 0.0])
+    assert m["forces"]["step_change_rms_n"] == pytest.approx([0.0, 5.0 / math.sqrt(t.size - 1), 0.0])
 
 
 def test_step_metrics_are_reported_per_step_event() -> None:
