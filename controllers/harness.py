@@ -419,7 +419,9 @@ def _run_one(scenario: Scenario, controller: Controller | ControllerFactory, *, 
     est = ViconEstimator(estimator_config or ViconEstimatorConfig.from_vicon(vicon_cfg))
     # the ground station's wind observer knows only the controller's (possibly mismatched) model
     wind_est = WindEstimator(controller_params)
-    applied_last = f0.copy()
+    # what the ground station feeds it: the force it *commanded* over the last period (the observer
+    # runs it through the motor lag itself), not the plant's applied force (that would lag it twice)
+    commanded_last = f0.copy()
 
     n_ticks = math.floor(scenario.duration_s * control_rate_hz + 1e-9)
     K = n_ticks
@@ -464,7 +466,7 @@ def _run_one(scenario: Scenario, controller: Controller | ControllerFactory, *, 
                 w = wind_now.tolist()
                 estimate = replace(estimate, wind_ned_m_s=(w[0], w[1], w[2]), source="vicon+wind")
             elif estimate is not None:
-                estimate = wind_est.update(estimate, applied_last)
+                estimate = wind_est.update(estimate, commanded_last)
         if estimate is not None:
             e_pos[k] = estimate.position_ned_m
             e_vel[k] = estimate.velocity_ned_m_s
@@ -486,7 +488,7 @@ def _run_one(scenario: Scenario, controller: Controller | ControllerFactory, *, 
         energy += af.sum(axis=0) * phys_dt
         np.maximum(peak, af.max(axis=0), out=peak)
         f_app[k] = chunk.force_body_n.mean(axis=0)
-        applied_last = f_app[k]
+        commanded_last = cmd.copy()
         wind_now = chunk.wind_ned_m_s[-1]
         if estimator != "truth":
             for msg in chunk.messages:
@@ -621,7 +623,7 @@ def metrics(result: ScenarioResult | FamilyResult) -> dict[str, Any]:
                                "final": float(dist[-1])}
     limit = result.force_limit_n
     sat = np.abs(result.force_cmd_n) >= limit * (1.0 - 1e-3)
-    steps = np.diff(np.nan_to_num(result.force_cmd_n), axis=0)
+    cmd_steps = np.diff(np.nan_to_num(result.force_cmd_n), axis=0)
     out["forces"] = {
         "energy_n_s": result.energy_n_s.tolist(), "energy_total_n_s": float(result.energy_n_s.sum()),
         "peak_applied_n": result.peak_applied_n.tolist(),
@@ -630,8 +632,8 @@ def metrics(result: ScenarioResult | FamilyResult) -> dict[str, Any]:
         "saturation_fraction": sat.mean(axis=0).tolist(),
         "limit_n": limit.tolist(),
         # chatter: how much the command changes from one control period to the next, per axis
-        "step_change_rms_n": (np.sqrt(np.mean(steps**2, axis=0)) if steps.size else np.zeros(3)).tolist(),
-        "step_change_max_n": (np.max(np.abs(steps), axis=0) if steps.size else np.zeros(3)).tolist(),
+        "step_change_rms_n": (np.sqrt(np.mean(cmd_steps**2, axis=0)) if cmd_steps.size else np.zeros(3)).tolist(),
+        "step_change_max_n": (np.max(np.abs(cmd_steps), axis=0) if cmd_steps.size else np.zeros(3)).tolist(),
     }
     called = np.isfinite(result.ok)
     st = result.solve_time_s[called]

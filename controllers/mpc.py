@@ -264,8 +264,8 @@ class MpcConfig:
         design beyond 1 rad (the position nearly let go until the nose is round). With the thesis
         heading settings (1 m/s, 0.5 rad, no turn) such a wind from 135° or 225° rising to 6 m/s in
         20 s blew the hull 450 m away; now every direction stays within 25 m and comes back
-        (``station_wind``), within 12 m when the wind rises over 60 s (``station_wind_rising``, RMS
-        0.6-3.0 m).
+        (``station_wind``), within 10.4 m when the wind rises over 60 s (``station_wind_rising``, RMS
+        0.6-2.5 m).
 
         The error handed to the MPC capped at 1 m, not 0.5: back from a 3 m offset in a 6 m/s wind in
         RMS 0.55-1.18 m instead of 0.61-1.58, the 2 m y step settled in 16 s instead of 51 s (1.4 %

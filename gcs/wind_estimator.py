@@ -44,11 +44,18 @@ class WindEstimatorConfig:
     """Estimates beyond this are clipped (the filter is then reset on the next gap)."""
     max_gap_s: float = 1.0
     """A gap between estimates longer than this skips the update (no acceleration measurable)."""
+    velocity_lag_s: float = 0.1
+    """The estimated velocity lags the hull's (the VICON Kalman filter's smoothing); the modelled motor
+    force is lagged by as much again (a first-order stage) so that predicted and measured accelerations
+    line up, s (0: off). Measured in the scenario harness (VICON estimate): without it the PID's 3-D
+    targets RMS 5.1 m and its 2 m/s station lost from 90° and 315°; with 0.1 s 1.3 m and held."""
 
     def validate(self) -> None:
         for name in ("wind_walk_m_s_sqrt_s", "accel_noise_m_s2", "initial_std_m_s", "max_wind_m_s", "max_gap_s"):
             value = getattr(self, name)
             require(value > 0 and math.isfinite(value), f"{name} must be finite and > 0, got {value}")
+        require(self.velocity_lag_s >= 0 and math.isfinite(self.velocity_lag_s),
+                f"velocity_lag_s must be finite and >= 0, got {self.velocity_lag_s}")
 
 
 class WindEstimator:
@@ -66,6 +73,7 @@ class WindEstimator:
         self.P = np.eye(2) * self.config.initial_std_m_s**2
         self._prev: StateEstimate | None = None
         self._motor_force_n = np.zeros(3)
+        self._aligned_force_n = np.zeros(3)
         self.updates = 0
         self.frozen_updates = 0
 
@@ -94,12 +102,14 @@ class WindEstimator:
         if frozen:
             self._prev = None
             self._motor_force_n = cmd.copy()
+            self._aligned_force_n = cmd.copy()
             self.frozen_updates += 1
         else:
             self._prev = estimate
             dt = (estimate.stamp_ns - prev.stamp_ns) * 1e-9 if prev is not None else math.nan
             if prev is None or not 0.0 < dt <= self.config.max_gap_s:
                 self._motor_force_n = cmd.copy()  # no interval to integrate over: assume it settled
+                self._aligned_force_n = cmd.copy()
             else:
                 force = self._motor_mean(cmd, dt)
                 if estimate.healthy and prev.healthy:
@@ -108,15 +118,10 @@ class WindEstimator:
         return replace(estimate, wind_ned_m_s=w)
 
     def _motor_mean(self, cmd: FloatArray, dt: float) -> FloatArray:
-        """Mean motor force over ``dt`` under ``cmd`` through the first-order lag; advances the lag state."""
-        tau = self.motor_time_constant_s
-        f0 = self._motor_force_n
-        if tau <= 0.0:
-            self._motor_force_n = cmd.copy()
-            return cmd
-        decay = math.exp(-dt / tau)
-        mean = cmd + (f0 - cmd) * (tau / dt) * (1.0 - decay)
-        self._motor_force_n = cmd + (f0 - cmd) * decay
+        """Mean motor force over ``dt`` under ``cmd`` through the first-order lag (then the velocity-lag
+        stage, ``WindEstimatorConfig.velocity_lag_s``); advances both lag states."""
+        mean, self._motor_force_n = _lag_mean(self._motor_force_n, cmd, dt, self.motor_time_constant_s)
+        mean, self._aligned_force_n = _lag_mean(self._aligned_force_n, mean, dt, self.config.velocity_lag_s)
         return mean
 
     def _correct(self, prev: StateEstimate, now: StateEstimate, force: FloatArray, dt: float) -> None:
@@ -140,3 +145,12 @@ class WindEstimator:
         self.P = (np.eye(2) - K @ H) @ self.P
         self.P = 0.5 * (self.P + self.P.T)
         self.updates += 1
+
+
+def _lag_mean(state: FloatArray, inp: FloatArray, dt: float, tau: float) -> tuple[FloatArray, FloatArray]:
+    """Mean output over ``dt`` of a first-order lag (time constant ``tau``) from ``state`` under a constant
+    ``inp``, and its state at the end."""
+    if tau <= 0.0:
+        return inp.copy(), inp.copy()
+    decay = math.exp(-dt / tau)
+    return inp + (state - inp) * (tau / dt) * (1.0 - decay), inp + (state - inp) * decay

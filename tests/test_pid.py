@@ -241,7 +241,7 @@ def test_turns_into_a_2_m_s_wind_ramped_up_from_a_hover_and_holds_station(name: 
 @pytest.mark.parametrize("name,max_rms_m,max_final_m", [("forward", 0.1, 0.1), ("track", 0.3, 0.2),
                                                           ("targets3d", 2.0, 0.6)])
 def test_flies_the_harness_scenarios_with_the_vicon_estimate(name: str, max_rms_m: float, max_final_m: float) -> None:
-    # measured (seed 1): forward 0.036 / 0.03 m, track 0.155 / 0.03 m, targets3d 1.32 / 0.33 m (RMS / final)
+    # measured (seed 1, session 5): forward 0.037 / 0.03 m, track 0.155 / 0.03 m, targets3d 1.57 / 0.30 m (RMS / final)
     from controllers.harness import ScenarioResult, metrics, run_named
 
     r = run_named(name, "pid")

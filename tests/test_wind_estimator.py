@@ -62,11 +62,21 @@ def test_motor_lag_mean_and_floor_freeze() -> None:
     from blimp.params import THESIS_BLIMP
     from blimp.wire import StateEstimate
 
-    w = WindEstimator(replace(THESIS_BLIMP, motor_time_constant_s=0.1))
+    w = WindEstimator(replace(THESIS_BLIMP, motor_time_constant_s=0.1), WindEstimatorConfig(velocity_lag_s=0.0))
     # a 1 N step through a 0.1 s lag, averaged over 0.1 s: 1 - (1 - e^-1) = e^-1 short of 1
     mean = w._motor_mean(np.array([1.0, 0.0, 0.0]), 0.1)
     assert mean[0] == pytest.approx(1.0 - (1.0 - np.exp(-1.0)), rel=1e-9)
     assert w._motor_force_n[0] == pytest.approx(1.0 - np.exp(-1.0), rel=1e-9)
+    # the velocity-lag stage (default 0.1 s) lags that mean once more, as the VICON estimate's velocity
+    # lags the hull's: over the first period it passes on (1 - e^-1) of the first stage's mean e^-1 ...
+    w2 = WindEstimator(replace(THESIS_BLIMP, motor_time_constant_s=0.1))
+    assert w2.config.velocity_lag_s == 0.1
+    first = w2._motor_mean(np.array([1.0, 0.0, 0.0]), 0.1)
+    assert first[0] == pytest.approx(np.exp(-1.0) * np.exp(-1.0), rel=1e-9)
+    # ... and a held command comes through in full
+    for _ in range(100):
+        held = w2._motor_mean(np.array([1.0, 0.0, 0.0]), 0.1)
+    assert held[0] == pytest.approx(1.0, abs=1e-9)
     # on the floor nothing is learnt, however the hull is pushed (the floor's reaction is not modelled)
     est = StateEstimate(0, (0.0, 0.0, 0.0), (0.0,) * 3, (0.0,) * 3, (0.0,) * 3, (np.nan,) * 3, (0.01,) * 3, True,
                         "vicon")
