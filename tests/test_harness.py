@@ -272,6 +272,34 @@ def test_vicon_estimate_carries_the_observed_wind_or_the_ideal_sensor() -> None:
     assert isinstance(r, ScenarioResult) and r.estimator == "vicon+wind"
 
 
+def test_the_wind_observer_is_fed_the_commanded_force_as_the_ground_station_feeds_it(
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    """The observer runs the force through the motor lag itself (``gcs.station`` gives it the sent
+    force); the harness once gave it the plant's applied force, lagged twice (docs/controllers.md)."""
+    import controllers.harness as harness_mod
+    from gcs.wind_estimator import WindEstimator
+
+    fed: list[np.ndarray] = []
+
+    class Spy(WindEstimator):
+        def update(self, estimate: StateEstimate, applied_force_body_n: np.ndarray,
+                   frozen: bool = False) -> StateEstimate:
+            fed.append(np.array(applied_force_body_n, dtype=float))
+            return super().update(estimate, applied_force_body_n, frozen)
+
+    monkeypatch.setattr(harness_mod, "WindEstimator", Spy)
+    ystep = get_scenario("ystep")
+    assert isinstance(ystep, Scenario)
+    sc = replace(ystep, duration_s=20.0)  # the 1 m step at 10 s works the tail hard
+    r = run_scenario(sc, PdController(), seed=1)
+    assert isinstance(r, ScenarioResult) and len(fed) > 150
+    # each update gets the command of the period before it, exactly; the applied (lagged) force differs
+    n = len(fed)
+    cmds = r.force_cmd_n[-n - 1:-1]
+    assert np.array_equal(np.array(fed[1:]), cmds[1:])
+    assert float(np.max(np.abs(r.force_applied_n[-n - 1:-1] - cmds))) > 0.05
+
+
 def test_mismatch_perturbs_the_controllers_params_not_the_plants() -> None:
     seen: list[AirshipParams] = []
 
