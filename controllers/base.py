@@ -10,6 +10,7 @@ unhealthy estimate, unknown reference mode) gives ``ok=False`` and a zero force,
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any, Protocol
 
@@ -17,6 +18,7 @@ import numpy as np
 
 from blimp.frames import FloatArray, R_body_world
 from blimp.model import N_STATES
+from blimp.params import AirshipParams
 from blimp.wire import Reference, StateEstimate
 
 
@@ -52,6 +54,10 @@ class Controller(Protocol):
     def reset(self, force_body_n: FloatArray | None = None) -> None:
         """Forget history; start so that the first output continues from ``force_body_n``."""
         ...
+
+
+ControllerFactory = Callable[[AirshipParams], Controller]
+"""Builds a controller from the model parameters it should believe in."""
 
 
 def invalid(reason: str) -> ControlResult:

@@ -23,13 +23,11 @@ from typing import TYPE_CHECKING, Any
 
 from blimp.config import require
 from blimp.params import AirshipParams
-from controllers.base import Controller
+from controllers.base import Controller, ControllerFactory
 
 if TYPE_CHECKING:
     from controllers.mpc import MpcConfig
     from controllers.smc import SmcConfig
-
-ControllerFactory = Callable[[AirshipParams], Controller]
 
 
 @dataclass(frozen=True)
@@ -50,6 +48,11 @@ class FrontPoint:
     error: float
     energy_n_s: float
     failures: int
+
+    @property
+    def usable(self) -> bool:
+        """Counts for the front: no controller failures and a finite error."""
+        return self.failures == 0 and math.isfinite(self.error)
 
 
 MPC_MOVE_SCALES = (0.3, 1.0, 3.0, 10.0)
@@ -125,14 +128,13 @@ def point_of(design: Design, m: dict[str, Any]) -> FrontPoint:
 
 def least_energy(points: Sequence[FrontPoint], error: float) -> FrontPoint | None:
     """The design spending least energy among those tracking within ``error`` without failures."""
-    ok = [p for p in points if p.failures == 0 and math.isfinite(p.error) and p.error <= error]
+    ok = [p for p in points if p.usable and p.error <= error]
     return min(ok, key=lambda p: p.energy_n_s, default=None)
 
 
 def front(points: Sequence[FrontPoint]) -> list[FrontPoint]:
     """The designs on the front (none of the others both tracks better and spends less), by error."""
-    ok = sorted((p for p in points if p.failures == 0 and math.isfinite(p.error)),
-                key=lambda p: (p.error, p.energy_n_s))
+    ok = sorted((p for p in points if p.usable), key=lambda p: (p.error, p.energy_n_s))
     out: list[FrontPoint] = []
     for p in ok:
         if not out or p.energy_n_s < out[-1].energy_n_s:

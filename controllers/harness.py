@@ -40,7 +40,7 @@ from blimp.linearize import hover_trim
 from blimp.model import AirshipModel
 from blimp.params import K_DLIN, K_KAX, K_KCR, THESIS_BLIMP, AirshipParams, ModelConstants
 from blimp.wire import ImuSample, StateEstimate, ViconMarkers
-from controllers.base import Controller, ControlResult, estimate_from_state
+from controllers.base import Controller, ControllerFactory, ControlResult, estimate_from_state
 from controllers.scenarios import REFERENCE_FIELDS, Scenario, ScenarioFamily, StepEvent
 from gcs.estimator import ViconEstimator, ViconEstimatorConfig
 from gcs.wind_estimator import WindEstimator
@@ -48,9 +48,6 @@ from plant_emulator.sensors import AltimeterConfig, GpsConfig, ImuConfig, Sensor
 from plant_emulator.sim import PlantConfig, PlantSimulator
 
 log = logging.getLogger(__name__)
-
-ControllerFactory = Callable[[AirshipParams], Controller]
-"""Builds a controller from the model parameters it should believe in."""
 
 CONTROLLER_NAMES = ("pid", "smc", "mpc", "tvmpc")
 """Controllers ``blimp scenario compare`` runs by default, in this order."""
@@ -296,6 +293,13 @@ class ScenarioResult:
     def reference_of(self, name: str) -> FloatArray:
         """Reference series of a field of ``REFERENCE_FIELDS``."""
         return self.reference[:, REFERENCE_FIELDS.index(name)]
+
+    def position_error_m(self) -> FloatArray:
+        """Distance from the commanded position at each tick, m (axes the reference leaves free count 0)."""
+        pos_ref = np.column_stack([self.reference_of("north_m"), self.reference_of("east_m"),
+                                   -self.reference_of("altitude_m")])
+        d = self.x[:, 6:9] - pos_ref
+        return np.asarray(np.linalg.norm(np.where(np.isfinite(d), d, 0.0), axis=1))
 
 
 @dataclass
@@ -613,12 +617,7 @@ def metrics(result: ScenarioResult | FamilyResult) -> dict[str, Any]:
         outputs[name] = entry
     out["outputs"] = outputs
     # position error (3-D, where the reference commands position)
-    pos_ref = np.column_stack([result.reference_of("north_m"), result.reference_of("east_m"),
-                               -result.reference_of("altitude_m")])
-    pos = result.x[:, 6:9]
-    d = pos - pos_ref
-    d = np.where(np.isfinite(d), d, 0.0)
-    dist = np.linalg.norm(d, axis=1)
+    dist = result.position_error_m()
     out["position_error_m"] = {"rms": float(np.sqrt(np.mean(dist**2))), "max": float(np.max(dist)),
                                "final": float(dist[-1])}
     limit = result.force_limit_n
@@ -645,7 +644,7 @@ def metrics(result: ScenarioResult | FamilyResult) -> dict[str, Any]:
     out["first_failure"] = ({"time_s": result.failures[0][0], "status": result.failures[0][1]}
                             if result.failures else None)
     out["ticks_without_control"] = int(np.sum(~called))
-    est_err = np.linalg.norm(result.estimate_position_ned_m - pos, axis=1)
+    est_err = np.linalg.norm(result.estimate_position_ned_m - result.x[:, 6:9], axis=1)
     vel_err = np.linalg.norm(result.estimate_velocity_ned_m_s - result.ground_velocity_ned_m_s, axis=1)
     have = np.isfinite(est_err)
     out["estimator"] = {
@@ -658,11 +657,12 @@ def metrics(result: ScenarioResult | FamilyResult) -> dict[str, Any]:
     out["wind_max_m_s"] = float(np.max(np.linalg.norm(result.wind_ned_m_s, axis=1)))
     if math.isfinite(sc.hold_radius_m):
         judged = t >= sc.hold_from_s
-        within = bool(np.all(dist[judged] <= sc.hold_radius_m)) and bool(np.all(np.isfinite(result.x)))
+        finite = bool(np.all(np.isfinite(result.x)))
+        within = bool(np.all(dist[judged] <= sc.hold_radius_m)) and finite
         forces_ok = bool(np.all(np.abs(result.force_cmd_n) <= limit + 1e-9))
         out["held"] = within and forces_ok and not result.failures and int(np.sum(~called)) <= 5
         # not held, but back: blown off (e.g. while turning into a rising wind) and on station at the end
-        out["recovered"] = bool(np.all(np.isfinite(result.x))) and float(dist[-1]) <= sc.hold_radius_m
+        out["recovered"] = finite and float(dist[-1]) <= sc.hold_radius_m
     out["wall_time_s"] = result.wall_time_s
     out["realtime_factor"] = sc.duration_s / result.wall_time_s if result.wall_time_s > 0 else None
     return out

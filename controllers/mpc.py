@@ -255,9 +255,8 @@ class MpcConfig:
         hold diverges. Roll (and pitch) angle and rate weights of 10 and 1 damp it, and an along-axis
         position weight of 3 holds a 6 m/s head wind: RMS 0.22 m (VICON estimate; 1.20 m with the
         thesis weights), 0.20-0.21 m from every direction when the nose starts into the wind (with the
-        1 m error cap below; 0.22-0.23 with 0.5). No 8 m/s
-        operating point: the fins' drag makes that trim 6.4 N, past the ±5 N bounds (the design review
-        fails such a point).
+        1 m error cap below; 0.22-0.23 with 0.5). No 8 m/s operating point: the fins' drag makes that
+        trim 6.4 N, past the ±5 N bounds (the design review fails such a point).
 
         A wind rising from the side or behind while the nose points elsewhere: the into-wind heading
         from 0.5 m/s of estimated wind, the whole heading error handed to the MPC, and its turning

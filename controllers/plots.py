@@ -167,10 +167,7 @@ def plot_family(result: FamilyResult, path: Path, fm: dict[str, Any] | None = No
         lab = dict(member.scenario.labels)
         if lab.get("speed_m_s") != top:
             continue
-        ref = np.column_stack([member.reference_of("north_m"), member.reference_of("east_m"),
-                               -member.reference_of("altitude_m")])
-        err = np.linalg.norm(np.nan_to_num(member.x[:, 6:9] - ref), axis=1)
-        ax_time.plot(member.t_s, err, lw=1.0, label=f"from {lab['from_deg']:g}°")
+        ax_time.plot(member.t_s, member.position_error_m(), lw=1.0, label=f"from {lab['from_deg']:g}°")
     ax_time.set_yscale("symlog", linthresh=1.0)
     ax_time.set_xlabel("time (s)")
     ax_time.set_ylabel("distance from the point (m)")
@@ -258,11 +255,10 @@ def plot_energy_fronts(points: Sequence[FrontPoint], controllers: Sequence[str],
     least energy within an error (its front, a step curve); designs with failures hollow."""
     fig = Figure(figsize=(8, 5.2), layout="constrained")
     ax = fig.add_subplot(1, 1, 1)
-    ok = [p for p in points if p.failures == 0 and math.isfinite(p.error)]
-    top = max((p.error for p in ok), default=1.0) * 1.1
+    top = max((p.error for p in points if p.usable), default=1.0) * 1.1
     for i, c in enumerate(controllers):
         mine = [p for p in points if p.controller == c]
-        good = [p for p in mine if p.failures == 0 and math.isfinite(p.error)]
+        good = [p for p in mine if p.usable]
         ax.scatter([p.error for p in good], [p.energy_n_s for p in good], color=f"C{i}", s=22, label=f"{c} designs")
         bad = [p for p in mine if p not in good and math.isfinite(p.error)]
         if bad:

@@ -294,14 +294,15 @@ def energy(a: str, b: str, scenarios: list[str], out: Path, *, seed: int = 1, tr
     from controllers.harness import metrics, run_scenario
 
     params = AIRFRAMES[airframe]
+    estimator = "truth" if truth else "vicon"
     designs = [*DESIGN_SWEEPS[a](params), *DESIGN_SWEEPS[b](params)]
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
     total = len(designs) * len(scenarios)
-    report: dict[str, Any] = {"seed": seed, "estimator": "truth" if truth else "vicon", "airframe": airframe,
+    report: dict[str, Any] = {"seed": seed, "estimator": estimator, "airframe": airframe,
                               "controllers": [a, b], "scenarios": {}}
     lines = [f"# Energy at equal tracking error ({a} against {b})\n",
-             f"seed {seed}, {'truth' if truth else 'vicon'} estimate, {airframe} airframe. E(e): the least "
+             f"seed {seed}, {estimator} estimate, {airframe} airframe. E(e): the least "
              "∫|F|dt (N s) of any design tracking within e (root-sum-square of the outputs' RMS errors).\n"]
     k = 0
     for s in scenarios:
@@ -309,7 +310,7 @@ def energy(a: str, b: str, scenarios: list[str], out: Path, *, seed: int = 1, tr
         points: list[FrontPoint] = []
         for d in designs:
             k += 1
-            res = run_scenario(sc, d.build, seed=seed, estimator="truth" if truth else "vicon", plant_params=params,
+            res = run_scenario(sc, d.build, seed=seed, estimator=estimator, plant_params=params,
                                controller_name=d.controller)
             pt = point_of(d, metrics(res))
             points.append(pt)

@@ -48,7 +48,7 @@ class WindEstimatorConfig:
     """The estimated velocity lags the hull's (the VICON Kalman filter's smoothing); the modelled motor
     force is lagged by as much again (a first-order stage) so that predicted and measured accelerations
     line up, s (0: off). Measured in the scenario harness (VICON estimate): without it the PID's 3-D
-    targets RMS 5.1 m and its 2 m/s station lost from 90° and 315°; with 0.1 s 1.3 m and held."""
+    targets RMS 5.1 m, with 0.1 s 1.57 m."""
 
     def validate(self) -> None:
         for name in ("wind_walk_m_s_sqrt_s", "accel_noise_m_s2", "initial_std_m_s", "max_wind_m_s", "max_gap_s"):
