@@ -94,6 +94,40 @@ def load(cls: type[T], mapping: dict[str, Any], path: str = "") -> T:
     return obj
 
 
+def overlay(base: T, mapping: dict[str, Any], path: str = "") -> T:
+    """``base`` (a dataclass instance) with the keys of ``mapping`` replaced, nested tables overlaid in turn,
+    converted and validated like :func:`load`; errors name the key path."""
+    cls = type(base)
+    if not dataclasses.is_dataclass(base) or isinstance(base, type):
+        raise TypeError(cls)
+    values: dict[str, Any] = {}
+    for f in dataclasses.fields(base):  # type: ignore[arg-type]
+        if f.name not in mapping:
+            continue
+        current = getattr(base, f.name)
+        key_path = f"{path}.{f.name}" if path else f.name
+        if dataclasses.is_dataclass(current) and isinstance(mapping[f.name], dict):
+            values[f.name] = overlay(current, mapping[f.name], key_path)
+        else:
+            values[f.name] = mapping[f.name]
+    unknown = sorted(set(mapping) - {f.name for f in dataclasses.fields(base)})  # type: ignore[arg-type]
+    if unknown:
+        raise ConfigError(f"unknown key(s) {', '.join(map(repr, unknown))} in {path or cls.__name__}")
+    hints = typing.get_type_hints(cls)
+    converted = {k: (v if dataclasses.is_dataclass(v) else _convert(v, hints[k], f"{path}.{k}" if path else k))
+                 for k, v in values.items()}
+    obj = dataclasses.replace(base, **converted)  # type: ignore[type-var]
+    validate = getattr(obj, "validate", None)
+    if callable(validate):
+        try:
+            validate()
+        except ConfigError:
+            raise
+        except ValueError as exc:
+            raise ConfigError(f"{path or cls.__name__}: {exc}") from None
+    return obj
+
+
 def load_toml(cls: type[T], path: str | Path, section: str | None = None) -> T:
     """Load ``cls`` from a TOML file (optionally one table of it)."""
     p = Path(path)

@@ -40,7 +40,7 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
     rs = p.add_argument_group("re-simulation (offline: publishes nothing)")
     rs.add_argument("--resim", action="store_true",
                     help="run the logged sensor and operator stream through --controller instead of replaying, and "
-                    "write the commands it would have sent beside the recorded ones (gcs.resim)")
+                    "write the commands it would have sent beside the recorded ones (gcs.resim; run by gcs.resim_cli)")
     rs.add_argument("--controller", default=None, metavar="NAME", help="controller of the re-simulation (pid, smc, "
                     "mpc, tvmpc)")
     rs.add_argument("--out", default=None, metavar="OUT.mcap",
@@ -49,37 +49,12 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
     return p
 
 
-def _run_resim(args: argparse.Namespace) -> int:
-    from pathlib import Path
-
-    from bridge.replay import LogReadError, load_log
-    from gcs.resim import resimulate, write_with_resim
-    from gcs.station import load_config
-
-    if not args.controller:
-        sys.stderr.write("blimp replay: --resim needs --controller NAME\n")
-        return 2
-    log_path = Path(args.log)
-    out = Path(args.out) if args.out else log_path.with_name(f"{log_path.stem}-resim-{args.controller}.mcap")
-    try:
-        log = load_log(log_path)
-        config = load_config(args.config) if args.config else None
-        result = resimulate(log, args.controller, config)
-    except (LogReadError, ValueError) as exc:
-        sys.stderr.write(f"blimp replay: {exc}\n")
-        return 2
-    n = write_with_resim(log_path, out, result)
-    sys.stdout.write(result.summary() + "\n")
-    sys.stdout.write(f"wrote {n} messages to {out} (re-simulated commands on "
-                     f"blimp/{result.vehicle_id}/resim/force_cmd)\n")
-    return 0
-
-
 def run(args: argparse.Namespace) -> int:
     from bridge.replay import LogReadError, run_replay, stdin_controls
 
-    if args.resim:
-        return _run_resim(args)
+    if args.resim:  # the ``blimp`` command hands --resim to gcs.resim_cli before this
+        sys.stderr.write("blimp replay: --resim runs the ground station; use 'blimp replay LOG --resim ...'\n")
+        return 2
 
     speed = 0.0 if args.max else args.speed
     if speed < 0 or speed != speed or speed == float("inf"):

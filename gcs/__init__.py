@@ -1,5 +1,5 @@
 """The ground station: estimator, guidance, controller runner, supervisor, recorder.
 
 For now it holds the scripted hover (``gcs.scripted_hover``) that flies the emulator over MAVLink,
-and ``blimp demo`` (``gcs.demo``), which starts the stack.
+and ``blimp demo`` (``stack.demo``), which starts the stack.
 """

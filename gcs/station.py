@@ -193,7 +193,7 @@ def build_runner(config: GcsConfig, params: AirshipParams = THESIS_BLIMP,
                  review: Callable[[str, Controller], str] | None = None) -> ControllerRunner:
     """Build every configured controller, review it, and the runner around them (CPU only, seconds for MPC)."""
     if build is None:
-        from controllers.harness import build_controller
+        from controllers.registry import build_controller
 
         def build(name: str) -> Controller:
             return build_controller(name, params)

@@ -44,8 +44,8 @@ def wait_for(condition: Callable[[], T], timeout_s: float, what: str = "conditio
 
 
 def blimp_command() -> list[str]:
-    """The ``blimp`` console entry point of this environment (``blimp.cli.blimp_argv``)."""
-    from blimp.cli import blimp_argv
+    """The ``blimp`` console entry point of this environment (``stack.launcher.blimp_argv``)."""
+    from stack.launcher import blimp_argv
 
     return blimp_argv()
 

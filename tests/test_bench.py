@@ -5,7 +5,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-from blimp.cli import main
+from commands import main
 
 
 def test_bench_emulator_quick_writes_json(tmp_path: Path) -> None:

@@ -14,7 +14,7 @@ from pathlib import Path
 import pytest
 from conftest import blimp_command
 
-from plant_emulator.bench_soak import first_last_median, slope_per_hour
+from studies.bench_soak import first_last_median, slope_per_hour
 
 PROCESSES = {"router", "recorder", "bridge", "gcs", "emulator"}
 

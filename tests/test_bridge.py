@@ -457,7 +457,7 @@ def test_bridge_command_without_the_vicon_package_exits_2_and_says_what_to_insta
         monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]) -> None:
     import sys
 
-    from blimp.cli import main
+    from commands import main
 
     monkeypatch.setitem(sys.modules, "pyvicon_datastream", None)  # import fails as if not installed
     assert main(["bridge", "--vicon", "192.0.2.1"]) == 2
@@ -465,7 +465,7 @@ def test_bridge_command_without_the_vicon_package_exits_2_and_says_what_to_insta
 
 
 def test_bridge_command_rejects_bad_options(capsys: pytest.CaptureFixture[str]) -> None:
-    from blimp.cli import main
+    from commands import main
 
     assert main(["bridge", "--stream", "HIGHRES_IMU"]) == 2
     assert main(["bridge", "--link-timeout", "-1"]) == 2

@@ -415,8 +415,8 @@ def test_vicon_only_bridge_publishes_markers_in_ned_metres(processes: Processes,
 
 
 def test_bridge_bench_smoke() -> None:
-    """``python -m bridge.bench`` runs end to end and reports every figure (values are not asserted as speeds)."""
-    from bridge.bench import run_bench
+    """``python -m studies.bench_bridge`` runs end to end and reports every figure (speeds not asserted)."""
+    from studies.bench_bridge import run_bench
 
     r = run_bench(samples=20)
     assert r["command_zenoh_to_mavlink"]["n"] == 20 and r["telemetry_mavlink_to_zenoh"]["n"] == 20

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pytest
 
-from blimp.cli import build_parser
+from commands import build_parser
 
 ENDPOINTS = ["--connect", "tcp/127.0.0.1:7447", "--connect", "tcp/127.0.0.2:7447", "--listen", "tcp/127.0.0.1:0",
              "--mode", "client", "--zenoh-config", "config/zenoh/client-gcs.json5"]

@@ -12,7 +12,7 @@ from typing import Any
 import pytest
 from conftest import REPO_ROOT
 
-from blimp.cli import build_parser
+from commands import build_parser
 
 
 def _compose_binary() -> str | None:

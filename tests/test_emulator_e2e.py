@@ -24,7 +24,7 @@ from pymavlink.dialects.v20 import common as M  # noqa: N812 - MAVLink's own con
 
 from blimp import vehicle_link as vl
 from blimp import wire
-from bridge.udp_ground import LinkSender
+from studies.udp_ground import LinkSender
 
 pytestmark = pytest.mark.e2e
 log = logging.getLogger(__name__)
@@ -34,7 +34,7 @@ STARTUP_S = 20.0
 
 
 class MavClient(LinkSender):
-    """A minimal GCS on a raw UDP socket (``bridge.udp_ground``): listens on ``port`` (the emulator's
+    """A minimal GCS on a raw UDP socket (``studies.udp_ground``): listens on ``port`` (the emulator's
     udpout target) and keeps every message it decodes in ``received``."""
 
     def __init__(self, port: int, key: bytes | None = None) -> None:

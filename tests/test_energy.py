@@ -1,4 +1,4 @@
-"""Energy at equal tracking error (``controllers.energy``, ``blimp scenario energy``)."""
+"""Energy at equal tracking error (``studies.energy``, ``blimp scenario energy``)."""
 
 from __future__ import annotations
 
@@ -10,9 +10,9 @@ from pathlib import Path
 import pytest
 
 from blimp.params import THESIS_BLIMP
-from controllers.energy import FrontPoint, compare_at_equal_error, front, least_energy, mpc_designs, smc_designs
-from controllers.scenario_cli import energy
-from controllers.scenario_cli import main as scenario_main
+from studies.energy import FrontPoint, compare_at_equal_error, front, least_energy, mpc_designs, smc_designs
+from studies.scenario_cli import energy
+from studies.scenario_cli import main as scenario_main
 
 
 def _p(c: str, e: float, energy: float, failures: int = 0, label: str = "") -> FrontPoint:

@@ -18,7 +18,7 @@ import time
 import pytest
 from conftest import Processes, free_udp_port, wait_for
 
-from bridge.fault_proxy import DROP_ALL, PASS, FaultCore, FaultProxy, FaultSpec, parse_host_port
+from studies.fault_proxy import DROP_ALL, PASS, FaultCore, FaultProxy, FaultSpec, parse_host_port
 
 
 def test_passthrough_releases_at_once_in_order() -> None:
@@ -168,7 +168,7 @@ def test_command_line_proxy_ready_line_sigusr1_outage_and_clean_exit(processes: 
     vehicle = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     vport = free_udp_port()
     try:
-        proc = processes.start([sys.executable, "-m", "bridge.fault_proxy", "--vehicle-side", f"127.0.0.1:{vport}",
+        proc = processes.start([sys.executable, "-m", "studies.fault_proxy", "--vehicle-side", f"127.0.0.1:{vport}",
                                 "--ground", f"127.0.0.1:{ground.getsockname()[1]}", "--up-delay-ms", "20",
                                 "--seed", "4"], name="proxy")
         wait_for(lambda: "fault proxy ready" in processes.log_text(proc), 10.0, "the readiness line")
@@ -202,7 +202,7 @@ def _recv_from(sock: socket.socket) -> tuple[bytes, tuple[str, int]] | None:
 
 
 def test_bad_command_line_is_refused_with_the_field() -> None:
-    from bridge.fault_proxy import main
+    from studies.fault_proxy import main
 
     assert main(["--vehicle-side", "127.0.0.1:0", "--ground", "127.0.0.1:9", "--up-drop", "2"]) == 2
 
@@ -213,7 +213,7 @@ def test_bad_command_line_is_refused_with_the_field() -> None:
 
 @pytest.mark.e2e
 def test_emulator_fails_safe_on_a_cut_link_recovers_and_rides_out_degraded_links() -> None:
-    from plant_emulator.bench_faults import DEGRADED, run_link_faults
+    from studies.bench_faults import DEGRADED, run_link_faults
 
     r = run_link_faults(phase_s=2.0, outage_s=1.5, seed=1)
     timeout = r.command_timeout_s
@@ -243,7 +243,7 @@ def test_emulator_fails_safe_on_a_cut_link_recovers_and_rides_out_degraded_links
 def test_bench_faults_is_a_blimp_bench_target() -> None:
     import argparse
 
-    from plant_emulator import bench
+    from studies import bench
 
     parser = argparse.ArgumentParser()
     bench.add_parser(parser.add_subparsers(dest="command"))

@@ -21,7 +21,8 @@ from hypothesis import strategies as st
 from pymavlink.dialects.v20 import common as M  # noqa: N812
 
 from blimp import vehicle_link as vl
-from plant_emulator.fuzz import (
+from plant_emulator.vehicle import _DATAGRAM_ERRORS, Vehicle, VehicleSettings
+from studies.fuzz_vehicle import (
     KINDS,
     DatagramFuzzer,
     check_invariants,
@@ -32,7 +33,6 @@ from plant_emulator.fuzz import (
     rejection_counts,
     vehicle_answers,
 )
-from plant_emulator.vehicle import _DATAGRAM_ERRORS, Vehicle, VehicleSettings
 
 KEY = bytes(range(32))
 

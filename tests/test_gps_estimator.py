@@ -10,7 +10,7 @@ import pytest
 
 from blimp.wire import AltimeterSample, GpsFix, ImuSample
 from controllers.base import estimate_from_state, position_reference
-from controllers.harness import build_controller
+from controllers.registry import build_controller
 from gcs.gps_estimator import GpsImuConfig, GpsImuEstimator
 from plant_emulator.sim import PlantConfig, PlantSimulator
 

@@ -15,21 +15,21 @@ from blimp.linearize import hover_trim
 from blimp.model import AirshipModel
 from blimp.params import THESIS_BLIMP, AirshipParams
 from blimp.wire import Reference, StateEstimate
-from controllers import scenario_cli
 from controllers.base import ControlResult, check_inputs, invalid
-from controllers.harness import (
-    ControllerUnavailableError,
+from controllers.registry import UnknownControllerError, build_controller
+from plant_emulator.wind import WindModel
+from studies import scenario_cli
+from studies.harness import (
     FamilyResult,
     Mismatch,
     ScenarioResult,
-    build_controller,
     hull_drag_limits,
     metrics,
     run_scenario,
     step_response_metrics,
     write_outputs,
 )
-from controllers.scenarios import (
+from studies.scenarios import (
     LineTrack,
     Scenario,
     StepEvent,
@@ -40,7 +40,6 @@ from controllers.scenarios import (
     station_wind,
     wind_from,
 )
-from plant_emulator.wind import WindModel
 
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 
@@ -276,7 +275,7 @@ def test_the_wind_observer_is_fed_the_commanded_force_as_the_ground_station_feed
         monkeypatch: pytest.MonkeyPatch) -> None:
     """The observer runs the force through the motor lag itself (``gcs.station`` gives it the sent
     force); the harness once gave it the plant's applied force, lagged twice (docs/controllers.md)."""
-    import controllers.harness as harness_mod
+    import studies.harness as harness_mod
     from gcs.wind_estimator import WindEstimator
 
     fed: list[np.ndarray] = []
@@ -382,12 +381,8 @@ def test_registered_scenarios_and_their_reference_programs() -> None:
 
 
 def test_build_controller_names_what_is_missing() -> None:
-    with pytest.raises(ControllerUnavailableError, match="unknown controller 'foo'"):
+    with pytest.raises(UnknownControllerError, match="unknown controller 'foo'; choose from pid, smc, mpc"):
         build_controller("foo")
-    from controllers import harness
-
-    with pytest.raises(ControllerUnavailableError, match=r"controllers\.not_written_yet"):
-        harness._load("controllers.not_written_yet", "bar")
 
 
 def test_cli_compare_marks_unavailable_controllers_and_writes_one_table(tmp_path: Path, capsys) -> None:

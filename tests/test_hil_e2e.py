@@ -21,8 +21,8 @@ from mcap.reader import SeekingReader
 
 from blimp import wire
 from blimp.zenoh_session import REPLAY_ATTACHMENT, open_session
-from bridge.fault_proxy import FaultProxy, FaultSpec
 from gcs.missions import LEG_YAWS_RAD, LEGS_NED_M
+from studies.fault_proxy import FaultProxy, FaultSpec
 
 pytestmark = pytest.mark.e2e
 VEHICLE = "hil"

@@ -14,7 +14,6 @@ from blimp.model import AirshipModel
 from blimp.params import THESIS_BLIMP, AirshipParams
 from blimp.wire import Reference
 from controllers.base import estimate_from_state, position_reference, speed_reference
-from controllers.bench import blas_threads
 from controllers.mpc import LinearMpc, MpcConfig, OsqpSettings, TimeVaryingMpc, mpc_from_config
 from controllers.mpc_design import (
     DesignError,
@@ -24,6 +23,7 @@ from controllers.mpc_design import (
     operating_point,
     thesis_prediction_matrices,
 )
+from studies.bench_controllers import blas_threads
 
 PERTURBED = THESIS_BLIMP.perturbed(mass_kg=1.1, added_mass=0.8, cd_axial_volumetric=1.3)
 # a smaller schedule where the test does not need the whole preset
@@ -326,8 +326,8 @@ def test_tracks_the_thesis_line_with_the_reference_velocity(time_varying: bool, 
     (tvmpc), final error < 0.01 m. Before: a hover target 0.5 m ahead, 0.2 m/s, 80 m behind at 100 s.
     Fragile (measured, seeds 1-4 of the sensor noise): mpc 0.29 / 0.22 / 17 / 0.26 m, tvmpc 0.25 / 0.28 /
     1.25 / - m; with seed 3 the linear MPC overshoots the start (1.5 m/s), yaws and diverges."""
-    from controllers.harness import ScenarioResult, metrics, run_scenario
-    from controllers.scenarios import track
+    from studies.harness import ScenarioResult, metrics, run_scenario
+    from studies.scenarios import track
 
     ctrl = mpc_from_config(MpcConfig(modes=("position",)), time_varying=time_varying)
     res = run_scenario(track(), ctrl, seed=1)
@@ -350,9 +350,10 @@ def test_finned_airframe_gets_its_preset_and_holds_a_6_m_s_head_wind_on_the_vico
     wind ramped from 0 over 20 s. With the thesis weights the same run ends RMS 1.20 m, max 2.9 m.
     """
     from blimp.params import FINNED_BLIMP
-    from controllers.harness import FamilyResult, build_controller, family_metrics, run_scenario
+    from controllers.registry import build_controller
     from controllers.review import review
-    from controllers.scenarios import station_wind
+    from studies.harness import FamilyResult, family_metrics, run_scenario
+    from studies.scenarios import station_wind
 
     assert MpcConfig.for_airframe(FINNED_BLIMP) == MpcConfig.finned()
     assert MpcConfig.for_airframe(THESIS_BLIMP) == MpcConfig.thesis()
@@ -377,8 +378,9 @@ def test_finned_mpc_turns_into_a_wind_rising_from_behind_and_comes_back_to_its_p
     side wind from 135° rising over 20 s 450 m. VICON markers → estimator in the loop.
     """
     from blimp.params import FINNED_BLIMP
-    from controllers.harness import FamilyResult, build_controller, family_metrics, run_scenario
-    from controllers.scenarios import ScenarioFamily, get_scenario, station_wind
+    from controllers.registry import build_controller
+    from studies.harness import FamilyResult, family_metrics, run_scenario
+    from studies.scenarios import ScenarioFamily, get_scenario, station_wind
 
     rising = get_scenario("station_wind_rising")
     assert isinstance(rising, ScenarioFamily)

@@ -16,7 +16,7 @@ from blimp.params import THESIS_BLIMP
 from blimp.wire import Reference, StateEstimate
 from controllers.base import ControlResult, estimate_from_state, position_reference, speed_reference
 from controllers.pid import LoopGains, PidConfig, PidController, SteeringConfig
-from controllers.pso import SCENARIOS, Scenario, pid_config_toml, simulate_controller, step_metrics
+from studies.pso import SCENARIOS, Scenario, pid_config_toml, simulate_controller, step_metrics
 
 LIMIT = 5.0 + 1e-12
 
@@ -242,7 +242,7 @@ def test_turns_into_a_2_m_s_wind_ramped_up_from_a_hover_and_holds_station(name: 
                                                           ("targets3d", 2.0, 0.6)])
 def test_flies_the_harness_scenarios_with_the_vicon_estimate(name: str, max_rms_m: float, max_final_m: float) -> None:
     # measured (seed 1, session 5): forward 0.037 / 0.03 m, track 0.155 / 0.03 m, targets3d 1.57 / 0.30 m (RMS / final)
-    from controllers.harness import ScenarioResult, metrics, run_named
+    from studies.harness import ScenarioResult, metrics, run_named
 
     r = run_named(name, "pid")
     assert isinstance(r, ScenarioResult)

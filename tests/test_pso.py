@@ -10,9 +10,9 @@ import numpy as np
 import pytest
 
 from blimp.config import load_toml
-from controllers import tune_cli
 from controllers.pid import LoopGains, PidConfig, PidController, gains_vector
-from controllers.pso import (
+from studies import tune_cli
+from studies.pso import (
     SCENARIOS,
     CostConfig,
     GainBound,

@@ -18,9 +18,9 @@ from mcap.reader import SeekingReader
 from mcap.stream_reader import StreamReader
 
 from blimp import wire
-from blimp.cli import main as blimp_main
 from blimp.zenoh_session import REPLAY_ATTACHMENT, is_replay
 from bridge.replay import ReplayClock, ReplayPlan, apply_command
+from commands import main as blimp_main
 from gcs import log_cli
 from gcs.recorder import McapRecorder, envelope, measure_throughput
 

@@ -8,9 +8,9 @@ from dataclasses import replace
 
 import pytest
 
-from controllers.bench import blas_threads
 from controllers.mpc import LinearMpc, MpcConfig
 from controllers.review import FAIL, PASS, WARN, review
+from studies.bench_controllers import blas_threads
 
 SMALL = MpcConfig(operating_airspeeds_m_s=(0.0, 1.0, 3.0, 6.0), speed_yaw_schedule_deg=0.0)
 NAMES = ("MPC object creation", "Weights", "Soft constraints", "QP Hessian matrix validity",

@@ -11,7 +11,7 @@ import pytest
 from blimp.frames import FloatArray
 from blimp.wire import Reference, StateEstimate
 from controllers.base import ControlResult, estimate_from_state, position_reference
-from controllers.harness import build_controller
+from controllers.registry import build_controller
 from gcs.runner import ControllerRunner, RunnerConfig, review_verdict
 
 

@@ -1,5 +1,5 @@
 """MAVLink 2 signing end to end: a real ``blimp emulator --signing-key``, our own sender
-(``bridge.udp_ground.LinkSender`` on ``blimp.vehicle_link``) with the right key, intruders that
+(``studies.udp_ground.LinkSender`` on ``blimp.vehicle_link``) with the right key, intruders that
 send unsigned and wrongly signed setpoints and arm/disarm commands, and MAVProxy with a wrong (and the
 right) passphrase.
 
@@ -24,8 +24,8 @@ from conftest import Processes, blimp_command, free_udp_port, wait_for
 from pymavlink.dialects.v20 import common as M  # noqa: N812
 
 from blimp import vehicle_link as vl
-from bridge.udp_ground import LinkSender
 from plant_emulator.vehicle import FORCE_DISARM_MAGIC
+from studies.udp_ground import LinkSender
 
 KEY = bytes(range(200, 232))
 WRONG_KEY = bytes(range(1, 33))

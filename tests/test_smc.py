@@ -12,8 +12,8 @@ from blimp.linearize import hover_trim, trim
 from blimp.model import AirshipModel
 from blimp.params import THESIS_BLIMP
 from controllers.base import ControlResult, estimate_from_state, position_reference, speed_reference
-from controllers.pso import SCENARIOS, Plant, Scenario, simulate_controller, step_metrics
 from controllers.smc import SmcConfig, SmcController
+from studies.pso import SCENARIOS, Plant, Scenario, simulate_controller, step_metrics
 
 LIMIT = 5.0 + 1e-12
 # station keeping in a steady 3 m/s wind from the east, starting at the trim that holds the origin,
@@ -186,7 +186,7 @@ def test_integral_action_removes_the_steady_error_of_a_heavier_hull() -> None:
 def test_harness_run_with_the_vicon_estimate_is_ok_on_every_step(controller: str) -> None:
     # the y steps in gusts up to 6 m/s with the VICON estimate and its noisy wind observer: the first
     # pass returned ok=False on most of these steps ("no trim" for the estimated wind)
-    from controllers.harness import ScenarioResult, metrics, run_named
+    from studies.harness import ScenarioResult, metrics, run_named
 
     r = run_named("ystep_wind", controller)
     assert isinstance(r, ScenarioResult)

@@ -28,7 +28,7 @@ from blimp.wire import (
     VehicleStatus,
     ViconMarkers,
 )
-from controllers.harness import build_controller
+from controllers.registry import build_controller
 from gcs import foxglove
 from gcs.station import GcsConfig, Station, load_config, make_station
 from plant_emulator.sim import PlantConfig, PlantSimulator

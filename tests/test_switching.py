@@ -17,8 +17,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from controllers.harness import ScenarioResult, SwitchingController, build_controller, run_scenario
-from controllers.scenarios import Scenario, StepEvent, StepProgram
+from controllers.registry import build_controller
+from controllers.switching import SwitchingController
+from studies.harness import ScenarioResult, run_scenario
+from studies.scenarios import Scenario, StepEvent, StepProgram
 
 RATE_LIMIT_N_S = 20.0
 DT_S = 0.1

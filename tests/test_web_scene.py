@@ -254,7 +254,7 @@ def test_web_refuses_a_remote_bind_without_the_flag() -> None:
     import subprocess
     import sys
 
-    out = subprocess.run([sys.executable, "-m", "blimp.cli", "web", "--host", "0.0.0.0", "--no-zenoh"],
+    out = subprocess.run([sys.executable, "-m", "commands", "web", "--host", "0.0.0.0", "--no-zenoh"],
                          capture_output=True, text=True, timeout=60)
     assert out.returncode == 2
     assert "--allow-remote" in out.stderr

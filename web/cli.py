@@ -75,7 +75,7 @@ def gcs_geofence(path: str | None) -> Any:
     import tomllib
 
     from blimp.config import load
-    from gcs.supervisor import GeofenceConfig
+    from blimp.geofence import GeofenceConfig
     from web.scene import Box
 
     fence = GeofenceConfig()

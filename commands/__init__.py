@@ -1,4 +1,4 @@
-"""The ``blimp`` command: one subcommand per process or tool.
+"""The ``blimp`` command: one subcommand per process or tool, on top of every room and imported by none.
 
 Each room registers its own subcommand (``add_parser(subparsers)`` plus ``run(args) -> int``), so
 this module only wires them together and imports nothing heavy until a subcommand runs.
@@ -15,10 +15,10 @@ import sys
 SUBCOMMANDS = {
     "emulator": "plant_emulator.cli",
     "hover": "gcs.scripted_hover",
-    "demo": "gcs.demo",
-    "bench": "plant_emulator.bench",
-    "scenario": "controllers.scenario_cli",
-    "tune": "controllers.tune_cli",
+    "demo": "stack.demo",
+    "bench": "studies.bench",
+    "scenario": "studies.scenario_cli",
+    "tune": "studies.tune_cli",
     "log": "gcs.log_cli",
     "replay": "bridge.replay_cli",
     "bridge": "bridge.cli",
@@ -26,19 +26,6 @@ SUBCOMMANDS = {
     "web": "web.cli",
     "router": "blimp.router_cli",
 }
-
-
-def blimp_argv() -> list[str]:
-    """How to start ``blimp`` as a subprocess of this environment: its console script beside the running
-    interpreter, else the one on PATH, else ``python -m blimp.cli``."""
-    import shutil
-    from pathlib import Path
-
-    exe = Path(sys.executable).with_name("blimp")
-    if exe.exists():
-        return [str(exe)]
-    found = shutil.which("blimp")
-    return [found] if found else [sys.executable, "-m", "blimp.cli"]
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -70,7 +57,10 @@ def main(argv: list[str] | None = None) -> int:
         parser.error(f"subcommand {args.command!r} cannot load: {args.broken_import}")
     level = logging.WARNING - 10 * (args.verbose + getattr(args, "sub_verbose", 0) + 1)
     logging.basicConfig(level=max(level, logging.DEBUG), format="%(asctime)s %(name)s %(levelname)s %(message)s")
-    module = importlib.import_module(SUBCOMMANDS[args.command])
+    module_name = SUBCOMMANDS[args.command]
+    if args.command == "replay" and getattr(args, "resim", False):
+        module_name = "gcs.resim_cli"  # the replay grammar, flown by the ground station offline
+    module = importlib.import_module(module_name)
     try:
         return int(module.run(args) or 0)
     except KeyboardInterrupt:

@@ -7,11 +7,11 @@
     blimp scenario compare --out DIR [--controllers pid,smc,mpc,tvmpc] [--scenarios ...] [--seed N]
     blimp scenario energy --out DIR [--controllers mpc,smc] [--scenarios forward,track] [--seed N]
 
-A run writes ``DIR/metrics.json`` and PNG figures (``controllers.plots``). ``compare`` writes one
+A run writes ``DIR/metrics.json`` and PNG figures (``studies.plots``). ``compare`` writes one
 sub-directory per controller and scenario plus ``DIR/compare.md`` and ``DIR/compare.json`` (one
 table: every controller on every scenario), ``DIR/compare_<scenario>.png`` (every controller on one
 figure per scenario) and prints the table. ``energy`` flies a sweep of designs of each controller
-(``controllers.energy``) and writes ``DIR/energy.json``, ``DIR/energy.md`` and ``DIR/energy_<scenario>.png``:
+(``studies.energy``) and writes ``DIR/energy.json``, ``DIR/energy.md`` and ``DIR/energy_<scenario>.png``:
 the least energy each spends at equal tracking error. Progress lines go to stdout.
 """
 
@@ -27,18 +27,15 @@ from typing import Any
 
 from blimp.config import require
 from blimp.params import FINNED_BLIMP, THESIS_BLIMP
-from controllers.energy import DESIGN_SWEEPS, FrontPoint, compare_at_equal_error, front, point_of
-from controllers.harness import (
-    CONTROLLER_NAMES,
-    EXTRA_CONTROLLER_NAMES,
-    ControllerUnavailableError,
+from controllers.registry import CONTROLLER_NAMES, REGISTRY, UnknownControllerError, build_controller
+from studies.energy import DESIGN_SWEEPS, FrontPoint, compare_at_equal_error, front, point_of
+from studies.harness import (
     Mismatch,
-    build_controller,
     run_named,
     write_json,
     write_outputs,
 )
-from controllers.scenarios import COMPARE_SCENARIOS, ScenarioFamily, get_scenario, scenario_names
+from studies.scenarios import COMPARE_SCENARIOS, ScenarioFamily, get_scenario, scenario_names
 
 ENERGY_SCENARIOS = ("forward", "track")
 """``blimp scenario energy``'s default scenarios: the two the thesis flew where both controllers track."""
@@ -57,7 +54,7 @@ def add_parser(subparsers: Any) -> None:
         "sliding-mode controller and compares their energy at equal tracking error; 'list' lists the scenarios.")
     p.add_argument("name", metavar="NAME", help="scenario name, 'compare', 'energy' or 'list'")
     p.add_argument("--controller", "-c", default="pid",
-                   help=f"controller ({', '.join(CONTROLLER_NAMES + EXTRA_CONTROLLER_NAMES)})")
+                   help=f"controller ({', '.join(REGISTRY)})")
     p.add_argument("--out", "-o", type=Path, default=None, help="output directory (default: scenario_out/NAME)")
     p.add_argument("--seed", type=int, default=1, help="seed of wind and sensor noise (default 1)")
     p.add_argument("--truth", action="store_true", help="feed the controller the true state instead of the estimate")
@@ -122,7 +119,7 @@ def run(args: argparse.Namespace, print_fn: Callable[[str], None] = print) -> in
         m = run_one(args.name, args.controller, out, seed=args.seed, truth=args.truth, mismatch=mismatch,
                     use_imu=args.imu, wind_sensor=args.wind_sensor, plots=not args.no_plots, print_fn=print_fn,
                     airframe=args.airframe)
-    except ControllerUnavailableError as exc:
+    except UnknownControllerError as exc:
         print_fn(f"error: {exc}")
         return 2
     print_fn(summary_line(m))
@@ -244,7 +241,7 @@ def compare(controllers: list[str], scenarios: list[str], out: Path, *, seed: in
         try:
             build_controller(c)
             available, reason = True, ""
-        except ControllerUnavailableError as exc:
+        except UnknownControllerError as exc:
             available, reason = False, str(exc)
             print_fn(f"skipping {c}: {reason}")
         for s in scenarios:
@@ -291,7 +288,7 @@ def _names(arg: str | None, default: Sequence[str]) -> list[str]:
 def energy(a: str, b: str, scenarios: list[str], out: Path, *, seed: int = 1, truth: bool = False,
            plots: bool = True, print_fn: Callable[[str], None] = print, airframe: str = "thesis") -> int:
     """Sweep designs of controllers ``a`` and ``b`` on each scenario; their energy at equal error. Returns 0."""
-    from controllers.harness import metrics, run_scenario
+    from studies.harness import metrics, run_scenario
 
     params = AIRFRAMES[airframe]
     estimator = "truth" if truth else "vicon"
@@ -330,7 +327,7 @@ def energy(a: str, b: str, scenarios: list[str], out: Path, *, seed: int = 1, tr
                 lines.append(f"| {r['error_max']:.3f} | {r[a]:.1f} | {r[a + '_design']} | {r[b]:.1f} | "
                              f"{r[b + '_design']} | {r['ratio']:.3f} |")
         if plots:
-            from controllers import plots as plotting
+            from studies import plots as plotting
 
             name = f"energy_{s}.png"
             plotting.plot_energy_fronts(points, (a, b), s, out / name)
@@ -346,8 +343,8 @@ def energy(a: str, b: str, scenarios: list[str], out: Path, *, seed: int = 1, tr
 def compare_figures(runs: dict[str, dict[str, Any]], out: Path) -> list[str]:
     """``compare_<scenario>.png``: every controller on one figure per scenario (station keeping: the RMS
     error against wind direction and speed per controller). Returns the file names."""
-    from controllers import plots as plotting
-    from controllers.harness import FamilyResult, family_metrics
+    from studies import plots as plotting
+    from studies.harness import FamilyResult, family_metrics
 
     names = []
     for s, by_controller in runs.items():
@@ -362,7 +359,7 @@ def compare_figures(runs: dict[str, dict[str, Any]], out: Path) -> list[str]:
 
 
 def main(argv: list[str] | None = None) -> int:
-    """Stand-alone entry (``python -m controllers.scenario_cli ...``) until ``blimp`` registers it."""
+    """Stand-alone entry (``python -m studies.scenario_cli ...``) until ``blimp`` registers it."""
     parser = argparse.ArgumentParser(prog="blimp")
     sub = parser.add_subparsers(dest="command")
     add_parser(sub)

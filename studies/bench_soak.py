@@ -32,7 +32,7 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-from blimp.cli import blimp_argv
+from stack.launcher import blimp_argv
 
 LOOP_NED_M = ((0.0, 0.0, -1.5), (2.0, 0.0, -1.5), (2.0, 0.0, -2.0), (0.0, 0.0, -2.0))
 """The loop, flown at heading 0 (north and back tail first, up and down). The soak measures memory and

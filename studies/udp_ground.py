@@ -1,6 +1,6 @@
 """A minimal MAVLink ground side on a UDP socket, built on ``blimp.vehicle_link``.
 
-The stand-in for the bridge's MAVLink side in the fault benchmark (``plant_emulator.bench_faults``) and
+The stand-in for the bridge's MAVLink side in the fault benchmark (``studies.bench_faults``) and
 in the tests that talk to a real ``blimp emulator`` (``tests/test_emulator_e2e.py``,
 ``tests/test_signing_e2e.py``): binds the port the vehicle sends to (its udpout target), answers the
 address the vehicle's datagrams come from, signs when given a key, records every heartbeat state change.

@@ -1,6 +1,6 @@
 """Bridge benchmark: latency through a real ``blimp bridge`` process, against a bare relay peer in the same run.
 
-``python -m bridge.bench [--samples N] [--out FILE]`` starts an in-process zenoh router, the bridge as a
+``python -m studies.bench_bridge [--samples N] [--out FILE]`` starts an in-process zenoh router, the bridge as a
 subprocess (``udpin`` on a free loopback port) and plays the vehicle itself on a raw UDP socket
 (pymavlink, heartbeats). It measures:
 
@@ -156,7 +156,7 @@ def run_bench(samples: int = 500) -> dict[str, Any]:
     vehicle = _Vehicle(uport)
     results: dict[str, Any] = {}
     try:
-        bridge = subprocess.Popen([sys.executable, "-m", "blimp.cli", "bridge", "--mavlink", f"udpin:127.0.0.1:{uport}",
+        bridge = subprocess.Popen([sys.executable, "-m", "commands", "bridge", "--mavlink", f"udpin:127.0.0.1:{uport}",
                                    "--connect", endpoint, "--mode", "client", "--vehicle-id", vid,
                                    "--no-stream-requests"], stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, env=env)
         procs.append(bridge)
@@ -243,7 +243,7 @@ def run_bench(samples: int = 500) -> dict[str, Any]:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m bridge.bench", description=__doc__,
+    parser = argparse.ArgumentParser(prog="python -m studies.bench_bridge", description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--samples", type=int, default=500, help="samples per path (default 500)")
     parser.add_argument("--out", metavar="FILE", help="also write the JSON here")

@@ -13,17 +13,16 @@
 :func:`metrics` reduces a :class:`ScenarioResult` to the figures of issue 3 (RMS / max error per
 output, settling time and overshoot per step, steady-state error, energy, peak force, saturation
 time, solver time percentiles, deadline misses, failures) and :func:`write_outputs` writes
-``metrics.json`` and the PNG figures (``controllers.plots``).
+``metrics.json`` and the PNG figures (``studies.plots``).
 
-Controllers are built by name with :func:`build_controller` (lazy imports, so a controller being
-written does not break the others); :class:`SwitchingController` flies several in turn, switching
-bumplessly at given flight times. Model mismatch (:class:`Mismatch`) perturbs the parameters the
+Controllers are built by name with :func:`controllers.registry.build_controller`;
+:class:`controllers.switching.SwitchingController` flies several in turn, switching bumplessly at given
+flight times. Model mismatch (:class:`Mismatch`) perturbs the parameters the
 *controller* is built with; the plant keeps ``plant_params``.
 """
 
 from __future__ import annotations
 
-import importlib
 import json
 import logging
 import math
@@ -41,144 +40,14 @@ from blimp.model import AirshipModel
 from blimp.params import K_DLIN, K_KAX, K_KCR, THESIS_BLIMP, AirshipParams, ModelConstants
 from blimp.wire import ImuSample, StateEstimate, ViconMarkers
 from controllers.base import Controller, ControllerFactory, ControlResult, estimate_from_state
-from controllers.scenarios import REFERENCE_FIELDS, Scenario, ScenarioFamily, StepEvent
+from controllers.registry import build_controller
 from gcs.estimator import ViconEstimator, ViconEstimatorConfig
 from gcs.wind_estimator import WindEstimator
 from plant_emulator.sensors import AltimeterConfig, GpsConfig, ImuConfig, SensorsConfig, ViconConfig
 from plant_emulator.sim import PlantConfig, PlantSimulator
+from studies.scenarios import REFERENCE_FIELDS, Scenario, ScenarioFamily, StepEvent
 
 log = logging.getLogger(__name__)
-
-CONTROLLER_NAMES = ("pid", "smc", "mpc", "tvmpc")
-"""Controllers ``blimp scenario compare`` runs by default, in this order."""
-EXTRA_CONTROLLER_NAMES = ("smc_thesis", "smc_lqr")
-"""Further presets :func:`build_controller` knows: the sliding-mode controller with the thesis's own
-values (``SmcConfig.thesis()``) and with the LQR-optimal surface (``SmcConfig()``)."""
-
-
-class ControllerUnavailableError(RuntimeError):
-    """A controller name whose module is missing or does not provide the expected class."""
-
-
-# ----------------------------------------------------------------------------------------------
-# Controllers by name
-
-
-def _load(module_name: str, controller: str) -> Any:
-    try:
-        return importlib.import_module(module_name)
-    except ModuleNotFoundError as exc:
-        if exc.name == module_name:
-            raise ControllerUnavailableError(f"controller {controller!r} is not available: module {module_name} "
-                                        f"does not exist yet") from None
-        raise
-
-
-def _class(module: Any, names: tuple[str, ...], controller: str) -> Any:
-    for n in names:
-        cls = getattr(module, n, None)
-        if cls is not None:
-            return cls
-    raise ControllerUnavailableError(f"controller {controller!r}: {module.__name__} has none of {', '.join(names)}")
-
-
-def _with_params(cls: Any, config: Any, params: AirshipParams) -> Controller:
-    """``cls(config, params)``, or ``cls(params=params)`` when it has no config class argument."""
-    built: Controller = cls(params=params) if config is None else cls(config, params)
-    return built
-
-
-def build_controller(name: str, params: AirshipParams = THESIS_BLIMP) -> Controller:
-    """A controller by name, built on the model parameters ``params`` (imports lazily).
-
-    ``"pid"`` → ``controllers.pid.PidController``, ``"smc"`` → ``controllers.smc.SmcController`` with
-    ``SmcConfig.tuned()`` (``"smc_thesis"``: ``SmcConfig.thesis()``, ``"smc_lqr"``: ``SmcConfig()``),
-    ``"mpc"`` (linear, scheduled) and ``"tvmpc"`` (re-linearised every step) →
-    ``controllers.mpc.mpc_from_config``; each with its module's default config (the MPC's for the
-    airframe: ``MpcConfig.for_airframe(params)``, the finned preset on a finned hull).
-    Raises :class:`ControllerUnavailableError` naming what is missing.
-    """
-    if name == "pid":
-        mod = _load("controllers.pid", name)
-        return _with_params(_class(mod, ("PidController",), name), _default_config(mod, ("PidConfig",)), params)
-    if name in ("smc", "smc_thesis", "smc_lqr"):
-        mod = _load("controllers.smc", name)
-        cls = _class(mod, ("SmcController",), name)
-        preset = {"smc": "tuned", "smc_thesis": "thesis"}.get(name)
-        config = getattr(mod.SmcConfig, preset)() if preset else mod.SmcConfig()
-        return _with_params(cls, config, params)
-    if name in ("mpc", "tvmpc"):
-        mod = _load("controllers.mpc", name)
-        config = mod.MpcConfig.for_airframe(params)
-        build = getattr(mod, "mpc_from_config", None)
-        if build is not None:
-            built: Controller = build(config, params, time_varying=(name == "tvmpc"))
-            return built
-        names = ("TimeVaryingMpc", "TimeVaryingMpcController") if name == "tvmpc" else ("LinearMpc", "MpcController")
-        return _with_params(_class(mod, names, name), config, params)
-    raise ControllerUnavailableError(f"unknown controller {name!r}; choose from "
-                                     f"{', '.join(CONTROLLER_NAMES + EXTRA_CONTROLLER_NAMES)}")
-
-
-class SwitchingController:
-    """Flies a sequence of controllers, handing over at given flight times (a run-time switch, bumpless).
-
-    ``segments``: ``(start_s, controller)`` pairs, the first starting at 0. At the first step at or
-    after ``start_s`` (flight time summed from the ``dt_s`` of the steps: no clock) the next controller
-    is ``reset`` with the force last commanded, so its first output continues from it; the result's
-    diagnostics carry ``active_controller`` and, on the step of a switch, ``switched_from``.
-    """
-
-    def __init__(self, segments: list[tuple[float, Controller]]) -> None:
-        if not segments or segments[0][0] != 0.0:
-            raise ValueError("segments must start at 0 s")
-        times = [t for t, _ in segments]
-        if times != sorted(times) or len(set(times)) != len(times):
-            raise ValueError(f"segment start times must increase, got {times}")
-        self.segments = list(segments)
-        self.name = "->".join(str(getattr(c, "name", type(c).__name__)) for _, c in segments)
-        self._index = 0
-        self._t_s = 0.0
-        self._last_force = np.zeros(3)
-        self.switch_times_s: list[float] = []
-
-    @property
-    def active(self) -> Controller:
-        """The controller flying now."""
-        return self.segments[self._index][1]
-
-    def reset(self, force_body_n: FloatArray | None = None) -> None:
-        self._index = 0
-        self._t_s = 0.0
-        self.switch_times_s = []
-        self._last_force = np.zeros(3) if force_body_n is None else np.asarray(force_body_n, dtype=float).copy()
-        self.active.reset(force_body_n)
-
-    def step(self, estimate: StateEstimate, reference: Any, dt_s: float) -> ControlResult:
-        switched_from = None
-        while self._index + 1 < len(self.segments) and self._t_s >= self.segments[self._index + 1][0] - 1e-9:
-            switched_from = getattr(self.active, "name", "?")
-            self._index += 1
-            self.active.reset(self._last_force.copy())
-            self.switch_times_s.append(self._t_s)
-        result = self.active.step(estimate, reference, dt_s)
-        if math.isfinite(dt_s) and dt_s > 0.0:
-            self._t_s += dt_s
-        if result.ok:
-            self._last_force = np.asarray(result.force_body_n, dtype=float).copy()
-        result.diagnostics["active_controller"] = getattr(self.active, "name", "?")
-        if switched_from is not None:
-            result.diagnostics["switched_from"] = switched_from
-        return result
-
-
-def _default_config(module: Any, names: tuple[str, ...]) -> Any:
-    for n in names:
-        cls = getattr(module, n, None)
-        if cls is not None:
-            return cls()
-    return None
-
 
 # ----------------------------------------------------------------------------------------------
 # Model mismatch
@@ -761,7 +630,7 @@ def write_outputs(result: ScenarioResult | FamilyResult, out_dir: str | Path, pl
     m = metrics(result)
     files: list[str] = []
     if plots:
-        from controllers import plots as plotting
+        from studies import plots as plotting
 
         files = [p.name for p in plotting.plot_result(result, out)]
     m["figures"] = files
@@ -775,7 +644,7 @@ def run_named(scenario_name: str, controller_name: str, *, seed: int = 1, truth:
               plant_params: AirshipParams = THESIS_BLIMP) -> ScenarioResult | FamilyResult:
     """Build the scenario and controller by name and run (what ``blimp scenario NAME`` does); the plant
     flies ``plant_params`` and the controller is built on them (on the mismatched copy with ``mismatch``)."""
-    from controllers.scenarios import get_scenario
+    from studies.scenarios import get_scenario
 
     scenario = get_scenario(scenario_name)
     build_controller(controller_name, plant_params)  # fail early, with the clear message, if unavailable

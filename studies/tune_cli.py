@@ -45,7 +45,7 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
 
 
 def _parse_bounds(text: str) -> tuple[Any, ...]:
-    from controllers.pso import GainBound
+    from studies.pso import GainBound
 
     bounds = []
     for item in text.split(","):
@@ -66,7 +66,7 @@ def run(args: argparse.Namespace, out: TextIO | None = None) -> int:
     from blimp.config import ConfigError, load_toml
     from blimp.params import FINNED_BLIMP, THESIS_BLIMP
     from controllers.pid import PidConfig, gains_vector
-    from controllers.pso import (
+    from studies.pso import (
         DEFAULT_BOUNDS,
         SCALAR_GAINS,
         SCENARIOS,

@@ -199,15 +199,15 @@ def run(args: argparse.Namespace) -> int:
     if args.out is None:
         args.out = Path(f"out/bench_{args.target}.json")
     if args.target == "controllers":
-        from controllers import bench as controller_bench
+        from studies import bench_controllers as controller_bench
 
         return controller_bench.run(args)
     if args.target == "faults":
-        from plant_emulator import bench_faults
+        from studies import bench_faults
 
         return bench_faults.run(args)
     if args.target == "soak":
-        from plant_emulator import bench_soak
+        from studies import bench_soak
 
         return bench_soak.run(args)
     if args.quick:

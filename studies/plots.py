@@ -25,8 +25,8 @@ from typing import Any
 import numpy as np
 from matplotlib.figure import Figure
 
-from controllers.energy import FrontPoint, front, least_energy
-from controllers.harness import FamilyResult, ScenarioResult, family_metrics
+from studies.energy import FrontPoint, front, least_energy
+from studies.harness import FamilyResult, ScenarioResult, family_metrics
 
 _LABELS = {"u_m_s": "u (m/s)", "north_m": "x = north (m)", "east_m": "y = east (m)", "altitude_m": "z = altitude (m)"}
 

@@ -30,8 +30,8 @@ from types import FrameType
 from typing import IO, Any
 
 from blimp import wire
-from blimp.cli import blimp_argv
 from gcs.missions import MissionRunner, mission_names
+from stack.launcher import blimp_argv
 
 log = logging.getLogger(__name__)
 

@@ -1,13 +1,13 @@
 """``blimp bench faults``: what the vehicle survives, in figures (printed and written as JSON).
 
-* **Fuzz** (``plant_emulator.fuzz``): 100,000 hostile datagrams (``--quick``: 10,000) into the sans-I/O
+* **Fuzz** (``studies.fuzz_vehicle``): 100,000 hostile datagrams (``--quick``: 10,000) into the sans-I/O
   ``Vehicle.receive``: inputs per kind, rejections per kind (the vehicle's own counters), exceptions
   that escaped (must be 0), longest single input (a hang would show), invariants, and whether the
   vehicle still answers a command, a parameter read and sends its heartbeat afterwards. Then a smaller
   run against the real UDP port of a running ``blimp emulator`` (paced), read back from its SYS_STATUS.
-* **Command link** (``bridge.fault_proxy``): a 10 Hz force-setpoint sender of our own (``bridge.udp_ground.LinkSender``,
-  built on ``blimp.vehicle_link``, standing in for the bridge) talks to a real ``blimp emulator``
-  through the fault proxy. Drop everything -> time until the vehicle's heartbeat says
+* **Command link** (``studies.fault_proxy``): a 10 Hz force-setpoint sender of our own
+  (``studies.udp_ground.LinkSender``, built on ``blimp.vehicle_link``, standing in for the bridge) talks to a
+  real ``blimp emulator`` through the fault proxy. Drop everything -> time until the vehicle's heartbeat says
   MAV_STATE_CRITICAL (its failsafe); link back -> time until it says ACTIVE again. Then drop 30 %,
   delay 200 ms, reorder, duplicate: does the vehicle stay out of failsafe? The peer for every figure
   is the clean link in the same run (baseline phase: setpoints delivered, failsafe entries 0).
@@ -37,8 +37,8 @@ from typing import Any
 
 from pymavlink.dialects.v20 import common as M  # noqa: N812 - MAVLink's own constant names
 
-from blimp.cli import blimp_argv
-from bridge.udp_ground import LinkSender
+from stack.launcher import blimp_argv
+from studies.udp_ground import LinkSender
 
 log = logging.getLogger(__name__)
 
@@ -129,7 +129,7 @@ def run_link_faults(phase_s: float = 5.0, outage_s: float = 2.0, seed: int = 1, 
                     phases: Sequence[tuple[str, dict[str, Any]]] = DEGRADED, log_dir: Path | None = None,
                     emulator_args: Sequence[str] = ()) -> LinkFaultReport:
     """Start an emulator and a fault proxy, fly the link through an outage and degraded phases."""
-    from bridge.fault_proxy import DROP_ALL, PASS, FaultProxy, FaultSpec
+    from studies.fault_proxy import DROP_ALL, PASS, FaultProxy, FaultSpec
 
     ground_port = _free_udp_port()
     sender = LinkSender(ground_port)
@@ -232,7 +232,7 @@ def fuzz_udp(n_inputs: int = 10_000, seed: int = 21, batch: int = 50) -> dict[st
     After every ``batch`` datagrams a PING round trip makes sure the vehicle has read them (so the
     socket buffer of a slow, loaded emulator drops none and every one is counted).
     """
-    from plant_emulator.fuzz import DatagramFuzzer, datagram_rejections
+    from studies.fuzz_vehicle import DatagramFuzzer, datagram_rejections
 
     expected = datagram_rejections(n_inputs, seed)
     port = _free_udp_port()
@@ -431,7 +431,7 @@ def recorder_crash(trials: int = 3, rate_hz: float = 100.0, seed: int = 1) -> di
 def run_bench(quick: bool = False, seed: int = 1) -> dict[str, Any]:
     import dataclasses
 
-    from plant_emulator.fuzz import fuzz_vehicle
+    from studies.fuzz_vehicle import fuzz_vehicle
 
     results: dict[str, Any] = {"machine": {"cpu_count": os.cpu_count(), "python": platform.python_version()}}
     n = 10_000 if quick else 100_000
@@ -502,7 +502,7 @@ def _s(v: float | None) -> str:
 
 
 def run(args: argparse.Namespace) -> int:
-    """``blimp bench faults`` (called by ``plant_emulator.bench``)."""
+    """``blimp bench faults`` (called by ``studies.bench``)."""
     logging.getLogger("pymavlink").setLevel(logging.WARNING)
     r = run_bench(quick=args.quick)
     print(format_report(r))  # noqa: T201 - a command's output

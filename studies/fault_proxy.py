@@ -21,7 +21,7 @@ the ground side's replies to the address the vehicle last sent from (or a fixed 
 for a vehicle that listens)::
 
     blimp emulator --link udpout:127.0.0.1:14541
-    python -m bridge.fault_proxy --vehicle-side 127.0.0.1:14541 --ground 127.0.0.1:14540 --up-drop 0.3
+    python -m studies.fault_proxy --vehicle-side 127.0.0.1:14541 --ground 127.0.0.1:14540 --up-drop 0.3
     blimp bridge --mavlink udpin:127.0.0.1:14540
 
 "up" is ground -> vehicle (commands), "down" is vehicle -> ground (telemetry). SIGUSR1 toggles a full
@@ -334,7 +334,7 @@ class FaultProxy:
 
 
 # ----------------------------------------------------------------------------------------------
-# command line: python -m bridge.fault_proxy
+# command line: python -m studies.fault_proxy
 
 
 def _spec_from_args(args: argparse.Namespace, direction: str) -> FaultSpec:
@@ -348,8 +348,8 @@ def _spec_from_args(args: argparse.Namespace, direction: str) -> FaultSpec:
 
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
-        prog="python -m bridge.fault_proxy", description=__doc__.split("\n\n")[0],
-        epilog="example: python -m bridge.fault_proxy --vehicle-side 127.0.0.1:14541 --ground 127.0.0.1:14540 "
+        prog="python -m studies.fault_proxy", description=__doc__.split("\n\n")[0],
+        epilog="example: python -m studies.fault_proxy --vehicle-side 127.0.0.1:14541 --ground 127.0.0.1:14540 "
         "--up-drop 0.3 --up-delay-ms 200 --seed 1   (SIGUSR1 toggles a full up-link outage)")
     p.add_argument("--vehicle-side", required=True, metavar="HOST:PORT",
                    help="where the vehicle sends (its --link udpout:HOST:PORT)")

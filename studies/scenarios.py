@@ -1,6 +1,6 @@
 """Closed-loop test scenarios as small declarative values: duration, reference program, wind, start.
 
-A :class:`Scenario` says what to fly and in which air; :mod:`controllers.harness` flies it. The
+A :class:`Scenario` says what to fly and in which air; :mod:`studies.harness` flies it. The
 reference program is a pure function of time returning a :class:`blimp.wire.Reference` (it also
 lists its steps, so the metrics know where to measure settling time and overshoot). A
 :class:`ScenarioFamily` is a set of member scenarios run one after the other (station keeping in
