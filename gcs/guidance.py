@@ -16,13 +16,20 @@ operator's first target at altitude. :meth:`Guidance.land` clears the queue and 
 present north/east, to ``land_height_m`` above the ground (``ground_down_m``, 0: the NED origin is on
 the floor); on arrival :attr:`Guidance.landed` turns True and the supervisor disarms.
 
+A **scripted reference** (:meth:`Guidance.fly_program`) replaces the target queue with a reference
+given as a function of time (the thesis's test programs: speed steps, a line track): while it runs,
+:meth:`Guidance.step` returns the program's reference; an operator edit, a landing or the
+supervisor's geofence return ends it and the queue takes over from where the program left the
+reference.
+
 Pure: no clock, every time comes from the caller's stamps.
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from collections.abc import Callable
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -116,6 +123,7 @@ class Guidance:
         self.home_ned_m: FloatArray | None = None
         self.landed = False
         self.arrivals: list[Arrival] = []
+        self._program: Callable[[int], Reference] | None = None
 
     # -- queue ----------------------------------------------------------------------------------
 
@@ -128,8 +136,18 @@ class Guidance:
         """Targets after the active one."""
         return tuple(self._queue)
 
+    @property
+    def program_active(self) -> bool:
+        """A scripted reference is being flown."""
+        return self._program is not None
+
+    def fly_program(self, program: Callable[[int], Reference] | None) -> None:
+        """Fly ``program`` (station time ns -> reference) instead of the queue; None ends it."""
+        self._program = program
+
     def edit(self, msg: OperatorTargets) -> None:
         """Apply an operator edit; raises ``ValueError`` naming what is wrong (the queue is then unchanged)."""
+        self._program = None
         if msg.action not in ("replace", "append", "clear"):
             raise ValueError(f"unknown targets action {msg.action!r}: use replace, append or clear")
         if len(msg.yaw_rad) != len(msg.points_ned_m):
@@ -163,6 +181,7 @@ class Guidance:
 
     def land(self, stamp_ns: int) -> None:
         """Clear the queue and descend to ``land_height_m`` above home at the present north/east."""
+        self._program = None
         self._queue.clear()
         here = self._ref if self._ref is not None else np.zeros(3)
         self._activate(Target((float(here[0]), float(here[1]), self.config.ground_down_m - self.config.land_height_m),
@@ -170,6 +189,7 @@ class Guidance:
 
     def go_to(self, point_ned_m: Vec3, stamp_ns: int, kind: str = "return") -> None:
         """Replace the queue with one point (the supervisor's geofence return)."""
+        self._program = None
         self._queue.clear()
         self._activate(Target(point_ned_m, math.nan, kind), stamp_ns)
 
@@ -214,6 +234,8 @@ class Guidance:
         if self._ref is None or self._t_ns is None:
             self.reset(position_ned_m, stamp_ns)
         assert self._ref is not None and self._t_ns is not None
+        if self._program is not None:
+            return self._program_step(stamp_ns, np.asarray(position_ned_m, dtype=float))
         dt = max(0.0, (stamp_ns - self._t_ns) * 1e-9)
         self._t_ns = stamp_ns
         target = self._active
@@ -240,6 +262,17 @@ class Guidance:
         r, v = self._ref, self._ref_vel
         return Reference(stamp_ns, "position", math.nan, float(r[0]), float(r[1]), float(-r[2]), self._ref_yaw,
                          (float(v[0]), float(v[1]), float(v[2])))
+
+    def _program_step(self, stamp_ns: int, position: FloatArray) -> Reference:
+        assert self._program is not None
+        ref = replace(self._program(stamp_ns), stamp_ns=stamp_ns)
+        # the queue takes over from here when the program ends: its position where it sets one, else the vehicle's
+        p = np.array([ref.north_m, ref.east_m, -ref.altitude_m])
+        self._ref = np.where(np.isfinite(p), p, position)
+        self._ref_vel = np.zeros(3)
+        self._ref_yaw = ref.yaw_rad
+        self._t_ns = stamp_ns
+        return ref
 
     def _arrival(self, stamp_ns: int, position: FloatArray) -> None:
         target = self._active

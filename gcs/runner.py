@@ -114,6 +114,10 @@ class RunnerStep:
     controller: str
     predicted_ned_m: FloatArray | None = None
     events: list[str] = field(default_factory=list)
+    solve_time_s: float = 0.0
+    """The controller's own solver time (its report, no clock read here), s."""
+    iterations: int = 0
+    """The controller's solver iterations."""
 
 
 class ControllerRunner:
@@ -209,9 +213,10 @@ class ControllerRunner:
         try:
             res = self.controllers[name].step(estimate, reference, dt)
             ok, status, raw = res.ok, res.status, np.asarray(res.force_body_n, dtype=float).reshape(3)
-            predicted = res.predicted_ned_m
+            predicted, solve_s, iters = res.predicted_ned_m, res.solve_time_s, res.iterations
         except Exception as exc:  # a controller bug must not stop the ground station
             ok, status, raw, predicted = False, f"exception {type(exc).__name__}: {exc}", np.zeros(3), None
+            solve_s, iters = 0.0, 0
         if ok and not bool(np.all(np.isfinite(raw))):
             ok, status = False, "non-finite force"
         self.steps += 1
@@ -223,14 +228,14 @@ class ControllerRunner:
             if n_bad >= self.config.max_failures:
                 self._fallback(f"failed {n_bad} of its last {len(self._recent)} steps ({status})", events)
             self.last_ok = False
-            return RunnerStep(self.applied_force_body_n.copy(), raw, False, status, name, None, events)
+            return RunnerStep(self.applied_force_body_n.copy(), raw, False, status, name, None, events, solve_s, iters)
         self.failures = 0
         self.last_ok = True
         step_max = self.config.force_rate_limit_n_s * dt
         cmd = np.clip(raw, -self._limit, self._limit)
         cmd = np.clip(cmd, self.applied_force_body_n - step_max, self.applied_force_body_n + step_max)
         self.applied_force_body_n = cmd
-        return RunnerStep(cmd.copy(), raw, True, status, name, predicted, events)
+        return RunnerStep(cmd.copy(), raw, True, status, name, predicted, events, solve_s, iters)
 
     def report_step_time(self, seconds: float, name: str | None = None) -> list[str]:
         """The wall time the last step took (measured by the process); may trigger a fallback."""

@@ -50,7 +50,7 @@ from gcs import foxglove
 from gcs.estimator import ViconEstimator, ViconEstimatorConfig
 from gcs.gps_estimator import GpsImuConfig, GpsImuEstimator
 from gcs.guidance import NAN3, Guidance, GuidanceConfig
-from gcs.runner import ControllerRunner, RunnerConfig, review_verdict
+from gcs.runner import ControllerRunner, RunnerConfig, RunnerStep, review_verdict
 from gcs.supervisor import ARMED, FLYING, HOLD, Inputs, Supervisor, SupervisorConfig
 from gcs.wind_estimator import WindEstimator, WindEstimatorConfig
 
@@ -262,6 +262,8 @@ class Station:
         self._n_transitions = 0
         self._prev_state = self.supervisor.state
         self._last_tick_ns: int | None = None
+        self.last_step: RunnerStep | None = None
+        """The controller step of the last tick (None when the controller did not run in it)."""
 
     # -- inputs -----------------------------------------------------------------------------------
 
@@ -399,6 +401,11 @@ class Station:
         horizon_ns = round(self.config.supervisor.stale_hold_s * 1e9)
         return self.estimator.estimate_at(min(max(self.sensor_time_ns(now_ns), t_filter), t_filter + horizon_ns))
 
+    @property
+    def last_estimate(self) -> StateEstimate | None:
+        """The estimate of the last tick (with the wind observer's wind), None before the first."""
+        return self._last_estimate
+
     def estimate_age_s(self, now_ns: int) -> float:
         return math.nan if self._good_rx_ns is None else max(0.0, (now_ns - self._good_rx_ns) * 1e-9)
 
@@ -410,6 +417,7 @@ class Station:
     def tick(self, now_ns: int) -> list[Output]:
         """One control period at station time ``now_ns``: estimate, supervise, guide, control, publish."""
         self.stats.ticks += 1
+        self.last_step = None
         out: list[Output] = []
         stamp = self.sensor_time_ns(now_ns)
         est = self.estimate(now_ns)
@@ -510,7 +518,7 @@ class Station:
         self._last_tick_ns = now_ns
         return self._filter(out)
 
-    def _run_controller(self, est: StateEstimate, ref: wire.Reference, stamp: int) -> Any:
+    def _run_controller(self, est: StateEstimate, ref: wire.Reference, stamp: int) -> RunnerStep:
         sw = self.stopwatch
         t0 = sw() if sw is not None else 0.0
         step = self.runner.step(est, ref)
@@ -523,6 +531,7 @@ class Station:
         else:
             self._predicted = ()
         self.supervisor.set_review_failure(self._review_failure(self.runner.active))
+        self.last_step = step
         return step
 
     def _filter(self, out: list[Output]) -> list[Output]:

@@ -35,14 +35,25 @@ from typing import Any
 import numpy as np
 
 from blimp.frames import FloatArray, R_world_body
+from blimp.geofence import GeofenceConfig
 from blimp.linearize import hover_trim
 from blimp.model import AirshipModel
 from blimp.params import K_DLIN, K_KAX, K_KCR, THESIS_BLIMP, AirshipParams, ModelConstants
-from blimp.wire import ImuSample, StateEstimate, ViconMarkers
-from controllers.base import Controller, ControllerFactory, ControlResult, estimate_from_state
-from controllers.registry import build_controller
+from blimp.wire import (
+    ForceCommand,
+    ImuSample,
+    OperatorCommand,
+    Reference,
+    StateEstimate,
+    VehicleCommand,
+    VehicleStatus,
+    ViconMarkers,
+)
+from controllers.base import Controller, ControllerFactory, estimate_from_state
+from controllers.registry import REGISTRY, build_controller
 from gcs.estimator import ViconEstimator, ViconEstimatorConfig
-from gcs.wind_estimator import WindEstimator
+from gcs.runner import ControllerRunner, review_verdict
+from gcs.station import GcsConfig, Output, Station, trim_force_body_n
 from plant_emulator.sensors import AltimeterConfig, GpsConfig, ImuConfig, SensorsConfig, ViconConfig
 from plant_emulator.sim import PlantConfig, PlantSimulator
 from studies.scenarios import REFERENCE_FIELDS, Scenario, ScenarioFamily, StepEvent
@@ -146,6 +157,8 @@ class ScenarioResult:
     plant_params: AirshipParams = THESIS_BLIMP
     controller_params: AirshipParams = THESIS_BLIMP
     mismatch: Mismatch | None = None
+    station_summary: dict[str, Any] = field(default_factory=dict)
+    """The flying station's :meth:`gcs.station.Station.summary` (transitions, arrivals, events)."""
 
     def output(self, name: str) -> FloatArray:
         """True output series: ``u_m_s`` (air-relative, body x), ``north_m``, ``east_m``, ``altitude_m``."""
@@ -257,10 +270,81 @@ def run_scenario(scenario: Scenario | ScenarioFamily, controller: Controller | C
                     controller_name=controller_name)
 
 
+LAB_GEOFENCE = GeofenceConfig(north_m=(-1000.0, 1000.0), east_m=(-1000.0, 1000.0), down_m=(-200.0, 1.0))
+"""The scenarios fly in open air (the thesis's 200 s forward flight covers 200 m): the station's geofence
+is this box, so a scenario measures the controller, not the lab's walls."""
+HARNESS_OPERATOR = "harness"
+"""The operator the harness arms and flies as."""
+
+
+class _TruthEstimator:
+    """Stands in for the station's VICON estimator with the plant's true state (``estimator="truth"``).
+
+    The harness sets the truth before each tick; the station reads it as it reads a VICON estimate.
+    """
+
+    def __init__(self) -> None:
+        self._est: StateEstimate | None = None
+        self.stats = ViconEstimator(ViconEstimatorConfig()).stats
+
+    def set(self, estimate: StateEstimate) -> None:
+        self._est = estimate
+
+    @property
+    def initialised(self) -> bool:
+        return self._est is not None
+
+    @property
+    def time_ns(self) -> int | None:
+        return None if self._est is None else self._est.stamp_ns
+
+    def update(self, markers: ViconMarkers) -> StateEstimate | None:
+        return self._est
+
+    def update_imu(self, imu: ImuSample) -> None:
+        return None
+
+    def estimate_at(self, stamp_ns: int) -> StateEstimate | None:
+        return None if self._est is None else replace(self._est, stamp_ns=stamp_ns)
+
+
+class _IdealWindSensor:
+    """Stands in for the station's wind observer with the true wind (``wind_sensor=True``)."""
+
+    def __init__(self) -> None:
+        self.wind_ned_m_s = np.zeros(3)
+
+    def update(self, estimate: StateEstimate, force_body_n: FloatArray, frozen: bool = False) -> StateEstimate:
+        w = self.wind_ned_m_s.tolist()
+        return replace(estimate, wind_ned_m_s=(w[0], w[1], w[2]))
+
+
+def harness_station_config(controller: str, *, control_rate_hz: float, estimator_config: ViconEstimatorConfig,
+                           use_imu: bool, fallback: str | None = None) -> GcsConfig:
+    """The ground-station config a scenario flies: the product's defaults, the sim clock, no Foxglove, the
+    lab's geofence; the runner falls back to ``fallback`` (default: the product's, or the controller itself)."""
+    base = GcsConfig()
+    fb = fallback or base.runner.fallback
+    controllers = tuple(dict.fromkeys((controller, fb)))
+    return replace(base, vehicle_id="harness", controller=controller, controllers=controllers, clock="sim",
+                   foxglove=False, use_imu=use_imu, estimator=estimator_config,
+                   runner=replace(base.runner, rate_hz=control_rate_hz, fallback=fb),
+                   supervisor=replace(base.supervisor, geofence=LAB_GEOFENCE))
+
+
 def _run_one(scenario: Scenario, controller: Controller | ControllerFactory, *, seed: int, estimator: str,
              plant_params: AirshipParams, mismatch: Mismatch | None, control_rate_hz: float, physics_rate_hz: float,
              vicon: ViconConfig | None, estimator_config: ViconEstimatorConfig | None, use_imu: bool,
              wind_sensor: bool, controller_name: str | None) -> ScenarioResult:
+    """One scenario flown by the real ground station (:class:`gcs.station.Station`) against the plant.
+
+    Lockstep at the control rate: the plant advances one control period under the last force command,
+    its VICON (and IMU) samples and a vehicle report go to the station in stamp order, then the station
+    ticks once, as ``blimp gcs --clock sim`` does against the lockstep emulator. The harness plays the
+    operator (takes the control lock and arms at the first healthy estimate) and the vehicle (arms on
+    the station's order, holds its initial force until then, zero once disarmed); the scenario's
+    reference is flown as guidance's scripted reference.
+    """
     if estimator not in ("vicon", "truth"):
         raise ValueError(f"estimator must be 'vicon' or 'truth', got {estimator!r}")
     n_sub_f = physics_rate_hz / control_rate_hz
@@ -282,19 +366,30 @@ def _run_one(scenario: Scenario, controller: Controller | ControllerFactory, *, 
     sensors = SensorsConfig(vicon=vicon_cfg, imu=ImuConfig(enabled=use_imu), gps=GpsConfig(enabled=False),
                             altimeter=AltimeterConfig(enabled=False))
     x0, f0 = _initial_state(scenario, plant_params)
-    ctrl.reset(f0.copy())  # bumpless start from the force the motors hold at t = 0
     sim = PlantSimulator(PlantConfig(physics_rate_hz=physics_rate_hz, seed=seed,
                                      initial_altitude_m=max(0.0, scenario.initial.altitude_m),
                                      wind=scenario.wind, sensors=sensors), plant_params)
     sim.state = x0.copy()
     sim.motor_force_body_n = f0.copy()
     sim.ground_contact = scenario.initial.altitude_m <= 0.0
-    est = ViconEstimator(estimator_config or ViconEstimatorConfig.from_vicon(vicon_cfg))
-    # the ground station's wind observer knows only the controller's (possibly mismatched) model
-    wind_est = WindEstimator(controller_params)
-    # what the ground station feeds it: the force it *commanded* over the last period (the observer
-    # runs it through the motor lag itself), not the plant's applied force (that would lag it twice)
-    commanded_last = f0.copy()
+
+    # the station, built as the product builds it, on the controller's (possibly mismatched) model
+    cfg = harness_station_config(name, control_rate_hz=control_rate_hz, use_imu=use_imu,
+                                 estimator_config=estimator_config or ViconEstimatorConfig.from_vicon(vicon_cfg),
+                                 fallback=name if name not in REGISTRY else None)
+    built: dict[str, Controller] = {name: ctrl}
+    for other in cfg.controllers:
+        if other not in built:
+            built[other] = build_controller(other, controller_params)
+    runner = ControllerRunner(built, {n: review_verdict(n, c) for n, c in built.items()}, name, cfg.runner)
+    station = Station(cfg, runner, trim_force_body_n(controller_params), controller_params)
+    truth = _TruthEstimator() if estimator == "truth" else None
+    if truth is not None:
+        station.estimator = truth  # type: ignore[assignment]
+    ideal_wind = _IdealWindSensor() if wind_sensor or truth is not None else None  # truth: the true wind too
+    if ideal_wind is not None:
+        station.wind = ideal_wind  # type: ignore[assignment]
+    station.guidance.fly_program(lambda stamp_ns: scenario.reference(stamp_ns * 1e-9))
 
     n_ticks = math.floor(scenario.duration_s * control_rate_hz + 1e-9)
     K = n_ticks
@@ -318,6 +413,9 @@ def _run_one(scenario: Scenario, controller: Controller | ControllerFactory, *, 
     cmd = f0.copy()
     wind_now = _deterministic_wind(scenario, 0.0)
     phys_dt = 1.0 / physics_rate_hz
+    vehicle_armed = False
+    was_armed = False
+    asked_to_arm = False
 
     wall0 = time.perf_counter()
     for k in range(K):
@@ -328,53 +426,68 @@ def _run_one(scenario: Scenario, controller: Controller | ControllerFactory, *, 
         R = R_world_body(x[9], x[10], x[11])
         vg[k] = R @ x[0:3] + wind_now
         wind_tick[k] = wind_now
-        ref = scenario.reference(t)
-        refs[k] = _reference_row(ref)
-        estimate: StateEstimate | None
-        if estimator == "truth":
-            estimate = estimate_from_state(x, stamp, wind_now)
-        else:
-            estimate = est.estimate_at(stamp) if est.initialised else None
-            if estimate is not None and wind_sensor:
-                w = wind_now.tolist()
-                estimate = replace(estimate, wind_ned_m_s=(w[0], w[1], w[2]), source="vicon+wind")
-            elif estimate is not None:
-                estimate = wind_est.update(estimate, commanded_last)
+        if truth is not None:
+            truth.set(estimate_from_state(x, stamp, wind_now))
+            station.on_vicon(ViconMarkers(stamp, k, (), ()), stamp)  # "a frame came": the truth is the estimate
+        if ideal_wind is not None:
+            ideal_wind.wind_ned_m_s = wind_now
+        station.on_vehicle_status(VehicleStatus(stamp, True, 0.0, vehicle_armed, 4, False, math.nan, math.nan, "",
+                                                k, 0, False), stamp)
+        outputs: list[Output] = []
+        seen = station.last_estimate  # the supervisor arms on an estimate a tick has seen
+        if not asked_to_arm and seen is not None and seen.healthy:
+            outputs += station.on_command(OperatorCommand(stamp, HARNESS_OPERATOR, "take_lock", ""), stamp)
+            outputs += station.on_command(OperatorCommand(stamp, HARNESS_OPERATOR, "arm", ""), stamp)
+            asked_to_arm = True
+        outputs += station.tick(stamp)
+        ref_row: list[float] | None = None
+        for topic, msg in outputs:
+            if topic == ForceCommand.TOPIC:
+                if vehicle_armed:
+                    cmd = np.array(msg.force_body_n, dtype=float)
+            elif topic == VehicleCommand.TOPIC:
+                if msg.action == "arm":
+                    vehicle_armed = was_armed = True
+                elif msg.action == "disarm":
+                    vehicle_armed = False
+            elif topic == Reference.TOPIC:
+                ref_row = _reference_row(msg)
+        if was_armed and not vehicle_armed:
+            cmd = np.zeros(3)  # a disarmed vehicle stops its motors
+        refs[k] = ref_row if ref_row is not None else _reference_row(scenario.reference(t))
+        step = station.last_step
+        if step is not None:
+            solve[k] = step.solve_time_s
+            iters[k] = step.iterations
+            ok[k] = 1.0 if step.ok else 0.0
+            if not step.ok:
+                failures.append((t, step.status))
+        estimate = station.last_estimate
         if estimate is not None:
             e_pos[k] = estimate.position_ned_m
             e_vel[k] = estimate.velocity_ned_m_s
             e_att[k] = estimate.attitude_rpy_rad
             e_ok[k] = 1.0 if estimate.healthy else 0.0
-        if estimate is not None and estimate.healthy:
-            result: ControlResult = ctrl.step(estimate, ref, dt_ctrl)
-            solve[k] = result.solve_time_s
-            iters[k] = result.iterations
-            if result.ok and np.all(np.isfinite(result.force_body_n)):
-                ok[k] = 1.0
-                cmd = np.asarray(result.force_body_n, dtype=float).reshape(3).copy()
-            else:
-                ok[k] = 0.0
-                failures.append((t, result.status))
         f_cmd[k] = cmd
         chunk = sim.advance(cmd, n_sub)
         af = np.abs(chunk.force_body_n)
         energy += af.sum(axis=0) * phys_dt
         np.maximum(peak, af.max(axis=0), out=peak)
         f_app[k] = chunk.force_body_n.mean(axis=0)
-        commanded_last = cmd.copy()
         wind_now = chunk.wind_ned_m_s[-1]
-        if estimator != "truth":
-            for msg in chunk.messages:
-                if isinstance(msg, ViconMarkers):
-                    est.ingest(msg)
-                elif isinstance(msg, ImuSample):
-                    est.update_imu(msg)
+        if truth is None:
+            for m in chunk.messages:
+                if isinstance(m, ViconMarkers):
+                    station.on_vicon(m, m.stamp_ns)
+                elif isinstance(m, ImuSample):
+                    station.on_imu(m, m.stamp_ns)
     wall = time.perf_counter() - wall0
     kind = estimator + ("+wind" if wind_sensor and estimator == "vicon" else "")
+    est_stats = asdict(station.estimator.stats) if truth is None else {}
     return ScenarioResult(
         scenario, name, seed, kind, dt_ctrl, t_s, xs, vg, refs, f_cmd, f_app, wind_tick, solve, iters, ok,
         e_pos, e_vel, e_att, e_ok, energy, peak, np.asarray(plant_params.force_limit_n, dtype=float), failures,
-        asdict(est.stats), wall, plant_params, controller_params, mismatch)
+        est_stats, wall, plant_params, controller_params, mismatch, station_summary=station.summary())
 
 
 # ----------------------------------------------------------------------------------------------

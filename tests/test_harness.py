@@ -238,15 +238,15 @@ def test_control_runs_at_the_fixed_rate_and_the_command_holds_for_a_period() -> 
     r = run_scenario(short_hover(5.0), ctrl, seed=1, control_rate_hz=20.0)
     assert isinstance(r, ScenarioResult)
     assert r.t_s.size == 100 and r.control_dt_s == pytest.approx(0.05)
-    assert ctrl.steps >= 99  # every tick but the first (the estimator needs one frame)
-    assert metrics(r)["ticks_without_control"] <= 1
+    assert ctrl.steps >= 97  # every tick from arming: frame, estimate seen, arm, controller (ticks 0-2)
+    assert metrics(r)["ticks_without_control"] <= 2  # the station arms on an estimate a tick has seen
 
 
 def test_truth_fed_mode_gives_the_exact_state() -> None:
     r = run_scenario(short_hover(5.0), PdController, seed=1, estimator="truth")
     assert isinstance(r, ScenarioResult)
     np.testing.assert_allclose(r.estimate_position_ned_m, r.x[:, 6:9])
-    assert metrics(r)["ticks_without_control"] == 0
+    assert metrics(r)["ticks_without_control"] == 1  # tick 0 sees the estimate, the station arms at tick 1
 
 
 class WindProbe(PdController):
@@ -273,9 +273,9 @@ def test_vicon_estimate_carries_the_observed_wind_or_the_ideal_sensor() -> None:
 
 def test_the_wind_observer_is_fed_the_commanded_force_as_the_ground_station_feeds_it(
         monkeypatch: pytest.MonkeyPatch) -> None:
-    """The observer runs the force through the motor lag itself (``gcs.station`` gives it the sent
-    force); the harness once gave it the plant's applied force, lagged twice (docs/controllers.md)."""
-    import studies.harness as harness_mod
+    """The observer runs the force through the motor lag itself: the station (flown by the harness) gives
+    it the force it sent, not the plant's applied force (that would lag it twice, docs/controllers.md)."""
+    import gcs.station as station_mod
     from gcs.wind_estimator import WindEstimator
 
     fed: list[np.ndarray] = []
@@ -286,7 +286,7 @@ def test_the_wind_observer_is_fed_the_commanded_force_as_the_ground_station_feed
             fed.append(np.array(applied_force_body_n, dtype=float))
             return super().update(estimate, applied_force_body_n, frozen)
 
-    monkeypatch.setattr(harness_mod, "WindEstimator", Spy)
+    monkeypatch.setattr(station_mod, "WindEstimator", Spy)
     ystep = get_scenario("ystep")
     assert isinstance(ystep, Scenario)
     sc = replace(ystep, duration_s=20.0)  # the 1 m step at 10 s works the tail hard
