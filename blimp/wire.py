@@ -22,11 +22,59 @@ import math
 import types
 import typing
 from dataclasses import dataclass
+from enum import StrEnum
 from typing import Any, ClassVar
 
 Vec3 = tuple[float, float, float]
 
 KEY_PREFIX = "blimp"
+
+
+class SupervisorState(StrEnum):
+    """``SupervisorStatus.state``: the supervisor's states (``gcs.supervisor`` has the transitions)."""
+
+    DISARMED = "disarmed"
+    ARMED = "armed"
+    HOLD = "hold"
+    FAILSAFE = "failsafe"
+    ESTOP = "estop"
+    LANDED = "landed"
+
+
+class OperatorAction(StrEnum):
+    """``OperatorCommand.action``."""
+
+    ARM = "arm"
+    DISARM = "disarm"
+    ESTOP = "estop"
+    RESET_ESTOP = "reset_estop"
+    LAND = "land"
+    SELECT_CONTROLLER = "select_controller"
+    TAKE_LOCK = "take_lock"
+    RELEASE_LOCK = "release_lock"
+
+
+class TargetsAction(StrEnum):
+    """``OperatorTargets.action``."""
+
+    REPLACE = "replace"
+    APPEND = "append"
+    CLEAR = "clear"
+
+
+class ReferenceMode(StrEnum):
+    """``Reference.mode``: the thesis's speed mode [u, east, altitude] or position mode [north, east, altitude]."""
+
+    SPEED = "speed"
+    POSITION = "position"
+
+
+class VehicleAction(StrEnum):
+    """``VehicleCommand.action``."""
+
+    ARM = "arm"
+    DISARM = "disarm"
+
 
 
 class WireError(ValueError):

@@ -273,16 +273,12 @@ class GcsProcess:
             self._next_tick_ns += self.period_ns
 
     def _status_line(self) -> None:
-        st = self.station
-        est = st._last_estimate
-        pos = est.position_ned_m if est is not None else (math.nan,) * 3
-        times = st.runner.step_time_stats_ms().get(st.runner.active, {})
+        snap = self.station.snapshot(self._now_ns() if self.config.clock == "sim" else time.monotonic_ns())
         log.info("gcs %s ctrl=%s ok=%s step med=%.2f ms misses=%d pos NED=(%.2f, %.2f, %.2f) age=%.2f s link=%s "
-                 "lock=%s vicon=%d ticks=%d forces=%d%s%s", st.supervisor.state, st.runner.active, st.runner.last_ok,
-                 times.get("median_ms", math.nan), st.runner.deadline_misses, *pos,
-                 st.estimate_age_s(self._now_ns() if self.config.clock == "sim" else time.monotonic_ns()),
-                 "up" if st._status is not None and st._status.link_ok else "down", st.supervisor.lock_holder or "-",
-                 st.stats.vicon_frames, st.stats.ticks, st.stats.force_commands, " REPLAY" if st.replay else "",
+                 "lock=%s vicon=%d ticks=%d forces=%d%s%s", snap.state, snap.controller, snap.controller_ok,
+                 snap.step_median_ms, snap.deadline_misses, *snap.position_ned_m, snap.estimate_age_s,
+                 "up" if snap.link_up else "down", snap.lock_holder or "-", snap.stats.vicon_frames, snap.stats.ticks,
+                 snap.stats.force_commands, " REPLAY" if snap.replay else "",
                  f" decode_errors={self.decode_errors}" if self.decode_errors else "")
 
     def write_stats(self) -> None:

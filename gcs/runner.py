@@ -206,7 +206,8 @@ class ControllerRunner:
         events.append(self._event(f"controller {bad} {why}: fell back to {fb}"))
 
     def step(self, estimate: StateEstimate, reference: Reference) -> RunnerStep:
-        """One control period of the active controller; the output is force- and slew-limited."""
+        """One control period of the active controller; the output is force-limited (the station's arbitration
+        slew-limits whatever it sends, ``gcs.arbitration``, and reports it back with :meth:`set_applied`)."""
         events: list[str] = []
         dt = self.period_s
         name = self.active
@@ -231,10 +232,7 @@ class ControllerRunner:
             return RunnerStep(self.applied_force_body_n.copy(), raw, False, status, name, None, events, solve_s, iters)
         self.failures = 0
         self.last_ok = True
-        step_max = self.config.force_rate_limit_n_s * dt
         cmd = np.clip(raw, -self._limit, self._limit)
-        cmd = np.clip(cmd, self.applied_force_body_n - step_max, self.applied_force_body_n + step_max)
-        self.applied_force_body_n = cmd
         return RunnerStep(cmd.copy(), raw, True, status, name, predicted, events, solve_s, iters)
 
     def report_step_time(self, seconds: float, name: str | None = None) -> list[str]:

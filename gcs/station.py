@@ -47,11 +47,12 @@ from blimp.wire import (
 )
 from controllers.base import Controller
 from gcs import foxglove
+from gcs.arbitration import ForceSource, arbitrate
 from gcs.estimator import ViconEstimator, ViconEstimatorConfig
 from gcs.gps_estimator import GpsImuConfig, GpsImuEstimator
 from gcs.guidance import NAN3, Guidance, GuidanceConfig
 from gcs.runner import ControllerRunner, RunnerConfig, RunnerStep, review_verdict
-from gcs.supervisor import ARMED, FLYING, HOLD, Inputs, Supervisor, SupervisorConfig
+from gcs.supervisor import ARMED, FLYING, HOLD, Decision, Inputs, Supervisor, SupervisorConfig
 from gcs.wind_estimator import WindEstimator, WindEstimatorConfig
 
 log = logging.getLogger(__name__)
@@ -212,6 +213,31 @@ def build_runner(config: GcsConfig, params: AirshipParams = THESIS_BLIMP,
             reviews[name] = f"fail: review raised {type(exc).__name__}: {exc}"
         log.info("controller %s: design review %s", name, reviews[name])
     return ControllerRunner(controllers, reviews, config.controller, config.runner)
+
+
+@dataclass(frozen=True)
+class StationSnapshot:
+    """What a process loop shows of the station at one moment (read-only; the station keeps its state)."""
+
+    state: str
+    """Supervisor state."""
+    controller: str
+    """Active controller."""
+    controller_ok: bool
+    """The last controller step succeeded."""
+    position_ned_m: wire.Vec3
+    """The last tick's estimated position (NaN before the first estimate), m."""
+    estimate_age_s: float
+    """Seconds since the last healthy estimate (NaN: none yet)."""
+    link_up: bool
+    """The vehicle's last report said the link was up."""
+    lock_holder: str
+    """Operator holding the control lock ("" if none)."""
+    step_median_ms: float
+    """Median measured step time of the active controller (NaN before the first), ms."""
+    deadline_misses: int
+    replay: bool
+    stats: StationStats
 
 
 @dataclass
@@ -406,6 +432,18 @@ class Station:
         """The estimate of the last tick (with the wind observer's wind), None before the first."""
         return self._last_estimate
 
+    def snapshot(self, now_ns: int) -> StationSnapshot:
+        """A read-only view for status lines and dashboards, at station time ``now_ns``."""
+        est = self._last_estimate
+        times = self.runner.step_time_stats_ms().get(self.runner.active, {})
+        return StationSnapshot(
+            state=self.supervisor.state, controller=self.runner.active, controller_ok=self.runner.last_ok,
+            position_ned_m=est.position_ned_m if est is not None else NAN3,
+            estimate_age_s=self.estimate_age_s(now_ns),
+            link_up=bool(self._status is not None and self._status.link_ok),
+            lock_holder=self.supervisor.lock_holder or "", step_median_ms=times.get("median_ms", math.nan),
+            deadline_misses=self.runner.deadline_misses, replay=self.replay, stats=replace(self.stats))
+
     def estimate_age_s(self, now_ns: int) -> float:
         return math.nan if self._good_rx_ns is None else max(0.0, (now_ns - self._good_rx_ns) * 1e-9)
 
@@ -414,25 +452,50 @@ class Station:
         return (s is not None and rx is not None and s.link_ok
                 and (now_ns - rx) * 1e-9 <= self.config.supervisor.link_timeout_s)
 
+    @property
+    def step_max_n(self) -> float:
+        """The slew limit per tick and axis, N."""
+        return self.runner.config.force_rate_limit_n_s * self.runner.period_s
+
     def tick(self, now_ns: int) -> list[Output]:
         """One control period at station time ``now_ns``: estimate, supervise, guide, control, publish."""
         self.stats.ticks += 1
         self.last_step = None
         out: list[Output] = []
         stamp = self.sensor_time_ns(now_ns)
-        est = self.estimate(now_ns)
-        if est is not None:
-            if (self.guidance.config.ground_down_m - est.position_ned_m[2]
-                    < self.config.ground_contact_m + WIND_FLOOR_MARGIN_M):
-                self._wind_hold_until_ns = now_ns + round(WIND_LIFT_OFF_SETTLE_S * 1e9)
-            est = self.wind.update(est, self._sent_force, frozen=now_ns < self._wind_hold_until_ns)
-            self._last_estimate = est
-            out.append((StateEstimate.TOPIC, est))
-            if self.config.foxglove:
-                out.append((foxglove.POSE_TOPIC, foxglove.pose_in_frame(est)))
-                out.append((foxglove.TRANSFORMS_TOPIC, foxglove.frame_transforms(est)))
+        est = self._observe(now_ns, out)
         age = self.estimate_age_s(now_ns)
         fresh = est is not None and math.isfinite(age) and age <= self.config.supervisor.stale_hold_s + 1e-9
+        d = self._supervise(now_ns, est, age)
+        source, wanted, ok = self._choose_force(now_ns, stamp, est, fresh, d.force, out)
+        force = arbitrate(source, wanted, self.runner.applied_force_body_n, self.step_max_n)
+        self._send(stamp, force, ok, d.force, out)
+        if d.state not in FLYING:
+            self._predicted = ()
+        out.extend((VehicleCommand.TOPIC, VehicleCommand(stamp, a, r)) for a, r in d.vehicle_cmds)
+        self._report(now_ns, stamp, out)
+        self._last_tick_ns = now_ns
+        return self._filter(out)
+
+    def _observe(self, now_ns: int, out: list[Output]) -> StateEstimate | None:
+        """The estimate at ``now_ns`` with the wind observer's wind (held near the floor), published."""
+        est = self.estimate(now_ns)
+        if est is None:
+            return None
+        if (self.guidance.config.ground_down_m - est.position_ned_m[2]
+                < self.config.ground_contact_m + WIND_FLOOR_MARGIN_M):
+            self._wind_hold_until_ns = now_ns + round(WIND_LIFT_OFF_SETTLE_S * 1e9)
+        est = self.wind.update(est, self._sent_force, frozen=now_ns < self._wind_hold_until_ns)
+        self._last_estimate = est
+        out.append((StateEstimate.TOPIC, est))
+        if self.config.foxglove:
+            out.append((foxglove.POSE_TOPIC, foxglove.pose_in_frame(est)))
+            out.append((foxglove.TRANSFORMS_TOPIC, foxglove.frame_transforms(est)))
+        return est
+
+    def _supervise(self, now_ns: int, est: StateEstimate | None, age: float) -> Decision:
+        """The supervisor's decision, and what it starts: guidance and the runner at arming, out of a hold,
+        the geofence return."""
         position = est.position_ned_m if est is not None else NAN3
         armed = bool(self._status.armed) if self._status is not None else False
         prev_state = self.supervisor.state
@@ -447,66 +510,68 @@ class Station:
             self.runner.start(self.runner.applied_force_body_n)  # bumpless out of the trim hold
         if d.return_point_ned_m is not None:
             self.guidance.go_to(d.return_point_ned_m, now_ns)
-        force: FloatArray | None = None
-        ok = True
-        if d.force == "controller" or (d.force == "trim" and fresh and not self.runner.last_ok):
+        return d
+
+    def _choose_force(self, now_ns: int, stamp: int, est: StateEstimate | None, fresh: bool, mode: str,
+                      out: list[Output]) -> tuple[ForceSource, FloatArray | None, bool]:
+        """Which force this tick wants (see ``gcs.arbitration``): (source, wanted force, controller ok).
+
+        In a hold the controller still runs while the estimate is fresh (its output unsent) so that the
+        hold ends when it recovers.
+        """
+        if mode == "zero":
+            return ForceSource.ZERO, None, True
+        flying = mode == "controller"
+        source, wanted, ok = ForceSource.NONE, None, True
+        applied = self.runner.applied_force_body_n
+        if flying or (mode == "trim" and fresh and not self.runner.last_ok):
             if est is not None and fresh and not est.healthy:
-                # a brief unhealthy spell (within stale_hold_s): coast on the force last applied
-                if d.force == "controller":
-                    force = self.runner.applied_force_body_n.copy()
+                if flying:
+                    source, wanted = ForceSource.COAST, applied.copy()
             elif est is not None and fresh:
                 if self.guidance.home_ned_m is None:  # arming pending: start from here
                     self.guidance.reset(est.position_ned_m, now_ns, est.attitude_rpy_rad[2])
                 ref = self.guidance.step(now_ns, est.position_ned_m)
-                if d.force == "controller":
+                if flying:
                     out.append((wire.Reference.TOPIC, replace(ref, stamp_ns=stamp)))
                 ground = self.guidance.config.ground_down_m
-                on_ground = ground - est.position_ned_m[2] < self.config.ground_contact_m
-                if on_ground and d.force == "controller":
-                    # resting on the floor the plant cannot follow the controller's model, and an
-                    # integrator or disturbance observer learning from it launches the hull at full
-                    # thrust when it lifts off (seen with the MPC). Sit still, or lift off on the trim
-                    # force plus a margin when the reference climbs; the controller takes over
-                    # bumplessly once airborne.
+                if flying and ground - est.position_ned_m[2] < self.config.ground_contact_m:
+                    # resting on the floor the plant cannot follow the controller's model, and an integrator
+                    # or disturbance observer learning from it launches the hull at full thrust when it lifts
+                    # off: sit still, or lift off on the trim force plus a margin when the reference climbs
                     # (a reference below twice the contact height is a landing: sit down, do not bounce)
-                    climb = ref.altitude_m - (-ground) > 2.0 * self.config.ground_contact_m
-                    lift_n = float(np.linalg.norm(self.trim_force_body_n)) + self.config.lift_off_margin_n
-                    want = np.array([0.0, 0.0, -lift_n]) if climb else np.zeros(3)
-                    lim = self.runner.config.force_rate_limit_n_s * self.runner.period_s
-                    a = self.runner.applied_force_body_n
-                    force = np.clip(want, a - lim, a + lim)
-                    self.runner.set_applied(force)
                     self._on_ground = True
-                else:
-                    if self._on_ground:
-                        self._on_ground = False
-                        self.runner.start(self.runner.applied_force_body_n)  # airborne: bumpless hand-over
-                    step = self._run_controller(est, ref, stamp)
-                    for e in step.events:
-                        self._note(now_ns, e)
-                    if d.force == "controller":
-                        force, ok = step.force_body_n, step.ok
-            elif d.force == "controller":
-                force, ok = self.runner.applied_force_body_n.copy(), False
-        if d.force == "trim":
-            lim = self.runner.config.force_rate_limit_n_s * self.runner.period_s
-            a = self.runner.applied_force_body_n
-            force = np.clip(self.trim_force_body_n, a - lim, a + lim)
-            self.runner.set_applied(force)
-        elif d.force == "zero":
-            force = np.zeros(3)
-            self.runner.set_applied(force)
-        if force is not None:
-            self._sent_force = np.asarray(force, dtype=float)
-            self.stats.force_commands += 1
-            out.append((ForceCommand.TOPIC, ForceCommand(stamp, (float(force[0]), float(force[1]), float(force[2])),
-                                                         self.runner.active if d.force == "controller" else d.force,
-                                                         ok)))
-        else:
+                    if ref.altitude_m - (-ground) > 2.0 * self.config.ground_contact_m:
+                        lift_n = float(np.linalg.norm(self.trim_force_body_n)) + self.config.lift_off_margin_n
+                        return ForceSource.LIFT_OFF, np.array([0.0, 0.0, -lift_n]), True
+                    return ForceSource.SIT, np.zeros(3), True
+                if self._on_ground:
+                    self._on_ground = False
+                    self.runner.start(applied)  # airborne: the controller takes over bumplessly
+                step = self._run_controller(est, ref, stamp)
+                for e in step.events:
+                    self._note(now_ns, e)
+                if flying:
+                    source, wanted, ok = ForceSource.CONTROLLER, step.force_body_n, step.ok
+            elif flying:
+                source, wanted, ok = ForceSource.COAST, applied.copy(), False
+        if mode == "trim":
+            source, wanted = ForceSource.TRIM, self.trim_force_body_n
+        return source, wanted, ok
+
+    def _send(self, stamp: int, force: FloatArray | None, ok: bool, mode: str, out: list[Output]) -> None:
+        if force is None:
             self._sent_force = np.zeros(3)
-        if d.state not in FLYING:
-            self._predicted = ()
-        out.extend((VehicleCommand.TOPIC, VehicleCommand(stamp, a, r)) for a, r in d.vehicle_cmds)
+            return
+        self.runner.set_applied(force)
+        self._sent_force = np.asarray(force, dtype=float)
+        self.stats.force_commands += 1
+        label = self.runner.active if mode == "controller" else mode
+        out.append((ForceCommand.TOPIC, ForceCommand(stamp, (float(force[0]), float(force[1]), float(force[2])),
+                                                     label, ok)))
+
+    def _report(self, now_ns: int, stamp: int, out: list[Output]) -> None:
+        """The status (on every transition and at its rate) and the Foxglove scene (at its rate)."""
         new = self._log_transitions(now_ns)
         due = self._next_status_ns is None or now_ns >= self._next_status_ns
         if new or due:
@@ -515,8 +580,6 @@ class Station:
         if self.config.foxglove and (self._next_scene_ns is None or now_ns >= self._next_scene_ns):
             self._next_scene_ns = now_ns + round(1e9 / self.config.scene_rate_hz)
             out.append((foxglove.SCENE_TOPIC, self._scene(stamp)))
-        self._last_tick_ns = now_ns
-        return self._filter(out)
 
     def _run_controller(self, est: StateEstimate, ref: wire.Reference, stamp: int) -> RunnerStep:
         sw = self.stopwatch

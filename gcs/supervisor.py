@@ -27,13 +27,15 @@ from dataclasses import dataclass, field, replace
 
 from blimp.config import require
 from blimp.geofence import GeofenceConfig
-from blimp.wire import OperatorCommand, Vec3
+from blimp.wire import OperatorAction, OperatorCommand, SupervisorState, Vec3
 
-DISARMED, ARMED, HOLD, FAILSAFE, ESTOP, LANDED = "disarmed", "armed", "hold", "failsafe", "estop", "landed"
-STATES = (DISARMED, ARMED, HOLD, FAILSAFE, ESTOP, LANDED)
+S = SupervisorState
+DISARMED, ARMED, HOLD, FAILSAFE, ESTOP, LANDED = S.DISARMED, S.ARMED, S.HOLD, S.FAILSAFE, S.ESTOP, S.LANDED
+STATES = tuple(SupervisorState)
 FLYING = (ARMED, HOLD)
-LOCKED_ACTIONS = ("arm", "disarm", "land", "select_controller", "reset_estop")
-ACTIONS = ("arm", "disarm", "estop", "reset_estop", "land", "select_controller", "take_lock", "release_lock")
+A = OperatorAction
+LOCKED_ACTIONS = (A.ARM, A.DISARM, A.LAND, A.SELECT_CONTROLLER, A.RESET_ESTOP)
+ACTIONS = tuple(OperatorAction)
 
 
 @dataclass(frozen=True)

@@ -12,6 +12,7 @@ from blimp.frames import FloatArray
 from blimp.wire import Reference, StateEstimate
 from controllers.base import ControlResult, estimate_from_state, position_reference
 from controllers.registry import build_controller
+from gcs.arbitration import ForceSource, arbitrate
 from gcs.runner import ControllerRunner, RunnerConfig, review_verdict
 
 
@@ -45,7 +46,15 @@ def test_slew_limit_and_bumpless_switch() -> None:
                                                                  fallback="a"))
     est, ref = hover()
     r.start(None)
-    outs = [r.step(est, ref).force_body_n for _ in range(3)]
+    step_max = r.config.force_rate_limit_n_s * r.period_s
+
+    def fly() -> np.ndarray:  # as the station does: the runner's output through the one slew limit, fed back
+        f = arbitrate(ForceSource.CONTROLLER, r.step(est, ref).force_body_n, r.applied_force_body_n, step_max)
+        assert f is not None
+        r.set_applied(f)
+        return f
+
+    outs = [fly() for _ in range(3)]
     # ramps from zero at 1 N per step (10 N/s at 10 Hz)
     assert outs[0] == pytest.approx([1.0, 0.0, -1.0]) and outs[1] == pytest.approx([1.0, 0.0, -1.8])
     ok, why = r.select("b")
@@ -53,7 +62,7 @@ def test_slew_limit_and_bumpless_switch() -> None:
     assert b.resets[-1] == pytest.approx([1.0, 0.0, -1.8])  # reset with the force applied now
     prev = outs[-1]
     for _ in range(6):
-        f = r.step(est, ref).force_body_n
+        f = fly()
         assert np.max(np.abs(f - prev)) <= 1.0 + 1e-12
         prev = f
     assert prev == pytest.approx([-4.0, 3.0, -1.0])
