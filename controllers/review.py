@@ -39,7 +39,7 @@ from blimp.frames import FloatArray
 from blimp.model import N_INPUTS, N_STATES
 from blimp.params import THESIS_BLIMP, AirshipParams
 from controllers.mpc import Design, LinearMpc, MpcConfig
-from controllers.mpc_design import detectability_rank
+from controllers.mpc.design import detectability_rank
 
 PASS, WARN, FAIL = "pass", "warn", "fail"
 GAIN_TOL = 0.02

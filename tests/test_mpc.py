@@ -15,7 +15,7 @@ from blimp.params import THESIS_BLIMP, AirshipParams
 from blimp.wire import Reference
 from controllers.base import estimate_from_state, position_reference, speed_reference
 from controllers.mpc import LinearMpc, MpcConfig, OsqpSettings, TimeVaryingMpc, mpc_from_config
-from controllers.mpc_design import (
+from controllers.mpc.design import (
     DesignError,
     check_detectability,
     condense_reference,
@@ -159,7 +159,7 @@ def test_hover_has_one_conserved_lateral_yaw_quantity() -> None:
     model = AirshipModel()
     hover = operating_point(model, 0.0, 0.1)
     A_xi, B_xi = delta_u_system(hover.disc.Ad, hover.disc.Bd)
-    from controllers.mpc_design import conserved_directions
+    from controllers.mpc.design import conserved_directions
 
     W = conserved_directions(A_xi, B_xi)
     assert W.shape[1] == 1

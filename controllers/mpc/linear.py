@@ -58,9 +58,9 @@ from blimp.linearize import linearize, output_matrix
 from blimp.model import N_INPUTS, N_STATES, AirshipModel
 from blimp.params import THESIS_BLIMP, AirshipParams
 from blimp.wire import Reference, StateEstimate
-from controllers import mpc_kernels
+from controllers.mpc import kernels
 from controllers.base import ControlResult, check_inputs, invalid, model_state, wind_of
-from controllers.mpc_design import (
+from controllers.mpc.design import (
     DISTURBANCE_MODELS,
     POSITION_IDX,
     POSITION_OUTPUTS,
@@ -557,7 +557,7 @@ class Design:
             Q = np.pad(Q, ((0, 1), (0, 1)))
             QN = np.pad(QN, ((0, 1), (0, 1)))
             Sel = np.hstack([Sel, np.zeros((Sel.shape[0], 1))])
-        return mpc_kernels.condense(Phi, B_xi, K, Q, QN, self.R, Sel, cfg.prediction_horizon, cfg.control_horizon)
+        return kernels.condense(Phi, B_xi, K, Q, QN, self.R, Sel, cfg.prediction_horizon, cfg.control_horizon)
 
     def fill(self) -> None:
         """Write the QP matrices (dense buffers) and the row offset matrix from ``self.pieces``."""
@@ -1153,7 +1153,7 @@ class TimeVaryingMpc(LinearMpc):
         Ad = np.empty((N_STATES, N_STATES))
         Bd = np.empty((N_STATES, N_INPUTS))
         e = np.empty(N_STATES)
-        mpc_kernels.zoh_into(lin.A, lin.B, lin.f0, self.dt_s, Ad, Bd, e)
+        kernels.zoh_into(lin.A, lin.B, lin.f0, self.dt_s, Ad, Bd, e)
         return _StepModel(x_lin, u.copy(), Ad, Bd, e, np.zeros((N_INPUTS, N_STATES + N_INPUTS)))
 
     def _initial_disturbance(self, pt: _Point, dx: FloatArray, x_f: FloatArray, wind_f: FloatArray) -> FloatArray:
@@ -1198,7 +1198,7 @@ class TimeVaryingMpc(LinearMpc):
             P = np.ascontiguousarray(design.P_N[np.ix_(keep, keep)])
             self._riccati[id(design)] = P
         Kr = np.empty((N_INPUTS, len(keep)))
-        mpc_kernels.riccati_into(np.ascontiguousarray(A_xi[np.ix_(keep, keep)]), np.ascontiguousarray(B_xi[keep]),
+        kernels.riccati_into(np.ascontiguousarray(A_xi[np.ix_(keep, keep)]), np.ascontiguousarray(B_xi[keep]),
                                  np.ascontiguousarray(design.Q_xi[np.ix_(keep, keep)]), design.R, P,
                                  self.config.tv_riccati_iterations, self.config.tv_riccati_discount, Kr)
         K = np.zeros((N_INPUTS, design.n_xi))
@@ -1235,7 +1235,7 @@ def _small_lstsq(M: FloatArray, b: FloatArray, regularisation: float = 1e-9) -> 
     A = np.vstack([M, regularisation * np.eye(n)])
     rhs = np.concatenate([b, np.zeros(n)])
     out = np.empty(n)
-    mpc_kernels.lstsq_into(A, rhs, out)
+    kernels.lstsq_into(A, rhs, out)
     return out
 
 

@@ -3,7 +3,7 @@
 Plain loops under numba (no BLAS calls), so a step costs the same on a loaded 2-core machine as on
 an idle one (OpenBLAS threading made a 16×16 ``scipy.linalg.expm`` take milliseconds here).
 
-Condensing (see :mod:`controllers.mpc_design` for the prediction)::
+Condensing (see :mod:`controllers.mpc.design` for the prediction)::
 
     ε_k = Φ^k ε0 + Σ_{j<min(k,M)} G_{k−1−j} c_j,   G_l = Φ^l B_ξ,   Φ = A_ξ − B_ξ K
     Δu_k = −K ε_k + S_k c                          (S_k selects c_k for k < M)
@@ -107,7 +107,7 @@ def zoh_into(A, B, f0, dt, Ad, Bd, dd):  # pragma: no cover - compiled
 @nb.njit(cache=True)
 def condense_into(Phi, Bxi, K, Q, QN, R, Sel, N, M,
                   H, F_e, Gsum_sel, U_c, U_e, Du_c, Du_e, SelPow, SelGam):  # pragma: no cover - compiled
-    """Fill the condensed QP pieces (shapes in the module docstring of ``controllers.mpc``).
+    """Fill the condensed QP pieces (shapes in the module docstring).
 
     ``Sel`` (ns × nξ) selects the rows whose predictions are needed (outputs, positions):
     ``SelPow[k] = Sel Φ^k`` (k = 0..N), ``SelGam[k] = Sel Γ_k`` (k = 0..N), and
