@@ -54,9 +54,7 @@ limit). Heading management lives in :func:`steer`, shared with the sliding-mode 
 Wind: no trim holds a fixed heading in a crosswind (the tail force that balances the side drag also
 yaws the hull), so any wind above ``into_wind_min_m_s`` turns the hull's axis into it (tail first by
 default: see ``SteeringConfig.tail_into_wind``). Above about 2.2 m/s head wind the hover trim's
-nose-down branch ends (the Munk moment beats the pendulum) and no trim exists up to about 2.85 m/s;
-this PID holds station at 2 m/s from every direction (``blimp scenario station_wind``, RMS 0.2-0.5 m),
-not at 4 m/s.
+nose-down branch ends (the Munk moment beats the pendulum) and no trim exists up to about 2.85 m/s.
 
 Bumpless switching: ``reset(F)`` makes the first step solve the integrators so that the output is
 exactly ``F`` for that step's inputs.
@@ -155,9 +153,8 @@ WIND_EXIT_FRACTION = 0.5
 a wind estimate hovering at the threshold must not flip the heading mode every step)."""
 WIND_FULL_FACTOR = 2.5
 """The into-wind heading set-point turns all the way into the wind from this multiple of ``into_wind_min_m_s``
-on, and proportionally less below it, from the heading held when the wind came up. With a full turn
-at the threshold, a VICON-fed wind estimate of 0.2-0.5 m/s in still air (the lift-off transient) sent
-the PID's tail to full force toward a wrong direction and the hull round in circles."""
+on, and proportionally less below it, from the heading held when the wind came up (a small spurious
+wind estimate, e.g. in a lift-off transient, must not turn the hull all the way)."""
 
 MODE_SPEED = 0
 MODE_POSITION = 1
@@ -536,13 +533,12 @@ class SteeringConfig:
     wind_heading_damping_share: float = 1.0
     """Fraction of the heading loop's D term (yaw-rate damping) while the heading is held in the wind."""
     tail_into_wind: bool = True
-    """Position mode in wind: hold the tail, not the nose, into the wind (the nose points downwind). Measured
-    (PSO cost and ``blimp scenario station_wind``): with the nose into a 2 m/s side or tail wind the
-    heading loop and the position fight (the tail force that holds the nose up-wind pushes the hull
-    downwind) and the PID lost the vehicle at every heading-loop stiffness tried; with the tail up-wind
-    the tail force that corrects the lateral position also turns the hull the right way. The model's
-    propeller and hull are symmetric fore and aft, so holding either way costs the same drag. False:
-    the nose into the wind, as the thesis and DESIGN.md assume."""
+    """Position mode in wind: hold the tail, not the nose, into the wind (the nose points downwind). With
+    the nose up-wind the heading loop and the position fight (the tail force that holds the nose up-wind
+    pushes the hull downwind); with the tail up-wind the tail force that corrects the lateral position
+    also turns the hull the right way. The model's propeller and hull are symmetric fore and aft, so
+    holding either way costs the same drag. False: the nose into the wind, as the thesis and DESIGN.md
+    assume."""
     max_heading_error_deg: float = 180.0
     """Heading error the heading loop (and the sliding surface) acts on is limited to this, degrees:
     a large turn (into a wind from behind) then goes at a bounded rate instead of a saturated tail
@@ -597,17 +593,9 @@ class SteeringConfig:
 class PidConfig:
     """PID gains and the heading-management settings (loadable from TOML with ``blimp.config``).
 
-    The default gains (and the steering values marked "tuned") come from two PSO runs, rounded to 3
-    digits. First ``blimp tune pid --scenario y_step_0_5m,y_step_1m,y_step_2m,forward_1m_s,
-    wind_1_5m_s_step --seed 2 --iterations 80 --overshoot-weight 300`` (heading and speed loops, pitch
-    stiffness, steering shares added to the search): several step sizes and a windy step, because
-    gains tuned on the 2 m step alone overshoot 0.5 m steps by 19 % and lose the heading in a 1 m/s
-    wind. Then, with ``steering.tail_into_wind``, the lateral and along loops, the roll damper and the
-    in-wind steering (lateral share, crab gain, wind heading shares) on ``y_step_2m,y_step_0_5m,
-    forward_1m_s,wind_side_2m_s,wind_tail_2m_s,wind_head_2m_s,wind_1_5m_s_step`` (40 × 40, seed 6; the
-    result is ``config/pid_tuned.toml``): before, a 2 m/s wind from the side or behind, ramped up from
-    a hover nose north, was lost (the tail force that turns the nose into the wind also pushes the
-    hull downwind, and the stiff heading loop rolled it onto the ground).
+    The default gains (and the steering values marked "tuned") come from PSO runs (``blimp tune pid``),
+    rounded to 3 digits; ``config/pid_tuned.toml`` holds the result. How they were run: docs/controllers.md,
+    "Design notes (moved from docstrings)".
     """
 
     speed_u: LoopGains = field(default_factory=lambda: LoopGains(kp=13.2, ki=2.80, kd=0.674))

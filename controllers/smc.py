@@ -32,8 +32,7 @@ Two surface designs (``SmcConfig.surface``):
   force serves both the lateral position and the heading the middle surface is their weighted sum
   (weights from the shared heading management, :func:`controllers.pid.steer`). Presets
   :meth:`SmcConfig.thesis` (C = 0.6, λ = 0.15, ζ = 8 and 150) and :meth:`SmcConfig.thesis_wind`
-  (C = 4, the thesis's wind runs). Limitation (found by eigenvalue analysis of the sampled closed
-  loop on the linearised model, and in simulation): these surfaces constrain only the outputs, so the
+  (C = 4, the thesis's wind runs). Limitation: these surfaces constrain only the outputs, so the
   attitude is zero dynamics — the lightly damped roll and pitch pendulums in still air (a 2 m
   sideways step at the thesis's ζ rolls the hull over), and a pitch divergence (Munk moment, about
   0.4 1/s) in head winds above about 2.5 m/s, where they cannot hold station.
@@ -53,9 +52,8 @@ Two surface designs (``SmcConfig.surface``):
   (``max_position_error_m``, ``steering.max_heading_error_deg``), so big moves and turns go at a
   bounded rate instead of saturating the forces. Head winds of about 2.4-2.8 m/s have no trim that
   holds the position within ±5 N (the hover trim's nose-down branch ends, a level-hull branch takes
-  over above about 2.85 m/s); there the design of the nearest wind that has one is flown. Measured
-  (start at the in-wind trim, 1 m north-east + 0.5 m up step, 8 directions): holds 0.25-2 m/s and
-  3-8.25 m/s with RMS error under 0.07 m; 8.35 m/s is the most any trim allows within ±5 N.
+  over above about 2.85 m/s); there the design of the nearest wind that has one is flown; about
+  8.35 m/s is the most any trim allows within ±5 N.
 
 Bumpless switching: after ``reset(F)`` the output is ``law + (F − law₀)·exp(−t/bumpless_time_s)``,
 so the first output is exactly ``F`` and the difference decays smoothly.
@@ -145,7 +143,7 @@ class SmcConfig:
     """``Q`` weights of the integrals of the along (speed mode: ``u``), lateral and down errors, which
     augment the design so that a steady disturbance or model error (a 5 % heavier hull doubles the net
     weight) leaves no steady-state error; 0 leaves that integral out. No lateral integral by default:
-    in still air it makes sideways steps overshoot by 25-45 % (the tail force moves and yaws the
+    in still air it makes sideways steps overshoot (the tail force moves and yaws the
     hull in a fixed ratio)."""
     lqr_integral_limit_m_s: float = 10.0
     """Bound on each error integral, m s (anti-windup; the integrals also stop while saturated)."""
@@ -198,15 +196,13 @@ class SmcConfig:
     def tuned() -> SmcConfig:
         """The thesis's surfaces made to fly our scenarios (what ``blimp scenario --controller smc`` flies).
 
-        Changed from :meth:`thesis` (tuned by hand on the harness's hover, forward, y-step, line-track,
-        3-D target and 2 m/s station-keeping scenarios with the VICON estimate): λ = 0.3 (an error time
+        Changed from :meth:`thesis` (tuned by hand, see docs/controllers.md): λ = 0.3 (an error time
         constant of 3.3 s on the surface instead of the thesis's 6.7 s), ζ = 3 on the position surfaces
         and 2 on the speed surface (ζ = 150 is dead-beat at 10 Hz and saturates on every step), a gentler
-        heading surface (ζ_ψ = 1, λ_ψ = 0.4: at 3 and 0.8 the tail force chattered between the limits
-        on the VICON estimate's yaw-rate noise, and forward flight missed 1 m/s by 23 %), the
-        PID's roll and pitch dampers (the attitude is zero dynamics of these surfaces), a 0.1 s low-pass on
-        the estimated velocities and rates, a 3 s one on the wind estimate and a 0.6 m/s into-wind
-        threshold (the VICON estimate is noisy, and its wind observer more so).
+        heading surface (ζ_ψ = 1, λ_ψ = 0.4: stiffer ones make the tail force chatter on the estimate's
+        yaw-rate noise), the PID's roll and pitch dampers (the attitude is zero dynamics of these
+        surfaces), a 0.1 s low-pass on the estimated velocities and rates, a 3 s one on the wind estimate
+        and a 0.6 m/s into-wind threshold (the VICON estimate is noisy, and its wind observer more so).
         """
         return replace(SmcConfig.thesis(), lambda_position_1_s=0.3, zeta_position_1_s=3.0, zeta_speed_1_s=2.0,
                        zeta_heading_1_s=1.0, lambda_heading_1_s=0.4,

@@ -51,9 +51,8 @@ class HeadingConfig:
     turn_first_rad: float = math.pi
     """Farther than this from the chosen heading (into the wind or the disturbance), the position mode
     switches to its turning design (``MpcConfig.turn_output_weights``) and the heading has priority in
-    the steady-state target, rad. ``pi``: off (the thesis preset). ``MpcConfig.finned()`` turns first
-    beyond 1 rad (with ``max_heading_error_rad`` pi and ``into_wind_min_m_s`` 0.5): a wind rising from
-    the side or behind then costs a bounded excursion instead of the blimp (docs/controllers.md)."""
+    the steady-state target, rad. ``pi``: off (the thesis preset); ``MpcConfig.finned()`` turns first
+    beyond 1 rad."""
 
     def validate(self) -> None:
         require(self.into_wind_min_m_s >= 0, "heading into_wind_min_m_s must be >= 0")
@@ -82,8 +81,8 @@ class MpcConfig:
     position_output_weights: tuple[float, float, float, float] = (1.0, 1.0, 1.0, 0.5)
     """Weights on ``[north, east, altitude (per m), yaw (per rad)]`` in position mode."""
     move_weights: tuple[float, float, float] = (3.0, 3.0, 3.0)
-    """Weights on the input moves Δu ``[fx, fy, fz]``, per N. (0.6 settles a 2 m y step in 11 s but
-    lets a lateral correction during the acceleration to 1 m/s couple into pitch and diverge.)"""
+    """Weights on the input moves Δu ``[fx, fy, fz]``, per N (lighter move weights let a lateral
+    correction during an acceleration couple into pitch)."""
     state_weights: tuple[float, ...] = (0.0, 0.0, 0.0, 0.3, 0.3, 0.3, 0.0, 0.0, 0.0, 0.1, 0.1, 0.1)
     """Small weights on the deviation of each of the 12 states from its target (damp the pendulum
     and yaw modes that the outputs do not see)."""
@@ -115,9 +114,8 @@ class MpcConfig:
     """A switch to another operating point needs this much more closeness, m/s."""
     moving_reference_hysteresis_m_s: float = 0.4
     """Position mode with a moving reference (``Reference.velocity_ned_m_s``): the switching
-    hysteresis, m/s. Measured on the 1 m/s line: with 0.1 the points of 0.5, 1 and 1.5 m/s chatter
-    around the line speed and the pitch mode diverges (RMS 22 m); with 0.4, RMS 0.29 m (seed 1; seeds
-    2 and 4 0.22 and 0.26 m, seed 3 still diverges after the start: the linear MPC is marginal there)."""
+    hysteresis, m/s (wider than ``schedule_hysteresis_m_s``: at a line speed between two operating
+    points a narrow band chatters between them and excites the pitch mode)."""
     speed_yaw_schedule_deg: float = 30.0
     """Speed mode (world frame): low-speed operating points are also built at headings this far apart
     (0: none). Lateral moves at hover yaw the hull far from the trim heading (the tail's force yaws it),
@@ -126,8 +124,7 @@ class MpcConfig:
     """Heading-scheduled points are built for operating points up to this air speed, m/s."""
     tv_riccati_iterations: int = 0
     """Time-varying MPC: Riccati iterations per step for the prestabilising gain of the current
-    linearisation (warm-started; 0: the scheduled point's gain, which measured more robust near the
-    2.8 m/s trim fold)."""
+    linearisation (warm-started; 0: the scheduled point's gain)."""
     tv_riccati_discount: float = 0.999
     """Discount of those iterations (keeps the cost of the modes no force can move bounded)."""
     horizontal_error_max_m: float = 0.5
@@ -137,10 +134,10 @@ class MpcConfig:
     vertical_error_max_m: float = 1.0
     """Same for the altitude error, m."""
     adapt_net_weight: bool = True
-    """Estimate the net weight (weight minus buoyancy: 1.85 N of a 40 N balance, so a few percent of
-    mass or helium changes it by tens of percent) from the disturbance estimate and rebuild the model
-    with it. The linear model's roll/pitch coupling scales with the net weight, and a wrong one
-    destabilises forward flight."""
+    """Estimate the net weight (weight minus buoyancy: a small difference of two large forces, so a
+    few percent of mass or helium changes it by tens of percent) while the hull is at rest and rebuild
+    the model with it. The linear model's roll/pitch coupling scales with the net weight, and a wrong
+    one destabilises forward flight."""
     net_weight_tolerance_n: float = 0.4
     """Rebuild the model when the filtered net-weight error exceeds this, N."""
     net_weight_filter_s: float = 1.5
@@ -176,25 +173,13 @@ class MpcConfig:
     def finned() -> MpcConfig:
         """The design for the finned airframe (``blimp.params.FINNED_BLIMP``; ``for_airframe`` picks it).
 
-        With the thesis weights the finned hull's roll mode is nearly undamped in the loop: at the
-        1.5-2 m/s operating points the lateral force rocks it ±30° and a 3 m offset or a VICON-noisy
-        hold diverges. Roll (and pitch) angle and rate weights of 10 and 1 damp it, and an along-axis
-        position weight of 3 holds a 6 m/s head wind: RMS 0.22 m (VICON estimate; 1.20 m with the
-        thesis weights), 0.20-0.21 m from every direction when the nose starts into the wind (with the
-        1 m error cap below; 0.22-0.23 with 0.5). No 8 m/s operating point: the fins' drag makes that
-        trim 6.4 N, past the ±5 N bounds (the design review fails such a point).
-
-        A wind rising from the side or behind while the nose points elsewhere: the into-wind heading
-        from 0.5 m/s of estimated wind, the whole heading error handed to the MPC, and its turning
-        design beyond 1 rad (the position nearly let go until the nose is round). With the thesis
-        heading settings (1 m/s, 0.5 rad, no turn) such a wind from 135° or 225° rising to 6 m/s in
-        20 s blew the hull 450 m away; now every direction stays within 25 m and comes back
-        (``station_wind``), within 10.4 m when the wind rises over 60 s (``station_wind_rising``, RMS
-        0.6-2.5 m).
-
-        The error handed to the MPC capped at 1 m, not 0.5: back from a 3 m offset in a 6 m/s wind in
-        RMS 0.55-1.18 m instead of 0.61-1.58, the 2 m y step settled in 16 s instead of 51 s (1.4 %
-        overshoot), the 3-D targets 1.25 / 2.09 m RMS instead of 1.52 / 2.45 (a 3 m cap diverged).
+        Changed from :meth:`thesis`: roll and pitch angle and rate weights of 10 and 1 (with the thesis
+        weights the finned hull's roll mode is nearly undamped in the loop), an along-axis position
+        weight of 3 (holds a strong head wind), no 8 m/s operating point (the fins' drag puts that trim
+        past the ±5 N bounds; the design review fails such a point), the into-wind heading from 0.5 m/s
+        of estimated wind with the whole heading error handed to the MPC and its turning design beyond
+        1 rad (a wind rising from the side or behind: the position is nearly let go until the nose is
+        round), and the horizontal error handed to the MPC capped at 1 m instead of 0.5.
         """
         return MpcConfig(position_output_weights=(3.0, 1.0, 1.0, 0.5),
                          operating_airspeeds_m_s=(0.0, 0.5, 1.0, 1.5, 2.0, 3.0, 4.0, 5.0, 6.0, 7.0),

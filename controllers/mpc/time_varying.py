@@ -19,12 +19,12 @@ from controllers.mpc.qp import Design
 class TimeVaryingMpc(LinearMpc):
     """MPC re-linearised and re-discretised at the current estimate every step (``name = "tvmpc"``).
 
-    Each step: ``linearize`` of the compiled model at ``(x̂, u_prev, W)`` (~10 µs), ZOH with the affine
-    term (compiled, ~25 µs), the condensing recursion (compiled), the steady-state target (compiled
-    least squares) and ``update(Px=, Ax=, q=, l=, u=)`` of the scheduled design's OSQP instance (same
-    sparsity pattern). The prestabilising gain, the terminal cost and the Kalman gain come from the
-    nearest scheduled operating point. This is the time-varying MPC the thesis could not run
-    (2 s per linearisation in Simulink).
+    Each step: ``linearize`` of the compiled model at ``(x̂, u_prev, W)``, ZOH with the affine term
+    (compiled), the condensing recursion (compiled), the steady-state target (compiled least squares)
+    and ``update(Px=, Ax=, q=, l=, u=)`` of the scheduled design's OSQP instance (same sparsity
+    pattern). The prestabilising gain, the terminal cost and the Kalman gain come from the nearest
+    scheduled operating point. The target is an equilibrium of the trim family, not of the current
+    linearisation: its drift is carried in the condensed pieces.
     """
 
     name = "tvmpc"
