@@ -21,16 +21,17 @@ speed); the state comes from the ground station's estimate. Each step:
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
-from blimp.frames import FloatArray, R_world_body, wrap_pi
+from blimp.frames import FloatArray, wrap_pi
 from blimp.model import N_INPUTS, N_STATES, AirshipModel
 from blimp.params import THESIS_BLIMP, AirshipParams
 from blimp.wire import Reference, StateEstimate
 from controllers.base import ControlResult, check_inputs, invalid, model_state, wind_of
+from controllers.mpc.buoyancy import adapted_params, at_rest, hull_still, net_weight_error
 from controllers.mpc.config import MpcConfig
 from controllers.mpc.design import (
     POSITION_OUTPUTS,
@@ -341,23 +342,19 @@ class LinearMpc:
     def _adapt_buoyancy(self, x_w: FloatArray, force: FloatArray, held: FloatArray, first: bool = False) -> None:
         """Estimate the net weight while the hull is at rest and, past the tolerance, rebuild the model.
 
-        At rest in the air mass (air speed, rates and force changes small) the propellers carry the net
-        weight alone: ``W = −(R_world_body f)_z``. The estimate is low-passed (the first step after
-        ``reset`` is taken at once if the hull is at rest), and the designs are rebuilt as they are used.
+        See :mod:`controllers.mpc.buoyancy`. The estimate is low-passed (the first step after ``reset``
+        is taken at once if the hull is still), and the designs are rebuilt as they are used.
         """
         cfg = self.config
         if not cfg.adapt_net_weight:
             return
-        at_rest = (float(np.max(np.abs(x_w[3:6]))) < 0.03 and float(np.linalg.norm(x_w[0:3])) < 0.3
-                   and float(np.max(np.abs(force - self._last_force))) < 0.05
-                   and float(np.max(np.abs(force))) < 0.95 * float(np.min(self.limit)))
+        resting = at_rest(x_w, force, self._last_force, self.limit)
         applied = held if first else force
         self._last_force = force.copy()
-        if not at_rest and not (first and float(np.max(np.abs(x_w[3:6]))) < 0.03
-                                and float(np.linalg.norm(x_w[0:3])) < 0.3):
+        if not resting and not (first and hull_still(x_w)):
             self._steady_s = 0.0
             return
-        err = -float((R_world_body(x_w[9], x_w[10], x_w[11]) @ applied)[2]) - self.model_params.net_weight_n
+        err = net_weight_error(x_w, applied, self.model_params.net_weight_n)
         if first:
             self.net_weight_error_n = err
         else:
@@ -370,15 +367,11 @@ class LinearMpc:
             self._rebuild_with_net_weight_error()
 
     def _rebuild_with_net_weight_error(self) -> None:
-        cfg = self.config
-        p = self.model_params
-        lim = cfg.net_weight_max_n
-        new_weight = float(np.clip(p.net_weight_n + self.net_weight_error_n, -lim, lim))
-        rho_gas = p.rho_gas_kg_m3 + (new_weight - p.net_weight_n) / (p.gravity_m_s2 * p.volume_m3)
-        if rho_gas < 0.0 or abs(new_weight - p.net_weight_n) < 1e-9:
+        params = adapted_params(self.model_params, self.net_weight_error_n, self.config.net_weight_max_n)
+        if params is None:
             return
         self._previous_designs = self.designs
-        self._set_model(replace(p, rho_gas_kg_m3=rho_gas))
+        self._set_model(params)
         self.net_weight_error_n = 0.0
         self._steady_s = 0.0
         self.adaptations += 1
