@@ -29,13 +29,16 @@ CONFIG_FILE_HELP = ("zenoh JSON5 config file merged under the mode and endpoint 
 
 def add_zenoh_arguments(parser: argparse.ArgumentParser, *, vehicle_id: bool = True,
                         vehicle_id_default: str | None = "blimp1", vehicle_id_help: str | None = None,
-                        unset_defaults: bool = False, mode: bool = True) -> None:
+                        unset_defaults: bool = False, mode: bool = True, modes: tuple[str, ...] = ("peer", "client"),
+                        mode_default: str | None = "peer", legacy_aliases: bool = False) -> None:
     """The zenoh options every process shares: ``--vehicle-id``, ``--connect``, ``--listen``, ``--mode``,
     ``--zenoh-config``; one spelling, one help text.
 
     ``vehicle_id_default`` None with ``vehicle_id`` True: ``--vehicle-id`` is required unless
     ``unset_defaults``. ``unset_defaults``: ``--vehicle-id``, ``--connect`` and ``--listen`` default to None so
-    a config file's values apply when they are not given (``blimp gcs --config``).
+    a config file's values apply when they are not given (``blimp gcs --config``). ``modes``/``mode_default``:
+    the ``--mode`` choices and default (None: the config file's). ``legacy_aliases``: also accept the old
+    ``--zenoh-connect``, ``--zenoh-listen`` and ``--zenoh-mode`` spellings (hidden from the help).
     """
     if vehicle_id:
         required = vehicle_id_default is None and not unset_defaults
@@ -44,12 +47,19 @@ def add_zenoh_arguments(parser: argparse.ArgumentParser, *, vehicle_id: bool = T
         parser.add_argument("--vehicle-id", default=default, required=required, metavar="ID", help=text)
     lists: dict[str, Any] = {"default": None} if unset_defaults else {"default": []}
     parser.add_argument("--connect", action="append", metavar="ENDPOINT", **lists,
-                        help="zenoh endpoint to connect to, e.g. tcp/127.0.0.1:7447 (repeatable)")
+                        help="zenoh endpoint to connect to, e.g. tcp/127.0.0.1:7447, a router started by "
+                        "'blimp router' (repeatable)")
     parser.add_argument("--listen", action="append", metavar="ENDPOINT", **lists,
                         help="zenoh endpoint to listen on (repeatable)")
     if mode:
-        parser.add_argument("--mode", choices=("peer", "client"), default="peer",
-                            help="zenoh session mode (default peer)")
+        parser.add_argument("--mode", choices=modes, default=mode_default,
+                            help=f"zenoh session mode (default {mode_default or 'peer'})")
+    if legacy_aliases:
+        hidden: dict[str, Any] = {"default": argparse.SUPPRESS, "help": argparse.SUPPRESS}
+        parser.add_argument("--zenoh-connect", dest="connect", action="append", metavar="ENDPOINT", **hidden)
+        parser.add_argument("--zenoh-listen", dest="listen", action="append", metavar="ENDPOINT", **hidden)
+        if mode:
+            parser.add_argument("--zenoh-mode", dest="mode", choices=modes, **hidden)
     parser.add_argument("--zenoh-config", metavar="FILE", help=CONFIG_FILE_HELP)
 
 
@@ -122,9 +132,31 @@ def configured_listen(path: str | os.PathLike[str]) -> list[str]:
     return [str(e) for e in endpoints] if isinstance(endpoints, list) else []
 
 
+class ZenohConnectError(ConnectionError):
+    """A zenoh session that could not reach any of its connect endpoints (no router there)."""
+
+
+START_ROUTER_HINT = ("start one with 'blimp router' (listens on tcp/127.0.0.1:7447; --listen ENDPOINT for another), "
+                     "or run the whole stack with 'blimp demo'")
+
+
 def open_session(mode: str = "peer", connect: Iterable[str] = (), listen: Iterable[str] = (),
                  config_file: str | os.PathLike[str] | None = None) -> Any:
-    """Open a ``zenoh.Session`` (see :func:`session_config`); the caller closes it."""
+    """Open a ``zenoh.Session`` (see :func:`session_config`); the caller closes it.
+
+    Raises :class:`ZenohConnectError` naming the endpoints tried, and how to start a router, when zenoh
+    cannot connect (a client whose router is not running; a peer keeps retrying instead).
+    """
     import zenoh
 
-    return zenoh.open(session_config(mode, connect, listen, config_file))
+    connect = list(connect)
+    conf = session_config(mode, connect, listen, config_file)
+    try:
+        return zenoh.open(conf)
+    except zenoh.ZError as exc:
+        if "connect" not in str(exc).lower():  # e.g. a listen endpoint in use: zenoh's own message says it
+            raise
+        tried = ", ".join(connect) if connect else f"the connect endpoints of {config_file or 'the zenoh defaults'}"
+        detail = str(exc).split(" at ")[0].strip()
+        raise ZenohConnectError(f"cannot open a zenoh session in {mode} mode: no zenoh router answered at {tried} "
+                                f"({detail}); {START_ROUTER_HINT}") from None

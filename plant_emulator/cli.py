@@ -8,7 +8,8 @@ import logging
 import sys
 from typing import Any
 
-from blimp.zenoh_session import CONFIG_FILE_HELP
+from blimp.cli_grammar import add_duration_argument, add_mavlink_argument
+from blimp.zenoh_session import add_zenoh_arguments
 
 log = logging.getLogger("plant_emulator")
 
@@ -22,7 +23,7 @@ failsafe: zero thrust, status CRITICAL. The VICON markers are published on zenoh
 blimp/<vehicle-id>/sensor/vicon.
 
 Default layout (PX4 SITL): the vehicle sends to udpout:127.0.0.1:14540, where a ground station or
-MAVSDK listens (udpin://127.0.0.1:14540). With --link udpin:HOST:PORT the vehicle listens instead and
+MAVSDK listens (udpin://127.0.0.1:14540). With --mavlink udpin:HOST:PORT the vehicle listens instead and
 answers whoever sends to it.
 
 Clocks: 'realtime' paces the physics to the wall clock (for operators); 'lockstep' advances one control
@@ -32,9 +33,12 @@ time (a silent GCS is waited for at most lockstep_wall_timeout_s, then time move
 EPILOG = """\
 examples:
   blimp emulator                                   # real time, sends to 127.0.0.1:14540
-  blimp emulator --link udpin:0.0.0.0:14550        # listen; QGroundControl / MAVProxy connect to it
-  blimp emulator --clock lockstep --duration 60 --seed 3 --no-zenoh
-  blimp emulator --config emulator.toml --zenoh-connect tcp/127.0.0.1:7447"""
+  blimp emulator --mavlink udpin:0.0.0.0:14550     # listen; QGroundControl / MAVProxy connect to it
+  blimp emulator --clock lockstep --duration 60 --seed 3 --no-zenoh   # 60 simulated seconds
+  blimp emulator --config emulator.toml --connect tcp/127.0.0.1:7447 --mode client
+
+Options given on the command line override the --config file; --link, --zenoh-connect, --zenoh-listen
+and --zenoh-mode are still accepted for --mavlink, --connect, --listen and --mode."""
 
 
 def add_parser(subparsers: Any) -> argparse.ArgumentParser:
@@ -43,19 +47,15 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
         epilog=EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--config", metavar="FILE", help="TOML file with the emulator config (an [emulator] table "
                    "or top-level keys of plant_emulator.config.EmulatorConfig)")
-    p.add_argument("--link", metavar="URL", help="udpout:HOST:PORT (default udpout:127.0.0.1:14540) or "
-                   "udpin:HOST:PORT")
+    add_mavlink_argument(p, default=None, legacy=("--link",),
+                         help="udpout:HOST:PORT (send to a ground station that listens; default "
+                         "udpout:127.0.0.1:14540) or udpin:HOST:PORT (listen, answer whoever sends)")
     p.add_argument("--clock", choices=("realtime", "lockstep"), help="physics clock (default realtime)")
     p.add_argument("--seed", type=int, help="seed of wind and sensor noise")
-    p.add_argument("--duration", type=float, metavar="S", help="stop after S simulated seconds")
+    add_duration_argument(p, until="until Ctrl-C or SIGTERM, or the config's duration_s")
     p.add_argument("--system-id", type=int, metavar="N", help="MAVLink system id (default 1)")
-    p.add_argument("--vehicle-id", metavar="ID", help="zenoh key space blimp/ID/... (default blimp1)")
-    p.add_argument("--zenoh-connect", action="append", metavar="ENDPOINT", default=None,
-                   help="zenoh endpoint to connect to, e.g. tcp/127.0.0.1:7447 (repeatable)")
-    p.add_argument("--zenoh-listen", action="append", metavar="ENDPOINT", default=None,
-                   help="zenoh endpoint to listen on (repeatable)")
-    p.add_argument("--zenoh-mode", choices=("peer", "client", "router"), help="zenoh session mode (default peer)")
-    p.add_argument("--zenoh-config", metavar="FILE", help=CONFIG_FILE_HELP)
+    add_zenoh_arguments(p, unset_defaults=True, modes=("peer", "client", "router"), mode_default=None,
+                        legacy_aliases=True)
     p.add_argument("--no-zenoh", action="store_true", help="do not open a zenoh session")
     p.add_argument("--signing-key", metavar="FILE", help="MAVLink 2 signing key file (32 raw bytes or 64 hex "
                    "digits): sign everything sent, reject unsigned or wrongly signed messages")
@@ -88,8 +88,8 @@ def build_config(args: argparse.Namespace) -> Any:
         data = doc["emulator"] if section else doc
     cfg = load(EmulatorConfig, data, section)  # errors name the key as written in the file (emulator.plant...)
     changes: dict[str, Any] = {}
-    if args.link is not None:
-        changes["link_url"] = args.link
+    if args.mavlink is not None:
+        changes["link_url"] = args.mavlink
     if args.clock is not None:
         changes["clock"] = args.clock
     if args.duration is not None:
@@ -98,12 +98,12 @@ def build_config(args: argparse.Namespace) -> Any:
         changes["system_id"] = args.system_id
     if args.vehicle_id is not None:
         changes["vehicle_id"] = args.vehicle_id
-    if args.zenoh_connect is not None:
-        changes["zenoh_connect"] = tuple(args.zenoh_connect)
-    if args.zenoh_listen is not None:
-        changes["zenoh_listen"] = tuple(args.zenoh_listen)
-    if args.zenoh_mode is not None:
-        changes["zenoh_mode"] = args.zenoh_mode
+    if args.connect is not None:
+        changes["zenoh_connect"] = tuple(args.connect)
+    if args.listen is not None:
+        changes["zenoh_listen"] = tuple(args.listen)
+    if args.mode is not None:
+        changes["zenoh_mode"] = args.mode
     if getattr(args, "zenoh_config", None) is not None:  # getattr: hand-built Namespaces in tests lack it
         changes["zenoh_config_file"] = args.zenoh_config
     if args.no_zenoh:

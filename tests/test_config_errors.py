@@ -17,17 +17,15 @@ import pytest
 from conftest import REPO_ROOT, blimp_command
 
 from blimp.config import ConfigError, load, load_toml
-from plant_emulator.cli import build_config
+from plant_emulator.cli import add_parser, build_config
 from plant_emulator.config import EmulatorConfig
 
 
-def emulator_args(config: Path | None = None, **overrides: object) -> argparse.Namespace:
-    base: dict[str, object] = dict(config=None if config is None else str(config), link=None, clock=None, seed=None,
-                                   duration=None, system_id=None, vehicle_id=None, zenoh_connect=None,
-                                   zenoh_listen=None, zenoh_mode=None, no_zenoh=False, signing_key=None,
-                                   lockstep_timeout=None)
-    base.update(overrides)
-    return argparse.Namespace(**base)
+def emulator_args(config: Path | None = None, *argv: str) -> argparse.Namespace:
+    """``blimp emulator [--config FILE] ARGV...`` parsed by the emulator's own parser."""
+    parser = argparse.ArgumentParser(prog="blimp")
+    add_parser(parser.add_subparsers(dest="command"))
+    return parser.parse_args(["emulator", *(["--config", str(config)] if config is not None else []), *argv])
 
 
 def emulator_error(tmp_path: Path, toml: str) -> str:
@@ -105,11 +103,11 @@ def test_missing_config_file_and_bad_overrides(tmp_path: Path) -> None:
     with pytest.raises(ConfigError, match=r"config file .*nope\.toml does not exist"):
         build_config(emulator_args(tmp_path / "nope.toml"))
     with pytest.raises(ConfigError, match=r"link_url: link URL 'udpout:host': expected"):
-        build_config(emulator_args(link="udpout:host"))
+        build_config(emulator_args(None, "--mavlink", "udpout:host"))
     with pytest.raises(ConfigError, match=r"duration_s must be > 0, got -1"):
-        build_config(emulator_args(duration=-1.0))
+        build_config(emulator_args(None, "--duration", "-1"))
     with pytest.raises(ConfigError, match=r"system_id must be in \[1, 255\], got 300"):
-        build_config(emulator_args(system_id=300))
+        build_config(emulator_args(None, "--system-id", "300"))
 
 
 def test_emulator_process_refuses_a_bad_config_with_exit_2_naming_the_key(tmp_path: Path) -> None:
