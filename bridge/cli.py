@@ -7,6 +7,7 @@ import logging
 import sys
 from typing import Any
 
+from blimp.cli_grammar import add_mavlink_argument
 from blimp.zenoh_session import add_zenoh_arguments
 
 log = logging.getLogger("bridge")
@@ -35,9 +36,9 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
     p: argparse.ArgumentParser = subparsers.add_parser(
         "bridge", help="vehicle link: MAVLink 2 over UDP <-> zenoh (and VICON -> zenoh)", description=DESCRIPTION,
         epilog=EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--mavlink", metavar="URL", default="udpin:127.0.0.1:14540",
-                   help="udpin:HOST:PORT (listen; the vehicle sends to us; default udpin:127.0.0.1:14540) or "
-                   "udpout:HOST:PORT (send to a vehicle that listens)")
+    add_mavlink_argument(p, default="udpin:127.0.0.1:14540", legacy=("--link",),
+                         help="udpin:HOST:PORT (listen; the vehicle sends to us; default udpin:127.0.0.1:14540) or "
+                         "udpout:HOST:PORT (send to a vehicle that listens)")
     p.add_argument("--no-mavlink", action="store_true", help="no vehicle link (e.g. VICON only)")
     add_zenoh_arguments(p)
     p.add_argument("--signing-key", metavar="FILE", help="MAVLink 2 signing key file (32 raw bytes or 64 hex digits, "

@@ -13,30 +13,74 @@ import sys
 
 # subcommand name -> module providing add_parser(subparsers) and run(args)
 SUBCOMMANDS = {
-    "emulator": "plant_emulator.cli",
-    "hover": "gcs.scripted_hover",
     "demo": "stack.demo",
-    "bench": "studies.bench",
-    "scenario": "studies.scenario_cli",
-    "tune": "studies.tune_cli",
+    "web": "web.cli",
+    "gcs": "gcs.cli",
+    "emulator": "plant_emulator.cli",
+    "bridge": "bridge.cli",
+    "router": "blimp.router_cli",
     "log": "gcs.log_cli",
     "replay": "bridge.replay_cli",
-    "bridge": "bridge.cli",
-    "gcs": "gcs.cli",
-    "web": "web.cli",
-    "router": "blimp.router_cli",
+    "scenario": "studies.scenario_cli",
+    "tune": "studies.tune_cli",
+    "bench": "studies.bench",
+    "link-check": "bridge.link_check",
+    "hover": "bridge.link_check",  # deprecated name of link-check, registered (hidden) by the same module
 }
+
+GROUPS: tuple[tuple[str, tuple[str, ...]], ...] = (
+    ("fly", ("demo", "web", "gcs")),
+    ("vehicle links", ("emulator", "bridge", "router")),
+    ("logs", ("log", "replay")),
+    ("lab", ("scenario", "tune", "bench")),
+    ("checks", ("link-check",)),
+)
+"""How ``blimp --help`` lists the subcommands; a subcommand in no group is not listed (``hover``)."""
+
+DESCRIPTION = """\
+Hardware-in-the-loop ground station and plant emulator for a robotic blimp.
+
+Start here: 'blimp demo' runs the whole stack (router, emulator, bridge, gcs, recorder, web UI) against the
+emulator and opens the operator's dashboard on http://127.0.0.1:8080. 'blimp SUBCOMMAND --help' tells the
+details of each process."""
+
+GRAMMAR = """\
+every process speaks the same options:
+  --connect/--listen ENDPOINT, --mode, --zenoh-config FILE   zenoh (a router: 'blimp router', or zenohd)
+  --vehicle-id ID      key space blimp/ID/... (default blimp1)
+  --mavlink URL        the vehicle's MAVLink 2 link (emulator, bridge, link-check)
+  --duration S         stop after S seconds of the process's own clock: wall seconds in real time,
+                       simulated seconds on a simulated clock (emulator --clock lockstep, gcs --clock sim)"""
+
+
+def _version() -> str:
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        return f"blimp {version('blimp-gcs')}"
+    except PackageNotFoundError:  # run from a source tree that was never installed
+        return "blimp (blimp-gcs, version unknown: not installed)"
+
+
+def _grouped(helps: dict[str, str]) -> str:
+    width = max(len(n) for _, names in GROUPS for n in names) + 2
+    lines = ["subcommands:"]
+    for title, names in GROUPS:
+        lines.append(f"  {title}:")
+        lines += [f"    {name:<{width}}{helps.get(name, '')}" for name in names if name in helps]
+    return "\n".join(lines)
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
-        prog="blimp",
-        description="Hardware-in-the-loop ground station and plant emulator for a robotic blimp. "
-        "Run 'blimp SUBCOMMAND --help' for the details of each process.",
-    )
+    parser = argparse.ArgumentParser(prog="blimp", description=DESCRIPTION,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("-v", "--verbose", action="count", default=0, help="more log output (-vv: debug)")
-    subparsers = parser.add_subparsers(dest="command", metavar="SUBCOMMAND")
+    parser.add_argument("--version", action="version", version=_version())
+    subparsers = parser.add_subparsers(dest="command", metavar="SUBCOMMAND", title="subcommand")
+    loaded: set[str] = set()
     for name, module_name in SUBCOMMANDS.items():
+        if module_name in loaded:
+            continue
         try:
             module = importlib.import_module(module_name)
         except ImportError as exc:  # one broken room must not take the other commands down
@@ -44,6 +88,12 @@ def build_parser() -> argparse.ArgumentParser:
             broken.set_defaults(broken_import=f"{module_name}: {exc}")
             continue
         module.add_parser(subparsers)
+        loaded.add(module_name)
+    # the grouped listing replaces argparse's flat one
+    helps = {str(a.dest): str(a.help or "") for a in subparsers._choices_actions}
+    subparsers._choices_actions.clear()
+    subparsers.help = "one of the subcommands below"
+    parser.epilog = f"{_grouped(helps)}\n\n{GRAMMAR}"
     return parser
 
 
@@ -61,10 +111,15 @@ def main(argv: list[str] | None = None) -> int:
     if args.command == "replay" and getattr(args, "resim", False):
         module_name = "gcs.resim_cli"  # the replay grammar, flown by the ground station offline
     module = importlib.import_module(module_name)
+    from blimp.zenoh_session import ZenohConnectError
+
     try:
         return int(module.run(args) or 0)
     except KeyboardInterrupt:
         return 130
+    except ZenohConnectError as exc:  # no router at --connect: say which endpoint, and how to start one
+        sys.stderr.write(f"blimp {args.command}: {exc}\n")
+        return 1
 
 
 if __name__ == "__main__":

@@ -1,5 +1,5 @@
 """The ground station: estimator, guidance, controller runner, supervisor, recorder.
 
-For now it holds the scripted hover (``gcs.scripted_hover``) that flies the emulator over MAVLink,
-and ``blimp demo`` (``stack.demo``), which starts the stack.
+The MAVLink-only link check that once lived here as the scripted hover is ``bridge.link_check``
+(``blimp link-check``); ``blimp demo`` (``stack.demo``) starts the stack.
 """

@@ -7,6 +7,7 @@ import logging
 import sys
 from typing import Any
 
+from blimp.cli_grammar import add_duration_argument
 from blimp.zenoh_session import add_zenoh_arguments
 
 DESCRIPTION = """\
@@ -36,7 +37,7 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
     p.add_argument("--rate-hz", type=float, metavar="HZ", help="control rate, 1..50 Hz (default 10)")
     p.add_argument("--clock", choices=("realtime", "sim"), help="loop clock (default realtime)")
     add_zenoh_arguments(p, unset_defaults=True)
-    p.add_argument("--duration", type=float, metavar="S", help="stop after S wall seconds")
+    add_duration_argument(p)
     p.add_argument("--stats-out", metavar="FILE", help="write step times, transitions and arrivals (JSON) at exit")
     p.add_argument("-v", "--verbose", dest="sub_verbose", action="count", default=0, help="more log output")
     return p

@@ -1,6 +1,6 @@
 """``blimp log``: record a vehicle's key space to MCAP, summarise a log, salvage a truncated one.
 
-* ``blimp log record --vehicle-id ID --out FILE [--connect ENDPOINT] [--duration S]``: the recorder
+* ``blimp log record [--vehicle-id ID] --out FILE [--connect ENDPOINT] [--duration S]``: the recorder
   process (``gcs.recorder.run_recorder``).
 * ``blimp log info FILE``: duration, start/end, per-topic message count and rate, schema name and
   encoding. A complete file is summarised from its summary section without reading the data; a
@@ -26,6 +26,7 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import IO, Any
 
+from blimp.cli_grammar import add_duration_argument
 from blimp.zenoh_session import add_zenoh_arguments
 
 log = logging.getLogger(__name__)
@@ -379,9 +380,9 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
         epilog="exit codes: 0 ok; 1 'info' on a truncated file; 2 missing, empty or non-MCAP input")
     actions = p.add_subparsers(dest="log_action", metavar="ACTION", required=True)
     r = actions.add_parser("record", help="record blimp/<vehicle-id>/** until Ctrl-C, SIGTERM or --duration")
-    add_zenoh_arguments(r, vehicle_id_default=None, vehicle_id_help="key space blimp/ID/** to record")
+    add_zenoh_arguments(r, vehicle_id_help="key space blimp/ID/** to record (default blimp1)")
     r.add_argument("--out", required=True, metavar="FILE", help="MCAP file to write (must not exist unless --force)")
-    r.add_argument("--duration", type=float, metavar="S", help="stop after S seconds")
+    add_duration_argument(r)
     r.add_argument("--flush-interval", type=float, default=1.0, metavar="S",
                    help="close the chunk and flush (fsync) the file every S seconds (default 1)")
     r.add_argument("--replayed", choices=("mark", "skip"), default="mark",

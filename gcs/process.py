@@ -69,7 +69,9 @@ class ProcessOptions:
     connect: tuple[str, ...] = ()
     listen: tuple[str, ...] = ()
     duration_s: float | None = None
-    """Stop after this many wall seconds (tests); None: until SIGINT/SIGTERM."""
+    """Stop after this many seconds of the loop's clock (``blimp.cli_grammar.DURATION_HELP``): wall seconds with
+    clock "realtime", station-clock (simulated) seconds from the first sensor sample with clock "sim"; None:
+    until SIGINT/SIGTERM."""
     stats_out: str | None = None
     """Write the exit summary (step times, transitions, arrivals) to this JSON file."""
     status_period_s: float = 1.0
@@ -112,6 +114,7 @@ class GcsProcess:
         self._vicon_lead_ns = round(config.sim_vicon_period_s * 1e9)
         # sim clock
         self._clock_ns: int | None = None
+        self._first_clock_ns: int | None = None
         self._next_tick_ns: int | None = None
         self._last_sensor_wall = time.monotonic()
         self._last_sensor_clock_ns = 0
@@ -200,10 +203,20 @@ class GcsProcess:
             log.info("operator command %s %r from %r", msg.action, msg.argument, msg.operator)
             self.publish(st.on_command(msg, now, replay))
 
+    def _elapsed_s(self, wall_s: float) -> float:
+        """Seconds of the loop's own clock so far (``--duration``): wall, or sim since the first sensor sample."""
+        if self.config.clock == "realtime":
+            return wall_s
+        if self._clock_ns is None or self._first_clock_ns is None:
+            return 0.0
+        return (self._clock_ns - self._first_clock_ns) * 1e-9
+
     def _now_ns(self) -> int:
         return self._clock_ns if self._clock_ns is not None else 0
 
     def _advance_clock(self, t_ns: int) -> None:
+        if self._first_clock_ns is None:
+            self._first_clock_ns = t_ns
         if self._clock_ns is None or t_ns > self._clock_ns:
             self._clock_ns = t_ns
             self._last_sensor_clock_ns = t_ns
@@ -231,7 +244,7 @@ class GcsProcess:
             next_tick = time.monotonic_ns() + self.period_ns
         while not self._stop.is_set():
             wall = time.monotonic()
-            if d is not None and wall - start >= d:
+            if d is not None and self._elapsed_s(wall - start) >= d:
                 break
             if wall >= next_status:
                 next_status = wall + self.options.status_period_s

@@ -1,7 +1,7 @@
 """``blimp demo``: the whole stack against the emulator, as separate processes, on embedded defaults.
 
 Starts, each as its own process with its log in ``--log-dir``: the zenoh router (``blimp router``;
-skipped when ``--zenoh`` names an external one), the plant emulator (MAVLink 2 on loopback UDP,
+skipped when ``--connect`` names an external one), the plant emulator (MAVLink 2 on loopback UDP,
 VICON markers on zenoh), the bridge, the ground station, the MCAP recorder and (unless
 ``--headless``) the web UI. It then acts as an operator over the same ``operator/*`` topics the
 web UI uses: runs a mission from :mod:`gcs.missions` and prints one telemetry line per second.
@@ -30,6 +30,7 @@ from types import FrameType
 from typing import IO, Any
 
 from blimp import wire
+from blimp.cli_grammar import DEFAULT_VEHICLE_ID, add_duration_argument
 from gcs.missions import MissionRunner, mission_names
 from stack.launcher import blimp_argv
 
@@ -53,15 +54,18 @@ def add_parser(subparsers: Any) -> None:
     p.add_argument("--headless", action="store_true", help="no web UI; run --scenario unattended and exit")
     p.add_argument("--scenario", default=None, choices=mission_names(),
                    help="operator mission (default: hover; headless default: two_targets)")
-    p.add_argument("--duration", type=float, default=math.inf, metavar="S",
-                   help="stop after S seconds (default: interactive until Ctrl-C; headless: when the mission ends)")
+    add_duration_argument(p, default=math.inf,
+                          until="interactive: until Ctrl-C; headless: when the mission ends")
     p.add_argument("--controller", default="mpc", help="controller to fly with (default mpc)")
     p.add_argument("--seed", type=int, default=1, help="emulator seed (wind and sensor noise)")
     p.add_argument("--wind", type=float, nargs=3, default=None, metavar=("N", "E", "D"),
                    help="steady wind, NED m/s (default still air)")
-    p.add_argument("--vehicle-id", default="blimp1", help="zenoh key space blimp/ID/** (default blimp1)")
-    p.add_argument("--zenoh", default=None, metavar="ENDPOINT",
-                   help="use this zenoh router (e.g. tcp/127.0.0.1:7447) instead of starting the embedded one")
+    p.add_argument("--vehicle-id", default=DEFAULT_VEHICLE_ID, metavar="ID",
+                   help="zenoh key space blimp/ID/... (default blimp1)")
+    p.add_argument("--connect", dest="zenoh", default=None, metavar="ENDPOINT",
+                   help="use the zenoh router at ENDPOINT (e.g. tcp/127.0.0.1:7447, 'blimp router' or zenohd) "
+                   "instead of starting one; every process of the stack is its client")
+    p.add_argument("--zenoh", dest="zenoh", default=argparse.SUPPRESS, help=argparse.SUPPRESS)  # the old name
     p.add_argument("--zenoh-config-dir", default=None, metavar="DIR",
                    help="run the stack secured: each process with DIR/client-<user>.json5 (the embedded router "
                         "with DIR/router.json5, TLS on 127.0.0.1), the demo's missions as user web; e.g. "

@@ -12,8 +12,8 @@ from blimp.frames import R_body_world, R_world_body, euler_from_R_world_body
 from blimp.linearize import hover_trim
 from blimp.model import AirshipModel
 from blimp.wire import ImuSample, ViconMarkers
+from bridge.link_check import hover_force_body_n
 from gcs.estimator import ViconEstimator, ViconEstimatorConfig, fit_pose
-from gcs.scripted_hover import hover_force_body_n
 from plant_emulator.sensors import AltimeterConfig, GpsConfig, ImuConfig, SensorsConfig, ViconConfig
 from plant_emulator.sim import PlantConfig, PlantSimulator
 from plant_emulator.wind import WindConfig

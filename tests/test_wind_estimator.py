@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 
 from blimp.wire import ViconMarkers
+from bridge.link_check import hover_force_body_n
 from gcs.estimator import ViconEstimator, ViconEstimatorConfig
-from gcs.scripted_hover import hover_force_body_n
 from gcs.wind_estimator import WindEstimator, WindEstimatorConfig
 from plant_emulator.sensors import SensorsConfig
 from plant_emulator.sim import PlantConfig, PlantSimulator

@@ -12,6 +12,7 @@ from pathlib import Path
 from types import FrameType
 from typing import Any
 
+from blimp.cli_grammar import add_duration_argument
 from blimp.zenoh_session import add_zenoh_arguments
 
 log = logging.getLogger("web")
@@ -66,7 +67,7 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
                    "(overrides --gcs-config)")
     p.add_argument("--vicon-volume", type=_box, metavar="N0,E0,D0,N1,E1,D1", help="VICON capture volume, NED m")
     p.add_argument("--scene-rate", type=float, default=30.0, metavar="HZ", help="scene updates per second (30)")
-    p.add_argument("--duration", type=float, metavar="S", help="stop after S seconds")
+    add_duration_argument(p)
     return p
 
 

@@ -1,10 +1,10 @@
-"""``blimp hover``: a scripted hover over MAVLink, with live telemetry printed.
+"""``blimp link-check``: check a vehicle's MAVLink link on its own: arm it, hold altitude, print telemetry.
 
-A stand-in for the ground station until ``gcs`` has its estimator, guidance and controllers: it
-talks to the vehicle (emulator or real) exactly as the ground station will, over UDP MAVLink 2:
-waits for the vehicle's heartbeat, arms it, then sends force setpoints (``blimp.vehicle_link``)
-at 10 Hz from a PD hover law with the trim force as feed-forward, and prints one telemetry line
-per second. It lands (disarms) at the end of ``--duration``.
+No zenoh, no ground station: it talks to the vehicle (the emulator or the real blimp) over UDP MAVLink 2
+the way the bridge does, so a link can be checked before the stack is started. It waits for the vehicle's
+heartbeat, arms it, sends force setpoints (``blimp.vehicle_link``) at 10 Hz from a PD hover law with the
+trim force as feed-forward, prints one telemetry line per second, and disarms at the end of
+``--duration``. ``blimp hover`` is its old, deprecated name.
 """
 
 from __future__ import annotations
@@ -14,12 +14,14 @@ import math
 import os
 import select
 import socket
+import sys
 import time
 from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
+from blimp.cli_grammar import add_duration_argument, add_mavlink_argument
 from blimp.frames import FloatArray, R_body_world
 
 
@@ -57,8 +59,8 @@ def _parse_udpin(url: str) -> tuple[str, int]:
     return host, int(port)
 
 
-def run_hover(link_url: str, altitude_m: float, duration_s: float, print_fn: Any = print) -> dict[str, Any]:
-    """Fly the scripted hover; returns a summary (final altitude, max error, counts)."""
+def run_link_check(link_url: str, altitude_m: float, duration_s: float, print_fn: Any = print) -> dict[str, Any]:
+    """Check the link by flying the scripted hover; returns a summary (final altitude, max error, counts)."""
     from pymavlink.dialects.v20 import common as mavlink2
 
     from blimp.model import AirshipModel
@@ -147,23 +149,43 @@ def run_hover(link_url: str, altitude_m: float, duration_s: float, print_fn: Any
     return summary
 
 
-def add_parser(subparsers: Any) -> None:
-    p = subparsers.add_parser(
-        "hover",
-        help="scripted hover over MAVLink with live telemetry (stand-in ground station)",
-        description="Listen for a vehicle (the emulator or the real blimp) on a UDP MAVLink link, arm it, "
-        "hold a hover at the given altitude with a PD law plus trim feed-forward, and print telemetry "
-        "once per second.",
-    )
-    p.add_argument("--link", default=os.environ.get("BLIMP_GCS_LINK", "udpin:127.0.0.1:14540"),
-                   help="where to listen for the vehicle (default udpin:127.0.0.1:14540, PX4 SITL layout)")
+DESCRIPTION = """\
+Check a vehicle's MAVLink link on its own (no zenoh, no ground station): listen for the vehicle (the
+emulator or the real blimp) on a UDP MAVLink link, arm it, hold a hover at --altitude with a PD law plus
+trim feed-forward, print telemetry once per second, and disarm at the end."""
+
+EPILOG = """\
+examples:
+  blimp emulator &                       # sends to udpout:127.0.0.1:14540
+  blimp link-check --duration 20         # listens on udpin:127.0.0.1:14540
+
+'blimp hover' is the old, deprecated name of this command; --link the old name of --mavlink."""
+
+
+def _add_arguments(p: argparse.ArgumentParser) -> None:
+    add_mavlink_argument(p, default=os.environ.get("BLIMP_GCS_LINK", "udpin:127.0.0.1:14540"), legacy=("--link",),
+                         help="udpin:HOST:PORT where to listen for the vehicle (default udpin:127.0.0.1:14540, the "
+                         "PX4 SITL layout; environment BLIMP_GCS_LINK)")
     p.add_argument("--altitude", type=float, default=2.0, help="hover altitude above home, m (default 2)")
-    p.add_argument("--duration", type=float, default=math.inf,
-                   help="stop after this many seconds (default: until Ctrl-C)")
+    add_duration_argument(p, default=math.inf)
+
+
+def add_parser(subparsers: Any) -> None:
+    p = subparsers.add_parser("link-check", help="check a vehicle's MAVLink link: arm, hold altitude, print telemetry",
+                              description=DESCRIPTION, epilog=EPILOG,
+                              formatter_class=argparse.RawDescriptionHelpFormatter)
+    _add_arguments(p)
+    # the old name, hidden from 'blimp --help' (no help=): same options, a deprecation line when run
+    old = subparsers.add_parser("hover", description=DESCRIPTION + "\n\nDeprecated: use 'blimp link-check'.",
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    _add_arguments(old)
 
 
 def run(args: argparse.Namespace) -> int:
-    summary = run_hover(args.link, args.altitude, args.duration)
-    print(f"hover finished: final altitude {summary['final_altitude_m']:.2f} m, "  # noqa: T201
+    if getattr(args, "command", None) == "hover":
+        print("blimp hover is deprecated: use 'blimp link-check'", file=sys.stderr)  # noqa: T201
+    summary = run_link_check(args.mavlink, args.altitude, args.duration)
+    print(f"link check finished: {summary['received']} messages received, "  # noqa: T201
+          f"final altitude {summary['final_altitude_m']:.2f} m, "
           f"max position error over the last 10 s {summary['max_error_last_10s_m']:.2f} m")
     return 0
