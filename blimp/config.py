@@ -110,9 +110,12 @@ def overlay(base: T, mapping: dict[str, Any], path: str = "") -> T:
             values[f.name] = overlay(current, mapping[f.name], key_path)
         else:
             values[f.name] = mapping[f.name]
-    unknown = sorted(set(mapping) - {f.name for f in dataclasses.fields(base)})  # type: ignore[arg-type]
+    known = sorted(f.name for f in dataclasses.fields(base))  # type: ignore[arg-type]
+    unknown = sorted(set(mapping) - set(known))
     if unknown:
-        raise ConfigError(f"unknown key(s) {', '.join(map(repr, unknown))} in {path or cls.__name__}")
+        names = ", ".join(repr(f"{path}.{k}" if path else k) for k in unknown)
+        raise ConfigError(f"unknown key{'s' if len(unknown) > 1 else ''} {names}; known keys in "
+                          f"{path or cls.__name__}: {', '.join(known)}")
     hints = typing.get_type_hints(cls)
     converted = {k: (v if dataclasses.is_dataclass(v) else _convert(v, hints[k], f"{path}.{k}" if path else k))
                  for k, v in values.items()}

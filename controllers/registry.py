@@ -99,10 +99,14 @@ def entry(name: str) -> Entry:
 
 
 def controller_config(name: str, params: AirshipParams = THESIS_BLIMP,
-                      settings: Mapping[str, Any] | None = None) -> Any:
-    """The config ``name`` flies: its preset for ``params`` with ``settings`` (a TOML table) laid over it."""
+                      settings: Mapping[str, Any] | None = None, path: str | None = None) -> Any:
+    """The config ``name`` flies: its preset for ``params`` with ``settings`` (a TOML table) laid over it.
+
+    A bad key or value raises :class:`blimp.config.ConfigError` naming it under ``path`` (default ``name``;
+    the ground station passes ``gcs.<name>``, so an unknown key reads ``gcs.pid.kp_x``).
+    """
     preset = entry(name).preset(params)
-    return overlay(preset, dict(settings), name) if settings else preset
+    return overlay(preset, dict(settings), path or name) if settings else preset
 
 
 def build_controller(name: str, params: AirshipParams = THESIS_BLIMP,

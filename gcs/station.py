@@ -115,6 +115,11 @@ class GcsConfig:
     supervisor: SupervisorConfig = field(default_factory=SupervisorConfig)
     estimator: ViconEstimatorConfig = field(default_factory=ViconEstimatorConfig)
     wind: WindEstimatorConfig = field(default_factory=WindEstimatorConfig)
+    controller_settings: Mapping[str, Mapping[str, Any]] = field(default_factory=dict)
+    """Controller name (``controllers.registry.REGISTRY``) -> its settings table, laid over the registry's
+    preset when the controller is built (``build_controller(name, params, table)``). In the file these are
+    ``[gcs.pid]``, ``[gcs.smc]``, ``[gcs.mpc]``, ``[gcs.tvmpc]`` ... (what ``blimp tune pid --out`` writes);
+    :func:`load_config` checks each by building its config, so a bad key fails at load naming ``gcs.pid.kp_x``."""
 
     def validate(self) -> None:
         wire.key(self.vehicle_id, "x")  # raises naming the bad id
@@ -145,6 +150,8 @@ class GcsConfig:
 def load_config(path: str | None = None, **overrides: Any) -> GcsConfig:
     """The config from a TOML file (a ``[gcs]`` table or top-level keys), then overrides, validated.
 
+    Tables named like a controller of ``controllers.registry.REGISTRY`` (``[gcs.pid]``, ``[gcs.mpc]``, ...) go
+    to :attr:`GcsConfig.controller_settings`, each checked by building its config on ``airship``.
     Raises :class:`blimp.config.ConfigError` naming a missing, unknown or out-of-range key.
     """
     import tomllib
@@ -170,7 +177,14 @@ def load_config(path: str | None = None, **overrides: Any) -> GcsConfig:
                 raise ConfigError(f"config file {p}: gcs must be a table")
         else:
             data = doc
-    cfg = load(GcsConfig, data, "gcs")
+    settings = _controller_tables(data)
+    cfg = load(GcsConfig, {k: v for k, v in data.items() if k not in settings}, "gcs")
+    if settings:
+        from controllers.registry import controller_config
+
+        for name, table in settings.items():  # raises ConfigError naming gcs.<name>.<key>
+            controller_config(name, cfg.airship, table, path=f"gcs.{name}")
+        cfg = replace(cfg, controller_settings=settings)
     if overrides:
         cfg = replace(cfg, **overrides)
         try:
@@ -178,6 +192,29 @@ def load_config(path: str | None = None, **overrides: Any) -> GcsConfig:
         except ValueError as exc:
             raise ConfigError(f"gcs: {exc}") from None
     return cfg
+
+
+def _controller_tables(data: Mapping[str, Any]) -> dict[str, dict[str, Any]]:
+    """The ``[gcs.<controller>]`` tables of a ``[gcs]`` table (keys named like a registry entry)."""
+    from blimp.config import ConfigError
+    from controllers.registry import REGISTRY
+
+    if "controller_settings" in data:
+        raise ConfigError("gcs.controller_settings: write one table per controller instead, [gcs.pid], [gcs.mpc], ...")
+    fields = set(GcsConfig.__dataclass_fields__)
+    tables: dict[str, dict[str, Any]] = {}
+    for key, value in data.items():
+        if key in fields:
+            continue
+        if key in REGISTRY:
+            if not isinstance(value, dict):
+                raise ConfigError(f"gcs.{key}: expected a table of {key} settings ([gcs.{key}]), got {value!r}")
+            tables[key] = value
+        elif isinstance(value, dict):
+            settable = ", ".join(sorted(fields - {"controller_settings"}))
+            raise ConfigError(f"unknown table [gcs.{key}]: neither a gcs setting ({settable}) nor a controller "
+                              f"({', '.join(REGISTRY)})")
+    return tables
 
 
 def trim_force_body_n(params: AirshipParams = THESIS_BLIMP) -> FloatArray:
@@ -196,7 +233,7 @@ def build_runner(config: GcsConfig, params: AirshipParams = THESIS_BLIMP,
         from controllers.registry import build_controller
 
         def build(name: str) -> Controller:
-            return build_controller(name, params)
+            return build_controller(name, params, config.controller_settings.get(name))
 
     controllers: dict[str, Controller] = {}
     reviews: dict[str, str] = {}
