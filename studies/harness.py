@@ -27,7 +27,7 @@ import json
 import logging
 import math
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import asdict, dataclass, field, fields, replace
 from pathlib import Path
 from typing import Any
@@ -641,16 +641,18 @@ def write_outputs(result: ScenarioResult | FamilyResult, out_dir: str | Path, pl
 def run_named(scenario_name: str, controller_name: str, *, seed: int = 1, truth: bool = False,
               mismatch: Mismatch | None = None, use_imu: bool = False, wind_sensor: bool = False,
               progress: Callable[[str], None] | None = None,
-              plant_params: AirshipParams = THESIS_BLIMP) -> ScenarioResult | FamilyResult:
+              plant_params: AirshipParams = THESIS_BLIMP,
+              settings: Mapping[str, Any] | None = None) -> ScenarioResult | FamilyResult:
     """Build the scenario and controller by name and run (what ``blimp scenario NAME`` does); the plant
-    flies ``plant_params`` and the controller is built on them (on the mismatched copy with ``mismatch``)."""
+    flies ``plant_params`` and the controller is built on them (on the mismatched copy with ``mismatch``),
+    with ``settings`` (a ``[gcs.<name>]`` table, as the ground station flies it) over its preset."""
     from studies.scenarios import get_scenario
 
     scenario = get_scenario(scenario_name)
-    build_controller(controller_name, plant_params)  # fail early, with the clear message, if unavailable
+    build_controller(controller_name, plant_params, settings)  # fail early, with the clear message
 
     def factory(params: AirshipParams) -> Controller:
-        return build_controller(controller_name, params)
+        return build_controller(controller_name, params, settings)
 
     return run_scenario(scenario, factory, seed=seed, estimator="truth" if truth else "vicon", mismatch=mismatch,
                         use_imu=use_imu, wind_sensor=wind_sensor, controller_name=controller_name,

@@ -4,6 +4,7 @@
 
     blimp scenario list
     blimp scenario NAME --controller C --out DIR [--seed N] [--truth] [--mismatch [SPEC]] [--imu] [--wind-sensor]
+                        [--gcs-config FILE]
     blimp scenario compare --out DIR [--controllers pid,smc,mpc,tvmpc] [--scenarios ...] [--seed N]
     blimp scenario energy --out DIR [--controllers mpc,smc] [--scenarios forward,track] [--seed N]
 
@@ -21,7 +22,7 @@ import argparse
 import math
 import sys
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -71,6 +72,10 @@ def add_parser(subparsers: Any) -> None:
     p.add_argument("--scenarios", default=None,
                    help=f"compare: comma-separated scenarios (default {','.join(COMPARE_SCENARIOS)}); energy: "
                    f"default {','.join(ENERGY_SCENARIOS)}")
+    p.add_argument("--gcs-config", metavar="FILE", default=None,
+                   help="build the controllers with the [gcs.pid], [gcs.smc], [gcs.mpc], [gcs.tvmpc] tables of this "
+                   "gcs TOML file over their presets, as 'blimp gcs --config FILE' flies them (e.g. what 'blimp tune "
+                   "pid --out FILE' wrote); NAME and compare, not energy (it sweeps its own designs)")
     p.add_argument("--no-plots", action="store_true", help="write metrics only")
     p.add_argument("--airframe", choices=tuple(AIRFRAMES), default="thesis",
                    help="plant model (and the controllers' model): 'thesis' (default; the controllers are tuned on "
@@ -87,6 +92,11 @@ def run(args: argparse.Namespace, print_fn: Callable[[str], None] = print) -> in
     try:
         mismatch = Mismatch.parse(args.mismatch) if args.mismatch is not None else None
     except ValueError as exc:
+        print_fn(f"error: {exc}")
+        return 2
+    try:
+        settings = controller_settings(args.gcs_config)
+    except ValueError as exc:  # ConfigError: the file and key named
         print_fn(f"error: {exc}")
         return 2
     if args.name == "energy":
@@ -110,7 +120,7 @@ def run(args: argparse.Namespace, print_fn: Callable[[str], None] = print) -> in
         return compare(_names(args.controllers, CONTROLLER_NAMES), _names(args.scenarios, COMPARE_SCENARIOS),
                        out, seed=args.seed, truth=args.truth, mismatch=mismatch, use_imu=args.imu,
                        wind_sensor=args.wind_sensor, plots=not args.no_plots, print_fn=print_fn,
-                       airframe=args.airframe)
+                       airframe=args.airframe, settings=settings)
     if args.name not in scenario_names():
         print_fn(f"error: unknown scenario {args.name!r}; choose from {', '.join(scenario_names())}, compare, list")
         return 2
@@ -118,7 +128,7 @@ def run(args: argparse.Namespace, print_fn: Callable[[str], None] = print) -> in
     try:
         m = run_one(args.name, args.controller, out, seed=args.seed, truth=args.truth, mismatch=mismatch,
                     use_imu=args.imu, wind_sensor=args.wind_sensor, plots=not args.no_plots, print_fn=print_fn,
-                    airframe=args.airframe)
+                    airframe=args.airframe, settings=settings.get(args.controller))
     except UnknownControllerError as exc:
         print_fn(f"error: {exc}")
         return 2
@@ -130,17 +140,19 @@ def run(args: argparse.Namespace, print_fn: Callable[[str], None] = print) -> in
 def run_one(scenario: str, controller: str, out: Path, *, seed: int = 1, truth: bool = False,
             mismatch: Mismatch | None = None, use_imu: bool = False, wind_sensor: bool = False, plots: bool = True,
             print_fn: Callable[[str], None] = print, keep: list[Any] | None = None,
-            airframe: str = "thesis") -> dict[str, Any]:
-    """One scenario with one controller; writes the files and returns the metrics (the run itself is
-    appended to ``keep`` when given)."""
+            airframe: str = "thesis", settings: Mapping[str, Any] | None = None) -> dict[str, Any]:
+    """One scenario with one controller (``settings``: its ``[gcs.<name>]`` table over the preset); writes the
+    files and returns the metrics (the run itself is appended to ``keep`` when given)."""
     sc = get_scenario(scenario)
     n = len(getattr(sc, "members", ())) or 1
     print_fn(f"{scenario} with {controller}: {n} run{'s' if n > 1 else ''}, seed {seed}, "
              f"{'truth' if truth else 'vicon'} estimate{' + wind sensor' if wind_sensor and not truth else ''}"
-             f"{', model mismatch' if mismatch else ''}{f', {airframe} airframe' if airframe != 'thesis' else ''}")
+             f"{', model mismatch' if mismatch else ''}{f', {airframe} airframe' if airframe != 'thesis' else ''}"
+             f"{f', settings {dict(settings)}' if settings else ''}")
     t0 = time.perf_counter()
     result = run_named(scenario, controller, seed=seed, truth=truth, mismatch=mismatch, use_imu=use_imu,
-                       wind_sensor=wind_sensor, progress=print_fn, plant_params=AIRFRAMES[airframe])
+                       wind_sensor=wind_sensor, progress=print_fn, plant_params=AIRFRAMES[airframe],
+                       settings=settings)
     m = write_outputs(result, out, plots=plots)
     if keep is not None:
         keep.append(result)
@@ -226,8 +238,11 @@ def markdown_table(rows: list[dict[str, str]]) -> str:
 
 def compare(controllers: list[str], scenarios: list[str], out: Path, *, seed: int = 1, truth: bool = False,
             mismatch: Mismatch | None = None, use_imu: bool = False, wind_sensor: bool = False, plots: bool = True,
-            print_fn: Callable[[str], None] = print, airframe: str = "thesis") -> int:
-    """Every controller on every scenario; one table as markdown + JSON, printed. Returns 0."""
+            print_fn: Callable[[str], None] = print, airframe: str = "thesis",
+            settings: Mapping[str, Mapping[str, Any]] | None = None) -> int:
+    """Every controller on every scenario (``settings``: controller name -> its ``[gcs.<name>]`` table);
+    one table as markdown + JSON, printed. Returns 0."""
+    settings = settings or {}
     for s in scenarios:
         get_scenario(s)  # unknown names fail before anything runs
     out.mkdir(parents=True, exist_ok=True)
@@ -239,7 +254,7 @@ def compare(controllers: list[str], scenarios: list[str], out: Path, *, seed: in
     t0 = time.perf_counter()
     for c in controllers:
         try:
-            build_controller(c)
+            build_controller(c, AIRFRAMES[airframe], settings.get(c))
             available, reason = True, ""
         except UnknownControllerError as exc:
             available, reason = False, str(exc)
@@ -255,7 +270,7 @@ def compare(controllers: list[str], scenarios: list[str], out: Path, *, seed: in
             try:
                 m = run_one(s, c, out / c / s, seed=seed, truth=truth, mismatch=mismatch, use_imu=use_imu,
                             wind_sensor=wind_sensor, plots=plots, print_fn=lambda line: print_fn("    " + line),
-                            keep=kept, airframe=airframe)
+                            keep=kept, airframe=airframe, settings=settings.get(c))
             except Exception as exc:  # a controller crashing must not stop the comparison
                 print_fn(f"    failed: {type(exc).__name__}: {exc}")
                 rows.append(table_row(s, c, None, f"error: {type(exc).__name__}"))
@@ -279,6 +294,16 @@ def compare(controllers: list[str], scenarios: list[str], out: Path, *, seed: in
     print_fn(table)
     print_fn(f"wrote {out / 'compare.md'} and {out / 'compare.json'}")
     return 0
+
+
+def controller_settings(gcs_config: str | None) -> dict[str, Mapping[str, Any]]:
+    """The controller tables (``[gcs.pid]``, ...) of a gcs TOML file, checked as ``blimp gcs`` checks them
+    ({} without a file); raises ``blimp.config.ConfigError`` naming the file or the key."""
+    if gcs_config is None:
+        return {}
+    from gcs.station import load_config
+
+    return dict(load_config(gcs_config).controller_settings)
 
 
 def _names(arg: str | None, default: Sequence[str]) -> list[str]:
