@@ -753,9 +753,13 @@ def _toml_value(v: object) -> str:
     raise TypeError(f"cannot write {type(v).__name__} to TOML")
 
 
-def pid_config_toml(config: PidConfig, header: Sequence[str] = ()) -> str:
-    """TOML text of a whole :class:`PidConfig` (``blimp.config.load_toml(PidConfig, path)`` reads it back)."""
+def pid_config_toml(config: PidConfig, header: Sequence[str] = (), table: str = "") -> str:
+    """TOML text of a whole :class:`PidConfig`: top-level keys (``blimp.config.load_toml(PidConfig, path)``
+    reads it back), or under ``[table]`` (``table="gcs.pid"``: a ground-station file, ``blimp gcs --config``)."""
     lines = [f"# {h}" for h in header]
+    if table:
+        lines.append(f"[{table}]")
+    prefix = f"{table}." if table else ""
     tables: list[tuple[str, object]] = []
     for f in fields(config):
         v = getattr(config, f.name)
@@ -765,7 +769,7 @@ def pid_config_toml(config: PidConfig, header: Sequence[str] = ()) -> str:
             lines.append(f"{f.name} = {_toml_value(v)}")
     for name, sub in tables:
         lines.append("")
-        lines.append(f"[{name}]")
+        lines.append(f"[{prefix}{name}]")
         for f in fields(sub):  # type: ignore[arg-type]
             lines.append(f"{f.name} = {_toml_value(getattr(sub, f.name))}")
     return "\n".join(lines) + "\n"

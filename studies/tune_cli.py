@@ -2,8 +2,9 @@
 
 Prints one line per iteration (best cost and gains), then the wall time, the initial and best cost,
 an independent re-score of the best gains through the Python :class:`controllers.pid.PidController`,
-the step metrics of each scenario, and writes the best gains to a TOML file that
-``blimp.config.load_toml(PidConfig, path)`` loads (``--initial`` takes such a file too).
+the step metrics of each scenario, and writes the best gains as a ``[gcs.pid]`` table: a ground-station
+config file that ``blimp gcs --config FILE`` and ``blimp scenario NAME --gcs-config FILE`` fly (or paste
+the tables into ``config/gcs.toml``). ``--initial`` takes such a file, or a PID config of top-level keys.
 """
 
 from __future__ import annotations
@@ -37,8 +38,12 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
     p.add_argument("--gains", default=None,
                    help="gains to tune with bounds, NAME=LOW:HIGH,... (default: the position loops, heading "
                    "damping and attitude dampers)")
-    p.add_argument("--initial", type=Path, default=None, help="PID config TOML to start from (default: built-in)")
-    p.add_argument("--out", type=Path, default=Path("pid_tuned.toml"), help="where to write the best gains")
+    p.add_argument("--initial", type=Path, default=None,
+                   help="gains to start from: a gcs TOML file's [gcs.pid] table (what --out writes) or a PID "
+                   "config of top-level keys (default: the built-in preset)")
+    p.add_argument("--out", type=Path, default=Path("pid_tuned.toml"),
+                   help="where to write the best gains, as a [gcs.pid] table that 'blimp gcs --config FILE' flies "
+                   "(default pid_tuned.toml)")
     p.add_argument("--airframe", choices=("thesis", "finned"), default="thesis",
                    help="plant model the swarm flies: 'thesis' (default) or 'finned' (blimp.params.FINNED_BLIMP)")
     return p
@@ -62,8 +67,30 @@ def _fmt_gains(gains: dict[str, float]) -> str:
     return " ".join(f"{k}={v:.4g}" for k, v in gains.items())
 
 
-def run(args: argparse.Namespace, out: TextIO | None = None) -> int:
+def load_initial(path: Path, params: Any) -> Any:
+    """The PidConfig of ``--initial``: a gcs file's ``[gcs.pid]`` table over the preset, else top-level keys."""
+    import tomllib
+
     from blimp.config import ConfigError, load_toml
+    from controllers.pid import PidConfig
+
+    try:
+        doc = tomllib.loads(path.read_text())
+    except (OSError, tomllib.TOMLDecodeError):
+        return load_toml(PidConfig, path)  # names the missing or unreadable file
+    if "gcs" not in doc:
+        return load_toml(PidConfig, path)
+    from controllers.registry import controller_config
+    from gcs.station import load_config
+
+    settings = load_config(str(path)).controller_settings
+    if "pid" not in settings:
+        raise ConfigError(f"config file {path}: no [gcs.pid] table to start from")
+    return controller_config("pid", params, settings["pid"], path="gcs.pid")
+
+
+def run(args: argparse.Namespace, out: TextIO | None = None) -> int:
+    from blimp.config import ConfigError
     from blimp.params import FINNED_BLIMP, THESIS_BLIMP
     from controllers.pid import PidConfig, gains_vector
     from studies.pso import (
@@ -96,7 +123,7 @@ def run(args: argparse.Namespace, out: TextIO | None = None) -> int:
         print(f"unknown scenario {exc}; choose from {', '.join(SCENARIOS)}", file=sys.stderr)  # noqa: T201
         return 2
     try:
-        initial = load_toml(PidConfig, args.initial) if args.initial else PidConfig()
+        initial = load_initial(args.initial, params) if args.initial else PidConfig()
         bounds = _parse_bounds(args.gains) if args.gains else DEFAULT_BOUNDS
         cost = CostConfig(kind=args.cost, overshoot_weight=args.overshoot_weight)
         pso = PsoConfig(particles=args.particles, iterations=args.iterations, seed=args.seed, cost=cost,
@@ -145,7 +172,8 @@ def run(args: argparse.Namespace, out: TextIO | None = None) -> int:
               f"cost {cost.kind} + {cost.overshoot_weight:g}·overshoot, {args.airframe} airframe)",
               f"scenarios: {', '.join(s.name for s in scenarios)}; best cost {result.best_cost:.6g} "
               f"(initial {result.initial_cost:.6g})",
-              "load with blimp.config.load_toml(controllers.pid.PidConfig, path)"]
-    args.out.write_text(pid_config_toml(result.config, header))
+              f"fly them: blimp gcs --config {args.out}; blimp scenario NAME --controller pid --gcs-config "
+              f"{args.out}; or paste the [gcs.pid] tables into config/gcs.toml"]
+    args.out.write_text(pid_config_toml(result.config, header, table="gcs.pid"))
     print(f"wrote {args.out}", file=out)
     return 0
