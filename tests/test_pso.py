@@ -9,8 +9,8 @@ import math
 import numpy as np
 import pytest
 
-from blimp.config import load_toml
 from controllers.pid import LoopGains, PidConfig, PidController, gains_vector
+from gcs.station import build_runner, load_config
 from studies import tune_cli
 from studies.pso import (
     SCENARIOS,
@@ -115,9 +115,16 @@ def test_cli_tune_prints_progress_and_writes_a_loadable_config(tmp_path, capsys)
     text = capsys.readouterr().out
     assert "iter   1/2" in text and "iter   2/2" in text and "lateral.kp=" in text
     assert "wall time" in text and "settles (2 %)" in text
-    cfg = load_toml(PidConfig, out)
+    # the file is a ground-station config: [gcs.pid] loads into GcsConfig and builds the tuned gains
+    gcs = load_config(str(out))
+    built = build_runner(dataclasses.replace(gcs, controllers=("pid",))).controllers["pid"]
+    cfg = built.config  # type: ignore[attr-defined]
     assert 0.5 <= cfg.lateral.kp <= 8.0 and 0.0 <= cfg.lateral.kd <= 15.0
     assert cfg.altitude == PidConfig().altitude  # untuned gains keep their initial values
+    same = tune_pid([SCENARIOS["y_step_2m"]], PsoConfig(particles=4, iterations=2, seed=5, cost=CostConfig(),
+                                                         bounds=tune_cli._parse_bounds("lateral.kp=0.5:8,lateral.kd=0:15")))
+    assert cfg == same.config  # exactly the swarm's best, through the TOML round trip
+    assert tune_cli.load_initial(out, gcs.airship) == cfg  # --initial takes the file back
 
 
 def test_cli_rejects_bad_arguments(tmp_path) -> None:
