@@ -101,7 +101,7 @@ def overlay(base: T, mapping: dict[str, Any], path: str = "") -> T:
     if not dataclasses.is_dataclass(base) or isinstance(base, type):
         raise TypeError(cls)
     values: dict[str, Any] = {}
-    for f in dataclasses.fields(base):  # type: ignore[arg-type]
+    for f in dataclasses.fields(base):
         if f.name not in mapping:
             continue
         current = getattr(base, f.name)
@@ -110,7 +110,7 @@ def overlay(base: T, mapping: dict[str, Any], path: str = "") -> T:
             values[f.name] = overlay(current, mapping[f.name], key_path)
         else:
             values[f.name] = mapping[f.name]
-    known = sorted(f.name for f in dataclasses.fields(base))  # type: ignore[arg-type]
+    known = sorted(f.name for f in dataclasses.fields(base))
     unknown = sorted(set(mapping) - set(known))
     if unknown:
         names = ", ".join(repr(f"{path}.{k}" if path else k) for k in unknown)
@@ -119,7 +119,7 @@ def overlay(base: T, mapping: dict[str, Any], path: str = "") -> T:
     hints = typing.get_type_hints(cls)
     converted = {k: (v if dataclasses.is_dataclass(v) else _convert(v, hints[k], f"{path}.{k}" if path else k))
                  for k, v in values.items()}
-    obj = dataclasses.replace(base, **converted)  # type: ignore[type-var]
+    obj = dataclasses.replace(base, **converted)
     validate = getattr(obj, "validate", None)
     if callable(validate):
         try:
