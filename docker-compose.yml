@@ -25,8 +25,8 @@ services:
   # the emulated vehicle; for the real blimp, remove this service and point the bridge at the radio
   emulator:
     <<: *blimp
-    command: ["emulator", "--config", "/config/emulator.toml", "--link", "udpout:bridge:14540",
-              "--zenoh-connect", "tcp/zenoh:7447", "--zenoh-mode", "client", "--vehicle-id", "blimp1"]
+    command: ["emulator", "--config", "/config/emulator.toml", "--mavlink", "udpout:bridge:14540",
+              "--connect", "tcp/zenoh:7447", "--mode", "client", "--vehicle-id", "blimp1"]
 
   bridge:
     <<: *blimp
