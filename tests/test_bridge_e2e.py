@@ -80,8 +80,8 @@ def start_bridge(processes: Processes, z: Zenoh, udp_port: int, *extra: str, nam
 
 
 def start_emulator(processes: Processes, z: Zenoh, udp_port: int, *extra: str, name: str = "emulator") -> Any:
-    return processes.start([*blimp_command(), "emulator", "--link", f"udpout:127.0.0.1:{udp_port}",
-                            "--zenoh-connect", z.endpoint, "--zenoh-mode", "client", "--vehicle-id", z.vehicle_id,
+    return processes.start([*blimp_command(), "emulator", "--mavlink", f"udpout:127.0.0.1:{udp_port}",
+                            "--connect", z.endpoint, "--mode", "client", "--vehicle-id", z.vehicle_id,
                             "--duration", "300", *extra], name=name)
 
 
@@ -305,11 +305,11 @@ def test_signing_same_key_arms_a_different_key_cannot(processes: Processes, zeno
 
 def test_udpout_layout_the_bridge_heartbeat_lets_a_listening_vehicle_find_it_again(processes: Processes,
                                                                                    zenoh_router: Zenoh) -> None:
-    """The vehicle listens (emulator --link udpin) and answers whoever sends: only the bridge's heartbeat
+    """The vehicle listens (emulator --mavlink udpin) and answers whoever sends: only the bridge's heartbeat
     makes it talk, after a restart too."""
     z = zenoh_router
     port = free_udp_port()
-    vehicle_link = ["--link", f"udpin:127.0.0.1:{port}"]
+    vehicle_link = ["--mavlink", f"udpin:127.0.0.1:{port}"]
     emulator = start_emulator(processes, z, port, *vehicle_link)
     bridge = processes.start([*blimp_command(), "bridge", "--mavlink", f"udpout:127.0.0.1:{port}", "--connect",
                               z.endpoint, "--mode", "client", "--vehicle-id", z.vehicle_id], name="bridge-udpout")

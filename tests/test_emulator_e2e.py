@@ -45,7 +45,7 @@ class MavClient(LinkSender):
 
 
 def start_emulator(processes: Processes, port: int, *extra: str, name: str = "emulator") -> Any:
-    return processes.start([*blimp_command(), "emulator", "--link", f"udpout:127.0.0.1:{port}", *extra], name=name)
+    return processes.start([*blimp_command(), "emulator", "--mavlink", f"udpout:127.0.0.1:{port}", *extra], name=name)
 
 
 def armable(m: Any) -> bool:
@@ -299,8 +299,8 @@ def test_vicon_markers_arrive_on_zenoh(processes: Processes) -> None:
     try:
         key = wire.key("e2e", wire.ViconMarkers.TOPIC)
         sub = session.declare_subscriber(key, on_sample)
-        start_emulator(processes, port, "--vehicle-id", "e2e", "--zenoh-connect", f"tcp/127.0.0.1:{zport}",
-                       "--zenoh-mode", "client", "--duration", "120")
+        start_emulator(processes, port, "--vehicle-id", "e2e", "--connect", f"tcp/127.0.0.1:{zport}",
+                       "--mode", "client", "--duration", "120")
         wait_for(lambda: len(samples) >= 250, STARTUP_S + 5, "250 VICON samples on zenoh")
         sub.undeclare()
     finally:
@@ -329,7 +329,7 @@ def test_vicon_markers_arrive_on_zenoh(processes: Processes) -> None:
 
 def test_udpin_layout_answers_the_sender(processes: Processes) -> None:
     port = free_udp_port()
-    processes.start([*blimp_command(), "emulator", "--link", f"udpin:127.0.0.1:{port}", "--no-zenoh",
+    processes.start([*blimp_command(), "emulator", "--mavlink", f"udpin:127.0.0.1:{port}", "--no-zenoh",
                      "--duration", "60"], name="udpin")
     client = MavClient(0)
     client.peer = ("127.0.0.1", port)

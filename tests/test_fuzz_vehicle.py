@@ -212,7 +212,7 @@ def test_fuzz_over_the_real_udp_port(processes: Processes) -> None:
     port = free_udp_port()
     gcs = _Gcs(port)
     try:
-        proc = processes.start([*blimp_command(), "emulator", "--link", f"udpout:127.0.0.1:{port}", "--no-zenoh",
+        proc = processes.start([*blimp_command(), "emulator", "--mavlink", f"udpout:127.0.0.1:{port}", "--no-zenoh",
                                 "--duration", "120"], name="emulator")
         gcs.wait("HEARTBEAT", 20.0)
         before = gcs.wait("SYS_STATUS", 3.0).errors_comm

@@ -141,9 +141,9 @@ def test_flight_through_bridge_and_emulator(processes: Processes, zen: Zenoh, tm
                               "--connect", z.endpoint, "--mode", "client"], name="bridge")
     wait_ready(processes, bridge, "bridge ready")
     wait_ready(processes, gcs, "gcs ready")
-    emulator = processes.start([*blimp_command(), "emulator", "--link", f"udpout:127.0.0.1:{udp}", "--clock",
-                                "lockstep", "--vehicle-id", VICON_SRC, "--zenoh-connect", z.endpoint,
-                                "--zenoh-mode", "client", "--seed", "3", "--duration", "400"], name="emulator")
+    emulator = processes.start([*blimp_command(), "emulator", "--mavlink", f"udpout:127.0.0.1:{udp}", "--clock",
+                                "lockstep", "--vehicle-id", VICON_SRC, "--connect", z.endpoint,
+                                "--mode", "client", "--seed", "3", "--duration", "400"], name="emulator")
     s = z.wait(wire.SupervisorStatus, lambda s: s.link_ok and s.estimator_healthy, STARTUP_S,
                "gcs sees the link up and a healthy VICON estimate")
     assert s.state == "disarmed" and s.controllers == ("pid", "mpc")

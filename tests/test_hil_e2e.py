@@ -91,8 +91,8 @@ def test_hil_flight_two_targets_switch_link_cut_land_then_replay(processes: Proc
 
     router = processes.start([*blimp_command(), "router", "--listen", endpoint], name="router")
     _ready(processes, router, "router listening", "router")
-    emulator = processes.start([*blimp_command(), "emulator", "--link", f"udpout:127.0.0.1:{vehicle_side}",
-                                "--vehicle-id", VEHICLE, "--zenoh-connect", endpoint, "--zenoh-mode", "client",
+    emulator = processes.start([*blimp_command(), "emulator", "--mavlink", f"udpout:127.0.0.1:{vehicle_side}",
+                                "--vehicle-id", VEHICLE, "--connect", endpoint, "--mode", "client",
                                 "--seed", "7"], name="emulator")
     proxy = FaultProxy(("127.0.0.1", vehicle_side), ("127.0.0.1", ground_side))
     stop_proxy = threading.Event()

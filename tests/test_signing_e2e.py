@@ -98,7 +98,7 @@ def test_key_rotation_accepts_the_old_key_until_retired() -> None:
 
 
 def _start(processes: Processes, port: int, key_file: Path, name: str = "emulator") -> Any:
-    return processes.start([*blimp_command(), "emulator", "--link", f"udpout:127.0.0.1:{port}", "--no-zenoh",
+    return processes.start([*blimp_command(), "emulator", "--mavlink", f"udpout:127.0.0.1:{port}", "--no-zenoh",
                             "--signing-key", str(key_file), "--duration", "300"], name=name)
 
 

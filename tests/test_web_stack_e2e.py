@@ -91,8 +91,8 @@ def test_click_flies_the_emulated_blimp_switch_controller_and_estop(tmp_path: Pa
         web = procs.start([*blimp_command(), "web", "--port", str(hport), *zc], name="web")
         for p, needle in ((bridge, "bridge ready"), (gcs, "gcs ready"), (web, "web ready")):
             ready(p, needle)
-        procs.start([*blimp_command(), "emulator", "--link", f"udpout:127.0.0.1:{udp}", "--vehicle-id", VID,
-                     "--zenoh-connect", bus.endpoint, "--zenoh-mode", "client", "--seed", "2"], name="emulator")
+        procs.start([*blimp_command(), "emulator", "--mavlink", f"udpout:127.0.0.1:{udp}", "--vehicle-id", VID,
+                     "--connect", bus.endpoint, "--mode", "client", "--seed", "2"], name="emulator")
         wait_for(lambda: (s := bus.status()) is not None and s.link_ok and s.estimator_healthy, STARTUP_S,
                  "gcs sees the link and a healthy estimate")
         t_stack = time.monotonic() - t_begin

@@ -231,8 +231,8 @@ def test_intruder_cannot_command_the_vehicle_operator_can(site: SecureSite, proc
                                                           tmp_path: Path) -> None:
     vehicle_port = free_udp_port()
     cwd = site.root
-    emulator = processes.start([*blimp_command(), "emulator", "--link", f"udpout:127.0.0.1:{vehicle_port}",
-                                "--seed", "3", *site.args("emulator", "--zenoh-mode", "--zenoh-connect")],
+    emulator = processes.start([*blimp_command(), "emulator", "--mavlink", f"udpout:127.0.0.1:{vehicle_port}",
+                                "--seed", "3", *site.args("emulator", "--mode", "--connect")],
                                name="emulator", cwd=cwd)
     bridge = processes.start([*blimp_command(), "bridge", "--mavlink", f"udpin:127.0.0.1:{vehicle_port}",
                               *site.args("bridge")], name="bridge", cwd=cwd)
