@@ -184,7 +184,8 @@ def load_config(path: str | None = None, **overrides: Any) -> GcsConfig:
 
         for name, table in settings.items():  # raises ConfigError naming gcs.<name>.<key>
             controller_config(name, cfg.airship, table, path=f"gcs.{name}")
-        cfg = replace(cfg, controller_settings=settings)
+        # an empty table flies the preset, as no table does (config/gcs.toml loads to the defaults)
+        cfg = replace(cfg, controller_settings={k: v for k, v in settings.items() if v})
     if overrides:
         cfg = replace(cfg, **overrides)
         try:

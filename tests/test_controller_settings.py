@@ -65,10 +65,13 @@ def test_a_bad_table_is_refused_at_load_naming_the_key(tmp_path: Path, text: str
 
 
 def test_the_repo_config_has_a_table_per_ground_station_controller() -> None:
-    cfg = load_config(str(REPO_CONFIG))
-    assert set(cfg.controller_settings) == {"pid", "smc", "mpc", "tvmpc"} <= set(REGISTRY)
-    for name, table in cfg.controller_settings.items():
-        assert controller_config(name, cfg.airship, table) == controller_config(name, cfg.airship)
+    import tomllib
+
+    tables = tomllib.loads(REPO_CONFIG.read_text())["gcs"]
+    assert {"pid", "smc", "mpc", "tvmpc"} <= set(tables) and {"pid", "smc", "mpc", "tvmpc"} <= set(REGISTRY)
+    # empty (commented examples): the presets, and the file loads to the defaults
+    assert load_config(str(REPO_CONFIG)).controller_settings == {}
+    assert controller_config("pid", settings=tables["pid"]) == PidConfig()
 
 
 def test_scenario_gcs_config_builds_the_controller_from_the_same_tables(tmp_path: Path,
