@@ -64,17 +64,21 @@ def _convert(value: Any, tp: Any, path: str) -> Any:
     raise ConfigError(f"{path}: unsupported field type {tp!r}")
 
 
+def _refuse_unknown(mapping: dict[str, Any], known: Any, path: str) -> None:
+    unknown = sorted(set(mapping) - set(known))
+    if unknown:
+        where = f" in {path}" if path else ""
+        raise ConfigError(f"unknown key{'s' if len(unknown) > 1 else ''} {', '.join(map(repr, unknown))}{where}; "
+                          f"known keys: {', '.join(sorted(known))}")
+
+
 def load(cls: type[T], mapping: dict[str, Any], path: str = "") -> T:
     """Build dataclass ``cls`` from ``mapping``; errors name the key path."""
     if not (dataclasses.is_dataclass(cls) and isinstance(cls, type)):
         raise TypeError(cls)
     hints = typing.get_type_hints(cls)
     fields = {f.name: f for f in dataclasses.fields(cls)}
-    unknown = sorted(set(mapping) - set(fields))
-    if unknown:
-        where = f" in {path}" if path else ""
-        raise ConfigError(f"unknown key{'s' if len(unknown) > 1 else ''} {', '.join(map(repr, unknown))}{where}; "
-                          f"known keys: {', '.join(sorted(fields))}")
+    _refuse_unknown(mapping, fields, path)
     kwargs = {}
     for name, f in fields.items():
         key_path = f"{path}.{name}" if path else name
@@ -110,9 +114,7 @@ def overlay(base: T, mapping: dict[str, Any], path: str = "") -> T:
             values[f.name] = overlay(current, mapping[f.name], key_path)
         else:
             values[f.name] = mapping[f.name]
-    unknown = sorted(set(mapping) - {f.name for f in dataclasses.fields(base)})  # type: ignore[arg-type]
-    if unknown:
-        raise ConfigError(f"unknown key(s) {', '.join(map(repr, unknown))} in {path or cls.__name__}")
+    _refuse_unknown(mapping, {f.name for f in dataclasses.fields(base)}, path)  # type: ignore[arg-type]
     hints = typing.get_type_hints(cls)
     converted = {k: (v if dataclasses.is_dataclass(v) else _convert(v, hints[k], f"{path}.{k}" if path else k))
                  for k, v in values.items()}

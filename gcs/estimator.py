@@ -47,7 +47,8 @@ as still air). Rates are the filter's body rates; velocities are ground velociti
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
+from typing import Protocol
 
 import numba as nb
 import numpy as np
@@ -55,20 +56,31 @@ from numpy.typing import ArrayLike, NDArray
 
 from blimp.config import require
 from blimp.frames import FloatArray, euler_from_quat
+from blimp.vehicle import THESIS_VEHICLE, VehicleDescription, check_markers
 from blimp.wire import ImuSample, StateEstimate, ViconMarkers
-from plant_emulator.sensors import ViconConfig
 
-_DEFAULT_VICON = ViconConfig()
 _NAN3 = (math.nan, math.nan, math.nan)
+
+
+class _ViconLike(Protocol):
+    """A simulated VICON's marker geometry and noise (the emulator's ``ViconConfig``; gcs may not import it)."""
+
+    @property
+    def marker_names(self) -> tuple[str, ...]: ...
+    @property
+    def marker_positions_frd_m(self) -> tuple[tuple[float, float, float], ...]: ...
+    @property
+    def noise_m(self) -> float: ...
 
 
 @dataclass(frozen=True)
 class ViconEstimatorConfig:
-    """Marker geometry and filter tuning of :class:`ViconEstimator` (defaults: the emulator's hull)."""
+    """Marker geometry and filter tuning of :class:`ViconEstimator`. The geometry is the vehicle's
+    (``[vehicle.markers]``, see :meth:`with_vehicle`); the defaults are the thesis blimp's."""
 
-    marker_names: tuple[str, ...] = _DEFAULT_VICON.marker_names
+    marker_names: tuple[str, ...] = THESIS_VEHICLE.markers.names
     """Names of the markers the estimator uses, in the order of ``marker_positions_frd_m``."""
-    marker_positions_frd_m: tuple[tuple[float, float, float], ...] = _DEFAULT_VICON.marker_positions_frd_m
+    marker_positions_frd_m: tuple[tuple[float, float, float], ...] = THESIS_VEHICLE.markers.positions_frd_m
     """Marker positions, body FRD relative to the centre of volume, m."""
     marker_noise_m: float = 0.001
     """Marker position noise per axis, 1σ, m (VICON: about a millimetre)."""
@@ -114,16 +126,7 @@ class ViconEstimatorConfig:
     """Body-rate σ added when a frame disagrees with the prediction, rad/s."""
 
     def validate(self) -> None:
-        require(len(self.marker_names) == len(self.marker_positions_frd_m),
-                f"marker_names has {len(self.marker_names)} names but marker_positions_frd_m has "
-                f"{len(self.marker_positions_frd_m)} positions")
-        require(len(set(self.marker_names)) == len(self.marker_names),
-                f"marker_names must be unique, got {self.marker_names}")
-        p = np.asarray(self.marker_positions_frd_m, dtype=float)
-        require(p.ndim == 2 and p.shape[0] >= 3 and p.shape[1] == 3 and bool(np.isfinite(p).all()),
-                "marker_positions_frd_m needs at least three finite (x, y, z) triples")
-        require(np.linalg.matrix_rank(p[1:] - p[0], tol=1e-3) >= 2,
-                "marker_positions_frd_m must contain three non-collinear markers")
+        check_markers(self.marker_names, self.marker_positions_frd_m)
         for name in ("marker_noise_m", "accel_noise_m_s2_sqrt_hz", "angular_accel_noise_rad_s2_sqrt_hz",
                      "gyro_noise_rad_s", "gyro_bias_walk_rad_s2_sqrt_hz", "initial_gyro_bias_std_rad_s",
                      "gate_sigma", "coast_timeout_s", "max_position_std_m", "max_velocity_std_m_s",
@@ -135,12 +138,18 @@ class ViconEstimatorConfig:
         require(self.reacquire_frames >= 1, f"reacquire_frames must be >= 1, got {self.reacquire_frames}")
 
     @staticmethod
-    def from_vicon(vicon: ViconConfig, **overrides: float) -> ViconEstimatorConfig:
-        """The estimator matching an emulator's VICON configuration (geometry and noise)."""
+    def from_vicon(vicon: _ViconLike, **overrides: float) -> ViconEstimatorConfig:
+        """The estimator matching a simulated VICON's configuration (geometry and noise): anything with
+        ``marker_names``, ``marker_positions_frd_m`` and ``noise_m``, e.g. the emulator's ``ViconConfig``."""
         base = ViconEstimatorConfig(marker_names=vicon.marker_names,
                                     marker_positions_frd_m=vicon.marker_positions_frd_m,
                                     marker_noise_m=max(vicon.noise_m, 1e-5))
         return base if not overrides else ViconEstimatorConfig(**{**base.__dict__, **overrides})
+
+    def with_vehicle(self, vehicle: VehicleDescription) -> ViconEstimatorConfig:
+        """This tuning with the marker geometry of ``vehicle``."""
+        return replace(self, marker_names=vehicle.markers.names,
+                       marker_positions_frd_m=vehicle.markers.positions_frd_m)
 
 
 @dataclass

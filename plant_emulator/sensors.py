@@ -39,6 +39,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from blimp.config import require
 from blimp.frames import FloatArray, ned_to_geodetic
+from blimp.vehicle import THESIS_VEHICLE, check_markers
 from blimp.wire import AltimeterSample, GpsFix, ImuSample, SensorMessage, ViconMarkers
 from plant_emulator.kernel_support import dot3, geometric_stream, normal_stream, uniform_stream
 
@@ -98,12 +99,11 @@ class ViconConfig:
     """Camera frame rate, Hz (must divide the physics rate)."""
     noise_m: float = 0.001
     """White position noise per marker and axis, 1σ, m."""
-    marker_names: tuple[str, ...] = ("front", "left", "right")
-    """Marker names, in the order of ``marker_positions_frd_m``."""
-    marker_positions_frd_m: tuple[tuple[float, float, float], ...] = (
-        (1.2, 0.0, -0.55), (-0.9, -0.45, -0.45), (-0.9, 0.45, -0.45))
-    """Marker positions, body FRD relative to the centre of volume, m: on the top of the 3 m × 1.5 m
-    ellipsoid hull (on short posts, 4-10 cm above the skin); at least three non-collinear points."""
+    marker_names: tuple[str, ...] = THESIS_VEHICLE.markers.names
+    """Marker names, in the order of ``marker_positions_frd_m``. The emulator sets both from the vehicle
+    description (``[vehicle.markers]``, ``blimp.vehicle``); the defaults are the thesis blimp's."""
+    marker_positions_frd_m: tuple[tuple[float, float, float], ...] = THESIS_VEHICLE.markers.positions_frd_m
+    """Marker positions, body FRD relative to the centre of volume, m; at least three non-collinear points."""
     occlusion_start_probability: float = 0.002
     """Probability per frame and visible marker that an occlusion starts."""
     occlusion_mean_duration_s: float = 0.2
@@ -112,18 +112,7 @@ class ViconConfig:
     def validate(self) -> None:
         _positive(self.rate_hz, "rate_hz")
         _nonneg(self.noise_m, "noise_m")
-        require(len(self.marker_names) == len(self.marker_positions_frd_m),
-                f"marker_names has {len(self.marker_names)} names but marker_positions_frd_m has "
-                f"{len(self.marker_positions_frd_m)} positions")
-        require(len(set(self.marker_names)) == len(self.marker_names),
-                f"marker_names must be unique, got {self.marker_names}")
-        require(len(self.marker_positions_frd_m) >= 3,
-                f"marker_positions_frd_m needs at least 3 markers, got {len(self.marker_positions_frd_m)}")
-        p = np.asarray(self.marker_positions_frd_m, dtype=float)
-        require(p.ndim == 2 and p.shape[1] == 3 and bool(np.isfinite(p).all()),
-                "marker_positions_frd_m must be finite (x, y, z) triples")
-        require(np.linalg.matrix_rank(p[1:] - p[0], tol=1e-3) >= 2,
-                "marker_positions_frd_m must contain three non-collinear markers")
+        check_markers(self.marker_names, self.marker_positions_frd_m)
         _probability(self.occlusion_start_probability, "occlusion_start_probability")
         _positive(self.occlusion_mean_duration_s, "occlusion_mean_duration_s")
 
