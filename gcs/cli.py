@@ -31,6 +31,8 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
         "gcs", help="the ground station loop (estimator, guidance, controllers, supervisor)", description=DESCRIPTION,
         epilog=EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--config", metavar="FILE", help="TOML file with a [gcs] table (see config/gcs.toml)")
+    p.add_argument("--vehicle", metavar="FILE", help="vehicle description TOML (airframe, VICON markers; "
+                   "default config/vehicle.toml, see blimp/vehicle.py)")
     p.add_argument("--controller", metavar="NAME", help="controller flown at start (pid, smc, mpc, tvmpc)")
     p.add_argument("--controllers", metavar="A,B", help="controllers to build (comma separated)")
     p.add_argument("--rate-hz", type=float, metavar="HZ", help="control rate, 1..50 Hz (default 10)")
@@ -44,9 +46,10 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
 
 def build_config(args: argparse.Namespace) -> Any:
     """The GcsConfig from ``--config`` with the command-line overrides (validated)."""
+    from blimp.vehicle import load_vehicle
     from gcs.station import load_config
 
-    over: dict[str, Any] = {}
+    over: dict[str, Any] = {"vehicle": load_vehicle(getattr(args, "vehicle", None))}
     if args.controller is not None:
         over["controller"] = args.controller
     if args.controllers is not None:

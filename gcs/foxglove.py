@@ -23,6 +23,7 @@ from collections.abc import Sequence
 from typing import Any
 
 from blimp.frames import quat_from_euler
+from blimp.vehicle import THESIS_VEHICLE
 from blimp.wire import StateEstimate, Vec3
 
 POSE_TOPIC = "foxglove/pose"
@@ -116,10 +117,14 @@ def _entity(stamp_ns: int, ident: str, frame: str, **primitives: list[dict[str, 
     return e
 
 
-def scene_update(stamp_ns: int, *, hull_length_m: float = 3.0, hull_diameter_m: float = 1.2,
+def scene_update(stamp_ns: int, *, hull_length_m: float = THESIS_VEHICLE.hull_length_m,
+                 hull_diameter_m: float = THESIS_VEHICLE.hull_diameter_m,
                  active_target_ned_m: Vec3 | None = None, queue_ned_m: Sequence[Vec3] = (),
                  predicted_ned_m: Sequence[Vec3] = (), geofence: tuple[Vec3, Vec3] | None = None) -> bytes:
-    """``foxglove.SceneUpdate``: hull (in base_link), targets, predicted path and geofence (in world_ned)."""
+    """``foxglove.SceneUpdate``: hull (in base_link), targets, predicted path and geofence (in world_ned).
+
+    The hull is the vehicle description's ellipsoid (``VehicleDescription.hull_length_m`` and
+    ``hull_diameter_m``; default the thesis blimp's, 3 m × 1.50 m)."""
     entities = [_entity(stamp_ns, "hull", BODY_FRAME, spheres=[{
         "pose": {"position": _vec((0.0, 0.0, 0.0)), "orientation": _IDENTITY},
         "size": _vec((hull_length_m, hull_diameter_m, hull_diameter_m)), "color": _color(0.85, 0.85, 0.9, 0.8)}])]

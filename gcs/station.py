@@ -32,6 +32,7 @@ from blimp import wire
 from blimp.config import require
 from blimp.frames import FloatArray
 from blimp.params import THESIS_BLIMP, AirshipParams
+from blimp.vehicle import THESIS_VEHICLE, VehicleDescription
 from blimp.wire import (
     AltimeterSample,
     ForceCommand,
@@ -103,10 +104,10 @@ class GcsConfig:
     about 2.5 N (0.65 N beyond the net weight): the pitching pendulum presses it down."""
     predicted_points: int = 20
     """MPC predicted positions published in the status (subsampled from the horizon)."""
-    airship: AirshipParams = THESIS_BLIMP
-    """The model the controllers are built on (and the wind filter uses): the emulator's ``[emulator.airship]``
-    for an emulated flight, e.g. ``kirchhoff_couplings = false`` and ``fin_area_m2 = 0.7`` for the finned
-    variant (``blimp.params.FINNED_BLIMP``)."""
+    vehicle: VehicleDescription = THESIS_VEHICLE
+    """The vehicle (``blimp.vehicle``, from ``--vehicle FILE``, not from the gcs file): the controllers, the
+    hover trim and the wind filter are built on its airframe and the estimator fits its markers
+    (:func:`make_station`); the same file the emulator flies, e.g. ``config/vehicle-finned.toml``."""
     estimator_source: str = "vicon"
     """"vicon" (the lab: markers on sensor/vicon) or "gps_imu" (outdoors: sensor/gps, sensor/imu, sensor/altimeter)."""
     gps: GpsImuConfig = field(default_factory=GpsImuConfig)
@@ -116,8 +117,16 @@ class GcsConfig:
     estimator: ViconEstimatorConfig = field(default_factory=ViconEstimatorConfig)
     wind: WindEstimatorConfig = field(default_factory=WindEstimatorConfig)
 
+    @property
+    def airship(self) -> AirshipParams:
+        """The vehicle's airframe (the model the controllers are built on)."""
+        return self.vehicle.airship
+
     def validate(self) -> None:
         wire.key(self.vehicle_id, "x")  # raises naming the bad id
+        require(all(r <= v for r, v in zip(self.runner.force_limit_n, self.vehicle.force_limit_n, strict=True)),
+                f"runner.force_limit_n {self.runner.force_limit_n} exceeds the vehicle's force limit "
+                f"{self.vehicle.force_limit_n} (vehicle.airship.force_limit_n)")
         require(math.isfinite(self.ground_contact_m) and 0 <= self.ground_contact_m <= 1,
                 f"ground_contact_m must be in [0, 1], got {self.ground_contact_m}")
         require(math.isfinite(self.lift_off_margin_n) and 0 <= self.lift_off_margin_n <= 2,
@@ -142,10 +151,23 @@ class GcsConfig:
         require(0 <= self.predicted_points <= 200, f"predicted_points must be in [0, 200], got {self.predicted_points}")
 
 
-def load_config(path: str | None = None, **overrides: Any) -> GcsConfig:
-    """The config from a TOML file (a ``[gcs]`` table or top-level keys), then overrides, validated.
+_VEHICLE_KEYS = {"vehicle": "the vehicle description is its own file: --vehicle FILE",
+                 "airship": "the airframe is the vehicle's: [vehicle.airship] in the --vehicle file"}
+_MARKER_KEYS = ("marker_names", "marker_positions_frd_m")
 
-    Raises :class:`blimp.config.ConfigError` naming a missing, unknown or out-of-range key.
+
+def with_vehicle(config: GcsConfig, vehicle: VehicleDescription) -> GcsConfig:
+    """``config`` for ``vehicle``: its description, and the estimator fitting its marker geometry."""
+    return replace(config, vehicle=vehicle, estimator=config.estimator.with_vehicle(vehicle))
+
+
+def load_config(path: str | None = None, **overrides: Any) -> GcsConfig:
+    """The config from a TOML file (a ``[gcs]`` table or top-level keys), then overrides (``vehicle=`` a
+    :class:`blimp.vehicle.VehicleDescription`, default the thesis blimp), validated; the estimator's marker
+    geometry is the vehicle's.
+
+    Raises :class:`blimp.config.ConfigError` naming a missing, unknown or out-of-range key, or one that
+    belongs in the vehicle file.
     """
     import tomllib
     from pathlib import Path
@@ -170,13 +192,21 @@ def load_config(path: str | None = None, **overrides: Any) -> GcsConfig:
                 raise ConfigError(f"config file {p}: gcs must be a table")
         else:
             data = doc
+    for name, why in _VEHICLE_KEYS.items():
+        if name in data:
+            raise ConfigError(f"gcs.{name}: {why}")
+    est = data.get("estimator")
+    for name in _MARKER_KEYS:
+        if isinstance(est, dict) and name in est:
+            raise ConfigError(f"gcs.estimator.{name}: the marker geometry is the vehicle's: "
+                              "[vehicle.markers] in the --vehicle file")
     cfg = load(GcsConfig, data, "gcs")
-    if overrides:
-        cfg = replace(cfg, **overrides)
-        try:
-            cfg.validate()
-        except ValueError as exc:
-            raise ConfigError(f"gcs: {exc}") from None
+    cfg = replace(cfg, **overrides)
+    cfg = with_vehicle(cfg, cfg.vehicle)
+    try:
+        cfg.validate()
+    except ValueError as exc:
+        raise ConfigError(f"gcs: {exc}") from None
     return cfg
 
 
@@ -574,9 +604,11 @@ class Station:
 def make_station(config: GcsConfig, params: AirshipParams | None = None,
                  stopwatch: Callable[[], float] | None = None,
                  controllers: Mapping[str, Controller] | None = None) -> Station:
-    """A station with every configured controller built and reviewed (on ``params``, default ``config.airship``)."""
+    """A station for ``config.vehicle``: the estimator fits its markers, every configured controller is
+    built and reviewed on ``params`` (default: the vehicle's airframe), the hover trim is that model's."""
+    config = with_vehicle(config, config.vehicle)
     if params is None:
-        params = config.airship
+        params = config.vehicle.airship
     if controllers is not None:
         runner = ControllerRunner(controllers, {n: review_verdict(n, c) for n, c in controllers.items()},
                                   config.controller, config.runner)

@@ -43,6 +43,8 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
         epilog=EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--config", metavar="FILE", help="TOML file with the emulator config (an [emulator] table "
                    "or top-level keys of plant_emulator.config.EmulatorConfig)")
+    p.add_argument("--vehicle", metavar="FILE", help="vehicle description TOML (airframe, VICON markers; "
+                   "default config/vehicle.toml, see blimp/vehicle.py)")
     p.add_argument("--link", metavar="URL", help="udpout:HOST:PORT (default udpout:127.0.0.1:14540) or "
                    "udpin:HOST:PORT")
     p.add_argument("--clock", choices=("realtime", "lockstep"), help="physics clock (default realtime)")
@@ -71,8 +73,9 @@ def build_config(args: argparse.Namespace) -> Any:
     import tomllib
     from pathlib import Path
 
-    from blimp.config import ConfigError, load
-    from plant_emulator.config import EmulatorConfig
+    from blimp.config import ConfigError
+    from blimp.vehicle import load_vehicle
+    from plant_emulator.config import emulator_config
 
     data: dict[str, Any] = {}
     section = ""
@@ -86,7 +89,8 @@ def build_config(args: argparse.Namespace) -> Any:
             raise ConfigError(f"config file {path} is not valid TOML: {exc}") from None
         section = "emulator" if isinstance(doc.get("emulator"), dict) else ""
         data = doc["emulator"] if section else doc
-    cfg = load(EmulatorConfig, data, section)  # errors name the key as written in the file (emulator.plant...)
+    vehicle = load_vehicle(getattr(args, "vehicle", None))  # getattr: hand-built Namespaces in tests lack it
+    cfg = emulator_config(data, vehicle, section)  # errors name the key as written in the file (emulator.plant...)
     changes: dict[str, Any] = {}
     if args.link is not None:
         changes["link_url"] = args.link

@@ -10,10 +10,12 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
+from typing import Any
 
-from blimp.config import require
+from blimp.config import ConfigError, load, overlay, require
 from blimp.params import THESIS_BLIMP, AirshipParams
+from blimp.vehicle import VehicleDescription
 from blimp.vehicle_link import DEFAULT_MAX_ABS_FORCE_N
 from plant_emulator.sim import PlantConfig
 from plant_emulator.vehicle import DEFAULT_RATES_HZ
@@ -86,7 +88,9 @@ class EmulatorConfig:
     plant: PlantConfig = field(default_factory=PlantConfig)
     """Physics rate, seed, wind, sensors, home, start state."""
     airship: AirshipParams = THESIS_BLIMP
-    """The airframe the emulator flies (model parameters; also settable live as BLMP_* parameters)."""
+    """The airframe the emulator flies (model parameters; also settable live as BLMP_* parameters). Set
+    from the vehicle description by :func:`emulator_config`; an ``[emulator.airship]`` table overrides
+    single fields of it (a plant that differs from the model the ground station designs on)."""
     link_url: str = "udpout:127.0.0.1:14540"
     """MAVLink link: ``udpout:HOST:PORT`` sends to a GCS listening there (PX4 SITL layout);
     ``udpin:HOST:PORT`` listens there and answers whoever sends."""
@@ -191,3 +195,40 @@ def _require_finite(obj: object, path: str) -> None:
             _require_finite(v, f"{path}[{i}]")
     elif isinstance(obj, float):
         require(math.isfinite(obj), f"{path} must be finite, got {obj}")
+
+
+_MARKER_KEYS = ("marker_names", "marker_positions_frd_m")
+
+
+def emulator_config(data: dict[str, Any], vehicle: VehicleDescription, section: str = "") -> EmulatorConfig:
+    """The emulator config of the parsed table ``data`` for ``vehicle``: the airframe is the vehicle's
+    with the ``airship`` table laid over it, the VICON markers are the vehicle's; validated, errors name
+    the key as written (``emulator.airship.mass_kg``).
+
+    Marker geometry in ``plant.sensors.vicon`` is refused: it is the vehicle's (``[vehicle.markers]``),
+    so the emulator and the ground station's estimator cannot disagree.
+    """
+    def key(name: str) -> str:
+        return f"{section}.{name}" if section else name
+
+    rest = dict(data)
+    vicon = rest.get("plant", {}).get("sensors", {}).get("vicon", {}) if isinstance(rest.get("plant"), dict) else {}
+    if isinstance(vicon, dict):
+        for name in _MARKER_KEYS:
+            if name in vicon:
+                raise ConfigError(f"{key('plant.sensors.vicon.' + name)}: the marker geometry is the vehicle's: "
+                                  "set [vehicle.markers] in the --vehicle file")
+    overrides = rest.pop("airship", {})
+    if not isinstance(overrides, dict):
+        raise ConfigError(f"{key('airship')}: expected a table, got {type(overrides).__name__}")
+    airship = overlay(vehicle.airship, overrides, key("airship"))
+    cfg = load(EmulatorConfig, rest, section)
+    sensors = cfg.plant.sensors
+    vicon_cfg = replace(sensors.vicon, marker_names=vehicle.markers.names,
+                        marker_positions_frd_m=vehicle.markers.positions_frd_m)
+    cfg = replace(cfg, airship=airship, plant=replace(cfg.plant, sensors=replace(sensors, vicon=vicon_cfg)))
+    try:
+        cfg.validate()
+    except ValueError as exc:
+        raise ConfigError(f"{section or 'emulator'}: {exc}") from None
+    return cfg

@@ -26,7 +26,7 @@ from typing import Any
 import numpy as np
 
 from blimp import wire
-from blimp.params import AirshipParams
+from blimp.vehicle import THESIS_VEHICLE, VehicleDescription
 from web import scene as sc
 from web.lock import ControlLock, check_operator_name
 from web.replay import LogReadError, ReplaySession, list_logs
@@ -53,7 +53,13 @@ class DashboardConfig:
     log_dir: Path | None = None
     scene_rate_hz: float = 30.0
     panel_rate_hz: float = 4.0
-    force_limit_n: tuple[float, float, float] = (5.0, 5.0, 5.0)
+    vehicle: VehicleDescription = THESIS_VEHICLE
+    """The vehicle drawn (hull, gondola, propellers, markers) and whose force limit the force plot shows."""
+
+    @property
+    def force_limit_n(self) -> tuple[float, float, float]:
+        """The vehicle's per-axis force limit (±), N."""
+        return self.vehicle.force_limit_n
 
 
 @dataclass
@@ -85,7 +91,7 @@ class Dashboard:
         self.control = ControlLock()
         self.panels: dict[int, _Panel] = {}
         self.inbox: deque[tuple[Any, float]] = deque(maxlen=10_000)
-        self.geometry = sc.BlimpGeometry.from_params(AirshipParams())
+        self.geometry = sc.BlimpGeometry.from_vehicle(config.vehicle)
         self.draft_queue: list[sc.Vec3] = []
         self.frames = 0
         self.changed_frames = 0
@@ -142,6 +148,8 @@ class Dashboard:
                        wxyz=(math.cos(math.pi / 4), 0.0, math.sin(math.pi / 4), 0.0))
         s.add_cylinder("/blimp/tail_prop", radius=0.1, height=0.02, color=(30, 30, 30), position=g.tail_prop_flu_m,
                        wxyz=(math.cos(math.pi / 4), math.sin(math.pi / 4), 0.0, 0.0))
+        for i, m in enumerate(g.markers_flu_m):
+            s.add_icosphere(f"/blimp/marker_{i}", radius=0.03, color=(250, 250, 250), position=m)
         s.add_box("/blimp/fin", dimensions=(0.35, 0.02, 0.4), color=(90, 90, 110), position=(-a + 0.2, 0.0, 0.3))
         self.stale_label = s.add_label("/blimp/stale", "", position=(0.0, 0.0, b + 0.5), visible=False)
         self.trail = s.add_line_segments("/trail", np.zeros((1, 2, 3)), colors=(0.1, 0.45, 0.9), thickness=0.03,

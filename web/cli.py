@@ -64,6 +64,8 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
                    "([gcs.supervisor.geofence]; default: the gcs defaults)")
     p.add_argument("--geofence", type=_box, metavar="N0,E0,D0,N1,E1,D1", help="geofence box drawn, NED m "
                    "(overrides --gcs-config)")
+    p.add_argument("--vehicle", metavar="FILE", help="vehicle description TOML drawn (hull, force limit; default "
+                   "config/vehicle.toml, see blimp/vehicle.py)")
     p.add_argument("--vicon-volume", type=_box, metavar="N0,E0,D0,N1,E1,D1", help="VICON capture volume, NED m")
     p.add_argument("--scene-rate", type=float, default=30.0, metavar="HZ", help="scene updates per second (30)")
     p.add_argument("--duration", type=float, metavar="S", help="stop after S seconds")
@@ -130,7 +132,15 @@ def run(args: argparse.Namespace) -> int:
     except (OSError, ValueError) as exc:
         log.error("cannot read the geofence of --gcs-config %s: %s", args.gcs_config, exc)
         return 2
-    config = DashboardConfig(vehicle_id=args.vehicle_id, geofence=geofence,
+    from blimp.config import ConfigError
+    from blimp.vehicle import load_vehicle
+
+    try:
+        vehicle = load_vehicle(getattr(args, "vehicle", None))
+    except ConfigError as exc:
+        log.error("bad --vehicle: %s", exc)
+        return 2
+    config = DashboardConfig(vehicle_id=args.vehicle_id, geofence=geofence, vehicle=vehicle,
                              vicon_volume=args.vicon_volume or DEFAULT_VICON_VOLUME,
                              log_dir=Path(args.log_dir) if args.log_dir else None, scene_rate_hz=args.scene_rate)
     session = None

@@ -17,7 +17,7 @@ from __future__ import annotations
 import collections
 import math
 from collections.abc import Iterable, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 from numpy.typing import NDArray
@@ -25,6 +25,7 @@ from numpy.typing import NDArray
 from blimp import wire
 from blimp.frames import R_world_body, quat_from_euler
 from blimp.params import AirshipParams
+from blimp.vehicle import THESIS_VEHICLE, VehicleDescription
 
 FloatArray = NDArray[np.float64]
 Vec3 = tuple[float, float, float]
@@ -148,24 +149,34 @@ def mesh_volume_m3(mesh: Mesh) -> float:
     return float(abs(np.einsum("ij,ij->i", v[:, 0], np.cross(v[:, 1], v[:, 2])).sum()) / 6.0)
 
 
+def _flu(v_frd: Sequence[float]) -> Vec3:
+    x, y, z = (float(c) for c in C_VISER_NED @ np.asarray(v_frd, dtype=float))
+    return (x, y, z)
+
+
 @dataclass(frozen=True)
 class BlimpGeometry:
-    """Hull semi-axes and where the gondola and propellers sit, body FLU, m."""
+    """Hull semi-axes and where the gondola, propellers and VICON markers sit, body FLU, m."""
 
     hull_semi_axes_m: tuple[float, float]
     gondola_flu_m: Vec3
     gondola_size_m: Vec3
     main_prop_flu_m: Vec3
     tail_prop_flu_m: Vec3
+    markers_flu_m: tuple[Vec3, ...] = ()
+
+    @classmethod
+    def from_vehicle(cls, vehicle: VehicleDescription = THESIS_VEHICLE) -> BlimpGeometry:
+        """The drawn blimp of a vehicle description (hull of its model's length and volume)."""
+        a, b = vehicle.airship.semi_axes_m
+        return cls((a, b), _flu(vehicle.gondola.position_frd_m), vehicle.gondola.size_m,
+                   _flu(vehicle.main_prop_frd_m), _flu(vehicle.tail_prop_frd_m),
+                   tuple(_flu(p) for p in vehicle.markers.positions_frd_m))
 
     @classmethod
     def from_params(cls, params: AirshipParams | None = None) -> BlimpGeometry:
-        p = params or AirshipParams()
-        a, b = p.semi_axes_m
-        main = tuple(float(v) for v in C_VISER_NED @ np.asarray(p.main_prop_arm_frd_m))
-        tail = tuple(float(v) for v in C_VISER_NED @ np.asarray(p.tail_prop_arm_frd_m))
-        gondola = (main[0], 0.0, -(b + 0.06))
-        return cls((a, b), gondola, (0.45, 0.2, 0.12), main, tail)  # type: ignore[arg-type]
+        """The thesis vehicle's geometry on another airframe (hull and propellers from ``params``)."""
+        return cls.from_vehicle(replace(THESIS_VEHICLE, airship=params) if params is not None else THESIS_VEHICLE)
 
 
 # ----------------------------------------------------------------------------------------------
