@@ -105,7 +105,7 @@ def overlay(base: T, mapping: dict[str, Any], path: str = "") -> T:
     if not dataclasses.is_dataclass(base) or isinstance(base, type):
         raise TypeError(cls)
     values: dict[str, Any] = {}
-    for f in dataclasses.fields(base):  # type: ignore[arg-type]
+    for f in dataclasses.fields(base):
         if f.name not in mapping:
             continue
         current = getattr(base, f.name)
@@ -114,11 +114,11 @@ def overlay(base: T, mapping: dict[str, Any], path: str = "") -> T:
             values[f.name] = overlay(current, mapping[f.name], key_path)
         else:
             values[f.name] = mapping[f.name]
-    _refuse_unknown(mapping, {f.name for f in dataclasses.fields(base)}, path)  # type: ignore[arg-type]
+    _refuse_unknown(mapping, {f.name for f in dataclasses.fields(base)}, path)
     hints = typing.get_type_hints(cls)
     converted = {k: (v if dataclasses.is_dataclass(v) else _convert(v, hints[k], f"{path}.{k}" if path else k))
                  for k, v in values.items()}
-    obj = dataclasses.replace(base, **converted)  # type: ignore[type-var]
+    obj = dataclasses.replace(base, **converted)
     validate = getattr(obj, "validate", None)
     if callable(validate):
         try:
