@@ -13,7 +13,8 @@ Output: a copy of the log with the would-be commands beside the recorded ones, o
 commands recorded and produced, and the per-axis RMS and max difference at matching control ticks.
 Operator input recorded before the first vehicle status (a recorder started after the ground station)
 is held until that status arrives, so an "arm" is judged with the link state the live station had.
-Nothing is published on zenoh. Pure apart from reading and writing the files.
+Nothing is published on zenoh. Pure apart from reading and writing the files (through
+:mod:`blimp.flightlog`).
 """
 
 from __future__ import annotations
@@ -26,6 +27,8 @@ from typing import Any
 import numpy as np
 
 from blimp import wire
+from blimp.flightlog import FlightLogWriter, RecordedLog, load_log
+from gcs.recorder import McapRecorder
 
 RESIM_TOPIC = "resim/force_cmd"
 
@@ -69,7 +72,7 @@ def _vehicle_of(keys: list[str]) -> str:
 
 
 def resimulate(log: Any, controller: str, config: Any = None) -> ResimResult:
-    """Run the recorded inputs of ``log`` (a :class:`bridge.replay.RecordedLog`) through ``controller``."""
+    """Run the recorded inputs of ``log`` (a :class:`blimp.flightlog.RecordedLog`) through ``controller``."""
     from gcs.station import GcsConfig, make_station
 
     vid = _vehicle_of(log.keys)
@@ -164,26 +167,25 @@ def _operate(station: Any, msg: Any, now: int) -> None:
 
 def write_with_resim(log_path: str | Path, out_path: str | Path, result: ResimResult) -> int:
     """Copy the log to ``out_path`` with the re-simulated commands added; returns messages written."""
-    from bridge.replay import load_log
-    from gcs.recorder import McapRecorder
-
     log = load_log(log_path)
     key = wire.key(result.vehicle_id, RESIM_TOPIC)
     extra = sorted(((t, wire.encode(c)) for t, c in result.commands), key=lambda tc: tc[0])
-    n = 0
-    j = 0
-    with Path(out_path).open("wb") as f:
-        rec = McapRecorder(f)
-        for i in range(len(log)):
-            t = log.log_times_ns[i]
-            while j < len(extra) and extra[j][0] <= t:
-                rec.write(key, extra[j][1], extra[j][0])
-                j += 1
-                n += 1
-            rec.write(log.keys[log.key_index[i]], log.payloads[i], t)
+    with Path(out_path).open("wb") as f, McapRecorder(f) as rec:
+        return merge_into(rec, log, key, extra)
+
+
+def merge_into(writer: FlightLogWriter, log: RecordedLog, key: str, extra: list[tuple[int, bytes]]) -> int:
+    """Write ``log`` and the ``(log time, payload)`` messages of ``extra`` (sorted, on ``key``) in log-time
+    order (an extra message before a recorded one of the same time); returns messages written."""
+    n = j = 0
+    for k, t, payload in log:
+        while j < len(extra) and extra[j][0] <= t:
+            writer.write(key, extra[j][1], extra[j][0])
+            j += 1
             n += 1
-        for t, payload in extra[j:]:
-            rec.write(key, payload, t)
-            n += 1
-        rec.close()
+        writer.write(k, payload, t)
+        n += 1
+    for t, payload in extra[j:]:
+        writer.write(key, payload, t)
+        n += 1
     return n

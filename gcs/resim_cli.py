@@ -14,7 +14,7 @@ def run(args: argparse.Namespace) -> int:
     """``blimp replay LOG --resim --controller C``: the arguments are ``bridge.replay_cli``'s."""
     from pathlib import Path
 
-    from bridge.replay import LogReadError, load_log
+    from blimp.flightlog import FlightLogError, load_log
     from gcs.resim import resimulate, write_with_resim
     from gcs.station import load_config
 
@@ -27,7 +27,7 @@ def run(args: argparse.Namespace) -> int:
         log = load_log(log_path)
         config = load_config(args.config) if args.config else None
         result = resimulate(log, args.controller, config)
-    except (LogReadError, ValueError) as exc:
+    except (FlightLogError, ValueError) as exc:
         sys.stderr.write(f"blimp replay: {exc}\n")
         return 2
     n = write_with_resim(log_path, out, result)

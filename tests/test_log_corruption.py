@@ -171,20 +171,20 @@ INFO = {
     "wildcard_topic": (0, "complete"),
     "a_directory": (2, "not a regular file"),
 }
-REPLAY = {
+REPLAY = {  # the same checks and texts as info and salvage (blimp.flightlog), plus what replay refuses
     "good": (0, "replayed 4000 messages on 2 keys"),
-    "empty": (2, "empty file, not an MCAP log"),
+    "empty": (2, "empty file (0 bytes), not an MCAP log"),
     "truncated_half": (2, "run 'blimp log salvage"),
-    "truncated_to_magic": (2, "run 'blimp log salvage"),
-    "cut_in_magic": (2, "cannot be read as a complete MCAP file"),
-    "random_bytes": (2, "InvalidMagic"),
-    "json_file": (2, "InvalidMagic"),
+    "truncated_to_magic": (2, "the file ends without a footer"),
+    "cut_in_magic": (2, "cut inside the MCAP magic"),
+    "random_bytes": (2, "not an MCAP file"),
+    "json_file": (2, "not an MCAP file (starts with b'{\"_type\""),
     "magic_then_garbage": (2, "cannot be read as a complete MCAP file"),
     "huge_record_length": (2, "cannot be read as a complete MCAP file"),
     "damaged_chunk": (2, "CRCValidationError"),
     "foreign": (2, "channel topic '/camera/image' is not a zenoh key expression"),
     "wildcard_topic": (2, "channel topic 'blimp/*/gcs/force_cmd' contains zenoh wildcard"),
-    "a_directory": (2, "no such file"),
+    "a_directory": (2, "not a regular file"),
 }
 
 

@@ -20,7 +20,7 @@ import pytest
 import zenoh
 from conftest import Processes, blimp_command, free_tcp_port, wait_for
 from mcap.reader import SeekingReader
-from test_recorder import wire_samples
+from test_flightlog import wire_samples
 
 from blimp import wire
 from blimp.zenoh_session import REPLAY_ATTACHMENT, open_session

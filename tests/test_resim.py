@@ -11,7 +11,7 @@ from mcap.reader import SeekingReader
 from test_station import Flight
 
 from blimp import wire
-from bridge.replay import load_log
+from blimp.flightlog import RecordedLog, load_log
 from gcs.recorder import McapRecorder
 from gcs.resim import RESIM_TOPIC, resimulate
 
@@ -111,8 +111,6 @@ def test_resim_refuses_a_log_of_several_vehicles() -> None:
     for n, vid in enumerate(("a", "b")):
         rec.write(wire.key(vid, wire.ImuSample.TOPIC), wire.encode(wire.ImuSample(n, (0.0,) * 3, (0.0,) * 3)), n)
     rec.close()
-    from bridge.replay import RecordedLog
-
     log = RecordedLog([wire.key("a", "x"), wire.key("b", "x")], [0, 1], [b"{}", b"{}"], [0, 1])
     try:
         resimulate(log, "pid")

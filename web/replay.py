@@ -1,6 +1,6 @@
 """Replay inside the dashboard: an MCAP log read in-process drives the scene and plots (publishes nothing).
 
-Reuses ``bridge.replay`` (``load_log`` reads the file, ``ReplayPlan`` says what is due when). The
+A thin loop over :mod:`blimp.flightlog` (``load_log`` reads the file, ``ReplayPlan`` says what is due when). The
 messages the dashboard shows are decoded once when the log is opened; the scene's clock in replay
 is the log's time (``log_time`` of the recorder, seconds), so staleness and trail fading follow the
 recording, not the wall clock.
@@ -12,8 +12,11 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from blimp import wire
-from bridge.replay import LogReadError, ReplayPlan, load_log
+from blimp.flightlog import FlightLogError, ReplayPlan, load_log
 from web.scene import DashboardState
+
+LogReadError = FlightLogError
+"""The log cannot be opened for replay; the text says why."""
 
 SHOWN_TYPES = (wire.StateEstimate, wire.SupervisorStatus, wire.Reference, wire.ForceCommand, wire.VehicleStatus)
 SHOWN_TOPICS = {cls.TOPIC: cls for cls in SHOWN_TYPES}
@@ -45,8 +48,7 @@ class ReplaySession:
         prefix = wire.key(vehicle_id, "")
         self.items: list[_Item] = []
         self.skipped = 0
-        for ki, payload, t_ns in zip(recorded.key_index, recorded.payloads, recorded.log_times_ns, strict=True):
-            k = recorded.keys[ki]
+        for k, t_ns, payload in recorded:
             cls = SHOWN_TOPICS.get(k[len(prefix):]) if k.startswith(prefix) else None
             if cls is None:
                 continue
