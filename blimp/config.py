@@ -114,12 +114,7 @@ def overlay(base: T, mapping: dict[str, Any], path: str = "") -> T:
             values[f.name] = overlay(current, mapping[f.name], key_path)
         else:
             values[f.name] = mapping[f.name]
-    known = sorted(f.name for f in dataclasses.fields(base))
-    unknown = sorted(set(mapping) - set(known))
-    if unknown:
-        names = ", ".join(repr(f"{path}.{k}" if path else k) for k in unknown)
-        raise ConfigError(f"unknown key{'s' if len(unknown) > 1 else ''} {names}; known keys in "
-                          f"{path or cls.__name__}: {', '.join(known)}")
+    _refuse_unknown(mapping, {f.name for f in dataclasses.fields(base)}, path)
     hints = typing.get_type_hints(cls)
     converted = {k: (v if dataclasses.is_dataclass(v) else _convert(v, hints[k], f"{path}.{k}" if path else k))
                  for k, v in values.items()}

@@ -103,7 +103,7 @@ def controller_config(name: str, params: AirshipParams = THESIS_BLIMP,
     """The config ``name`` flies: its preset for ``params`` with ``settings`` (a TOML table) laid over it.
 
     A bad key or value raises :class:`blimp.config.ConfigError` naming it under ``path`` (default ``name``;
-    the ground station passes ``gcs.<name>``, so an unknown key reads ``gcs.pid.kp_x``).
+    the ground station passes ``gcs.<name>``, so an unknown key reads "unknown key 'kp_x' in gcs.pid").
     """
     preset = entry(name).preset(params)
     return overlay(preset, dict(settings), path or name) if settings else preset

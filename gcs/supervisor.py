@@ -139,7 +139,7 @@ class Supervisor:
         """The selected controller's design-review failure (None: it did not fail); blocks arming."""
         self._review_failed = why
 
-    def _go(self, state: str, reason: str, now_ns: int, same_state: bool = False) -> None:
+    def _go(self, state: SupervisorState, reason: str, now_ns: int, same_state: bool = False) -> None:
         """Enter ``state`` for ``reason``; staying in a state is a transition only with ``same_state``."""
         if state == self.state and (not same_state or reason == self.reason):
             return

@@ -139,3 +139,45 @@ def warm_compiled_kernels() -> None:
     for ctrl in station.runner.controllers.values():
         ctrl.reset(None)
         ctrl.step(est, position_reference(0.0, 0.0, 1.0), 0.1)
+
+
+# ------------------------------------------------------------------------------------------------
+# Third-party peers: announced when missing, and required in CI
+
+
+def missing_peers() -> dict[str, str]:
+    """Peer -> why it is missing, for the peers some tests need (Chromium for the dashboard, MAVProxy)."""
+    from web_browser import have_browser
+
+    missing: dict[str, str] = {}
+    why = have_browser()
+    if why:
+        missing["chromium"] = f"{why}: the dashboard's browser tests are skipped"
+    mavproxy = Path(os.environ.get("BLIMP_MAVPROXY", "/tmp/mavproxy-venv/bin/mavproxy.py"))
+    if not mavproxy.exists():
+        missing["mavproxy"] = (f"MAVProxy not at {mavproxy} (python3 -m venv /tmp/mavproxy-venv && "
+                               "/tmp/mavproxy-venv/bin/pip install MAVProxy): its signing tests are skipped")
+    return missing
+
+
+def _in_ci() -> bool:
+    return os.environ.get("CI", "").strip().lower() in ("1", "true", "yes")
+
+
+def pytest_sessionstart(session: pytest.Session) -> None:
+    missing = missing_peers()
+    if missing and _in_ci():
+        raise pytest.UsageError("CI=true and a required test peer is missing (a skip would hide it):\n  "
+                                + "\n  ".join(f"{k}: {v}" for k, v in missing.items()))
+
+
+def pytest_report_header(config: pytest.Config) -> list[str]:
+    missing = missing_peers()
+    if not missing:
+        return ["test peers: chromium and MAVProxy present"]
+    return [f"MISSING TEST PEER {k}: {v}" for k, v in missing.items()]
+
+
+def pytest_terminal_summary(terminalreporter: Any, exitstatus: int, config: pytest.Config) -> None:
+    for k, v in missing_peers().items():
+        terminalreporter.write_line(f"MISSING TEST PEER {k}: {v}", yellow=True, bold=True)

@@ -52,8 +52,8 @@ lambda_position_1_s = 0.3
 
 
 @pytest.mark.parametrize(("text", "message"), [
-    ("[gcs.pid]\nkp_x = 1.0\n", r"unknown key 'gcs\.pid\.kp_x'; known keys in gcs\.pid: .*lateral"),
-    ("[gcs.pid.lateral]\nkq = 1.0\n", r"unknown key 'gcs\.pid\.lateral\.kq'"),
+    ("[gcs.pid]\nkp_x = 1.0\n", r"unknown key 'kp_x' in gcs\.pid; known keys: .*lateral"),
+    ("[gcs.pid.lateral]\nkq = 1.0\n", r"unknown key 'kq' in gcs\.pid\.lateral"),
     ("[gcs.pid.lateral]\nkp = \"fast\"\n", r"gcs\.pid\.lateral\.kp: expected a number"),
     ("[gcs.mpc]\nprediction_horizon = 2.5\n", r"gcs\.mpc\.prediction_horizon: expected an integer"),
     ("[gcs]\npid = 3\n", r"gcs\.pid: expected a table"),
@@ -93,4 +93,4 @@ def test_scenario_gcs_config_builds_the_controller_from_the_same_tables(tmp_path
     lines: list[str] = []
     bad = parser.parse_args(["scenario", "hover", "--gcs-config", _file(tmp_path, "[gcs.pid]\nkp_x = 1\n")])
     assert scenario_cli.run(bad, print_fn=lines.append) == 2
-    assert "gcs.pid.kp_x" in lines[-1]
+    assert "unknown key 'kp_x' in gcs.pid" in lines[-1]

@@ -32,9 +32,9 @@ positions_frd_m = [[1.3, 0.0, -0.5], [0.0, -0.6, -0.5], [0.2, 0.6, -0.5], [-1.3,
 
 
 def emulator_args(vehicle: Path | None, config: Path | None = None) -> argparse.Namespace:
-    return argparse.Namespace(config=None if config is None else str(config), link=None, clock=None, seed=None,
-                              duration=None, system_id=None, vehicle_id=None, zenoh_connect=None, zenoh_listen=None,
-                              zenoh_mode=None, no_zenoh=False, signing_key=None, lockstep_timeout=None,
+    return argparse.Namespace(config=None if config is None else str(config), mavlink=None, clock=None, seed=None,
+                              duration=None, system_id=None, vehicle_id=None, connect=None, listen=None,
+                              mode=None, zenoh_config=None, no_zenoh=False, signing_key=None, lockstep_timeout=None,
                               vehicle=None if vehicle is None else str(vehicle))
 
 
