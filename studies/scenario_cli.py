@@ -19,6 +19,7 @@ the least energy each spends at equal tracking error. Progress lines go to stdou
 from __future__ import annotations
 
 import argparse
+import logging
 import math
 import sys
 import time
@@ -84,6 +85,8 @@ def add_parser(subparsers: Any) -> None:
 
 
 def run(args: argparse.Namespace, print_fn: Callable[[str], None] = print) -> int:
+    if not getattr(args, "verbose", 0):  # the flying station's transitions are in each run's station summary
+        logging.getLogger("gcs").setLevel(logging.WARNING)
     if args.name == "list":
         for name in scenario_names():
             sc = get_scenario(name)
