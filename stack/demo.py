@@ -9,40 +9,31 @@ web UI uses: runs a mission from :mod:`gcs.missions` and prints one telemetry li
 Interactive (default): take off to a hover with ``--controller``, then release the control lock so
 an operator can take over in the browser. ``--headless --duration S --scenario NAME`` runs a
 mission unattended and exits with a summary (exit 1 if the mission failed), for CI and HIL tests.
-Ctrl-C stops everything; every process is stopped by its PID (SIGTERM, then SIGKILL).
+Ctrl-C stops everything; every process is stopped by its PID (SIGTERM, then SIGKILL), the last started
+first. The processes are started through :mod:`stack.launcher`, each with a death signal: a demo that is
+itself killed (SIGKILL, a crash) takes them with it. Each one's PID is printed when it is ready
+(``NAME pid PID log PATH``).
 """
 
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import logging
 import math
-import os
 import signal
-import socket
-import subprocess
 import sys
 import threading
 import time
 from pathlib import Path
 from types import FrameType
-from typing import IO, Any
+from typing import Any
 
 from blimp import wire
 from gcs.missions import MissionRunner, mission_names
-from stack.launcher import blimp_argv
+from stack.launcher import READY_TIMEOUT_S, Child, ChildNotReadyError, Launcher, blimp_argv, free_port
+from stack.operator import OperatorClient
 
 log = logging.getLogger(__name__)
-
-READY_TIMEOUT_S = 120.0
-
-
-def _free_port(kind: int) -> int:
-    with socket.socket(socket.AF_INET, kind) as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
-
 
 def add_parser(subparsers: Any) -> None:
     p = subparsers.add_parser(
@@ -70,71 +61,26 @@ def add_parser(subparsers: Any) -> None:
     p.add_argument("--log-dir", default="out/demo", help="process logs and the flight log go here (default out/demo)")
 
 
-@dataclasses.dataclass
-class Child:
-    """A process of the stack and where its output goes."""
-
-    name: str
-    argv: list[str]
-    ready_text: str
-    log_path: Path
-    proc: subprocess.Popen[bytes] | None = None
-    log_file: IO[bytes] | None = None
-
-    def start(self) -> None:
-        self.log_file = self.log_path.open("wb")
-        env = {**os.environ, "PYTHONUNBUFFERED": "1"}
-        self.proc = subprocess.Popen(self.argv, stdout=self.log_file, stderr=subprocess.STDOUT,
-                                     stdin=subprocess.DEVNULL, start_new_session=True, env=env)
-
-    def text(self) -> str:
-        try:
-            return self.log_path.read_text(errors="replace")
-        except OSError:
-            return ""
-
-    def stop(self, timeout_s: float = 8.0) -> int | None:
-        if self.proc is None:
-            return None
-        if self.proc.poll() is None:
-            with _suppress_lookup():
-                os.killpg(self.proc.pid, signal.SIGTERM)
-            try:
-                self.proc.wait(timeout=timeout_s)
-            except subprocess.TimeoutExpired:
-                log.warning("%s (pid %d) ignored SIGTERM for %.0f s: killing it", self.name, self.proc.pid, timeout_s)
-                with _suppress_lookup():
-                    os.killpg(self.proc.pid, signal.SIGKILL)
-                self.proc.wait()
-        if self.log_file is not None:
-            self.log_file.close()
-        return self.proc.returncode
-
-
-class _suppress_lookup:  # noqa: N801 - used like contextlib.suppress
-    def __enter__(self) -> None:
-        return None
-
-    def __exit__(self, *exc: object) -> bool:
-        return exc[0] is ProcessLookupError
-
-
-def stack(args: argparse.Namespace, endpoint: str, log_dir: Path, blimp: list[str]) -> list[Child]:
-    """The processes of the stack, in start order (each waits for the previous one's readiness line)."""
+def stack(args: argparse.Namespace, endpoint: str, log_dir: Path, blimp: list[str], launcher: Launcher) -> list[Child]:
+    """The processes of the stack, in start order (each waits for the previous one's readiness line), as
+    children of ``launcher`` not yet started; their logs are ``log_dir/NAME.log``."""
     vid = ["--vehicle-id", args.vehicle_id]
     zc = ["--connect", endpoint, "--mode", "client"]
 
     def secured(user: str) -> list[str]:  # the process's own credentials file, when the stack is secured
         return ["--zenoh-config", zenoh_config_file(args, user)] if args.zenoh_config_dir else []
 
-    mav_port = _free_port(socket.SOCK_DGRAM)
+    def child(name: str, argv: list[str], ready: str) -> Child:
+        return launcher.child(name, argv, ready=ready, log_path=log_dir / f"{name}.log")
+
+    mav_port = free_port("udp")
     children: list[Child] = []
     if args.zenoh is None:
-        children.append(Child("router", [*blimp, "router", "--listen", endpoint, *secured("router")],
-                              "router listening", log_dir / "router.log"))
+        children.append(child("router", [*blimp, "router", "--listen", endpoint, *secured("router")],
+                              "router listening"))
     # the recorder first, so the log holds the whole flight from the first sample
-    children.append(Child("recorder", [*blimp, "log", "record", *vid, "--out", str(log_dir / "flight.mcap"), "--force",
-                                       *zc, *secured("recorder")], "recording", log_dir / "recorder.log"))
+    children.append(child("recorder", [*blimp, "log", "record", *vid, "--out", str(log_dir / "flight.mcap"), "--force",
+                                       *zc, *secured("recorder")], "recording"))
     emu = [*blimp, "emulator", "--link", f"udpout:127.0.0.1:{mav_port}", "--seed", str(args.seed), *vid,
            "--zenoh-connect", endpoint, "--zenoh-mode", "client", *secured("emulator")]
     if args.wind is not None:
@@ -143,15 +89,14 @@ def stack(args: argparse.Namespace, endpoint: str, log_dir: Path, blimp: list[st
         config.write_text(f"[emulator.plant.wind]\nsteady_ned_m_s = [{wind}]\n")
         emu += ["--config", str(config)]
     children += [
-        Child("emulator", emu, "emulator", log_dir / "emulator.log"),
-        Child("bridge", [*blimp, "bridge", "--mavlink", f"udpin:127.0.0.1:{mav_port}", *vid, *zc, *secured("bridge")],
-              "bridge ready", log_dir / "bridge.log"),
-        Child("gcs", [*blimp, "gcs", "--controller", args.controller, *vid, *zc, *secured("gcs")], "gcs ready",
-              log_dir / "gcs.log"),
+        child("emulator", emu, "emulator"),
+        child("bridge", [*blimp, "bridge", "--mavlink", f"udpin:127.0.0.1:{mav_port}", *vid, *zc, *secured("bridge")],
+              "bridge ready"),
+        child("gcs", [*blimp, "gcs", "--controller", args.controller, *vid, *zc, *secured("gcs")], "gcs ready"),
     ]
     if not args.headless:
-        children.append(Child("web", [*blimp, "web", "--port", str(args.web_port), "--log-dir", str(log_dir), *vid,
-                                      *zc, *secured("web")], "web ready", log_dir / "web.log"))
+        children.append(child("web", [*blimp, "web", "--port", str(args.web_port), "--log-dir", str(log_dir), *vid,
+                                      *zc, *secured("web")], "web ready"))
     return children
 
 
@@ -174,12 +119,8 @@ class Telemetry:
         self.transitions: list[str] = []
         self.max_error_m = 0.0
 
-    def on_sample(self, sample: Any) -> None:
-        try:
-            msg = wire.decode(sample.payload.to_bytes())
-        except wire.WireError as exc:
-            log.warning("undecodable sample on %s: %s", sample.key_expr, exc)
-            return
+    def on_message(self, msg: Any, arrived: float) -> None:
+        """Fed by the operator client, on its zenoh callback thread."""
         with self.lock:
             if isinstance(msg, wire.SupervisorStatus):
                 if self.status is None or (msg.state, msg.reason) != (self.status.state, self.status.reason):
@@ -209,16 +150,17 @@ class Telemetry:
 
 
 def run(args: argparse.Namespace) -> int:
-    from blimp.zenoh_session import open_session
 
     scenario = args.scenario or ("two_targets" if args.headless else "hover")
     log_dir = Path(args.log_dir)
     log_dir.mkdir(parents=True, exist_ok=True)
     scheme = "tls" if args.zenoh_config_dir else "tcp"  # the secured router accepts TLS only
-    endpoint = args.zenoh or f"{scheme}/127.0.0.1:{_free_port(socket.SOCK_STREAM)}"
+    endpoint = args.zenoh or f"{scheme}/127.0.0.1:{free_port('tcp')}"
     blimp = blimp_argv()
+    # each child in its own session: Ctrl-C at the terminal reaches the demo only, which stops them in order
+    launcher = Launcher(log_dir, new_session=True)
     try:
-        children = stack(args, endpoint, log_dir, blimp)
+        children = stack(args, endpoint, log_dir, blimp, launcher)
         operator_config = zenoh_config_file(args, "web") if args.zenoh_config_dir else None
     except FileNotFoundError as exc:
         print(f"blimp demo: {exc}", file=sys.stderr)  # noqa: T201
@@ -229,29 +171,20 @@ def run(args: argparse.Namespace) -> int:
         stop.set()
 
     old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
-    session = None
+    operator: OperatorClient | None = None
     t0 = time.monotonic()
     try:
         for child in children:
-            child.start()
-            deadline = time.monotonic() + READY_TIMEOUT_S
-            while child.ready_text not in child.text():
-                if child.proc is not None and child.proc.poll() is not None:
-                    print(f"{child.name} exited with {child.proc.returncode} before it was ready; its log "  # noqa: T201
-                          f"({child.log_path}):\n{child.text()[-3000:]}", file=sys.stderr)
-                    return 1
-                if time.monotonic() > deadline or stop.is_set():
-                    print(f"{child.name} not ready after {READY_TIMEOUT_S:.0f} s; see {child.log_path}",  # noqa: T201
-                          file=sys.stderr)
-                    return 1
-                time.sleep(0.05)
-            print(f"{child.name:9s} pid {child.proc.pid if child.proc else '-':>7}  log {child.log_path}")  # noqa: T201
-        session = open_session("client", connect=[endpoint], config_file=operator_config)  # the operator: user web
+            try:
+                child.start().wait_ready(READY_TIMEOUT_S, abort=stop.is_set)
+            except ChildNotReadyError as exc:
+                print(exc, file=sys.stderr)  # noqa: T201
+                return 1
+            print(f"{child.name:9s} pid {child.pid:>7}  log {child.log_path}", flush=True)  # noqa: T201
         telemetry = Telemetry()
-        subs = [session.declare_subscriber(wire.key(args.vehicle_id, t), telemetry.on_sample)
-                for t in (wire.SupervisorStatus.TOPIC, wire.StateEstimate.TOPIC, wire.VehicleStatus.TOPIC)]
-        pubs: dict[type, Any] = {cls: session.declare_publisher(wire.key(args.vehicle_id, cls.TOPIC))
-                                 for cls in (wire.OperatorCommand, wire.OperatorTargets)}
+        operator = OperatorClient(  # the operator: user web
+            endpoint, args.vehicle_id, "demo", config_file=operator_config, on_message=telemetry.on_message,
+            topics=(wire.SupervisorStatus.TOPIC, wire.StateEstimate.TOPIC, wire.VehicleStatus.TOPIC))
         if not args.headless:
             print(f"web UI: http://127.0.0.1:{args.web_port}   zenoh router: {endpoint}   "  # noqa: T201
                   f"flight log: {log_dir / 'flight.mcap'}")
@@ -266,7 +199,7 @@ def run(args: argparse.Namespace) -> int:
             with telemetry.lock:
                 status, estimate = telemetry.status, telemetry.estimate
             for msg in mission.tick(time.time_ns(), status, estimate):
-                pubs[type(msg)].put(wire.encode(msg))
+                operator.put(msg)
             for entry in mission.log[printed:]:
                 print(f"mission: {entry}", flush=True)  # noqa: T201
             printed = len(mission.log)
@@ -277,32 +210,29 @@ def run(args: argparse.Namespace) -> int:
                 else:
                     print(f"mission {scenario!r} complete after {now - t_fly:.1f} s", flush=True)  # noqa: T201
                 if not args.headless:
-                    pubs[wire.OperatorCommand].put(wire.encode(
-                        wire.OperatorCommand(time.time_ns(), "demo", "release_lock", "")))
+                    operator.command("release_lock")
                     print("control lock released: take control in the web UI", flush=True)  # noqa: T201
             if now >= next_line:
                 next_line += 1.0
                 print(telemetry.line(now - t0), flush=True)  # noqa: T201
-            for child in children:
-                if child.proc is not None and child.proc.poll() is not None:
-                    print(f"{child.name} exited unexpectedly ({child.proc.returncode}); see {child.log_path}",  # noqa: T201
-                          file=sys.stderr)
-                    stop.set()
+            for child in launcher.exited():
+                print(f"{child.name} exited unexpectedly ({child.returncode}); see {child.log_path}",  # noqa: T201
+                      file=sys.stderr)
+                stop.set()
             if (args.headless and mission.done) or now - t0 >= args.duration:
                 break
             stop.wait(0.02)
-        for sub in subs:
+        for sub in operator.subscribers:
             sub.undeclare()
+        operator.subscribers = []
         ok = _summary(scenario, mission, telemetry, log_dir)
-        crashed = [c.name for c in children if c.proc is not None and c.proc.poll() is not None]
-        if crashed:
+        if launcher.exited():
             return 1
         return 0 if ok or not args.headless else 1
     finally:
-        if session is not None:
-            session.close()
-        for child in reversed(children):
-            child.stop()
+        if operator is not None:
+            operator.close()
+        launcher.stop_all()
         for s, h in old.items():
             signal.signal(s, h)
 
