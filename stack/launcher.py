@@ -10,10 +10,12 @@ The one launcher of the demo, the benchmarks and the end-to-end tests (docs/arch
   then SIGKILLs it, and always reaps it.
 * :class:`Launcher` starts children into one log directory, and as a context manager stops every one it
   started, in reverse start order (the router last), whatever happened.
-* Children die with their parent: on Linux every child is started with ``PR_SET_PDEATHSIG`` (SIGTERM by
-  default), so a launcher process that is SIGKILLed (or crashes) takes its children with it instead of leaving
-  an emulator flying and a router listening for good. Each level of the process tree does this for its own
-  children (``blimp demo`` and the benches start theirs through this module), so grandchildren are covered.
+* Children die with their parent: on Linux every child is started with ``PR_SET_PDEATHSIG`` (SIGKILL by
+  default, :data:`DEATH_SIGNAL`), so a launcher process that is SIGKILLed (or crashes) takes its children with
+  it instead of leaving an emulator flying and a router listening for good. Each level of the process tree does
+  this for its own children (``blimp demo`` and the benches start theirs through this module), so grandchildren
+  are covered. The orderly way out stays :meth:`Launcher.stop_all` (SIGTERM, grace, SIGKILL); the death signal
+  is the last resort of a parent that could not run it, and nobody is left to escalate after it, hence SIGKILL.
 
   PDEATHSIG is delivered when the *thread* that forked the child exits, not the process: start children from
   a thread that lives as long as they should (the main thread; never a short-lived worker thread). A child
@@ -48,6 +50,11 @@ READY_TIMEOUT_S = 120.0
 STOP_GRACE_S = 8.0
 """Default time a child gets to exit after SIGTERM/SIGINT before it is SIGKILLed."""
 PR_SET_PDEATHSIG = 1
+DEATH_SIGNAL = signal.SIGKILL
+"""The default death signal. Not SIGTERM: a graceful shutdown is not sure to end once the parent that would
+escalate is gone (seen: ``blimp router`` blocked in zenoh's ``session.close()`` for over a minute when its
+clients got SIGTERM at the same moment). The price: a recorder killed so leaves its MCAP without the summary
+section (``blimp log salvage`` recovers it; it flushes every second)."""
 
 Ready: TypeAlias = "str | Callable[[Child], bool] | None"
 """A readiness predicate: a text that appears in the child's log, a callable of the child, or None (started
@@ -162,7 +169,7 @@ class Child:
 
     def __init__(self, name: str, argv: Sequence[str], log_path: Path, ready: Ready = None,
                  env: Mapping[str, str] | None = None, cwd: str | os.PathLike[str] | None = None,
-                 new_session: bool = False, death_signal: int | None = signal.SIGTERM) -> None:
+                 new_session: bool = False, death_signal: int | None = DEATH_SIGNAL) -> None:
         self.name = name
         self.argv = [str(a) for a in argv]
         self.log_path = Path(log_path)
@@ -300,7 +307,7 @@ class Launcher:
     """
 
     def __init__(self, log_dir: str | os.PathLike[str], env: Mapping[str, str] | None = None,
-                 new_session: bool = False, death_signal: int | None = signal.SIGTERM,
+                 new_session: bool = False, death_signal: int | None = DEATH_SIGNAL,
                  ready_timeout_s: float = READY_TIMEOUT_S, stop_grace_s: float = STOP_GRACE_S) -> None:
         self.log_dir = Path(log_dir)
         self.env = dict(env or {})

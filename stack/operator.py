@@ -83,11 +83,11 @@ class OperatorClient:
         """``operator/command``: take_lock, arm, disarm, release_lock, ... as this operator."""
         self.put(wire.OperatorCommand(time.time_ns(), self.operator, action, argument))
 
-    def targets(self, points: Sequence[tuple[float, float, float]], yaws_rad: Sequence[float] | None = None,
+    def targets(self, *points: tuple[float, float, float], yaws_rad: Sequence[float] | None = None,
                 mode: str = "replace") -> None:
         """``operator/targets``: NED points (m), with their headings (rad; NaN: free, the default)."""
         yaws = tuple(yaws_rad) if yaws_rad is not None else tuple(math.nan for _ in points)
-        self.put(wire.OperatorTargets(time.time_ns(), self.operator, mode, tuple(points), yaws))
+        self.put(wire.OperatorTargets(time.time_ns(), self.operator, mode, points, yaws))
 
     def close(self) -> None:
         for s in self.subscribers:

@@ -1,8 +1,8 @@
 """Bridge benchmark: latency through a real ``blimp bridge`` process, against a bare relay peer in the same run.
 
 ``python -m studies.bench_bridge [--samples N] [--out FILE]`` starts an in-process zenoh router, the bridge as a
-subprocess (``udpin`` on a free loopback port) and plays the vehicle itself on a raw UDP socket
-(pymavlink, heartbeats). It measures:
+subprocess (``udpin`` on a free loopback port; started and stopped through :mod:`stack.launcher`) and plays the
+vehicle itself on a raw UDP socket (pymavlink, heartbeats). It measures:
 
 * **command path**: ForceCommand published on zenoh → SET_POSITION_TARGET_LOCAL_NED datagram at the vehicle;
 * **telemetry path**: HIGHRES_IMU datagram sent by the vehicle → ImuSample on zenoh;
@@ -23,8 +23,8 @@ import platform
 import select
 import socket
 import statistics
-import subprocess
 import sys
+import tempfile
 import threading
 import time
 from collections.abc import Callable
@@ -35,6 +35,9 @@ from pymavlink.dialects.v20 import common as mavlink2
 
 from blimp import vehicle_link as vl
 from blimp import wire
+from stack.launcher import Launcher, blimp_argv, free_port
+
+STARTUP_S = 60.0
 
 RELAY = """\
 import socket, sys, threading, zenoh
@@ -46,12 +49,6 @@ sub = s.declare_subscriber(sys.argv[2], lambda smp: sock.sendto(smp.payload.to_b
 print("relay ready", flush=True)
 threading.Event().wait()
 """
-
-
-def _free_port(kind: int) -> int:
-    with socket.socket(socket.AF_INET, kind) as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
 
 
 def _wait(cond: Callable[[], Any], timeout_s: float, what: str) -> Any:
@@ -127,7 +124,7 @@ def run_bench(samples: int = 500) -> dict[str, Any]:
     """Run every measurement; return the figures (see the module docstring)."""
     from blimp.zenoh_session import open_session
 
-    zport, uport = _free_port(socket.SOCK_STREAM), _free_port(socket.SOCK_DGRAM)
+    zport, uport = free_port("tcp"), free_port("udp")
     endpoint = f"tcp/127.0.0.1:{zport}"
     router = open_session("router", listen=[endpoint])
     vid = "bench"
@@ -151,18 +148,14 @@ def run_bench(samples: int = 500) -> dict[str, Any]:
     force_pub = router.declare_publisher(wire.key(vid, wire.ForceCommand.TOPIC))
     relay_key = f"bench/{vid}/relay"
     relay_pub = router.declare_publisher(relay_key)
-    env = {**os.environ, "PYTHONUNBUFFERED": "1"}
-    procs: list[subprocess.Popen[bytes]] = []
     vehicle = _Vehicle(uport)
     results: dict[str, Any] = {}
+    tmp = tempfile.TemporaryDirectory(prefix="bench-bridge-")
+    launcher = Launcher(tmp.name, stop_grace_s=5.0)
     try:
-        bridge = subprocess.Popen([sys.executable, "-m", "commands", "bridge", "--mavlink", f"udpin:127.0.0.1:{uport}",
-                                   "--connect", endpoint, "--mode", "client", "--vehicle-id", vid,
-                                   "--no-stream-requests"], stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, env=env)
-        procs.append(bridge)
-        assert bridge.stdout is not None
-        if b"bridge ready" not in bridge.stdout.readline():
-            raise RuntimeError("the bridge did not start")
+        launcher.start("bridge", [*blimp_argv(), "bridge", "--mavlink", f"udpin:127.0.0.1:{uport}", "--connect",
+                                  endpoint, "--mode", "client", "--vehicle-id", vid, "--no-stream-requests"],
+                       ready="bridge ready", timeout_s=STARTUP_S)
 
         def latest_status() -> wire.VehicleStatus | None:
             with lock:
@@ -211,12 +204,8 @@ def run_bench(samples: int = 500) -> dict[str, Any]:
         results["link_recover_ms"] = (t_back - t_hb) * 1e3
 
         # the peer: a bare zenoh -> UDP relay
-        relay = subprocess.Popen([sys.executable, "-c", RELAY, endpoint, relay_key, str(vehicle.port)],
-                                 stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, env=env)
-        procs.append(relay)
-        assert relay.stdout is not None
-        if b"relay ready" not in relay.stdout.readline():
-            raise RuntimeError("the relay did not start")
+        launcher.start("relay", [sys.executable, "-c", RELAY, endpoint, relay_key, str(vehicle.port)],
+                       ready="relay ready", timeout_s=STARTUP_S)
         time.sleep(0.3)
 
         def receive_relayed(timeout_s: float) -> list[tuple[float, Any]]:
@@ -228,13 +217,8 @@ def run_bench(samples: int = 500) -> dict[str, Any]:
         if cmd and peer:
             results["bridge_overhead_median_ms"] = (statistics.median(cmd) - statistics.median(peer)) * 1e3
     finally:
-        for p in procs:
-            if p.poll() is None:
-                p.terminate()
-                try:
-                    p.wait(5.0)
-                except subprocess.TimeoutExpired:
-                    p.kill()
+        launcher.stop_all()
+        tmp.cleanup()
         vehicle.sock.close()
         sub.undeclare()
         router.close()

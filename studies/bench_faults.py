@@ -25,8 +25,6 @@ import json
 import logging
 import os
 import platform
-import socket
-import subprocess
 import tempfile
 import threading
 import time
@@ -37,7 +35,7 @@ from typing import Any
 
 from pymavlink.dialects.v20 import common as M  # noqa: N812 - MAVLink's own constant names
 
-from stack.launcher import blimp_argv
+from stack.launcher import Launcher, blimp_argv, free_port
 from studies.udp_ground import LinkSender
 
 log = logging.getLogger(__name__)
@@ -47,12 +45,6 @@ STARTUP_S = 30.0
 
 # ----------------------------------------------------------------------------------------------
 # the command-link scenario
-
-
-def _free_udp_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
 
 
 @dataclass
@@ -131,7 +123,7 @@ def run_link_faults(phase_s: float = 5.0, outage_s: float = 2.0, seed: int = 1, 
     """Start an emulator and a fault proxy, fly the link through an outage and degraded phases."""
     from studies.fault_proxy import DROP_ALL, PASS, FaultProxy, FaultSpec
 
-    ground_port = _free_udp_port()
+    ground_port = free_port("udp")
     sender = LinkSender(ground_port)
     proxy = FaultProxy(("127.0.0.1", 0), ("127.0.0.1", ground_port), seed=seed)
     stop = threading.Event()
@@ -142,9 +134,8 @@ def run_link_faults(phase_s: float = 5.0, outage_s: float = 2.0, seed: int = 1, 
     log_path = log_dir / "emulator-link.log"
     argv = [*blimp_argv(), "emulator", "--link", f"udpout:127.0.0.1:{vport}", "--no-zenoh", "--duration", "3600",
             *emulator_args]
-    with open(log_path, "wb") as log_file:
-        proc = subprocess.Popen(argv, stdout=log_file, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
-                                env={**os.environ, "PYTHONUNBUFFERED": "1"})
+    launcher = Launcher(log_dir, stop_grace_s=10.0)
+    emulator = launcher.start("emulator-link", argv, log_path=log_path)
     try:
         sender.wait_type("HEARTBEAT", STARTUP_S)
         sender.send(sender.mav.param_request_read_encode(1, 1, b"FS_CMD_TMO", -1))
@@ -202,20 +193,14 @@ def run_link_faults(phase_s: float = 5.0, outage_s: float = 2.0, seed: int = 1, 
         report.outage_s = t_back - t_cut
         for name, kw in phases:
             report.phases.append(phase(name, FaultSpec(**kw), phase_s))
-        report.emulator_alive_at_end = proc.poll() is None
+        report.emulator_alive_at_end = emulator.alive()
         return report
     finally:
         stop.set()
         thread.join(2.0)
         proxy.close()
         sender.close()
-        if proc.poll() is None:
-            proc.terminate()
-            try:
-                proc.wait(10.0)
-            except subprocess.TimeoutExpired:
-                proc.kill()
-                proc.wait(5.0)
+        launcher.stop_all()
 
 
 # ----------------------------------------------------------------------------------------------
@@ -235,12 +220,11 @@ def fuzz_udp(n_inputs: int = 10_000, seed: int = 21, batch: int = 50) -> dict[st
     from studies.fuzz_vehicle import DatagramFuzzer, datagram_rejections
 
     expected = datagram_rejections(n_inputs, seed)
-    port = _free_udp_port()
+    port = free_port("udp")
     gcs = LinkSender(port)
-    with tempfile.TemporaryFile() as log_file:
-        proc = subprocess.Popen([*blimp_argv(), "emulator", "--link", f"udpout:127.0.0.1:{port}", "--no-zenoh",
-                                 "--duration", "3600"], stdout=log_file, stderr=subprocess.STDOUT,
-                                stdin=subprocess.DEVNULL)
+    with tempfile.TemporaryDirectory(prefix="bench-fuzz-udp-") as tmp, Launcher(tmp, stop_grace_s=10.0) as launcher:
+        emulator = launcher.start("emulator", [*blimp_argv(), "emulator", "--link", f"udpout:127.0.0.1:{port}",
+                                               "--no-zenoh", "--duration", "3600"])
         try:
             gcs.wait_type("HEARTBEAT", STARTUP_S)
             before = int(gcs.wait_type("SYS_STATUS", 3.0).errors_comm)
@@ -254,7 +238,7 @@ def fuzz_udp(n_inputs: int = 10_000, seed: int = 21, batch: int = 50) -> dict[st
                     gcs.send(gcs.mav.ping_encode(marker, i % 256, 0, 0))
                     gcs.wait_type("PING", 10.0, functools.partial(_is_ping, marker=marker))
             wall = time.perf_counter() - t0
-            alive = proc.poll() is None
+            alive = emulator.alive()
             for msg_id in (M.MAVLINK_MSG_ID_HEARTBEAT, M.MAVLINK_MSG_ID_SYS_STATUS):
                 gcs.send(gcs.mav.command_long_encode(1, 1, M.MAV_CMD_SET_MESSAGE_INTERVAL, 0, msg_id, 0, 0, 0, 0, 0,
                                                      0))
@@ -271,11 +255,6 @@ def fuzz_udp(n_inputs: int = 10_000, seed: int = 21, batch: int = 50) -> dict[st
                     "datagram_rejections_expected_from_core": expected}
         finally:
             gcs.close()
-            proc.terminate()
-            try:
-                proc.wait(10.0)
-            except subprocess.TimeoutExpired:
-                proc.kill()
 
 
 # ----------------------------------------------------------------------------------------------
@@ -381,31 +360,27 @@ def recorder_crash(trials: int = 3, rate_hz: float = 100.0, seed: int = 1) -> di
     out: list[dict[str, Any]] = []
     tmp = Path(tempfile.mkdtemp(prefix="bench-crash-"))
     for trial in range(trials):
-        with socket.socket() as s:
-            s.bind(("127.0.0.1", 0))
-            port = s.getsockname()[1]
-        endpoint = f"tcp/127.0.0.1:{port}"
+        endpoint = f"tcp/127.0.0.1:{free_port('tcp')}"
         router = open_session("router", listen=[endpoint])
         log_path = tmp / f"crash{trial}.mcap"
-        rec_log = tmp / f"record{trial}.log"
         stop = threading.Event()
         sent: list[int] = []
-        with open(rec_log, "wb") as lf:
-            proc = subprocess.Popen([*blimp_argv(), "log", "record", "--vehicle-id", "crash", "--out", str(log_path),
-                                     "--connect", endpoint], stdout=lf, stderr=subprocess.STDOUT,
-                                    stdin=subprocess.DEVNULL)
+        launcher = Launcher(tmp)
+        recorder = launcher.start("recorder", [*blimp_argv(), "log", "record", "--vehicle-id", "crash", "--out",
+                                               str(log_path), "--connect", endpoint],
+                                  log_path=tmp / f"record{trial}.log")
         try:
             pub = router.declare_publisher(wire.key("crash", wire.ForceCommand.TOPIC),
                                            congestion_control=zenoh.CongestionControl.BLOCK)
             deadline = time.monotonic() + STARTUP_S
-            while not pub.matching_status.matching and time.monotonic() < deadline and proc.poll() is None:
+            while not pub.matching_status.matching and time.monotonic() < deadline and recorder.alive():
                 time.sleep(0.02)
             th = threading.Thread(target=_publish_until, args=(stop, pub, sent, rate_hz), daemon=True)
             th.start()
             time.sleep(2.5 + rng.random())  # a random moment between two flushes
             t_kill = time.time_ns()
-            os.kill(proc.pid, signal.SIGKILL)
-            proc.wait(5)
+            recorder.send_signal(signal.SIGKILL)  # by its PID
+            recorder.wait(5)
             stop.set()
             th.join(2)
             res = salvage(log_path, tmp / f"crash{trial}.salvaged.mcap", overwrite=True)
@@ -415,9 +390,7 @@ def recorder_crash(trials: int = 3, rate_hz: float = 100.0, seed: int = 1) -> di
                         "lost_messages": len(before) - res.messages, "lost_s": lost_s})
         finally:
             stop.set()
-            if proc.poll() is None:
-                proc.kill()
-                proc.wait(5)
+            launcher.stop_all()
             router.close()
     lost = [t["lost_s"] for t in out if t["lost_s"] is not None]
     return {"trials": out, "flush_interval_s": 1.0, "rate_hz": rate_hz,

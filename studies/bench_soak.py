@@ -1,6 +1,7 @@
 """``blimp bench soak``: the whole stack in lockstep for a long simulated run; memory growth and latency drift.
 
-Processes (each a real ``blimp`` subprocess, stopped by PID): ``blimp router``, ``blimp emulator
+Processes (each a real ``blimp`` subprocess started through :mod:`stack.launcher`: stopped by PID, and
+dying with the bench if it is killed): ``blimp router``, ``blimp emulator
 --clock lockstep`` (control period 0.02 s), ``blimp bridge``, ``blimp gcs --clock sim --rate-hz 50``
 and ``blimp log record``. This process is the operator: it takes the lock, arms, and flies a loop of
 four targets at heading 0 (the next one when the current one is reached or after 60 simulated seconds). It samples
@@ -19,20 +20,18 @@ from __future__ import annotations
 import argparse
 import json
 import math
-import os
 import signal
-import socket
 import statistics
-import subprocess
 import sys
 import tempfile
-import threading
 import time
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-from stack.launcher import blimp_argv
+from blimp import wire
+from stack.launcher import Child, Launcher, blimp_argv, free_port
+from stack.operator import OperatorClient
 
 LOOP_NED_M = ((0.0, 0.0, -1.5), (2.0, 0.0, -1.5), (2.0, 0.0, -2.0), (0.0, 0.0, -2.0))
 """The loop, flown at heading 0 (north and back tail first, up and down). The soak measures memory and
@@ -43,12 +42,6 @@ LOOP_YAW_RAD = 0.0
 TARGET_DWELL_SIM_S = 60.0
 OPERATOR = "soak"
 VEHICLE = "soak"
-
-
-def _free_port(kind: int) -> int:
-    with socket.socket(socket.AF_INET, kind) as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
 
 
 def rss_mb(pid: int) -> float:
@@ -81,91 +74,54 @@ def first_last_median(values: list[float], fraction: float = 0.1) -> tuple[float
     return statistics.median(values[:n]), statistics.median(values[-n:])
 
 
-class _Operator:
+class _Operator(OperatorClient):
     """Zenoh side of the bench: watch the vehicle, fly the loop, collect latency and solve times."""
 
     def __init__(self, endpoint: str) -> None:
-        from blimp import wire
-        from blimp.zenoh_session import open_session
-
-        self.wire = wire
-        self.lock = threading.Lock()
-        self.latest: dict[type, Any] = {}
         self.vicon_arrivals: dict[int, float] = {}
         self.vicon_max_stamp = 0
         self.latency_ms: list[tuple[float, float]] = []  # (sim s, ms)
         self.solve_ms: list[tuple[float, float]] = []
-        self.session = open_session("client", connect=[endpoint])
-        self.sub = self.session.declare_subscriber(wire.key(VEHICLE, "**"), self._on_sample)
-        self.cmd = self.session.declare_publisher(wire.key(VEHICLE, wire.OperatorCommand.TOPIC))
-        self.tgt = self.session.declare_publisher(wire.key(VEHICLE, wire.OperatorTargets.TOPIC))
+        super().__init__(endpoint, VEHICLE, OPERATOR)
 
-    def _on_sample(self, sample: Any) -> None:
-        wire = self.wire
+    def on_message(self, msg: Any, arrived: float) -> None:
         now = time.monotonic()
-        try:
-            msg = wire.decode(sample.payload.to_bytes())
-        except wire.WireError:
-            return
-        with self.lock:
-            self.latest[type(msg)] = msg
-            if isinstance(msg, wire.ViconMarkers):
-                self.vicon_arrivals[msg.stamp_ns] = now
-                self.vicon_max_stamp = max(self.vicon_max_stamp, msg.stamp_ns)
-                if len(self.vicon_arrivals) > 400:
-                    for k in sorted(self.vicon_arrivals)[:200]:
-                        del self.vicon_arrivals[k]
-            elif isinstance(msg, wire.ForceCommand) and msg.controller:
-                # the period's last VICON frame is stamped just before the command's tick
-                earlier = [k for k in self.vicon_arrivals if k < msg.stamp_ns]
-                if earlier:
-                    self.latency_ms.append((msg.stamp_ns * 1e-9, (now - self.vicon_arrivals[max(earlier)]) * 1e3))
-            elif isinstance(msg, wire.SupervisorStatus) and msg.state == "armed" and math.isfinite(msg.solve_time_ms):
-                self.solve_ms.append((msg.stamp_ns * 1e-9, msg.solve_time_ms))
-
-    def get(self, cls: type) -> Any:
-        with self.lock:
-            return self.latest.get(cls)
+        if isinstance(msg, wire.ViconMarkers):
+            self.vicon_arrivals[msg.stamp_ns] = now
+            self.vicon_max_stamp = max(self.vicon_max_stamp, msg.stamp_ns)
+            if len(self.vicon_arrivals) > 400:
+                for k in sorted(self.vicon_arrivals)[:200]:
+                    del self.vicon_arrivals[k]
+        elif isinstance(msg, wire.ForceCommand) and msg.controller:
+            # the period's last VICON frame is stamped just before the command's tick
+            earlier = [k for k in self.vicon_arrivals if k < msg.stamp_ns]
+            if earlier:
+                self.latency_ms.append((msg.stamp_ns * 1e-9, (now - self.vicon_arrivals[max(earlier)]) * 1e3))
+        elif isinstance(msg, wire.SupervisorStatus) and msg.state == "armed" and math.isfinite(msg.solve_time_ms):
+            self.solve_ms.append((msg.stamp_ns * 1e-9, msg.solve_time_ms))
 
     def sim_s(self) -> float:
         with self.lock:
             return self.vicon_max_stamp * 1e-9
 
-    def command(self, action: str) -> None:
-        self.cmd.put(self.wire.encode(self.wire.OperatorCommand(time.time_ns(), OPERATOR, action, "")))
-
     def target(self, point: tuple[float, float, float]) -> None:
-        self.tgt.put(self.wire.encode(self.wire.OperatorTargets(time.time_ns(), OPERATOR, "replace", (point,),
-                                                                (LOOP_YAW_RAD,))))
-
-    def close(self) -> None:
-        self.sub.undeclare()
-        self.session.close()
+        self.targets(point, yaws_rad=(LOOP_YAW_RAD,))
 
 
 def run_soak(sim_seconds: float, workdir: Path, wall_limit_s: float | None = None,
              progress: Callable[[str], None] | None = None, progress_period_s: float = 60.0) -> dict[str, Any]:
     """Run the soak; return the figures (see the module docstring). ``progress`` gets one line every
     ``progress_period_s`` wall seconds: simulated seconds flown, speed, supervisor state, total RSS."""
-    endpoint = f"tcp/127.0.0.1:{_free_port(socket.SOCK_STREAM)}"
-    udp = _free_port(socket.SOCK_DGRAM)
+    endpoint = f"tcp/127.0.0.1:{free_port('tcp')}"
+    udp = free_port("udp")
     zc = ["--connect", endpoint, "--mode", "client", "--vehicle-id", VEHICLE]
     emu_cfg = workdir / "emulator.toml"
     emu_cfg.write_text("[emulator]\ncontrol_period_s = 0.02\n")
-    logs: dict[str, Path] = {}
-    procs: dict[str, subprocess.Popen[bytes]] = {}
-    env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+    launcher = Launcher(workdir, stop_grace_s=10.0)
+    procs: dict[str, Child] = {}
 
-    def start(name: str, argv: list[str], ready: str) -> None:
-        logs[name] = workdir / f"{name}.log"
-        with logs[name].open("wb") as f:
-            procs[name] = subprocess.Popen(argv, stdout=f, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
-                                           env=env)
-        deadline = time.monotonic() + 90
-        while ready not in logs[name].read_text(errors="replace"):
-            if procs[name].poll() is not None or time.monotonic() > deadline:
-                raise RuntimeError(f"{name} did not start:\n{logs[name].read_text(errors='replace')[-2000:]}")
-            time.sleep(0.05)
+    def start(name: str, argv: list[str], ready: str | None) -> None:
+        procs[name] = launcher.start(name, argv, ready=ready, timeout_s=90)
 
     op: _Operator | None = None
     samples: list[dict[str, Any]] = []
@@ -179,14 +135,9 @@ def run_soak(sim_seconds: float, workdir: Path, wall_limit_s: float | None = Non
         start("gcs", [*blimp, "gcs", "--clock", "sim", "--rate-hz", "50", "--controller", "pid",
                       "--controllers", "pid", "--stats-out", str(workdir / "gcs_stats.json"), *zc], "gcs ready")
         op = _Operator(endpoint)
-        logs["emulator"] = workdir / "emulator.log"
-        with logs["emulator"].open("wb") as f:
-            procs["emulator"] = subprocess.Popen(
-                [*blimp, "emulator", "--config", str(emu_cfg), "--clock", "lockstep", "--link",
-                 f"udpout:127.0.0.1:{udp}", "--vehicle-id", VEHICLE, "--zenoh-connect", endpoint, "--zenoh-mode",
-                 "client", "--seed", "5", "--duration", str(sim_seconds + 30.0)],
-                stdout=f, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, env=env)
-        wire = op.wire
+        start("emulator", [*blimp, "emulator", "--config", str(emu_cfg), "--clock", "lockstep", "--link",
+                           f"udpout:127.0.0.1:{udp}", "--vehicle-id", VEHICLE, "--zenoh-connect", endpoint,
+                           "--zenoh-mode", "client", "--seed", "5", "--duration", str(sim_seconds + 30.0)], None)
         t_start_sim: float | None = None
         k = 0
         target_since = 0.0
@@ -198,10 +149,9 @@ def run_soak(sim_seconds: float, workdir: Path, wall_limit_s: float | None = Non
             if wall_limit_s is not None and now - t_wall0 > wall_limit_s:
                 break
             for name, p in procs.items():
-                if p.poll() is not None and not (name == "emulator" and t_start_sim is not None
-                                                 and op.sim_s() - t_start_sim >= sim_seconds):
-                    raise RuntimeError(f"{name} exited ({p.returncode}):\n"
-                                       f"{logs[name].read_text(errors='replace')[-2000:]}")
+                if p.exited() and not (name == "emulator" and t_start_sim is not None
+                                       and op.sim_s() - t_start_sim >= sim_seconds):
+                    raise RuntimeError(f"{name} exited ({p.returncode}):\n{p.tail(2000)}")
             st, est = op.get(wire.SupervisorStatus), op.get(wire.StateEstimate)
             sim = op.sim_s()
             if st is not None and st.state != "armed" and now >= next_arm:
@@ -223,7 +173,7 @@ def run_soak(sim_seconds: float, workdir: Path, wall_limit_s: float | None = Non
             if now >= next_sample:
                 next_sample = now + 1.0
                 samples.append({"wall_s": now - t_wall0, "sim_s": sim,
-                                "rss_mb": {n: rss_mb(p.pid) for n, p in procs.items()}})
+                                "rss_mb": {n: rss_mb(p.pid or 0) for n, p in procs.items()}})
             if progress is not None and now >= next_progress and samples:
                 next_progress = now + progress_period_s
                 flown = 0.0 if t_start_sim is None else sim - t_start_sim
@@ -239,19 +189,7 @@ def run_soak(sim_seconds: float, workdir: Path, wall_limit_s: float | None = Non
     finally:
         if op is not None:
             op.close()
-        codes = {}
-        for name in ("emulator", "gcs", "bridge", "recorder", "router"):
-            if name not in procs:
-                continue
-            p = procs[name]
-            if p.poll() is None:
-                os.kill(p.pid, signal.SIGTERM)
-                try:
-                    p.wait(10)
-                except subprocess.TimeoutExpired:
-                    os.kill(p.pid, signal.SIGKILL)
-                    p.wait(5)
-            codes[name] = p.returncode
+        codes = launcher.stop_all()  # emulator, gcs, bridge, recorder, router: the last started first
     assert op is not None
     warm = samples[len(samples) // 10:]
     memory = {}

@@ -2,9 +2,6 @@
 
 from __future__ import annotations
 
-import os
-import signal
-import socket
 import subprocess
 import time
 from collections.abc import Callable, Iterator, Sequence
@@ -13,22 +10,20 @@ from typing import Any, TypeVar
 
 import pytest
 
+from stack.launcher import Launcher, free_port, stop_process
+
 T = TypeVar("T")
 REPO_ROOT = Path(__file__).resolve().parents[1]
 
 
 def free_udp_port() -> int:
     """A UDP port on 127.0.0.1 that nobody is bound to right now."""
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
+    return free_port("udp")
 
 
 def free_tcp_port() -> int:
     """A TCP port on 127.0.0.1 that nobody listens on right now."""
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
+    return free_port("tcp")
 
 
 def wait_for(condition: Callable[[], T], timeout_s: float, what: str = "condition", poll_s: float = 0.01) -> T:
@@ -51,21 +46,25 @@ def blimp_command() -> list[str]:
 
 
 class Processes:
-    """Starts subprocesses with logs in a temp dir; :meth:`kill_all` ends each one by its PID."""
+    """Starts subprocesses with logs in a temp dir through a :class:`stack.launcher.Launcher` (so each one also
+    dies with the test process: ``PR_SET_PDEATHSIG``); :meth:`kill_all` ends each one by its PID, the last
+    started first."""
 
     def __init__(self, log_dir: Path) -> None:
         self.log_dir = log_dir
+        self.launcher = Launcher(log_dir, stop_grace_s=5.0)
         self.procs: list[tuple[subprocess.Popen[bytes], Path]] = []
 
     def start(self, argv: Sequence[str], name: str = "proc", env: dict[str, str] | None = None,
               **kwargs: Any) -> subprocess.Popen[bytes]:
         log_path = self.log_dir / f"{name}-{len(self.procs)}.log"
-        full_env = {**os.environ, "PYTHONUNBUFFERED": "1", **(env or {})}
-        with open(log_path, "wb") as log:
-            proc = subprocess.Popen(list(argv), stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
-                                    cwd=kwargs.pop("cwd", REPO_ROOT), env=full_env, **kwargs)
-        self.procs.append((proc, log_path))
-        return proc
+        child = self.launcher.start(name, list(argv), wait=False, env=env, cwd=kwargs.pop("cwd", REPO_ROOT),
+                                    log_path=log_path)
+        if kwargs:
+            raise TypeError(f"Processes.start: unexpected arguments {sorted(kwargs)}")
+        assert child.proc is not None
+        self.procs.append((child.proc, log_path))
+        return child.proc
 
     def log_text(self, proc: subprocess.Popen[bytes]) -> str:
         for p, path in self.procs:
@@ -76,23 +75,10 @@ class Processes:
     @staticmethod
     def stop(proc: subprocess.Popen[bytes], timeout_s: float = 5.0) -> int:
         """SIGTERM by PID, then SIGKILL if it does not exit within ``timeout_s``; return the exit code."""
-        if proc.poll() is None:
-            try:
-                os.kill(proc.pid, signal.SIGTERM)
-                return proc.wait(timeout=timeout_s)
-            except subprocess.TimeoutExpired:
-                os.kill(proc.pid, signal.SIGKILL)
-            except ProcessLookupError:
-                pass
-        return proc.wait(timeout=timeout_s)
+        return stop_process(proc, grace_s=timeout_s)
 
     def kill_all(self) -> None:
-        for proc, _ in self.procs:
-            try:
-                self.stop(proc)
-            except Exception:  # teardown must reach every process
-                if proc.poll() is None:
-                    os.kill(proc.pid, signal.SIGKILL)
+        self.launcher.stop_all()
 
 
 @pytest.fixture

@@ -4,7 +4,8 @@
 ``blimp gcs`` (and optionally ``blimp log record``), every one through the ``processes`` fixture
 (stopped by PID). :class:`Operator` is one zenoh client session that watches a vehicle's key space
 (latest message per type with its wall arrival time, supervisor transitions) and publishes the
-operator topics, as the web UI would.
+operator topics, as the web UI would (:class:`stack.operator.OperatorClient`). The ``processes`` fixture starts
+every process through :class:`stack.launcher.Launcher`.
 """
 
 from __future__ import annotations
@@ -22,7 +23,7 @@ from typing import Any
 from conftest import Processes, blimp_command, free_tcp_port, free_udp_port, wait_for
 
 from blimp import wire
-from blimp.zenoh_session import open_session
+from stack.operator import OperatorClient
 
 READY_S = 120.0
 OPERATOR = "restart-test"
@@ -83,45 +84,20 @@ def log_times(text: str, needle: str) -> list[float]:
     return out
 
 
-class Operator:
-    """One zenoh client session on ``blimp/<vehicle>/**``: what arrived, and the operator's commands."""
+class Operator(OperatorClient):
+    """The operator client of :mod:`stack.operator` on ``blimp/<vehicle>/**``, with the supervisor transitions and
+    failsafe times it saw, and the waits of a patient operator."""
 
     def __init__(self, endpoint: str, vehicle: str) -> None:
-        self.vehicle = vehicle
-        self.lock = threading.Lock()
-        self.latest: dict[type, tuple[float, Any]] = {}
         self.states: list[tuple[float, str, str]] = []
         self.failsafe_at: list[float] = []
-        self.any_at = 0.0
-        self.session = open_session("client", connect=[endpoint])
-        self.sub = self.session.declare_subscriber(wire.key(vehicle, "**"), self._on_sample)
-        self.cmd_pub = self.session.declare_publisher(wire.key(vehicle, wire.OperatorCommand.TOPIC))
-        self.tgt_pub = self.session.declare_publisher(wire.key(vehicle, wire.OperatorTargets.TOPIC))
+        super().__init__(endpoint, vehicle, OPERATOR)
 
-    def _on_sample(self, sample: Any) -> None:
-        try:
-            msg = wire.decode(sample.payload.to_bytes())
-        except wire.WireError:
-            return
-        now = time.time()
-        with self.lock:
-            self.any_at = now
-            self.latest[type(msg)] = (now, msg)
-            if isinstance(msg, wire.SupervisorStatus) and (not self.states or self.states[-1][1] != msg.state):
-                self.states.append((now, msg.state, msg.reason))
-            elif isinstance(msg, wire.VehicleStatus) and msg.failsafe:
-                self.failsafe_at.append(now)
-
-    def get(self, cls: type) -> Any:
-        with self.lock:
-            got = self.latest.get(cls)
-        return None if got is None else got[1]
-
-    def arrived(self, cls: type) -> float:
-        """Wall time (epoch s) of the latest message of ``cls`` (0 if none)."""
-        with self.lock:
-            got = self.latest.get(cls)
-        return 0.0 if got is None else got[0]
+    def on_message(self, msg: Any, arrived: float) -> None:
+        if isinstance(msg, wire.SupervisorStatus) and (not self.states or self.states[-1][1] != msg.state):
+            self.states.append((arrived, msg.state, msg.reason))
+        elif isinstance(msg, wire.VehicleStatus) and msg.failsafe:
+            self.failsafe_at.append(arrived)
 
     def state(self) -> str:
         st = self.get(wire.SupervisorStatus)
@@ -134,13 +110,6 @@ class Operator:
     def distance_to(self, point: tuple[float, float, float]) -> float:
         p = self.position()
         return math.inf if p is None else math.dist(p, point)
-
-    def command(self, action: str, argument: str = "") -> None:
-        self.cmd_pub.put(wire.encode(wire.OperatorCommand(time.time_ns(), OPERATOR, action, argument)))
-
-    def targets(self, *points: tuple[float, float, float]) -> None:
-        self.tgt_pub.put(wire.encode(wire.OperatorTargets(time.time_ns(), OPERATOR, "replace", points,
-                                                          tuple(math.nan for _ in points))))
 
     def wait_link_and_estimate(self, timeout_s: float = 30.0, since: float = 0.0) -> None:
         """Wait for the bridge's link up and the gcs's healthy estimate, in messages that arrived after ``since``."""
@@ -182,10 +151,6 @@ class Operator:
                  f"{self.vehicle}: within {radius_m} m of {point} (distance {self.distance_to(point):.2f} m, "
                  f"state {self.state()})", poll_s=0.05)
         return time.monotonic() - t0
-
-    def close(self) -> None:
-        self.sub.undeclare()
-        self.session.close()
 
 
 @dataclass

@@ -79,10 +79,10 @@ def test_exit_before_ready_is_reported_with_its_code(tmp_path: Path) -> None:
 
 def test_port_readiness(tmp_path: Path) -> None:
     port = free_port("tcp")
-    server = ("import socket, time; s = socket.socket(); s.bind(('127.0.0.1', %d)); time.sleep(0.5); s.listen(); "
-              "time.sleep(60)" % port)
+    server = ("import socket, sys, time; s = socket.socket(); s.bind(('127.0.0.1', int(sys.argv[1]))); "
+              "time.sleep(0.5); s.listen(); time.sleep(60)")
     with Launcher(tmp_path) as launcher:
-        child = launcher.start("server", [PY, "-c", server], ready=tcp_port_open(port), timeout_s=30)
+        child = launcher.start("server", [PY, "-c", server, str(port)], ready=tcp_port_open(port), timeout_s=30)
         assert child.alive()
 
 
@@ -111,11 +111,11 @@ def test_stop_all_is_reverse_start_order(tmp_path: Path) -> None:
     order = tmp_path / "order.txt"
     prog = ("import signal, sys, time\n"
             "def bye(*_):\n"
-            "    open(%r, 'a').write(sys.argv[1] + '\\n'); sys.exit(0)\n"
-            "signal.signal(signal.SIGTERM, bye); print('up', flush=True); time.sleep(60)\n" % str(order))
+            "    open(sys.argv[2], 'a').write(sys.argv[1] + '\\n'); sys.exit(0)\n"
+            "signal.signal(signal.SIGTERM, bye); print('up', flush=True); time.sleep(60)\n")
     with Launcher(tmp_path) as launcher:
         for name in ("router", "emulator", "gcs"):
-            launcher.start(name, [PY, "-c", prog, name], ready="up", timeout_s=30)
+            launcher.start(name, [PY, "-c", prog, name, str(order)], ready="up", timeout_s=30)
     assert order.read_text().split() == ["gcs", "emulator", "router"]
 
 
