@@ -121,7 +121,8 @@ class GcsConfig:
     """Controller name (``controllers.registry.REGISTRY``) -> its settings table, laid over the registry's
     preset when the controller is built (``build_controller(name, params, table)``). In the file these are
     ``[gcs.pid]``, ``[gcs.smc]``, ``[gcs.mpc]``, ``[gcs.tvmpc]`` ... (what ``blimp tune pid --out`` writes);
-    :func:`load_config` checks each by building its config, so a bad key fails at load naming it ("unknown key 'kp_x' in gcs.pid")."""
+    :func:`load_config` checks each by building its config, so a bad key fails at load naming it
+    ("unknown key 'kp_x' in gcs.pid")."""
 
     @property
     def airship(self) -> AirshipParams:
