@@ -692,8 +692,10 @@ class Station:
         g = self.guidance
         f = self.config.supervisor.geofence
         active = g.active_target
+        v = self.config.vehicle
         return foxglove.scene_update(
-            stamp, active_target_ned_m=active.position_ned_m if active is not None else None,
+            stamp, hull_length_m=v.hull_length_m, hull_diameter_m=v.hull_diameter_m,
+            active_target_ned_m=active.position_ned_m if active is not None else None,
             queue_ned_m=[t.position_ned_m for t in g.queue], predicted_ned_m=self._predicted,
             geofence=((f.north_m[0], f.east_m[0], f.down_m[0]), (f.north_m[1], f.east_m[1], f.down_m[1])))
 
