@@ -357,6 +357,7 @@ class Station:
         self._n_transitions = 0
         self._prev_state = self.supervisor.state
         self._last_tick_ns: int | None = None
+        self._started_while_arming = False
         self.last_step: RunnerStep | None = None
         """The controller step of the last tick (None when the controller did not run in it)."""
 
@@ -572,14 +573,25 @@ class Station:
                                           armed, self.runner.last_ok, position, self.guidance.landed,
                                           self.runner.last_status))
         if d.armed_now and est is not None:
-            self.guidance.reset(est.position_ned_m, now_ns, est.attitude_rpy_rad[2])
-            self.runner.start(None)
-            self._predicted = ()
+            self._start_control(est, now_ns, continue_from_applied=self._started_while_arming)
+            self._started_while_arming = False
         if prev_state == HOLD and d.state == ARMED:
             self.runner.start(self.runner.applied_force_body_n)  # bumpless out of the trim hold
         if d.return_point_ned_m is not None:
             self.guidance.go_to(d.return_point_ned_m, now_ns)
         return d
+
+    def _start_control(self, est: StateEstimate, now_ns: int, continue_from_applied: bool) -> None:
+        """Guidance from here, and the controller from the force applied (``continue_from_applied``), else
+        from the hover trim when the vehicle is in the air (taken over in flight: not a 1.85 N drop), else
+        from nothing (on the floor)."""
+        self.guidance.reset(est.position_ned_m, now_ns, est.attitude_rpy_rad[2])
+        airborne = self.guidance.config.ground_down_m - est.position_ned_m[2] >= self.config.ground_contact_m
+        if continue_from_applied:
+            self.runner.start(self.runner.applied_force_body_n.copy())
+        else:
+            self.runner.start(self.trim_force_body_n.copy() if airborne else None)
+        self._predicted = ()
 
     def _choose_force(self, now_ns: int, stamp: int, est: StateEstimate | None, fresh: bool, mode: str,
                       out: list[Output]) -> tuple[ForceSource, FloatArray | None, bool]:
@@ -598,7 +610,10 @@ class Station:
                 if flying:
                     source, wanted = ForceSource.COAST, applied.copy()
             elif est is not None and fresh:
-                if self.guidance.home_ned_m is None:  # arming pending: start from here
+                if self.supervisor.arming and not self._started_while_arming:  # its force flows already
+                    self._start_control(est, now_ns, continue_from_applied=False)
+                    self._started_while_arming = True
+                elif self.guidance.home_ned_m is None:
                     self.guidance.reset(est.position_ned_m, now_ns, est.attitude_rpy_rad[2])
                 ref = self.guidance.step(now_ns, est.position_ned_m)
                 if flying:
