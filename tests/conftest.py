@@ -10,7 +10,7 @@ from typing import Any, TypeVar
 
 import pytest
 
-from stack.launcher import Launcher, free_port, stop_process
+from stack.launcher import Child, ChildNotReadyError, Launcher, free_port, stop_process
 
 T = TypeVar("T")
 REPO_ROOT = Path(__file__).resolve().parents[1]
@@ -54,6 +54,7 @@ class Processes:
         self.log_dir = log_dir
         self.launcher = Launcher(log_dir, stop_grace_s=5.0)
         self.procs: list[tuple[subprocess.Popen[bytes], Path]] = []
+        self.children: dict[int, Child] = {}
 
     def start(self, argv: Sequence[str], name: str = "proc", env: dict[str, str] | None = None,
               **kwargs: Any) -> subprocess.Popen[bytes]:
@@ -64,7 +65,16 @@ class Processes:
             raise TypeError(f"Processes.start: unexpected arguments {sorted(kwargs)}")
         assert child.proc is not None
         self.procs.append((child.proc, log_path))
+        self.children[child.proc.pid] = child
         return child.proc
+
+    def ready(self, proc: subprocess.Popen[bytes], text: str, what: str, timeout_s: float = 120.0) -> None:
+        """Wait until ``text`` is in the log of ``proc`` (:meth:`stack.launcher.Child.wait_ready`: raises
+        ``ChildNotReadyError`` with ``what`` and the tail of its log if it exits first or after ``timeout_s``)."""
+        try:
+            self.children[proc.pid].wait_ready(timeout_s, ready=text)
+        except ChildNotReadyError as exc:
+            raise ChildNotReadyError(exc.child, f"({what}) {exc.why}") from None
 
     def log_text(self, proc: subprocess.Popen[bytes]) -> str:
         for p, path in self.procs:

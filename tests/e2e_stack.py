@@ -69,8 +69,7 @@ class RecordingRouter:
 
 
 def ready(processes: Processes, proc: Any, text: str, what: str, timeout_s: float = READY_S) -> None:
-    wait_for(lambda: text in processes.log_text(proc) or proc.poll() is not None, timeout_s, f"{what} to be ready")
-    assert proc.poll() is None, f"{what} exited:\n{processes.log_text(proc)[-3000:]}"
+    processes.ready(proc, text, what, timeout_s)
 
 
 def log_times(text: str, needle: str) -> list[float]:

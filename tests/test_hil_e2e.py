@@ -70,8 +70,7 @@ class Watch:
 
 
 def _ready(processes: Processes, proc: Any, text: str, what: str) -> None:
-    wait_for(lambda: text in processes.log_text(proc) or proc.poll() is not None, READY_S, f"{what} to be ready")
-    assert proc.poll() is None, f"{what} exited:\n{processes.log_text(proc)[-3000:]}"
+    processes.ready(proc, text, what, READY_S)
 
 
 def _recorded(path: Path) -> tuple[Any, list[tuple[str, bytes]]]:
