@@ -98,7 +98,7 @@ def run(args: argparse.Namespace, print_fn: Callable[[str], None] = print) -> in
         print_fn(f"error: {exc}")
         return 2
     try:
-        settings = controller_settings(args.gcs_config)
+        settings = controller_settings(getattr(args, "gcs_config", None))
     except ValueError as exc:  # ConfigError: the file and key named
         print_fn(f"error: {exc}")
         return 2

@@ -295,7 +295,8 @@ def test_the_wind_observer_is_fed_the_commanded_force_as_the_ground_station_feed
     # each update gets the command of the period before it, exactly; the applied (lagged) force differs
     n = len(fed)
     cmds = r.force_cmd_n[-n - 1:-1]
-    assert np.array_equal(np.array(fed[1:]), cmds[1:])
+    # (from the tick after arming: before it the station sent nothing and feeds the observer zero)
+    assert np.array_equal(np.array(fed[3:]), cmds[3:])
     assert float(np.max(np.abs(r.force_applied_n[-n - 1:-1] - cmds))) > 0.05
 
 

@@ -319,9 +319,6 @@ def test_time_varying_mpc_relinearises_every_step() -> None:
     assert np.max(np.abs(hessians[-1] - hessians[-2])) > 1e-9  # a new linearisation each step
 
 
-@pytest.mark.xfail(strict=True, reason="flown by the ground station (seed 1) the VICON estimate turns unhealthy in "
-                   "spells along the line; the supervisor holds and, after 1.09 s stale at 47.8 s, fails safe: mpc "
-                   "north RMS 29.1 m, tvmpc 1.28 m (the old copy of the station flew on through them: 0.29 / 0.25 m)")
 @pytest.mark.parametrize(("time_varying", "north_rms_max_m"), [(False, 0.45), (True, 0.4)])
 def test_tracks_the_thesis_line_with_the_reference_velocity(time_varying: bool, north_rms_max_m: float) -> None:
     """Fig. 18: position mode along north = t · 1 m/s. The target moves with the reference
@@ -372,8 +369,6 @@ def test_finned_airframe_gets_its_preset_and_holds_a_6_m_s_head_wind_on_the_vico
         assert m["held"] and m["rms_position_error_m"] < 0.5 and m["controller_failures"] == 0, m
 
 
-@pytest.mark.xfail(strict=True, reason="flown by the ground station the tail-wind member is not back at its point "
-                   "within 0.3 m (RMS 2.39 m; the old copy of the station: 1.38 m, final 0.00 m)")
 def test_finned_mpc_turns_into_a_wind_rising_from_behind_and_comes_back_to_its_point() -> None:
     """A tail wind rising to 6 m/s over 60 s, and a side wind over 20 s, from a nose-north start.
 

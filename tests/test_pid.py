@@ -238,12 +238,8 @@ def test_turns_into_a_2_m_s_wind_ramped_up_from_a_hover_and_holds_station(name: 
     assert np.abs(run.force_cmd_body_n).max() <= 5.0 + 1e-12
 
 
-@pytest.mark.parametrize("name,max_rms_m,max_final_m", [
-    ("forward", 0.1, 0.1), ("track", 0.3, 0.2),
-    pytest.param("targets3d", 2.0, 0.6, marks=pytest.mark.xfail(
-        strict=True, reason="flown by the ground station: RMS 3.0 m, max 9.5 m, final 0.15 m (the old copy of the "
-        "station: 1.57 / 5.2 / 0.25 m); the station's holds on unhealthy VICON spells are in the loop now")),
-])
+@pytest.mark.parametrize("name,max_rms_m,max_final_m", [("forward", 0.1, 0.1), ("track", 0.3, 0.2),
+                                                          ("targets3d", 2.0, 0.6)])
 def test_flies_the_harness_scenarios_with_the_vicon_estimate(name: str, max_rms_m: float, max_final_m: float) -> None:
     # flown by the ground station, seed 1: see docs/controllers.md for the figures (RMS / final)
     from studies.harness import ScenarioResult, metrics, run_named

@@ -133,6 +133,7 @@ def test_real_controllers_switch_without_a_bump() -> None:
     r.start(None)
     for _ in range(5):
         f_pid = r.step(est, ref).force_body_n
+        r.set_applied(f_pid)  # as the station reports what it sent
     r.select("smc")
     f_smc = r.step(est, ref).force_body_n
     assert np.max(np.abs(f_smc - f_pid)) < 0.05, (f_pid, f_smc)
