@@ -52,9 +52,9 @@ def test_blimp_scenario_energy_in_forward_flight_the_mpc_spends_less_at_equal_er
     """The whole command on the thesis's forward flight (VICON estimate in the loop, 16 closed-loop runs).
 
     Flown by the ground station (its slew limit, supervisor and fallback in the loop): the SMC's designs
-    track within 0.065-0.067 m at 525-540 N s; the MPC's fail-free designs within 0.198-0.272 m at
-    483-495 N s (two designs fail: max iterations, the station holds and falls back), so at equal error
-    (<= 0.198) the MPC spends 0.94 of the SMC's energy.
+    track within 0.080-0.083 m at 521-536 N s; the MPC's fail-free designs within 0.100-0.282 m at
+    486-501 N s (one design fails: max iterations, the station holds and falls back, 15 m off), so at
+    equal error (0.100-0.135) the MPC spends 0.93-0.96 of the SMC's energy.
     """
     lines: list[str] = []
     rc = energy("mpc", "smc", ["forward"], tmp_path, print_fn=lines.append)
