@@ -130,6 +130,31 @@ def overlay(base: T, mapping: dict[str, Any], path: str = "") -> T:
     return obj
 
 
+def read_table(path: str | Path, section: str, kind: str = "config") -> tuple[dict[str, Any], str]:
+    """The ``[section]`` table of the TOML file ``path``, or its top-level keys when it has no such table,
+    and the key path to name in errors (``section`` or ""). Raises :class:`ConfigError` naming the file:
+    missing, unreadable, not TOML, other top-level tables beside ``[section]``, a section that is no table.
+    ``kind`` words the errors ("vehicle file ...")."""
+    p = Path(path)
+    try:
+        doc = tomllib.loads(p.read_text())
+    except FileNotFoundError:
+        raise ConfigError(f"{kind} file {p} does not exist") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise ConfigError(f"{kind} file {p} cannot be read: {exc}") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"{kind} file {p} is not valid TOML: {exc}") from None
+    if section not in doc:
+        return doc, ""
+    extra = sorted(set(doc) - {section})
+    if extra:
+        raise ConfigError(f"{kind} file {p}: unknown top-level table(s) {extra}; expected [{section}]")
+    data = doc[section]
+    if not isinstance(data, dict):
+        raise ConfigError(f"{kind} file {p}: {section} must be a table")
+    return data, section
+
+
 def load_toml(cls: type[T], path: str | Path, section: str | None = None) -> T:
     """Load ``cls`` from a TOML file (optionally one table of it)."""
     p = Path(path)

@@ -35,14 +35,13 @@ from __future__ import annotations
 
 import logging
 import math
-import tomllib
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from blimp.config import ConfigError, load, overlay, require
+from blimp.config import ConfigError, load, overlay, read_table, require
 from blimp.params import FINNED_BLIMP, THESIS_BLIMP, AirshipParams, Vector3
 
 log = logging.getLogger(__name__)
@@ -209,24 +208,8 @@ def load_vehicle(path: str | Path | None = None) -> VehicleDescription:
             log.debug("no %s: the built-in thesis vehicle", DEFAULT_VEHICLE_FILE)
             return THESIS_VEHICLE
         path = DEFAULT_VEHICLE_FILE
-    p = Path(path)
+    data, where = read_table(path, "vehicle", "vehicle")
     try:
-        doc = tomllib.loads(p.read_text())
-    except FileNotFoundError:
-        raise ConfigError(f"vehicle file {p} does not exist") from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise ConfigError(f"vehicle file {p} cannot be read: {exc}") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(f"vehicle file {p} is not valid TOML: {exc}") from None
-    if "vehicle" in doc:
-        extra = sorted(set(doc) - {"vehicle"})
-        if extra:
-            raise ConfigError(f"vehicle file {p}: unknown top-level key(s) {extra}; expected a [vehicle] table")
-        try:
-            return vehicle_from_mapping(doc["vehicle"], "vehicle")
-        except ConfigError as exc:
-            raise ConfigError(f"vehicle file {p}: {exc}") from None
-    try:
-        return vehicle_from_mapping(doc, "")
+        return vehicle_from_mapping(data, where)
     except ConfigError as exc:
-        raise ConfigError(f"vehicle file {p}: {exc}") from None
+        raise ConfigError(f"vehicle file {path}: {exc}") from None

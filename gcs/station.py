@@ -178,29 +178,10 @@ def load_config(path: str | None = None, **overrides: Any) -> GcsConfig:
     Raises :class:`blimp.config.ConfigError` naming a missing, unknown or out-of-range key, or one that
     belongs in the vehicle file.
     """
-    import tomllib
-    from pathlib import Path
 
-    from blimp.config import ConfigError, load
+    from blimp.config import ConfigError, load, read_table
 
-    data: dict[str, Any] = {}
-    if path is not None:
-        p = Path(path)
-        try:
-            doc = tomllib.loads(p.read_text())
-        except FileNotFoundError:
-            raise ConfigError(f"config file {p} does not exist") from None
-        except tomllib.TOMLDecodeError as exc:
-            raise ConfigError(f"config file {p} is not valid TOML: {exc}") from None
-        if "gcs" in doc:
-            extra = sorted(set(doc) - {"gcs"})
-            if extra:
-                raise ConfigError(f"config file {p}: unknown top-level table(s) {extra}; expected [gcs]")
-            data = doc["gcs"]
-            if not isinstance(data, dict):
-                raise ConfigError(f"config file {p}: gcs must be a table")
-        else:
-            data = doc
+    data: dict[str, Any] = read_table(path, "gcs")[0] if path is not None else {}
     for name, why in _VEHICLE_KEYS.items():
         if name in data:
             raise ConfigError(f"gcs.{name}: {why}")

@@ -79,7 +79,7 @@ def test_preset_plus_overrides(tmp_path: Path) -> None:
      "[-900.0, 450.0, -450.0]]\n", r"vehicle: markers\.positions_frd_m: marker 'front' .* hull radii"),  # mm
     ('[vehicle.markers]\npositions_frd_m = [[1.2, 0.0, "x"]]\n', r"vehicle\.markers\.positions_frd_m\[0\]\[2\]"),
     ("[vehicle.gondola]\nsize_m = [0.45, 0.0, 0.12]\n", r"vehicle\.gondola: size_m must be three finite positive"),
-    ("[vehicle]\n[emulator]\n", r"unknown top-level key\(s\) \['emulator'\]"),
+    ("[vehicle]\n[emulator]\n", r"unknown top-level table\(s\) \['emulator'\]"),
     ("[vehicle\n", r"is not valid TOML"),
 ])
 def test_a_bad_file_names_the_bad_key(tmp_path: Path, toml: str, expected: str) -> None:
