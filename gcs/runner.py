@@ -123,7 +123,7 @@ class RunnerStep:
 class ControllerRunner:
     """Runs, switches and falls back between controllers (see the module docstring)."""
 
-    def __init__(self, controllers: Mapping[str, Controller], reviews: Mapping[str, str], initial: str,
+    def __init__(self, controllers: Mapping[str, Controller], reviews: Mapping[str, str], initial: str, *,
                  config: RunnerConfig | None = None) -> None:
         self.config = config or RunnerConfig()
         self.config.validate()

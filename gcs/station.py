@@ -262,7 +262,7 @@ def build_runner(config: GcsConfig, params: AirshipParams = THESIS_BLIMP,
         except Exception as exc:
             reviews[name] = f"fail: review raised {type(exc).__name__}: {exc}"
         log.info("controller %s: design review %s", name, reviews[name])
-    return ControllerRunner(controllers, reviews, config.controller, config.runner)
+    return ControllerRunner(controllers, reviews, config.controller, config=config.runner)
 
 
 @dataclass(frozen=True)
@@ -306,7 +306,7 @@ class StationStats:
 class Station:
     """Estimator + guidance + runner + supervisor (see the module docstring)."""
 
-    def __init__(self, config: GcsConfig, runner: ControllerRunner, trim_force_body_n: FloatArray,
+    def __init__(self, config: GcsConfig, runner: ControllerRunner, trim_force_body_n: FloatArray, *,
                  params: AirshipParams = THESIS_BLIMP, stopwatch: Callable[[], float] | None = None) -> None:
         config.validate()
         self.config = config
@@ -720,7 +720,7 @@ def make_station(config: GcsConfig, params: AirshipParams | None = None,
         params = config.vehicle.airship
     if controllers is not None:
         runner = ControllerRunner(controllers, {n: review_verdict(n, c) for n, c in controllers.items()},
-                                  config.controller, config.runner)
+                                  config.controller, config=config.runner)
     else:
         runner = build_runner(config, params)
-    return Station(config, runner, trim_force_body_n(params), params, stopwatch)
+    return Station(config, runner, trim_force_body_n(params), params=params, stopwatch=stopwatch)

@@ -381,8 +381,8 @@ def _run_one(scenario: Scenario, controller: Controller | ControllerFactory, *, 
     for other in cfg.controllers:
         if other not in built:
             built[other] = build_controller(other, controller_params)
-    runner = ControllerRunner(built, {n: review_verdict(n, c) for n, c in built.items()}, name, cfg.runner)
-    station = Station(cfg, runner, trim_force_body_n(controller_params), controller_params)
+    runner = ControllerRunner(built, {n: review_verdict(n, c) for n, c in built.items()}, name, config=cfg.runner)
+    station = Station(cfg, runner, trim_force_body_n(controller_params), params=controller_params)
     truth = _TruthEstimator() if estimator == "truth" else None
     if truth is not None:
         station.estimator = truth  # type: ignore[assignment]

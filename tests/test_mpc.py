@@ -322,10 +322,9 @@ def test_time_varying_mpc_relinearises_every_step() -> None:
 @pytest.mark.parametrize(("time_varying", "north_rms_max_m"), [(False, 0.45), (True, 0.4)])
 def test_tracks_the_thesis_line_with_the_reference_velocity(time_varying: bool, north_rms_max_m: float) -> None:
     """Fig. 18: position mode along north = t · 1 m/s. The target moves with the reference
-    (``Reference.velocity_ned_m_s`` is the feed-forward); flown by the station, measured north RMS 0.44 m
-    (mpc; 0.29 m on the old copy of the station, which started it from the trim force), final < 0.2 m. Before: a hover target 0.5 m ahead, 0.2 m/s, 80 m behind at 100 s.
-    Fragile (measured, seeds 1-4 of the sensor noise): mpc 0.29 / 0.22 / 17 / 0.26 m, tvmpc 0.25 / 0.28 /
-    1.25 / - m; with seed 3 the linear MPC overshoots the start (1.5 m/s), yaws and diverges."""
+    (``Reference.velocity_ned_m_s`` is the feed-forward). Flown by the station, seed 1: north RMS 0.44 m
+    (mpc; 0.29 m on the old copy of the station), final < 0.2 m. Fragile on the copy (seeds 1-4 of the
+    sensor noise): mpc 0.29 / 0.22 / 17 / 0.26 m, tvmpc 0.25 / 0.28 / 1.25 / - m."""
     from studies.harness import ScenarioResult, metrics, run_scenario
     from studies.scenarios import track
 

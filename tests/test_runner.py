@@ -42,7 +42,7 @@ def hover() -> tuple[StateEstimate, Reference]:
 
 def test_slew_limit_and_bumpless_switch() -> None:
     a, b = Fake("a", (1.0, 0.0, -1.8)), Fake("b", (-4.0, 3.0, -1.0))
-    r = ControllerRunner({"a": a, "b": b}, {}, "a", RunnerConfig(rate_hz=10.0, force_rate_limit_n_s=10.0,
+    r = ControllerRunner({"a": a, "b": b}, {}, "a", config=RunnerConfig(rate_hz=10.0, force_rate_limit_n_s=10.0,
                                                                  fallback="a"))
     est, ref = hover()
     r.start(None)
@@ -83,7 +83,7 @@ def test_refuses_a_controller_that_failed_review() -> None:
 
 def test_fallback_after_failures_and_after_overruns() -> None:
     pid, bad = Fake("pid", (0.0, 0.0, -1.8)), Fake("mpc", (0.0, 0.0, -1.8), ok=False)
-    r = ControllerRunner({"pid": pid, "mpc": bad}, {}, "mpc", RunnerConfig(max_failures=3))
+    r = ControllerRunner({"pid": pid, "mpc": bad}, {}, "mpc", config=RunnerConfig(max_failures=3))
     est, ref = hover()
     r.set_applied(np.array([0.0, 0.0, -1.5]))
     for _ in range(3):
@@ -95,7 +95,7 @@ def test_fallback_after_failures_and_after_overruns() -> None:
     assert r.step(est, ref).ok
 
     slow = Fake("mpc", (0.0, 0.0, -1.8))
-    r = ControllerRunner({"pid": pid, "mpc": slow}, {}, "mpc", RunnerConfig(rate_hz=10.0, max_overruns=3))
+    r = ControllerRunner({"pid": pid, "mpc": slow}, {}, "mpc", config=RunnerConfig(rate_hz=10.0, max_overruns=3))
     for t in (0.2, 0.2, 0.05, 0.2, 0.2):  # a good step breaks the run
         r.step(est, ref)
         r.report_step_time(t)
@@ -124,7 +124,7 @@ def test_exception_and_nan_are_failures() -> None:
 def test_real_controllers_switch_without_a_bump() -> None:
     """PID -> SMC with the real laws: the first SMC output continues from the PID's force."""
     r = ControllerRunner({"pid": build_controller("pid"), "smc": build_controller("smc")}, {}, "pid",
-                         RunnerConfig(force_rate_limit_n_s=1000.0))
+                         config=RunnerConfig(force_rate_limit_n_s=1000.0))
     x = np.zeros(12)
     x[8] = -2.0
     x[6] = 0.5
@@ -160,7 +160,7 @@ def test_a_flapping_controller_falls_back() -> None:
             return ControlResult(self.force.copy(), self.steps % 2 == 0, "ok" if self.steps % 2 == 0 else "diverged")
 
     r = ControllerRunner({"pid": Fake("pid", (0.0, 0.0, -1.8)), "tv": Flappy("tv", (0.0, 0.0, -1.8))}, {}, "tv",
-                         RunnerConfig(max_failures=3, failure_window=10))
+                         config=RunnerConfig(max_failures=3, failure_window=10))
     est, ref = hover()
     results = [r.step(est, ref).ok for _ in range(5)]
     assert results == [False, True, False, True, False] and r.active == "pid"
