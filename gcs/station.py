@@ -88,8 +88,8 @@ class GcsConfig:
     """Publish the Foxglove topics."""
     use_imu: bool = False
     """Feed the gyro (sensor/imu) to the VICON filter (holds attitude through occlusions). Off by default:
-    IMU (through the bridge) and VICON (direct) arrive out of order and the filter needs them in stamp
-    order; tried in the lockstep e2e, the estimate went unhealthy. Needs a reordering buffer first."""
+    IMU (through the bridge) and VICON (direct) can arrive out of stamp order, and the filter takes samples
+    in stamp order only (there is no reordering buffer)."""
     sim_watchdog_s: float = 1.0
     """Clock "sim": wall seconds without any sensor sample before the clock follows the wall clock."""
     sim_vicon_period_s: float = 0.01
@@ -474,7 +474,7 @@ class Station:
         if t_filter is None:
             return None
         # extrapolate over a short gap only: with the markers gone the estimate is flagged stale and
-        # must not fly off on its last velocity (seen: 5.5 m of made-up climb in 12 s without VICON)
+        # must not fly off on its last velocity
         horizon_ns = round(self.config.supervisor.stale_hold_s * 1e9)
         return self.estimator.estimate_at(min(max(self.sensor_time_ns(now_ns), t_filter), t_filter + horizon_ns))
 

@@ -52,8 +52,8 @@ STOP_GRACE_S = 8.0
 PR_SET_PDEATHSIG = 1
 DEATH_SIGNAL = signal.SIGKILL
 """The default death signal. Not SIGTERM: a graceful shutdown is not sure to end once the parent that would
-escalate is gone (seen: ``blimp router`` blocked in zenoh's ``session.close()`` for over a minute when its
-clients got SIGTERM at the same moment). The price: a recorder killed so leaves its MCAP without the summary
+escalate is gone (``blimp router`` can block in zenoh's ``session.close()`` when its clients get SIGTERM at
+the same moment; see docs/architecture.md, "Stack"). The price: a recorder killed so leaves its MCAP without the summary
 section (``blimp log salvage`` recovers it; it flushes every second)."""
 
 Ready: TypeAlias = "str | Callable[[Child], bool] | None"
