@@ -21,7 +21,7 @@ from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -30,6 +30,10 @@ from blimp.vehicle import THESIS_VEHICLE, VehicleDescription
 from web import scene as sc
 from web.lock import ControlLock, check_operator_name
 from web.replay import LogReadError, ReplaySession, list_logs
+
+if TYPE_CHECKING:  # viser itself is imported by the caller that makes the server (web.cli)
+    import viser
+    from viser._gui_handles import GuiModalHandle  # not re-exported by viser
 
 log = logging.getLogger(__name__)
 
@@ -63,16 +67,83 @@ class DashboardConfig:
 
 
 @dataclass
-class _Panel:
-    """One browser's GUI handles."""
+class PanelHandles:
+    """The widgets of one browser's panel, in the order they are built (top to bottom, tab by tab).
 
-    client: Any
+    mypy does not see the setter of viser's ``value`` property (it is defined apart from its getter), so
+    an assignment to a widget's ``value`` carries ``# type: ignore[misc]``.
+    """
+
+    banner: viser.GuiHtmlHandle
+    live: viser.GuiButtonHandle
+    """"Back to live", shown in replay."""
+    estop: viser.GuiButtonHandle
+    status: viser.GuiHtmlHandle
+    # Control tab
+    name: viser.GuiTextHandle
+    lock_text: viser.GuiMarkdownHandle
+    take: viser.GuiButtonHandle
+    release: viser.GuiButtonHandle
+    arm: viser.GuiButtonHandle
+    disarm: viser.GuiButtonHandle
+    land: viser.GuiButtonHandle
+    reset: viser.GuiButtonHandle
+    controller: viser.GuiDropdownHandle[str]
+    review: viser.GuiMarkdownHandle
+    message: viser.GuiMarkdownHandle
+    """The last thing the dashboard told this operator (also shown as a notification)."""
+    # Targets tab
+    altitude: viser.GuiNumberHandle[float]
+    append: viser.GuiCheckboxHandle
+    queue_md: viser.GuiMarkdownHandle
+    index: viser.GuiNumberHandle[int]
+    point: viser.GuiVector3Handle
+    set_item: viser.GuiButtonHandle
+    up: viser.GuiButtonHandle
+    delete: viser.GuiButtonHandle
+    clear: viser.GuiButtonHandle
+    top: viser.GuiButtonHandle
+    chase: viser.GuiButtonHandle
+    # Plots tab
+    window: viser.GuiDropdownHandle[str]
+    # Replay tab
+    log_path: viser.GuiTextHandle
+    log_list: viser.GuiDropdownHandle[str]
+    open: viser.GuiButtonHandle
+    play: viser.GuiButtonHandle
+    speed: viser.GuiDropdownHandle[str]
+    timeline: viser.GuiSliderHandle[float]
+    replay_md: viser.GuiMarkdownHandle
+
+    def commanding(self) -> tuple[viser.GuiButtonHandle | viser.GuiDropdownHandle[str] | viser.GuiCheckboxHandle, ...]:
+        """The widgets that send commands or targets: enabled only for the control holder, live, with a link."""
+        return (self.arm, self.disarm, self.land, self.reset, self.controller, self.set_item, self.up,
+                self.delete, self.clear, self.append)
+
+
+@dataclass
+class _Panel:
+    """One browser: its client, operator name, widgets and the state its refreshes compare against."""
+
+    client: viser.ClientHandle
     name: str
-    handles: dict[str, Any] = field(default_factory=dict)
-    plots: list[Any] = field(default_factory=list)
+    handles: PanelHandles | None = None
+    """None until ``Dashboard._build_panel`` has built the widgets."""
+    plots: list[viser.GuiUplotHandle] = field(default_factory=list)
+    plot_window_s: float | None = None
+    """The plot window the plots' x scales were last set for."""
+    modal: GuiModalHandle | None = None
+    """The open (or last) confirmation dialog: one at a time per browser."""
     last_status_html: str = ""
     seek_to_s: float | None = None  # a timeline position the operator typed or dragged, applied by the render loop
     last_controllers: tuple[str, ...] = ()
+
+    @property
+    def ui(self) -> PanelHandles:
+        """The widgets; RuntimeError while the panel is still being built."""
+        if self.handles is None:
+            raise RuntimeError(f"the panel of {self.name} is not built yet")
+        return self.handles
 
 
 class Dashboard:
@@ -279,7 +350,7 @@ class Dashboard:
 
     # -------------------------------------------------------------------------- panels
 
-    def _on_connect(self, client: Any) -> None:
+    def _on_connect(self, client: viser.ClientHandle) -> None:
         panel = _Panel(client, f"operator-{client.client_id}")
         with client.atomic():
             client.camera.up_direction = (0.0, 0.0, 1.0)
@@ -293,7 +364,7 @@ class Dashboard:
             log.exception("building the panel of client %s", client.client_id)
         log.info("browser %d connected (%d watching)", client.client_id, len(self.panels))
 
-    def _on_disconnect(self, client: Any) -> None:
+    def _on_disconnect(self, client: viser.ClientHandle) -> None:
         with self.lock:
             self.panels.pop(client.client_id, None)
             if self.control.release(client.client_id):
@@ -301,74 +372,86 @@ class Dashboard:
 
     def _build_panel(self, p: _Panel) -> None:
         gui = p.client.gui
-        h = p.handles
-        h["banner"] = gui.add_html(self._banner_html(), order=0)
-        h["live"] = gui.add_button("Back to live", color="green", order=0.5, visible=self.replay is not None)
-        h["live"].on_click(lambda e: self.close_replay())
-        h["estop"] = gui.add_button("E-STOP", color="red", icon=None, order=1, hint="zero force and disarm at once")
-        h["estop"].on_click(lambda e: self._estop(p))
-        h["status"] = gui.add_html("", order=2)
+        banner = gui.add_html(self._banner_html(), order=0)
+        live = gui.add_button("Back to live", color="green", order=0.5, visible=self.replay is not None)
+        live.on_click(lambda e: self.close_replay())
+        estop = gui.add_button("E-STOP", color="red", icon=None, order=1, hint="zero force and disarm at once")
+        estop.on_click(lambda e: self._estop(p))
+        status = gui.add_html("", order=2)
         tabs = gui.add_tab_group(order=3)
         with tabs.add_tab("Control"):
-            h["name"] = gui.add_text("Operator", initial_value=p.name)
-            h["lock_text"] = gui.add_markdown("control is free")
-            h["take"] = gui.add_button("Take control")
-            h["release"] = gui.add_button("Release control")
-            h["take"].on_click(lambda e: self._take(p))
-            h["release"].on_click(lambda e: self._release(p))
-            h["name"].on_update(lambda e: self._rename(p))
-            h["arm"] = gui.add_button("Arm", color="orange")
-            h["disarm"] = gui.add_button("Disarm")
-            h["arm"].on_click(lambda e: self._confirm(p, "arm"))
-            h["disarm"].on_click(lambda e: self._confirm(p, "disarm"))
-            h["land"] = gui.add_button("Land")
-            h["land"].on_click(lambda e: self._command(p, "land"))
-            h["reset"] = gui.add_button("Reset e-stop")
-            h["reset"].on_click(lambda e: self._confirm(p, "reset_estop"))
-            h["controller"] = gui.add_dropdown("Controller", ("(none)",), initial_value="(none)")
-            h["controller"].on_update(lambda e: self._select_controller(p))
-            h["review"] = gui.add_markdown("review: (no ground station)")
-            h["message"] = gui.add_markdown("")
+            name = gui.add_text("Operator", initial_value=p.name)
+            lock_text = gui.add_markdown("control is free")
+            take = gui.add_button("Take control")
+            release = gui.add_button("Release control")
+            take.on_click(lambda e: self._take(p))
+            release.on_click(lambda e: self._release(p))
+            name.on_update(lambda e: self._rename(p))
+            arm = gui.add_button("Arm", color="orange")
+            disarm = gui.add_button("Disarm")
+            arm.on_click(lambda e: self._confirm(p, "arm"))
+            disarm.on_click(lambda e: self._confirm(p, "disarm"))
+            land = gui.add_button("Land")
+
+            def on_land(_: Any) -> None:
+                self._command(p, "land")
+
+            land.on_click(on_land)
+            reset = gui.add_button("Reset e-stop")
+            reset.on_click(lambda e: self._confirm(p, "reset_estop"))
+            controller = gui.add_dropdown("Controller", ("(none)",), initial_value="(none)")
+            controller.on_update(lambda e: self._select_controller(p))
+            review = gui.add_markdown("review: (no ground station)")
+            message = gui.add_markdown("")
         with tabs.add_tab("Targets"):
-            h["altitude"] = gui.add_number("Target altitude (m)", initial_value=1.5, min=0.0, max=20.0, step=0.1)
-            h["append"] = gui.add_checkbox("Click appends to queue", initial_value=False)
-            h["queue_md"] = gui.add_markdown("queue: empty")
-            h["index"] = gui.add_number("Queue item #", initial_value=1, min=1, max=100, step=1)
-            h["point"] = gui.add_vector3("Item N, E, alt (m)", initial_value=(0.0, 0.0, 1.5), step=0.1)
-            h["set_item"] = gui.add_button("Set item")
-            h["up"] = gui.add_button("Move up")
-            h["delete"] = gui.add_button("Delete item")
-            h["clear"] = gui.add_button("Clear queue")
-            h["set_item"].on_click(lambda e: self._edit_queue(p, "set"))
-            h["up"].on_click(lambda e: self._edit_queue(p, "up"))
-            h["delete"].on_click(lambda e: self._edit_queue(p, "delete"))
-            h["clear"].on_click(lambda e: self._edit_queue(p, "clear"))
-            h["top"] = gui.add_button("Top view")
-            h["top"].on_click(lambda e: self.top_view(p.client))
-            h["chase"] = gui.add_button("Perspective view")
-            h["chase"].on_click(lambda e: self.perspective_view(p.client))
+            altitude = gui.add_number("Target altitude (m)", initial_value=1.5, min=0.0, max=20.0, step=0.1)
+            append = gui.add_checkbox("Click appends to queue", initial_value=False)
+            queue_md = gui.add_markdown("queue: empty")
+            index = gui.add_number("Queue item #", initial_value=1, min=1, max=100, step=1)
+            point = gui.add_vector3("Item N, E, alt (m)", initial_value=(0.0, 0.0, 1.5), step=0.1)
+            set_item = gui.add_button("Set item")
+            up = gui.add_button("Move up")
+            delete = gui.add_button("Delete item")
+            clear = gui.add_button("Clear queue")
+            set_item.on_click(lambda e: self._edit_queue(p, "set"))
+            up.on_click(lambda e: self._edit_queue(p, "up"))
+            delete.on_click(lambda e: self._edit_queue(p, "delete"))
+            clear.on_click(lambda e: self._edit_queue(p, "clear"))
+            top = gui.add_button("Top view")
+            top.on_click(lambda e: self.top_view(p.client))
+            chase = gui.add_button("Perspective view")
+            chase.on_click(lambda e: self.perspective_view(p.client))
         with tabs.add_tab("Plots"):
-            h["window"] = gui.add_dropdown("Window (s)", PLOT_WINDOWS_S, initial_value="30")
+            window = gui.add_dropdown("Window (s)", PLOT_WINDOWS_S, initial_value="30")
             self._build_plots(p)
         with tabs.add_tab("Replay"):
             logs = [str(f) for f in list_logs(self.config.log_dir)] if self.config.log_dir else []
-            h["log_path"] = gui.add_text("Log file", initial_value=logs[0] if logs else "")
-            h["log_list"] = gui.add_dropdown("Recent logs", tuple(logs) or ("(none)",))
-            h["log_list"].on_update(lambda e: setattr(h["log_path"], "value", h["log_list"].value)
-                                    if h["log_list"].value != "(none)" else None)
-            h["open"] = gui.add_button("Open replay")
-            h["open"].on_click(lambda e: self._open_replay(p))
-            h["play"] = gui.add_button("Play / pause")
-            h["play"].on_click(lambda e: self._play_pause())
-            h["speed"] = gui.add_dropdown("Speed", SPEEDS, initial_value="1")
-            h["speed"].on_update(lambda e: self._replay_speed(float(h["speed"].value)))
-            h["timeline"] = gui.add_slider("Time (s)", min=0.0, max=1.0, step=0.1, initial_value=0.0)
+            log_path = gui.add_text("Log file", initial_value=logs[0] if logs else "")
+            log_list = gui.add_dropdown("Recent logs", tuple(logs) or ("(none)",))
+            log_list.on_update(lambda e: setattr(log_path, "value", log_list.value)
+                               if log_list.value != "(none)" else None)
+            open_ = gui.add_button("Open replay")
+            open_.on_click(lambda e: self._open_replay(p))
+            play = gui.add_button("Play / pause")
+            play.on_click(lambda e: self._play_pause())
+            speed = gui.add_dropdown("Speed", SPEEDS, initial_value="1")
+            speed.on_update(lambda e: self._replay_speed(float(speed.value)))
+            timeline = gui.add_slider("Time (s)", min=0.0, max=1.0, step=0.1, initial_value=0.0)
 
             async def on_timeline(event: Any) -> None:  # async: viser awaits it on its loop as the value arrives
                 self._on_timeline(p, event)
 
-            h["timeline"].on_update(on_timeline)
-            h["replay_md"] = gui.add_markdown("")
+            timeline.on_update(on_timeline)
+            replay_md = gui.add_markdown("")
+        p.handles = PanelHandles(
+            banner=banner, live=live, estop=estop, status=status,
+            name=name, lock_text=lock_text, take=take, release=release, arm=arm, disarm=disarm, land=land,
+            reset=reset, controller=controller, review=review, message=message,
+            altitude=altitude, append=append, queue_md=queue_md, index=index, point=point, set_item=set_item,
+            up=up, delete=delete, clear=clear, top=top, chase=chase,
+            window=window,
+            log_path=log_path, log_list=log_list, open=open_, play=play, speed=speed, timeline=timeline,
+            replay_md=replay_md)
         self.update_panel(p)
 
     def _build_plots(self, p: _Panel) -> None:
@@ -402,7 +485,10 @@ class Dashboard:
                 f'LIVE: {html.escape(self.config.vehicle_id)}</div>')
 
     def update_panel(self, p: _Panel) -> None:
-        """Refresh one browser's status, lock and controller widgets (a few Hz)."""
+        """Refresh one browser's status, lock and controller widgets (a few Hz); nothing while it is being built."""
+        h = p.handles
+        if h is None:
+            return
         with self.lock:
             state, now = self.shown_state()
             rows = sc.status_lines(state, now, replay=self.replay is not None)
@@ -416,65 +502,68 @@ class Dashboard:
             for k, v, lvl in rows)
         status = ('<div style="height:14em;overflow-y:auto">'
                   f'<table id="blimp-status" style="font-size:0.8em;width:100%">{cells}</table></div>')
-        h = p.handles
         if status != p.last_status_html:
-            h["status"].content = status
+            h.status.content = status
             p.last_status_html = status
         replay = self.replay is not None
         md = f"**{lock_text}**"
-        if h["lock_text"].content != md:
-            h["lock_text"].content = md
+        if h.lock_text.content != md:
+            h.lock_text.content = md
         can = holds and not replay and self._publish is not None
-        for k in ("arm", "disarm", "land", "reset", "controller", "set_item", "up", "delete", "clear", "append"):
-            if h[k].disabled != (not can):
-                h[k].disabled = not can
-        if h["take"].disabled != (holds or replay):
-            h["take"].disabled = holds or replay
-        if h["release"].disabled != (not holds):
-            h["release"].disabled = not holds
-        if h["name"].disabled != holds:
-            h["name"].disabled = holds
+        for widget in h.commanding():
+            if widget.disabled != (not can):
+                widget.disabled = not can
+        if h.take.disabled != (holds or replay):
+            h.take.disabled = holds or replay
+        if h.release.disabled != (not holds):
+            h.release.disabled = not holds
+        if h.name.disabled != holds:
+            h.name.disabled = holds
         if isinstance(ss, wire.SupervisorStatus) and ss.controllers and ss.controllers != p.last_controllers:
             p.last_controllers = ss.controllers
-            h["controller"].options = ss.controllers
+            h.controller.options = ss.controllers
             if ss.controller in ss.controllers:
-                h["controller"].value = ss.controller
+                h.controller.value = ss.controller  # type: ignore[misc]  # see PanelHandles
         if isinstance(ss, wire.SupervisorStatus) and ss.controllers:
             reviews = ", ".join(f"{c}: {r}" for c, r in zip(ss.controllers, ss.review, strict=False))
             txt = f"in use: **{ss.controller}**; review: {reviews}"
-            if h["review"].content != txt:
-                h["review"].content = txt
+            if h.review.content != txt:
+                h.review.content = txt
         qtxt = "queue: empty" if not queue else "queue (1 = active):  \n" + "  \n".join(
             f"{i + 1}. N {q[0]:+.2f} E {q[1]:+.2f} alt {-q[2]:.2f}" for i, q in enumerate(queue))
-        if h["queue_md"].content != qtxt:
-            h["queue_md"].content = qtxt
+        if h.queue_md.content != qtxt:
+            h.queue_md.content = qtxt
         banner = self._banner_html()
-        if h["banner"].content != banner:
-            h["banner"].content = banner
-        if h["live"].visible != replay:
-            h["live"].visible = replay
+        if h.banner.content != banner:
+            h.banner.content = banner
+        if h.live.visible != replay:
+            h.live.visible = replay
         if self.replay is not None:
             r = self.replay
             off = r.offset_s(self.clock())
             rtxt = (f"**{html.escape(r.path.name)}**: {off:.1f} / {r.duration_s:.1f} s, "
                     f"{'paused' if r.paused else 'playing'}, {len(r.items)} messages")
-            if h["replay_md"].content != rtxt:
-                h["replay_md"].content = rtxt
-            if h["timeline"].max != max(r.duration_s, 0.1):
-                h["timeline"].max = max(r.duration_s, 0.1)
+            if h.replay_md.content != rtxt:
+                h.replay_md.content = rtxt
+            if h.timeline.max != max(r.duration_s, 0.1):
+                h.timeline.max = max(r.duration_s, 0.1)
             if p.seek_to_s is None:  # never write over a seek the render loop has not applied yet
-                h["timeline"].value = round(min(off, r.duration_s), 1)
-        elif h["replay_md"].content:
-            h["replay_md"].content = ""
+                h.timeline.value = round(min(off, r.duration_s), 1)  # type: ignore[misc]  # see PanelHandles
+        elif h.replay_md.content:
+            h.replay_md.content = ""
 
     def update_plots(self, p: _Panel) -> None:
+        """Redraw one browser's plots over its chosen window; nothing while it is being built."""
+        h = p.handles
+        if h is None:
+            return
         with self.lock:
             state, now = self.shown_state()
-            window = float(p.handles["window"].value)
+            window = float(h.window.value)
             pos = state.position.window(now, window)
             frc = state.force.window(now, window)
-        if p.handles.get("_window") != window:
-            p.handles["_window"] = window
+        if p.plot_window_s != window:
+            p.plot_window_s = window
             for plot in p.plots:
                 plot.scales = self._scales(window)
         if len(pos[0]) >= 2:
@@ -490,7 +579,8 @@ class Dashboard:
     # -------------------------------------------------------------------------- actions
 
     def _say(self, p: _Panel, text: str) -> None:
-        p.handles["message"].content = text
+        if p.handles is not None:  # None: a callback while the panel is still being built
+            p.handles.message.content = text
         if text:
             p.client.add_notification(title="dashboard", body=text, auto_close_seconds=4.0)
 
@@ -527,11 +617,11 @@ class Dashboard:
         words = {"arm": "Arm the vehicle? The controller starts commanding force.",
                  "disarm": "Disarm? The motors stop at once.",
                  "reset_estop": "Reset the e-stop? The vehicle stays disarmed until armed."}
-        previous = p.handles.pop("_modal", None)
+        previous, p.modal = p.modal, None
         if previous is not None and not previous.closed:
             previous.close()  # one confirmation at a time per browser
         with p.client.gui.add_modal(f"Confirm {action}") as modal:
-            p.handles["_modal"] = modal
+            p.modal = modal
             p.client.gui.add_markdown(words.get(action, action))
             yes = p.client.gui.add_button(f"Yes, {action}", color="red" if action == "arm" else None)
             no = p.client.gui.add_button("Cancel")
@@ -567,7 +657,7 @@ class Dashboard:
 
     def _rename(self, p: _Panel) -> None:
         try:
-            name = check_operator_name(p.handles["name"].value)
+            name = check_operator_name(p.ui.name.value)
         except ValueError as exc:
             self._say(p, str(exc))
             return
@@ -579,7 +669,7 @@ class Dashboard:
         p.name = name
 
     def _select_controller(self, p: _Panel) -> None:
-        value = p.handles["controller"].value
+        value = p.ui.controller.value
         with self.lock:
             ss = self.live.get(wire.SupervisorStatus)
         if value == "(none)" or (isinstance(ss, wire.SupervisorStatus) and value == ss.controller):
@@ -589,14 +679,14 @@ class Dashboard:
 
     def _on_scene_click(self, event: Any) -> None:
         p = self.panels.get(event.client_id)
-        if p is None:
+        if p is None or p.handles is None:
             return
         log.info("click from %s: ray origin %s direction %s", p.name, np.round(event.ray_origin, 3),
                  np.round(event.ray_direction, 3))
         try:
-            alt = float(p.handles["altitude"].value)
+            alt = float(p.handles.altitude.value)
             point = sc.ground_click_to_ned(event.ray_origin, event.ray_direction, alt)
-        except (ValueError, KeyError) as exc:
+        except ValueError as exc:
             self._say(p, f"click ignored: {exc}")
             return
         if point is None:
@@ -608,7 +698,7 @@ class Dashboard:
         with self.lock:
             if not self._may_command(p):
                 return
-            append = bool(p.handles["append"].value)
+            append = bool(p.handles.append.value)
             if append:
                 self.draft_queue.append(point)
             else:
@@ -623,14 +713,14 @@ class Dashboard:
             if not self._may_command(p):
                 return
             q = list(self.draft_queue)
-            i = int(p.handles["index"].value) - 1
+            i = int(p.ui.index.value) - 1
             if what == "clear":
                 q = []
             elif not 0 <= i < len(q) and not (what == "set" and i == len(q)):
                 self._say(p, f"queue has no item #{i + 1}")
                 return
             elif what == "set":
-                n, e, alt = (float(v) for v in p.handles["point"].value)
+                n, e, alt = (float(v) for v in p.ui.point.value)
                 pt = (n, e, -alt)
                 if not self.config.geofence.contains(pt):
                     self._say(p, "point is outside the geofence")
@@ -650,7 +740,7 @@ class Dashboard:
         if self.publish(msg):
             self._say(p, f"queue: {len(q)} targets")
 
-    def top_view(self, client: Any, height_m: float = 22.0) -> None:
+    def top_view(self, client: viser.ClientHandle, height_m: float = 22.0) -> None:
         """Look straight down on the blimp (or the origin) from ``height_m``."""
         with self.lock:
             est = self.shown_state()[0].get(wire.StateEstimate)
@@ -659,15 +749,15 @@ class Dashboard:
             client.camera.position = (float(c[0]) - 0.05 * height_m, float(c[1]), height_m)
             client.camera.look_at = (float(c[0]), float(c[1]), 0.0)
 
-    def perspective_view(self, client: Any, distance_m: float = 9.0) -> None:
+    def perspective_view(self, client: viser.ClientHandle, distance_m: float = 9.0) -> None:
         """Look at the blimp from the south-west, above (north up-right on screen)."""
         with self.lock:
             est = self.shown_state()[0].get(wire.StateEstimate)
         c = sc.ned_to_viser(est.position_ned_m if isinstance(est, wire.StateEstimate) else (0.0, 0.0, -1.0))
-        offset = np.array([-0.7, 0.55, 0.45]) * distance_m
+        eye = c + np.array([-0.7, 0.55, 0.45]) * distance_m
         with client.atomic():
-            client.camera.position = tuple(float(v) for v in c + offset)
-            client.camera.look_at = tuple(float(v) for v in c)
+            client.camera.position = (float(eye[0]), float(eye[1]), float(eye[2]))
+            client.camera.look_at = (float(c[0]), float(c[1]), float(c[2]))
 
     # -------------------------------------------------------------------------- replay
 
@@ -696,9 +786,9 @@ class Dashboard:
         if holder is not None and holder != p.client.client_id:
             self._say(p, f"{self.control.holder_name} holds control: only they can switch the dashboard to replay")
             return
-        path = p.handles["log_path"].value.strip()
+        path = p.ui.log_path.value.strip()
         try:
-            self.open_replay(path, float(p.handles["speed"].value))
+            self.open_replay(path, float(p.ui.speed.value))
         except (LogReadError, ValueError, OSError) as exc:
             self._say(p, f"cannot open {path!r}: {exc}")
 
@@ -719,11 +809,11 @@ class Dashboard:
     def _on_timeline(self, p: _Panel, event: Any) -> None:
         """The operator moved the timeline: note the value now, the render loop seeks (see ``_apply_seeks``).
 
-        A plain callback would run in viser's thread pool some time after the browser's value arrived, and
-        by then the render loop may have written the playing position back into the slider (a seek lost now
-        and then); awaited on viser's loop the value is taken as it arrives, and seeking stays with the one
-        thread that also writes the slider. The render loop's own writes call this too (``event.client``
-        is None) and are ignored.
+        Called from an async handler, which viser awaits on its own loop as the browser's value arrives. A
+        plain callback would run later in viser's thread pool, when the render loop may already have written
+        the playing position back into the slider, and the seek would be lost. Seeking stays with the render
+        loop, the one thread that also writes the slider. The render loop's own writes call this too
+        (``event.client`` is None) and are ignored.
         """
         if event.client is None:
             return
