@@ -30,7 +30,7 @@ import time
 from collections.abc import Callable, Mapping
 from dataclasses import asdict, dataclass, field, fields, replace
 from pathlib import Path
-from typing import Any
+from typing import Any, Protocol
 
 import numpy as np
 
@@ -43,6 +43,7 @@ from blimp.wire import (
     ForceCommand,
     ImuSample,
     OperatorCommand,
+    OperatorTargets,
     Reference,
     StateEstimate,
     VehicleCommand,
@@ -78,13 +79,27 @@ class Mismatch:
     """Factor on the added-mass matrices A1, A2, M1, M2."""
     drag: float = 0.8
     """Factor on every drag and damping coefficient."""
+    cm_down_m: float = 0.0
+    """Shift of the centre of mass the controller assumes along body down, m (an additive offset on
+    ``rho_cm_frd_m[2]``; the pendulum that keeps the hull level)."""
 
     def apply(self, params: AirshipParams) -> AirshipParams:
         """``params`` as the controller believes them."""
         drag_fields = ("cd_axial_volumetric", "cd_crossflow", "damping_linear_n_s_m", "damping_linear_roll_n_m_s",
                        "damping_linear_pitch_yaw_n_m_s")
         scale = {"mass_kg": self.mass, "added_mass": self.added_mass, **dict.fromkeys(drag_fields, self.drag)}
-        return params.perturbed(**scale)
+        out = params.perturbed(**scale)
+        if self.cm_down_m != 0.0:
+            cm = out.rho_cm_frd_m
+            out = replace(out, rho_cm_frd_m=(cm[0], cm[1], cm[2] + self.cm_down_m))
+        return out
+
+    def as_dict(self) -> dict[str, float]:
+        """The factors (the centre-of-mass shift only when it is not zero, as before it existed)."""
+        d = asdict(self)
+        if d["cm_down_m"] == 0.0:
+            del d["cm_down_m"]
+        return d
 
     @staticmethod
     def parse(spec: str) -> Mismatch:
@@ -93,12 +108,13 @@ class Mismatch:
         for part in filter(None, (p.strip() for p in spec.split(","))):
             key, sep, val = part.partition("=")
             if not sep or key.strip() not in {f.name for f in fields(Mismatch)}:
-                raise ValueError(f"bad mismatch term {part!r}: use mass=F, added_mass=F, drag=F")
+                raise ValueError(f"bad mismatch term {part!r}: use mass=F, added_mass=F, drag=F, cm_down_m=M")
             try:
                 values[key.strip()] = float(val)
             except ValueError:
                 raise ValueError(f"bad mismatch factor in {part!r}") from None
-            if not (math.isfinite(values[key.strip()]) and values[key.strip()] > 0):
+            positive = key.strip() != "cm_down_m"  # an offset, not a factor
+            if not (math.isfinite(values[key.strip()]) and (values[key.strip()] > 0 or not positive)):
                 raise ValueError(f"mismatch factor must be > 0 in {part!r}")
         return Mismatch(**values)
 
@@ -332,18 +348,46 @@ def harness_station_config(controller: str, *, control_rate_hz: float, estimator
                    supervisor=replace(base.supervisor, geofence=LAB_GEOFENCE))
 
 
+class Operator(Protocol):
+    """The operator of a lockstep flight after the harness armed (``_run_one(operator=...)``).
+
+    Called once per control tick, before the station's tick; returns the operator messages to hand the
+    station at that tick (:class:`OperatorTargets` or :class:`OperatorCommand`) and whether the flight is
+    over (the loop then stops before this tick).
+    """
+
+    def act(self, t_s: float, stamp_ns: int, station: Station, x: FloatArray) -> tuple[list[Any], bool]: ...
+
+
+Tap = Callable[[str, Any, int], None]
+"""``tap(topic, message, stamp_ns)``: every message into and out of the flying station, in order (an MCAP)."""
+
+
+def _operate(station: Station, msgs: list[Any], stamp: int, tap: Tap | None) -> list[Output]:
+    """Hand ``msgs`` (operator targets / commands) to the station; returns what it published."""
+    out: list[Output] = []
+    for m in msgs:
+        if tap is not None:
+            tap(m.TOPIC, m, stamp)
+        out += station.on_targets(m, stamp) if isinstance(m, OperatorTargets) else station.on_command(m, stamp)
+    return out
+
+
 def _run_one(scenario: Scenario, controller: Controller | ControllerFactory, *, seed: int, estimator: str,
              plant_params: AirshipParams, mismatch: Mismatch | None, control_rate_hz: float, physics_rate_hz: float,
              vicon: ViconConfig | None, estimator_config: ViconEstimatorConfig | None, use_imu: bool,
-             wind_sensor: bool, controller_name: str | None) -> ScenarioResult:
+             wind_sensor: bool, controller_name: str | None, operator: Operator | None = None,
+             tap: Tap | None = None, configure: Callable[[GcsConfig], GcsConfig] | None = None) -> ScenarioResult:
     """One scenario flown by the real ground station (:class:`gcs.station.Station`) against the plant.
 
     Lockstep at the control rate: the plant advances one control period under the last force command,
     its VICON (and IMU) samples and a vehicle report go to the station in stamp order, then the station
     ticks once, as ``blimp gcs --clock sim`` does against the lockstep emulator. The harness plays the
     operator (takes the control lock and arms at the first healthy estimate) and the vehicle (arms on
-    the station's order, holds its initial force until then, zero once disarmed); the scenario's
-    reference is flown as guidance's scripted reference.
+    the station's order, holds its initial force until then, zero once disarmed). Without ``operator``
+    the scenario's reference is flown as guidance's scripted reference; with one, guidance flies the
+    targets ``operator.act`` sends (and the flight ends early when it says so). ``tap`` sees every
+    message in and out of the station; ``configure`` adjusts the station's config (e.g. guidance).
     """
     if estimator not in ("vicon", "truth"):
         raise ValueError(f"estimator must be 'vicon' or 'truth', got {estimator!r}")
@@ -377,6 +421,8 @@ def _run_one(scenario: Scenario, controller: Controller | ControllerFactory, *, 
     cfg = harness_station_config(name, control_rate_hz=control_rate_hz, use_imu=use_imu,
                                  estimator_config=estimator_config or ViconEstimatorConfig.from_vicon(vicon_cfg),
                                  fallback=name if name not in REGISTRY else None)
+    if configure is not None:
+        cfg = configure(cfg)
     built: dict[str, Controller] = {name: ctrl}
     for other in cfg.controllers:
         if other not in built:
@@ -389,7 +435,8 @@ def _run_one(scenario: Scenario, controller: Controller | ControllerFactory, *, 
     ideal_wind = _IdealWindSensor() if wind_sensor or truth is not None else None  # truth: the true wind too
     if ideal_wind is not None:
         station.wind = ideal_wind  # type: ignore[assignment]
-    station.guidance.fly_program(lambda stamp_ns: scenario.reference(stamp_ns * 1e-9))
+    if operator is None:
+        station.guidance.fly_program(lambda stamp_ns: scenario.reference(stamp_ns * 1e-9))
 
     n_ticks = math.floor(scenario.duration_s * control_rate_hz + 1e-9)
     K = n_ticks
@@ -422,6 +469,13 @@ def _run_one(scenario: Scenario, controller: Controller | ControllerFactory, *, 
         t = k * dt_ctrl
         stamp = round(t * 1e9)
         x = sim.state
+        outputs: list[Output] = []
+        if operator is not None and asked_to_arm:
+            msgs, done = operator.act(t, stamp, station, x)
+            if done:
+                K = k
+                break
+            outputs += _operate(station, msgs, stamp, tap)
         xs[k] = x
         R = R_world_body(x[9], x[10], x[11])
         vg[k] = R @ x[0:3] + wind_now
@@ -431,17 +485,20 @@ def _run_one(scenario: Scenario, controller: Controller | ControllerFactory, *, 
             station.on_vicon(ViconMarkers(stamp, k, (), ()), stamp)  # "a frame came": the truth is the estimate
         if ideal_wind is not None:
             ideal_wind.wind_ned_m_s = wind_now
-        station.on_vehicle_status(VehicleStatus(stamp, True, 0.0, vehicle_armed, 4, False, math.nan, math.nan, "",
-                                                k, 0, False), stamp)
-        outputs: list[Output] = []
+        status = VehicleStatus(stamp, True, 0.0, vehicle_armed, 4, False, math.nan, math.nan, "", k, 0, False)
+        if tap is not None:
+            tap(VehicleStatus.TOPIC, status, stamp)
+        station.on_vehicle_status(status, stamp)
         seen = station.last_estimate  # the supervisor arms on an estimate a tick has seen
         if not asked_to_arm and seen is not None and seen.healthy:
-            outputs += station.on_command(OperatorCommand(stamp, HARNESS_OPERATOR, "take_lock", ""), stamp)
-            outputs += station.on_command(OperatorCommand(stamp, HARNESS_OPERATOR, "arm", ""), stamp)
+            outputs += _operate(station, [OperatorCommand(stamp, HARNESS_OPERATOR, "take_lock", ""),
+                                          OperatorCommand(stamp, HARNESS_OPERATOR, "arm", "")], stamp, tap)
             asked_to_arm = True
         outputs += station.tick(stamp)
         ref_row: list[float] | None = None
         for topic, msg in outputs:
+            if tap is not None:
+                tap(topic, msg, stamp)
             if topic == ForceCommand.TOPIC:
                 if vehicle_armed:
                     cmd = np.array(msg.force_body_n, dtype=float)
@@ -478,16 +535,22 @@ def _run_one(scenario: Scenario, controller: Controller | ControllerFactory, *, 
         if truth is None:
             for m in chunk.messages:
                 if isinstance(m, ViconMarkers):
+                    if tap is not None:
+                        tap(ViconMarkers.TOPIC, m, m.stamp_ns)
                     station.on_vicon(m, m.stamp_ns)
                 elif isinstance(m, ImuSample):
+                    if tap is not None:
+                        tap(ImuSample.TOPIC, m, m.stamp_ns)
                     station.on_imu(m, m.stamp_ns)
     wall = time.perf_counter() - wall0
     kind = estimator + ("+wind" if wind_sensor and estimator == "vicon" else "")
     est_stats = asdict(station.estimator.stats) if truth is None else {}
+    cut = slice(0, K)
     return ScenarioResult(
-        scenario, name, seed, kind, dt_ctrl, t_s, xs, vg, refs, f_cmd, f_app, wind_tick, solve, iters, ok,
-        e_pos, e_vel, e_att, e_ok, energy, peak, np.asarray(plant_params.force_limit_n, dtype=float), failures,
-        est_stats, wall, plant_params, controller_params, mismatch, station_summary=station.summary())
+        scenario, name, seed, kind, dt_ctrl, t_s[cut], xs[cut], vg[cut], refs[cut], f_cmd[cut], f_app[cut],
+        wind_tick[cut], solve[cut], iters[cut], ok[cut], e_pos[cut], e_vel[cut], e_att[cut], e_ok[cut], energy, peak,
+        np.asarray(plant_params.force_limit_n, dtype=float), failures, est_stats, wall, plant_params,
+        controller_params, mismatch, station_summary=station.summary())
 
 
 # ----------------------------------------------------------------------------------------------
@@ -559,7 +622,7 @@ def metrics(result: ScenarioResult | FamilyResult) -> dict[str, Any]:
     dt = result.control_dt_s
     out: dict[str, Any] = {
         "scenario": sc.name, "controller": result.controller, "seed": result.seed, "estimator": result.estimator,
-        "mismatch": asdict(result.mismatch) if result.mismatch is not None else None,
+        "mismatch": result.mismatch.as_dict() if result.mismatch is not None else None,
         "duration_s": float(sc.duration_s), "control_rate_hz": 1.0 / dt, "mode": sc.reference.mode,
     }
     if sc.labels:
@@ -678,7 +741,7 @@ def family_metrics(result: FamilyResult) -> dict[str, Any]:
                      "deadline_misses": mm["solver"]["deadline_misses"]})
     out: dict[str, Any] = {"scenario": result.family.name, "controller": result.controller, "seed": result.seed,
                            "estimator": result.estimator,
-                           "mismatch": asdict(result.mismatch) if result.mismatch is not None else None,
+                           "mismatch": result.mismatch.as_dict() if result.mismatch is not None else None,
                            "runs": runs}
     if runs and "from_deg" in runs[0] and "speed_m_s" in runs[0]:
         by_dir: dict[float, list[dict[str, Any]]] = {}
