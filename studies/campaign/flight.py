@@ -251,7 +251,7 @@ def flight_figures(flown: FlownFlight) -> dict[str, Any]:
         "deadline_misses": int(np.sum(res.solve_time_s[called] > dt)),
         "solve_time_p99_ms": float(np.percentile(res.solve_time_s[called], 99) * 1e3) if called.any() else None,
         "wind_estimate_rms_m_s": _wind_error(flown), "warnings": count_warnings_summary(res.station_summary),
-        "blown_away_silently": op.blown_away, "final_state": str(res.station_summary["state"].value),
+        "blown_away_silently": op.blown_away, "final_state": str(res.station_summary["state"]),
         "flight_s": float(len(res.t_s) * dt), "wall_s": flown.wall_time_s,
         "per_target": [{"position_ned_m": list(r.position_ned_m), "activated_s": r.activated_s, "reached": r.reached,
                         "time_to_reach_s": r.time_to_reach_s, "hold_rms_m": r.hold_rms_m, "given_up": r.given_up}
