@@ -23,6 +23,7 @@ SUBCOMMANDS = {
     "replay": "bridge.replay_cli",
     "scenario": "studies.scenario_cli",
     "tune": "studies.tune_cli",
+    "campaign": "studies.campaign.cli",
     "bench": "studies.bench",
     "link-check": "bridge.link_check",
     "hover": "bridge.link_check",  # deprecated name of link-check, registered (hidden) by the same module
@@ -32,7 +33,7 @@ GROUPS: tuple[tuple[str, tuple[str, ...]], ...] = (
     ("fly", ("demo", "web", "gcs")),
     ("vehicle links", ("emulator", "bridge", "router")),
     ("logs", ("log", "replay")),
-    ("lab", ("scenario", "tune", "bench")),
+    ("lab", ("scenario", "campaign", "tune", "bench")),
     ("checks", ("link-check",)),
 )
 """How ``blimp --help`` lists the subcommands; a subcommand in no group is not listed (``hover``)."""

@@ -31,6 +31,7 @@ from typing import Any, TextIO
 from studies.campaign.flight import CRASH_ENV, flight_figures, fly, write_mcap
 from studies.campaign.missions import FlightPlan, all_plans
 from studies.campaign.spec import CampaignSpec
+from studies.harness import _clean
 
 JSONL = "flights.jsonl"
 LOGS = "logs"
@@ -64,11 +65,13 @@ def _record(plan: FlightPlan, status: str, *, figures: dict[str, Any] | None = N
 
 
 def comparable(record: Record) -> Record:
-    """A record without what may differ between two flights of the same plan (wall time, attempts)."""
+    """A record as JSON would give it back (NaN: None), without what may differ between two flights of the same
+    plan (wall time, attempts)."""
     out = {k: v for k, v in record.items() if k != "attempts"}
     if out.get("figures"):
         out["figures"] = {k: v for k, v in out["figures"].items() if k != "wall_s"}
-    return out
+    result: Record = json.loads(json.dumps(_clean(out)))
+    return result
 
 
 # ----------------------------------------------------------------------------------------------

@@ -178,7 +178,7 @@ def fly(plan: FlightPlan) -> FlownFlight:
         return replace(cfg, guidance=g, foxglove=True, vehicle=vehicle)
 
     def factory(params: Any) -> Controller:
-        return build_controller(plan.controller, params)
+        return build_controller(plan.controller, params, plan.settings)
 
     t0 = time.perf_counter()
     res = _run_one(scenario_of(plan), factory, seed=plan.sensor_seed, estimator=plan.estimator,

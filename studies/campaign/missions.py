@@ -58,6 +58,8 @@ class FlightPlan:
     gusts: tuple[GustPlan, ...]
     mismatch: dict[str, float]
     """:class:`studies.harness.Mismatch` fields."""
+    settings: dict[str, Any] | None = None
+    """The controller's settings table over its preset (``[gcs.pid]``-like; None: the preset)."""
 
     @property
     def key(self) -> str:
@@ -84,7 +86,7 @@ class FlightPlan:
         return FlightPlan(**{
             **d, "start_ned_m": t3(d["start_ned_m"]), "targets_ned_m": tuple(t3(p) for p in d["targets_ned_m"]),
             "gusts": tuple(GustPlan(g["start_s"], g["duration_s"], t3(g["amplitude_ned_m_s"])) for g in d["gusts"]),
-            "mismatch": dict(d["mismatch"])})
+            "mismatch": dict(d["mismatch"]), "settings": d.get("settings")})
 
 
 def flight_rng(master_seed: int, index: int) -> np.random.Generator:
@@ -138,6 +140,8 @@ def sample_plan(spec: CampaignSpec, controller: str, index: int) -> FlightPlan:
     start = np.array([_uniform(rng, s.north_m), _uniform(rng, s.east_m), -altitude])
     n = int(rng.integers(m.targets[0], m.targets[1] + 1))
     targets = _targets(rng, m, start, n)
+    if m.points:  # fixed targets (drawn all the same, so the other draws do not depend on it)
+        targets = [(p[0], p[1], -p[2]) for p in m.points]
     speed, from_deg = _uniform(rng, w.speed_m_s), _uniform(rng, w.from_deg) % 360.0
     mismatch = {"mass": _uniform(rng, mm.mass), "added_mass": _uniform(rng, mm.added_mass),
                 "drag": _uniform(rng, mm.drag), "cm_down_m": _uniform(rng, mm.cm_down_m)}

@@ -50,6 +50,9 @@ class MissionSpec:
     """... having entered the radius (for good) within this long after the target became active, s."""
     radius_m: float = 0.5
     """Success radius, m (also guidance's arrival radius)."""
+    points: tuple[tuple[float, float, float], ...] = ()
+    """Fixed targets (north, east, altitude m) instead of drawn ones (``targets``, the volume and
+    ``leg_max_m`` are then not used)."""
 
 
 @dataclass(frozen=True)
@@ -214,9 +217,21 @@ def _mission(t: _Table) -> MissionSpec:
         leg_max_m=t.number("leg_max_m", MissionSpec.leg_max_m, positive=True),
         hold_s=t.number("hold_s", MissionSpec.hold_s, low=0.0, high=3600.0),
         deadline_s=t.number("deadline_s", MissionSpec.deadline_s, positive=True, high=3600.0),
-        radius_m=t.number("radius_m", MissionSpec.radius_m, positive=True, high=100.0))
-    t.done(("targets", "north_m", "east_m", "altitude_m", "leg_max_m", "hold_s", "deadline_s", "radius_m"))
+        radius_m=t.number("radius_m", MissionSpec.radius_m, positive=True, high=100.0), points=_points(t))
+    t.done(("targets", "north_m", "east_m", "altitude_m", "leg_max_m", "hold_s", "deadline_s", "radius_m", "points"))
     return m
+
+
+def _points(t: _Table) -> tuple[tuple[float, float, float], ...]:
+    v = t.data.get("points", [])
+    ok = isinstance(v, list) and all(
+        isinstance(p, list) and len(p) == 3
+        and all(isinstance(x, int | float) and not isinstance(x, bool) and math.isfinite(x) for x in p) for p in v)
+    if not ok:
+        raise SpecError(f"{t.name('points')}: expected a list of [north, east, altitude] triples, got {v!r}")
+    if any(p[2] < 0.3 for p in v):
+        raise SpecError(f"{t.name('points')}: an altitude is below 0.3 m: {v!r}")
+    return tuple((float(p[0]), float(p[1]), float(p[2])) for p in v)
 
 
 def _start(t: _Table) -> StartSpec:
