@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import logging
 import os
 import sys
 from dataclasses import replace
@@ -102,6 +103,7 @@ def refly(out: Path, which: str) -> int:
     rec = by_key.get(which) or (records[int(which)] if which.isdigit() and int(which) < len(records) else None)
     if rec is None:
         raise ValueError(f"--flight {which}: not in {out}; keys look like {records[0]['key']}")
+    logging.getLogger("gcs").setLevel(logging.WARNING)  # the station's per-event lines: not for a re-fly
     again = flight_task((rec["plan"], str(out / "refly"), ""))
     same = comparable(again) == comparable(json.loads(json.dumps(rec)))
     f = again["figures"]

@@ -44,7 +44,7 @@ BLOWN_AWAY_M = 5.0
 warning said since the target became active is "blown away silently", m."""
 CRASH_ENV = "BLIMP_CAMPAIGN_CRASH"
 """Test hook: ``KEY:MARKER_FILE``; the flight KEY kills its process (``os._exit``) once (while MARKER_FILE
-does not exist; it is created first)."""
+does not exist; it is created first); ``KEY:`` (no file): every time."""
 
 
 @dataclass
@@ -193,7 +193,11 @@ def _maybe_crash(key: str) -> None:
     if not hook:
         return
     want, _, marker = hook.partition(":")
-    if want == key and marker and not Path(marker).exists():
+    if want != key:
+        return
+    if not marker:
+        os._exit(17)
+    if not Path(marker).exists():
         Path(marker).write_text(f"{key} crashed here once (pid {os.getpid()})\n")
         os._exit(17)
 

@@ -11,11 +11,12 @@ from __future__ import annotations
 
 import math
 from dataclasses import asdict, dataclass, replace
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from studies.campaign.spec import CampaignSpec, MissionSpec, Range
+from studies.campaign.spec import AIRFRAME_NAMES, CampaignSpec, MissionSpec, Range
 
 Vec3 = tuple[float, float, float]
 
@@ -149,13 +150,19 @@ def sample_plan(spec: CampaignSpec, controller: str, index: int) -> FlightPlan:
     seed = spec.sensor_seeds[index % len(spec.sensor_seeds)] if spec.sensor_seeds else drawn_seed
     plan = FlightPlan(
         campaign=spec.name, controller=controller, index=index, master_seed=spec.seed, airframe=spec.airframe,
-        airframe_source=spec.source, estimator=spec.estimator, control_rate_hz=spec.control_rate_hz,
+        airframe_source=_airframe_source(spec), estimator=spec.estimator, control_rate_hz=spec.control_rate_hz,
         sensor_seed=seed, start_ned_m=(float(start[0]), float(start[1]), float(start[2])),
         start_heading_deg=heading, start_mode=s.mode, targets_ned_m=tuple(targets), radius_m=m.radius_m,
         hold_s=m.hold_s, deadline_s=m.deadline_s, wind_speed_m_s=speed, wind_from_deg=from_deg,
         turbulence_sigma_m_s=w.turbulence_fraction * speed, turbulence_length_scale_m=w.turbulence_length_scale_m,
         gusts=(), mismatch=mismatch)
     return _with_gusts(plan, _gusts(rng, spec, plan.max_duration_s))
+
+
+def _airframe_source(spec: CampaignSpec) -> str:
+    """Where a vehicle file named by the spec is looked up ("" for a preset: the plan then does not depend on
+    where the spec file lies)."""
+    return "" if spec.airframe in AIRFRAME_NAMES else str(Path(spec.source).parent)
 
 
 def _with_gusts(plan: FlightPlan, gusts: tuple[GustPlan, ...]) -> FlightPlan:

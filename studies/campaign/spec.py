@@ -125,12 +125,14 @@ class CampaignSpec:
 
 
 def resolve_airframe(airframe: str, source: str = "") -> VehicleDescription:
-    """A vehicle by preset name or file (relative paths: to the spec's folder, then the cwd)."""
+    """A vehicle by preset name or file (relative paths: to ``source``, the spec file or its folder, then
+    the cwd)."""
     if airframe in AIRFRAME_NAMES:
         return AIRFRAME_NAMES[airframe]
     path = Path(airframe)
-    if not path.is_absolute() and source and (Path(source).parent / path).is_file():
-        path = Path(source).parent / path
+    base = Path(source) if source and Path(source).is_dir() else Path(source).parent
+    if not path.is_absolute() and source and (base / path).is_file():
+        path = base / path
     try:
         return load_vehicle(path)
     except (ConfigError, OSError) as exc:

@@ -1,0 +1,250 @@
+"""Flight campaigns (studies.campaign): spec validation, determinism across engines, crash retry, resume, logs.
+
+Tiny campaigns of short flights (one target 1-2 m away, 15 s deadline, 3 s hold; PID and SMC, cheap)
+on the local pool with 1 and 2 workers and on a local Ray must give identical per-flight records.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from collections.abc import Iterator
+from dataclasses import replace
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from blimp.flightlog import load_log, read_info
+from commands import main
+from studies.campaign.engine import JSONL, comparable, read_jsonl, run_campaign
+from studies.campaign.flight import CRASH_ENV
+from studies.campaign.missions import FlightPlan, all_plans, sample_plan
+from studies.campaign.report import summarize, wilson
+from studies.campaign.spec import CampaignSpec, SpecError, load_spec, spec_from_mapping
+
+REPO = Path(__file__).resolve().parents[1]
+TINY: dict[str, Any] = {"campaign": {
+    "name": "tiny", "controllers": ["pid", "smc"], "flights_per_controller": 2, "seed": 7,
+    "mission": {"targets": 1, "north_m": [-2.0, 2.0], "east_m": [-2.0, 2.0], "altitude_m": [1.0, 1.5],
+                "leg_max_m": 2.0, "deadline_s": 15.0, "hold_s": 3.0, "radius_m": 0.5},
+    "wind": {"speed_m_s": [0.0, 0.8], "turbulence_fraction": 0.15},
+    "mismatch": {"drag": [0.8, 1.2], "added_mass": [0.8, 1.2]}}}
+
+
+def tiny(**campaign: Any) -> CampaignSpec:
+    return spec_from_mapping({"campaign": {**TINY["campaign"], **campaign}})
+
+
+def _same(a: list[dict[str, Any]], b: list[dict[str, Any]]) -> None:
+    assert [r["key"] for r in a] == [r["key"] for r in b]
+    for x, y in zip(a, b, strict=True):
+        assert comparable(x) == comparable(y), x["key"]
+
+
+@pytest.fixture(scope="module")
+def one_worker(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, list[dict[str, Any]]]:
+    out = tmp_path_factory.mktemp("w1")
+    res = run_campaign(tiny(), out, workers=1)
+    assert res.complete and res.flown == 4
+    return out, res.records
+
+
+# ----------------------------------------------------------------------------------------------
+# the spec
+
+
+@pytest.mark.parametrize(("patch", "match"), [
+    ({"bogus": 1}, r"campaign\.bogus: unknown key"),
+    ({"mission": {"radius": 0.5}}, r"campaign\.mission\.radius: unknown key"),
+    ({"wind": {"speed_m_s": [2.0, 1.0]}}, r"campaign\.wind\.speed_m_s: range reversed \(2 > 1\)"),
+    ({"flights_per_controller": 0}, r"campaign\.flights_per_controller: must be in \[1, "),
+    ({"controllers": ["pid", "nope"]}, r"campaign\.controllers: unknown controller 'nope'"),
+    ({"estimator": "gps"}, r"campaign\.estimator: 'gps' is not yet drivable"),
+    ({"start": {"mode": "sky"}}, r"campaign\.start\.mode: expected one of air, ground"),
+    ({"mission": {"targets": [3, 1]}}, r"campaign\.mission\.targets: range reversed"),
+    ({"airframe": "no_such_vehicle.toml"}, r"airframe: .*no_such_vehicle"),
+])
+def test_a_bad_spec_is_refused_in_one_line_naming_the_field(patch: dict[str, Any], match: str) -> None:
+    data = {"campaign": {**TINY["campaign"], **patch}}
+    with pytest.raises(SpecError, match=match) as exc:
+        spec_from_mapping(data)
+    assert "\n" not in str(exc.value)
+
+
+def test_a_spec_file_error_names_the_file(tmp_path: Path) -> None:
+    path = tmp_path / "bad.toml"
+    path.write_text("[campaign]\nflights_per_controller = 0\n")
+    with pytest.raises(SpecError, match=r"campaign spec .*bad\.toml: campaign\.flights_per_controller"):
+        load_spec(path)
+
+
+def test_the_shipped_specs_load() -> None:
+    specs = {p.stem: load_spec(p) for p in sorted((REPO / "config" / "campaigns").glob("*.toml"))}
+    assert set(specs) >= {"indoor", "outdoor", "thesis_points", "wind_sweep"}
+    indoor = specs["indoor"]
+    assert indoor.mission.radius_m == 0.5 and indoor.mission.deadline_s == 40.0 and indoor.mission.hold_s == 10.0
+    assert indoor.mission.targets == (1, 5) and indoor.mission.leg_max_m == 6.0
+    assert indoor.wind.speed_m_s == (0.0, 1.5) and indoor.wind.turbulence_fraction == 0.15
+    assert specs["outdoor"].vehicle().airframe == "finned" and specs["outdoor"].mission.radius_m == 2.0
+    assert len(sample_plan(specs["thesis_points"], "pid", 0).targets_ned_m) == 4
+
+
+def test_a_flight_is_drawn_from_the_master_seed_and_its_index_only() -> None:
+    spec = load_spec(REPO / "config" / "campaigns" / "indoor.toml")
+    a, b = sample_plan(spec, "pid", 3), sample_plan(spec, "mpc", 3)
+    assert a.targets_ned_m == b.targets_ned_m and a.wind_from_deg == b.wind_from_deg  # paired across controllers
+    assert a.sensor_seed == b.sensor_seed and a.mismatch == b.mismatch
+    assert sample_plan(spec, "pid", 4).targets_ned_m != a.targets_ned_m
+    assert sample_plan(replace(spec, seed=2), "pid", 3).targets_ned_m != a.targets_ned_m
+    assert FlightPlan.from_dict(json.loads(json.dumps(a.to_dict()))) == a
+    for p in all_plans(replace(spec, flights_per_controller=30)):
+        assert 1 <= len(p.targets_ned_m) <= 5 and 0.0 <= p.wind_speed_m_s <= 1.5
+        assert p.turbulence_sigma_m_s == pytest.approx(0.15 * p.wind_speed_m_s)
+        prev = p.start_ned_m
+        for t in p.targets_ned_m:
+            assert -4.0 <= t[0] <= 4.0 and -4.0 <= t[1] <= 4.0 and -2.0 <= t[2] <= -1.0
+            assert sum((x - y) ** 2 for x, y in zip(t, prev, strict=True)) ** 0.5 <= 6.0 + 1e-9
+            prev = t
+
+
+def test_wilson_interval_matches_the_known_values() -> None:
+    lo, hi = wilson(8, 10)
+    assert (round(lo, 3), round(hi, 3)) == (0.490, 0.943)
+    assert wilson(0, 0) == (0.0, 1.0)
+    lo, hi = wilson(10, 10)
+    assert hi == pytest.approx(1.0) and lo == pytest.approx(0.7225, abs=1e-4)
+
+
+# ----------------------------------------------------------------------------------------------
+# the engines
+
+
+def test_two_workers_fly_the_same_flights_as_one(one_worker: tuple[Path, list[dict[str, Any]]],
+                                                 tmp_path: Path) -> None:
+    _, records = one_worker
+    res = run_campaign(tiny(), tmp_path, workers=2)
+    _same(records, res.records)
+    figs = [r["figures"] for r in records]
+    assert all(r["status"] == "ok" and r["attempts"] == 1 for r in records)
+    assert all(f["targets"] == 1 and f["energy_n_s"] > 10.0 and f["flight_s"] < 25.0 for f in figs)
+    assert all(f["max_excursion_m"] > 0.0 and f["wind_estimate_rms_m_s"] is not None for f in figs)
+    reached = [f for f in figs if f["success"]]
+    assert reached, "no tiny flight reached its target"
+    assert all(0.0 < f["time_to_reach_s"][0] <= 15.0 and f["hold_rms_m"][0] < 0.5 for f in reached)
+    s = summarize(tiny(), records)
+    assert set(s) == {"pid", "smc"} and s["pid"]["n"] == 2
+
+
+def test_a_killed_worker_has_its_flight_retried_once(one_worker: tuple[Path, list[dict[str, Any]]],
+                                                     tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    _, records = one_worker
+    monkeypatch.setenv(CRASH_ENV, f"pid-0001:{tmp_path / 'crashed-once'}")
+    res = run_campaign(tiny(), tmp_path / "out", workers=2)
+    assert (tmp_path / "crashed-once").exists()  # the worker did die
+    assert res.complete
+    by_key = {r["key"]: r for r in res.records}
+    assert by_key["pid-0001"]["attempts"] == 2 and by_key["pid-0001"]["status"] == "ok"
+    _same(records, res.records)
+
+
+def test_a_flight_that_kills_its_worker_twice_becomes_an_error_record(tmp_path: Path,
+                                                                      monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setenv(CRASH_ENV, "smc-0000:")
+    spec = tiny(controllers=["smc"], flights_per_controller=1)
+    res = run_campaign(spec, tmp_path, workers=1)
+    assert res.complete and len(res.records) == 1
+    rec = res.records[0]
+    assert rec["status"] == "error" and rec["attempts"] == 2 and not rec["success"]
+    assert "died" in rec["error"] and rec["plan"]["index"] == 0
+    assert summarize(spec, res.records)["smc"]["errors"] == ["smc-0000"]
+
+
+def test_an_interrupted_campaign_resumes_without_reflying(one_worker: tuple[Path, list[dict[str, Any]]],
+                                                          tmp_path: Path) -> None:
+    _, records = one_worker
+    first = run_campaign(tiny(), tmp_path, workers=2, max_flights=2)
+    assert not first.complete and first.flown == 2
+    before = read_jsonl(tmp_path / JSONL)
+    assert set(before) == {"pid-0000", "pid-0001"}
+    second = run_campaign(tiny(), tmp_path, workers=2)
+    assert second.complete and second.flown == 2
+    lines = (tmp_path / JSONL).read_text().splitlines()
+    assert sorted(json.loads(x)["key"] for x in lines) == ["pid-0000", "pid-0001", "smc-0000", "smc-0001"]
+    assert read_jsonl(tmp_path / JSONL)["pid-0000"] == before["pid-0000"]  # kept, not re-flown
+    _same(records, second.records)
+    with pytest.raises(ValueError, match="recorded from another spec"):
+        run_campaign(tiny(seed=8), tmp_path, workers=1)
+
+
+def test_a_failed_flight_leaves_an_mcap_with_the_live_schemas(tmp_path: Path) -> None:
+    # 3 m away with a 2 s deadline: no vehicle gets there in time
+    spec = tiny(controllers=["pid"], flights_per_controller=1,
+                mission={"points": [[3.0, 0.0, 1.0]], "deadline_s": 2.0, "hold_s": 1.0, "radius_m": 0.5})
+    res = run_campaign(spec, tmp_path, workers=1)
+    rec = res.records[0]
+    assert rec["status"] == "ok" and not rec["success"] and rec["figures"]["targets_reached"] == 0
+    assert rec["figures"]["per_target"][0]["given_up"]
+    path = tmp_path / rec["log"]
+    info = read_info(path)
+    assert info.complete and info.messages > 100
+    topics = {c.topic.removeprefix("blimp/harness/"): c for c in info.channels}
+    assert {"sensor/vicon", "vehicle/status", "operator/command", "operator/targets", "gcs/estimate",
+            "gcs/reference", "gcs/force_cmd", "gcs/status", "gcs/vehicle_cmd", "foxglove/pose",
+            "foxglove/transforms", "foxglove/scene"} <= set(topics)
+    assert all(c.schema_name and c.schema_encoding == "jsonschema" and c.messages > 0 for c in info.channels)
+    assert topics["foxglove/pose"].schema_name == "foxglove.PoseInFrame"
+    log = load_log(path)
+    assert len(log) == info.messages
+    assert log.log_times_ns == sorted(log.log_times_ns)
+
+
+def test_the_cli_reports_and_reflies_one_flight_exactly(one_worker: tuple[Path, list[dict[str, Any]]],
+                                                        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    out, _ = one_worker
+    spec = tmp_path / "tiny.toml"
+    spec.write_text(_toml(TINY))
+    assert main(["campaign", str(spec), "--out", str(out), "--workers", "1"]) == 0  # all resumed: report only
+    doc = json.loads((out / "results.json").read_text())
+    assert len(doc["flights"]) == 4 and doc["run"]["flown"] == 0
+    assert {"pid", "smc"} == set(doc["summary"])
+    for name in ("report.md", "success_vs_wind_speed.png", "success_vs_relative_wind.png", "time_to_reach.png",
+                 "worst_tracks.png"):
+        assert (out / name).stat().st_size > 500, name
+    assert "95 % CI" in (out / "report.md").read_text()
+    capsys.readouterr()
+    assert main(["campaign", str(spec), "--out", str(out), "--flight", "smc-0001"]) == 0
+    assert "identical to the recorded flight" in capsys.readouterr().out
+    assert main(["campaign", str(tmp_path / "missing.toml"), "--out", str(out)]) == 2
+
+
+def _toml(data: dict[str, Any]) -> str:
+    """The tiny spec as TOML (numbers, strings and lists; tables one level down)."""
+    def val(v: Any) -> str:
+        return json.dumps(v)
+
+    c = data["campaign"]
+    lines = ["[campaign]"] + [f"{k} = {val(v)}" for k, v in c.items() if not isinstance(v, dict)]
+    for k, v in c.items():
+        if isinstance(v, dict):
+            lines += [f"[campaign.{k}]"] + [f"{kk} = {val(vv)}" for kk, vv in v.items()]
+    return "\n".join(lines) + "\n"
+
+
+@pytest.fixture
+def local_ray() -> Iterator[Any]:
+    ray = pytest.importorskip("ray")
+    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False,
+             runtime_env={"env_vars": {"PYTHONPATH": os.environ.get("PYTHONPATH", str(REPO))}})
+    try:
+        yield ray
+    finally:
+        ray.shutdown()
+
+
+def test_ray_flies_the_same_flights_as_the_local_pool(one_worker: tuple[Path, list[dict[str, Any]]],
+                                                      tmp_path: Path, local_ray: Any) -> None:
+    _, records = one_worker
+    res = run_campaign(tiny(), tmp_path, use_ray=True)
+    assert res.engine == "ray" and res.complete
+    _same(records, res.records)
