@@ -183,7 +183,10 @@ def add_parser(subparsers: Any) -> None:
         "interpreted peer. 'blimp bench controllers' measures every controller's step time on the thesis "
         "MPC size over a closed-loop run, against the same MPC through cvxpy.",
     )
-    p.add_argument("target", choices=["emulator", "controllers", "faults", "soak"], help="what to benchmark "
+    p.add_argument("target", choices=["emulator", "controllers", "faults", "soak", "campaign"],
+                   help="what to benchmark "
+                   "('campaign': flights per second and simulated s per wall s per core, local pool with 1 and 2 "
+                   "workers and Ray; "
                    "('faults': fuzzed inputs and rejections, failsafe and recovery times through a UDP fault proxy; "
                    "'soak': the whole stack in lockstep for --sim-seconds, memory growth and latency drift)")
     p.add_argument("--out", type=Path, default=None, help="JSON file to write (default out/bench_TARGET.json)")
@@ -206,6 +209,10 @@ def run(args: argparse.Namespace) -> int:
         from studies import bench_faults
 
         return bench_faults.run(args)
+    if args.target == "campaign":
+        from studies.campaign import bench as campaign_bench
+
+        return campaign_bench.run(args)
     if args.target == "soak":
         from studies import bench_soak
 

@@ -4,7 +4,9 @@ Every flight is one task (:func:`flight_task`: plan in, record out). Each finish
 appended to ``DIR/flights.jsonl`` at once, so an interrupted campaign resumes: on start the flights
 already recorded there are skipped (their plans must equal the spec's, else the directory belongs to
 another spec and is refused). A task whose worker died (``os._exit``, a signal, out of memory) or that
-raised is flown once more; a second failure becomes an ``"error"`` record, not a missing flight.
+raised is flown once more; a second failure becomes an ``"error"`` record, not a missing flight. A
+flight the station refuses to start (the controller, built on the flight's mismatched model, fails its
+design review: ``gcs.runner``) is a ``"refused"`` record: a failure, flown once.
 
 Local pool: :class:`LocalPool`, ``workers`` processes started by ``forkserver`` (cheap: the flight
 code is preloaded; safe: nothing forks a process that runs Ray's threads), one task at a time per
@@ -46,7 +48,13 @@ def flight_task(args: TaskArgs) -> Record:
     if hook:
         os.environ[CRASH_ENV] = hook
     plan = FlightPlan.from_dict(plan_d)
-    flown = fly(plan)
+    try:
+        flown = fly(plan)
+    except ValueError as exc:
+        if "failed its design review" not in str(exc):
+            raise
+        # the station refuses to fly this controller on this (mismatched) model: a failed flight, not a crash
+        return _record(plan, "refused", error=str(exc))
     figures = flight_figures(flown)
     log = None
     if not figures["success"]:

@@ -84,7 +84,8 @@ def controller_summary(recs: list[Record], edges: list[float]) -> dict[str, Any]
     """One controller's figures over its flights."""
     ok = [r for r in recs if r["status"] == "ok"]
     return {
-        **_rate(recs), "errors": [r["key"] for r in recs if r["status"] != "ok"],
+        **_rate(recs), "errors": [r["key"] for r in recs if r["status"] == "error"],
+        "refused": [r["key"] for r in recs if r["status"] == "refused"],
         "targets": sum(r["figures"]["targets"] for r in ok),
         "targets_reached": sum(r["figures"]["targets_reached"] for r in ok),
         "time_to_reach_s": _pct(_flat(ok, "time_to_reach_s")), "hold_rms_m": _pct(_flat(ok, "hold_rms_m")),
@@ -94,6 +95,8 @@ def controller_summary(recs: list[Record], edges: list[float]) -> dict[str, Any]
         "deadline_misses": sum(_figures_of(ok, "deadline_misses")),
         "wind_estimate_rms_m_s": _pct(_figures_of(ok, "wind_estimate_rms_m_s")),
         "warnings": sum(_figures_of(ok, "warnings")),
+        "final_states": {st: sum(1 for r in ok if r["figures"]["final_state"] == st)
+                         for st in sorted({r["figures"]["final_state"] for r in ok})},
         "blown_away_silently": sum(_figures_of(ok, "blown_away_silently")),
         "wall_s_per_flight": _pct(_figures_of(ok, "wall_s")), "flight_s": _pct(_figures_of(ok, "flight_s")),
         "by_wind_speed": _by_speed(recs, edges), "by_relative_direction": _by_direction(recs),
@@ -154,8 +157,11 @@ def write_report(path: Path, spec: CampaignSpec, summary: dict[str, Any], record
     row("wind-estimate RMS error, m/s", lambda s: _fmt(s["wind_estimate_rms_m_s"]))
     row("station warnings", lambda s: str(s["warnings"]))
     row("blown away silently", lambda s: str(s["blown_away_silently"]))
+    row("station state at the end", lambda s: ", ".join(f"{k} {v}" for k, v in s["final_states"].items()))
     row("wall time per flight, s", lambda s: _fmt(s["wall_s_per_flight"]))
-    row("error records", lambda s: ", ".join(s["errors"]) or "none")
+    row("refused by the station (design review)", lambda s: f"{len(s['refused'])}: " + ", ".join(s["refused"])
+        if s["refused"] else "none")
+    row("error records (crashed twice)", lambda s: ", ".join(s["errors"]) or "none")
     L += ["", "## Success against steady wind speed", "", "| wind, m/s | " + " | ".join(cs) + " |",
           "|---|" + "---|" * len(cs)]
     for i, b in enumerate(summary[cs[0]]["by_wind_speed"]):
@@ -169,7 +175,8 @@ def write_report(path: Path, spec: CampaignSpec, summary: dict[str, Any], record
     L += ["", "## Worst flights", "", "| flight | targets | excursion, m | wind, m/s | log |", "|---|---|---|---|---|"]
     for r in worst(records, 8):
         f = r.get("figures") or {}
-        where = r.get("log") or r.get("error") or ""
+        where = r.get("log") or (r.get("error") or "").strip().splitlines()[-1:] or ""
+        where = where if isinstance(where, str) else where[0]
         L.append(f"| {r['key']} | {f.get('targets_reached', '-')}/{f.get('targets', '-')} | "
                  f"{f.get('max_excursion_m', math.nan):.2f} | {r['wind_speed_m_s']:.2f} | {where} |")
     L += ["", "Re-fly one: `blimp campaign SPEC --out DIR --flight KEY`.", "", "## Figures", ""]

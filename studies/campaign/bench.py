@@ -1,0 +1,102 @@
+"""``blimp bench campaign``: a campaign's throughput on this machine, local pool (1 and 2 workers) and Ray.
+
+Flies the same flights (a spec's first ``flights`` per controller) three times in one run: the local
+pool with 1 worker, with 2 workers, and on a local Ray of 2 CPUs; prints and writes as JSON the flights
+per second, simulated seconds per wall second per core, the 2-worker scaling efficiency, and Ray's
+overhead per flight against the 2-worker pool. A benchmark, not a timed test: the figures depend on
+what else the machine runs (the load average is recorded before and after).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import platform
+import tempfile
+import time
+from dataclasses import replace
+from pathlib import Path
+from typing import Any
+
+from studies.campaign.engine import comparable, run_campaign
+from studies.campaign.spec import load_spec
+
+DEFAULT_SPEC = Path(__file__).resolve().parents[2] / "config" / "campaigns" / "indoor.toml"
+
+
+def _measure(label: str, spec: Any, workers: int, use_ray: bool) -> tuple[dict[str, Any], list[dict[str, Any]]]:
+    with tempfile.TemporaryDirectory(prefix=f"bench-campaign-{label}-") as out:
+        t0 = time.perf_counter()
+        res = run_campaign(spec, out, workers=workers, use_ray=use_ray)
+        wall = time.perf_counter() - t0
+    sim_s = sum(r["figures"]["flight_s"] for r in res.records if r.get("figures"))
+    n = len(res.records)
+    return {"engine": label, "workers": workers, "flights": n, "wall_s": wall, "flights_per_s": n / wall,
+            "sim_s": sim_s, "sim_s_per_wall_s_per_core": sim_s / wall / workers,
+            "flight_wall_s_median": sorted(r["figures"]["wall_s"] for r in res.records)[n // 2]}, res.records
+
+
+def run_campaign_bench(spec_path: Path = DEFAULT_SPEC, flights: int = 6, controllers: tuple[str, ...] = ("pid",),
+                       ray: bool = True) -> dict[str, Any]:
+    """Every measurement (see the module docstring); Ray is skipped when it is not installed."""
+    spec = replace(load_spec(spec_path), flights_per_controller=flights, controllers=controllers)
+    out: dict[str, Any] = {"machine": {"cpu_count": os.cpu_count(), "python": platform.python_version(),
+                                       "load_before": list(os.getloadavg())},
+                           "spec": str(spec_path), "controllers": list(controllers), "flights_per_controller": flights}
+    one, rec1 = _measure("local", spec, 1, False)
+    two, rec2 = _measure("local", spec, 2, False)
+    out["local_1"], out["local_2"] = one, two
+    out["scaling_efficiency_2"] = two["flights_per_s"] / one["flights_per_s"] / 2.0
+    out["identical_1_vs_2"] = [comparable(a) for a in rec1] == [comparable(b) for b in rec2]
+    if ray:
+        try:
+            import ray as ray_mod
+        except ImportError:
+            out["ray"] = "not installed (pip install 'blimp-gcs[campaign]')"
+        else:
+            t0 = time.perf_counter()
+            ray_mod.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
+            start = time.perf_counter() - t0
+            try:
+                r, rec3 = _measure("ray", spec, 2, True)
+            finally:
+                ray_mod.shutdown()
+            r["ray_init_s"] = start
+            r["overhead_per_flight_s"] = (r["wall_s"] - two["wall_s"]) / max(1, r["flights"])
+            out["ray"] = r
+            out["identical_ray_vs_local"] = [comparable(a) for a in rec1] == [comparable(b) for b in rec3]
+    out["machine"]["load_after"] = list(os.getloadavg())
+    return out
+
+
+def format_report(r: dict[str, Any]) -> str:
+    """The figures as lines."""
+    m = r["machine"]
+    lines = [f"machine: {m['cpu_count']} cores, Python {m['python']}, load average before "
+             f"{m['load_before'][0]:.2f}, after {m['load_after'][0]:.2f}",
+             f"flights: {r['flights_per_controller']} per controller of {', '.join(r['controllers'])} from {r['spec']}"]
+    runs = [r["local_1"], r["local_2"]] + ([r["ray"]] if isinstance(r.get("ray"), dict) else [])
+    for x in runs:
+        lines.append(f"{x['engine']:5s} {x['workers']} worker(s): {x['flights']} flights in {x['wall_s']:.1f} s = "
+                     f"{x['flights_per_s']:.3f} flights/s, {x['sim_s_per_wall_s_per_core']:.1f} simulated s per wall s "
+                     f"per core (median flight {x['flight_wall_s_median']:.1f} s wall)")
+    lines.append(f"scaling efficiency, 2 workers: {100 * r['scaling_efficiency_2']:.0f} %; identical per-flight "
+                 f"results 1 vs 2 workers: {r['identical_1_vs_2']}")
+    if isinstance(r.get("ray"), dict):
+        lines.append(f"ray: init {r['ray']['ray_init_s']:.1f} s; overhead vs the 2-worker pool "
+                     f"{r['ray']['overhead_per_flight_s']:+.2f} s per flight; identical to local: "
+                     f"{r['identical_ray_vs_local']}")
+    else:
+        lines.append(f"ray: {r.get('ray')}")
+    return "\n".join(lines)
+
+
+def run(args: Any) -> int:
+    """``blimp bench campaign``."""
+    flights = 2 if args.quick else 6
+    r = run_campaign_bench(flights=flights, ray=not getattr(args, "no_ray", False))
+    print(format_report(r))  # noqa: T201 - a command's output
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.write_text(json.dumps(r, indent=2))
+    print(f"wrote {args.out}")  # noqa: T201
+    return 0
