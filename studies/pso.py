@@ -683,24 +683,30 @@ def tune_pid(scenarios: Sequence[Scenario], pso: PsoConfig | None = None, initia
     pso.validate()
     initial.validate()
     evaluator = SwarmEvaluator(scenarios, params, pso.cost)
-    bounds = pso.bounds
-    lo = np.array([b.low for b in bounds])
-    hi = np.array([b.high for b in bounds])
-    idx = np.array([b.index for b in bounds])
+    idx = np.array([b.index for b in pso.bounds])
     base = gains_vector(initial, params)
-    x_init = np.clip(base[idx], lo, hi)
-    rng = np.random.default_rng(pso.seed)
-    n, d = pso.particles, len(bounds)
-    pos = lo + rng.random((n, d)) * (hi - lo)
-    pos[0] = x_init
-    vmax = pso.max_velocity_fraction * (hi - lo)
-    vel = (rng.random((n, d)) * 2.0 - 1.0) * vmax
 
     def score(P: FloatArray) -> FloatArray:
         G = np.tile(base, (P.shape[0], 1))
         G[:, idx] = P
         return evaluator.costs(G)
 
+    return pso_search(score, base[idx], pso, initial, progress)
+
+
+def pso_search(score: Callable[[FloatArray], FloatArray], x_init: FloatArray, pso: PsoConfig, initial: PidConfig,
+               progress: Callable[[PsoIteration], None] | None = None) -> PsoResult:
+    """The swarm over ``pso.bounds``: ``score`` maps particle positions (n, d) to costs (n); particle 0 starts at
+    ``x_init`` (clipped into the bounds). The result's config is ``initial`` with the best gains."""
+    bounds = pso.bounds
+    lo = np.array([b.low for b in bounds])
+    hi = np.array([b.high for b in bounds])
+    rng = np.random.default_rng(pso.seed)
+    n, d = pso.particles, len(bounds)
+    pos = lo + rng.random((n, d)) * (hi - lo)
+    pos[0] = np.clip(x_init, lo, hi)
+    vmax = pso.max_velocity_fraction * (hi - lo)
+    vel = (rng.random((n, d)) * 2.0 - 1.0) * vmax
     cost = score(pos)
     evaluations = n
     initial_cost = float(cost[0])

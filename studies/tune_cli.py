@@ -44,6 +44,13 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
     p.add_argument("--out", type=Path, default=Path("pid_tuned.toml"),
                    help="where to write the best gains, as a [gcs.pid] table that 'blimp gcs --config FILE' flies "
                    "(default pid_tuned.toml)")
+    p.add_argument("--campaign", type=Path, default=None, metavar="SPEC",
+                   help="robust tuning: the cost is a campaign's success, excursion and energy (each particle flies "
+                   "--flights flights of SPEC with the real ground station); keep --particles/--iterations small")
+    p.add_argument("--flights", type=int, default=4, help="--campaign: flights per particle (default 4)")
+    p.add_argument("--workers", type=int, default=None, help="--campaign: local pool size (default all cores)")
+    p.add_argument("--ray", nargs="?", const="local", default=None, metavar="ADDRESS",
+                   help="--campaign: fly the particles' flights on Ray (auto, HOST:PORT, or a local Ray)")
     p.add_argument("--airframe", choices=("thesis", "finned"), default="thesis",
                    help="plant model the swarm flies: 'thesis' (default) or 'finned' (blimp.params.FINNED_BLIMP)")
     return p
@@ -91,6 +98,16 @@ def load_initial(path: Path, params: Any) -> Any:
 
 def run(args: argparse.Namespace, out: TextIO | None = None) -> int:
     from blimp.config import ConfigError
+
+    if getattr(args, "campaign", None) is not None:
+        from studies.campaign import tune as campaign_tune
+        from studies.campaign.spec import SpecError
+
+        try:
+            return campaign_tune.run(args)
+        except (SpecError, ValueError) as exc:
+            print(f"blimp tune: {exc}", file=sys.stderr)  # noqa: T201
+            return 2
     from blimp.params import FINNED_BLIMP, THESIS_BLIMP
     from controllers.pid import PidConfig, gains_vector
     from studies.pso import (

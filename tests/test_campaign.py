@@ -248,3 +248,20 @@ def test_ray_flies_the_same_flights_as_the_local_pool(one_worker: tuple[Path, li
     res = run_campaign(tiny(), tmp_path, use_ray=True)
     assert res.engine == "ray" and res.complete
     _same(records, res.records)
+
+
+def test_the_robust_tuning_cost_and_settings() -> None:
+    from controllers.pid import PidConfig
+    from controllers.registry import build_controller
+    from studies.campaign.tune import campaign_cost, gain_value, settings_of
+
+    good = {"success": True, "figures": {"max_excursion_m": 1.0, "energy_n_s": 200.0}}
+    bad = {"success": False, "figures": {"max_excursion_m": 50.0, "energy_n_s": 600.0}}
+    refused = {"success": False, "figures": None}
+    assert campaign_cost([good, good]) == pytest.approx(0.0 + 1.0 / 5.0 + 0.2)
+    assert campaign_cost([good, bad]) == pytest.approx(5.0 + (1.0 + 20.0) / 2 / 5.0 + 0.4)
+    assert campaign_cost([refused]) == pytest.approx(10.0 + 4.0 + 1.0)
+    cfg = PidConfig()
+    table = settings_of(cfg)
+    assert build_controller("pid", settings=table).config == cfg  # type: ignore[attr-defined]
+    assert gain_value(cfg, "lateral.kp") == cfg.lateral.kp

@@ -61,11 +61,13 @@ class FlightPlan:
     """:class:`studies.harness.Mismatch` fields."""
     settings: dict[str, Any] | None = None
     """The controller's settings table over its preset (``[gcs.pid]``-like; None: the preset)."""
+    tag: str = ""
+    """Told apart in the key (a tuning particle's flights: the same draws, other gains)."""
 
     @property
     def key(self) -> str:
         """Unique name of the flight in its campaign (``pid-0007``)."""
-        return f"{self.controller}-{self.index:04d}"
+        return f"{self.controller}-{self.index:04d}" + (f"-{self.tag}" if self.tag else "")
 
     @property
     def wind_relative_deg(self) -> float:
@@ -87,7 +89,7 @@ class FlightPlan:
         return FlightPlan(**{
             **d, "start_ned_m": t3(d["start_ned_m"]), "targets_ned_m": tuple(t3(p) for p in d["targets_ned_m"]),
             "gusts": tuple(GustPlan(g["start_s"], g["duration_s"], t3(g["amplitude_ned_m_s"])) for g in d["gusts"]),
-            "mismatch": dict(d["mismatch"]), "settings": d.get("settings")})
+            "mismatch": dict(d["mismatch"]), "settings": d.get("settings"), "tag": d.get("tag", "")})
 
 
 def flight_rng(master_seed: int, index: int) -> np.random.Generator:
