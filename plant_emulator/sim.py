@@ -11,6 +11,7 @@ physics a 0.1 s control period costs some tens of microseconds.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import numba as nb
@@ -65,29 +66,60 @@ class SimChunk:
 
 
 @nb.njit(cache=True)
-def _finish_chunk(state0, x, first_step, dt, x_start, t_end):  # pragma: no cover - compiled
-    """Bookkeeping of one chunk, in place: ``x_start[i]`` = state at the start of step ``i``
-    (``state0``, then ``x[i - 1]`` as integrated), ``t_end[i]`` = time at its end, then the floor
-    applied to ``x``. Returns whether the last step ended below the floor (ground contact)."""
+def _finish_chunk(state0, x, first_step, dt, x_start, t_end, wind):  # pragma: no cover - compiled
+    """Bookkeeping of one chunk, in place: the floor applied to ``x``, then ``x_start[i]`` = state at the
+    start of step ``i`` (``state0``, then ``x[i - 1]`` as the floor left it), ``t_end[i]`` = time at its end.
+    Returns whether the last step ended on the floor (ground contact).
+
+    The floor at down = 0 holds what rests on it (the hull is held on the floor, as a handler or a mast
+    holds a blimp until it lifts off): no penetration, no bounce, no roll or pitch, and no motion over the
+    ground. Its position and heading stay where it touched (or where the chunk began, when it began on the
+    floor) and its air-relative velocity is minus the wind in the body frame, so its ground velocity is
+    zero. It is free again once it rises above the floor."""
     n, n_states = x.shape
+    contact = False
+    pinned = state0[8] >= 0.0
+    pin_n, pin_e, pin_yaw = state0[6], state0[7], state0[11]
+    for i in range(n):
+        t_end[i] = (first_step + i + 1) * dt
+        if x[i, 8] >= 0.0 and (pinned or x[i, 8] > 0.0):
+            if not pinned:
+                pinned = True
+                pin_n, pin_e, pin_yaw = x[i, 6], x[i, 7], x[i, 11]
+            x[i, 6] = pin_n
+            x[i, 7] = pin_e
+            x[i, 8] = 0.0
+            x[i, 9] = 0.0
+            x[i, 10] = 0.0
+            x[i, 11] = pin_yaw
+            c = math.cos(pin_yaw)
+            s = math.sin(pin_yaw)
+            # body velocity through the air = R(yaw)^T (0 - wind): at rest over the ground
+            x[i, 0] = -(c * wind[i, 0] + s * wind[i, 1])
+            x[i, 1] = -(-s * wind[i, 0] + c * wind[i, 1])
+            x[i, 2] = -wind[i, 2]
+            for j in range(3, 6):
+                x[i, j] = 0.0
+            contact = True
+        else:
+            pinned = False
+            contact = False
     for j in range(n_states):
         x_start[0, j] = state0[j]
     for i in range(1, n):
         for j in range(n_states):
             x_start[i, j] = x[i - 1, j]
-    contact = x[n - 1, 8] > 0.0
-    for i in range(n):
-        t_end[i] = (first_step + i + 1) * dt
-        # the floor at down = 0: no penetration, no bounce; velocity into the ground and the
-        # rotation are absorbed by the floor
-        if x[i, 8] > 0.0:
-            x[i, 8] = 0.0
-            if x[i, 2] > 0.0:
-                for j in range(6):
-                    x[i, j] = 0.0
-            x[i, 9] = 0.0
-            x[i, 10] = 0.0
     return contact
+
+
+def _hold_on_floor(x: FloatArray, wind_ned_m_s: FloatArray) -> None:
+    """In place: ``x`` at rest over the floor (level, no rates, air-relative velocity minus the wind)."""
+    c, s = math.cos(x[11]), math.sin(x[11])
+    w = wind_ned_m_s
+    x[0], x[1], x[2] = -(c * w[0] + s * w[1]), -(-s * w[0] + c * w[1]), -w[2]
+    x[3:6] = 0.0
+    x[8] = 0.0
+    x[9] = x[10] = 0.0
 
 
 class PlantSimulator:
@@ -129,14 +161,16 @@ class PlantSimulator:
         self._cmd[:] = cmd
         first = self.step_index
         wind, wind_acc = self.wind.sample_steps(first, n_steps)
+        if self.ground_contact:  # held on the floor: the chunk starts at rest over the ground
+            _hold_on_floor(self.state, wind[0])
         traj = self.model.simulate(self.state, self._cmd, self.dt_s, motor_force0_n=self.motor_force_body_n,
                                    wind_ned_m_s=wind, wind_acc_ned_m_s2=wind_acc)
         x = traj.x
         # sensors see each step's start state, where x_dot and the specific force were evaluated;
-        # the floor (a hull resting on it stays there) is applied to x after the chunk
+        # the floor (a hull resting on it is held there) is applied to x after the chunk
         x_start = np.empty_like(x)
         t_end_s = np.empty(n_steps)
-        self.ground_contact = _finish_chunk(self.state, x, first, self.dt_s, x_start, t_end_s)
+        self.ground_contact = _finish_chunk(self.state, x, first, self.dt_s, x_start, t_end_s, wind)
         self.state = x[-1].copy()
         self.motor_force_body_n = traj.force_body_n[-1].copy()
         self.step_index += n_steps
