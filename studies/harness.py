@@ -705,7 +705,10 @@ def metrics(result: ScenarioResult | FamilyResult) -> dict[str, Any]:
         finite = bool(np.all(np.isfinite(result.x)))
         within = bool(np.all(dist[judged] <= sc.hold_radius_m)) and finite
         forces_ok = bool(np.all(np.abs(result.force_cmd_n) <= limit + 1e-9))
-        out["held"] = within and forces_ok and not result.failures and int(np.sum(~called)) <= 5
+        # the station skips the controller on a tick without a fresh estimate (a VICON dropout) and coasts:
+        # such ticks are counted above, a failsafe (the supervisor took the vehicle) is a loss
+        failsafe = any(t.get("to") in ("failsafe", "estop") for t in result.station_summary.get("transitions", ()))
+        out["held"] = within and forces_ok and not result.failures and not failsafe
         # not held, but back: blown off (e.g. while turning into a rising wind) and on station at the end
         out["recovered"] = finite and float(dist[-1]) <= sc.hold_radius_m
     out["wall_time_s"] = result.wall_time_s

@@ -183,6 +183,34 @@ def summary_line(m: dict[str, Any]) -> str:
             f"{_fmt(m['realtime_factor'], '.0f')}× real time")
 
 
+DIVERGED_M = 5.0
+"""A run whose final position error, or whose steady-state error in any tracked output, exceeds this
+(m, or m/s for speed) diverged: it is reported as such, never as "ok"."""
+
+
+def verdict(m: dict[str, Any]) -> str:
+    """What a run's figures say in one word or a few: ``ok``, ``diverged``, ``not settled: y+4``,
+    ``lost 5 of 24`` (a family), ``failures: 12`` (controller failures with the run otherwise fine)."""
+    if "runs" in m:
+        lost = [r for r in m["runs"] if r.get("held") is False]
+        return "ok" if not lost else f"lost {len(lost)} of {len(m['runs'])}"
+    final = m.get("position_error_m", {}).get("final")
+    ss = [abs(v["steady_state_error"]) for v in m["outputs"].values()]
+    if (final is not None and (not math.isfinite(final) or final > DIVERGED_M)) or any(
+            not math.isfinite(e) or e > DIVERGED_M for e in ss):
+        return "diverged"
+    if m.get("held") is False:
+        return "lost" + (", back at the end" if m.get("recovered") else "")
+    short = {"u_m_s": "u", "north_m": "x", "east_m": "y", "altitude_m": "z"}
+    unsettled = [f"{short.get(k, k)}{s['size']:+g}" for k, v in m["outputs"].items() for s in v.get("steps", [])
+                 if s.get("settling_time_s") is None]
+    if unsettled:
+        return "not settled: " + ", ".join(unsettled[:4]) + (" …" if len(unsettled) > 4 else "")
+    if m.get("controller_failures"):
+        return f"failures: {m['controller_failures']}"
+    return "ok"
+
+
 COLUMNS = ("scenario", "controller", "status", "rms error", "settling (s)", "overshoot (%)", "ss error",
            "energy (N s)", "peak |F| (N)", "saturated (s)", "solve med/p99 (ms)", "misses", "failures", "wind held")
 
@@ -280,8 +308,9 @@ def compare(controllers: list[str], scenarios: list[str], out: Path, *, seed: in
                 results.setdefault(c, {})[s] = {"status": "error", "reason": f"{type(exc).__name__}: {exc}"}
                 continue
             print_fn("    " + summary_line(m))
-            rows.append(table_row(s, c, m, "ok"))
-            results.setdefault(c, {})[s] = {"status": "ok", "metrics": m}
+            status = verdict(m)
+            rows.append(table_row(s, c, m, status))
+            results.setdefault(c, {})[s] = {"status": status, "metrics": m}
             runs.setdefault(s, {})[c] = kept[0]
     figures = compare_figures(runs, out) if plots else []
     table = markdown_table(rows)
