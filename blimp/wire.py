@@ -76,6 +76,13 @@ class VehicleAction(StrEnum):
     DISARM = "disarm"
 
 
+class AdvisoryCode(StrEnum):
+    """``Advisory.active``: what the station warns of (``gcs.envelope`` raises them)."""
+
+    WIND_BEYOND_ENVELOPE = "wind_beyond_envelope"
+    OFF_REFERENCE = "off_reference"
+
+
 
 class WireError(ValueError):
     """A payload that does not decode to a valid message; the text says what was wrong."""
@@ -377,12 +384,33 @@ class SimClock:
     """Simulated seconds per wall second over the last report."""
 
 
+@dataclass(frozen=True)
+class Advisory:
+    """The station's warnings that the vehicle may not do what it was asked (the wind beyond what it holds,
+    blown off its reference); published on every change and at 1 Hz while one is raised."""
+
+    TOPIC: ClassVar[str] = "gcs/advisory"
+    VERSION: ClassVar[int] = 1
+    stamp_ns: int
+    """Time of this report, ns."""
+    active: tuple[str, ...]
+    """Advisories raised now (:class:`AdvisoryCode` values); empty: all clear."""
+    text: str
+    """One sentence for the operator ("" when all clear)."""
+    wind_m_s: float
+    """Horizontal wind speed estimated, m/s (NaN: no estimate)."""
+    holdable_wind_m_s: float
+    """The highest steady wind the vehicle holds a point in, m/s."""
+    off_reference_m: float
+    """Distance from guidance's reference point, m (NaN: not flying)."""
+
+
 SensorMessage = ViconMarkers | ImuSample | GpsFix | AltimeterSample
 MESSAGE_TYPES: dict[str, type] = {
     cls.__name__: cls
     for cls in (ViconMarkers, ImuSample, GpsFix, AltimeterSample, StateEstimate, Reference, ForceCommand,
                 VehicleAttitude, VehicleStatus, OperatorTargets, OperatorCommand, VehicleCommand, SupervisorStatus,
-                SimClock)
+                SimClock, Advisory)
 }
 
 

@@ -137,6 +137,11 @@ class Guidance:
         return tuple(self._queue)
 
     @property
+    def reference_ned_m(self) -> FloatArray | None:
+        """Where the reference is now, world NED, m (None before the first step)."""
+        return None if self._ref is None else self._ref.copy()
+
+    @property
     def program_active(self) -> bool:
         """A scripted reference is being flown."""
         return self._program is not None

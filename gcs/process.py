@@ -288,11 +288,12 @@ class GcsProcess:
     def _status_line(self) -> None:
         snap = self.station.snapshot(self._now_ns() if self.config.clock == "sim" else time.monotonic_ns())
         log.info("gcs %s ctrl=%s ok=%s step med=%.2f ms misses=%d pos NED=(%.2f, %.2f, %.2f) age=%.2f s link=%s "
-                 "lock=%s vicon=%d ticks=%d forces=%d%s%s", snap.state, snap.controller, snap.controller_ok,
+                 "lock=%s vicon=%d ticks=%d forces=%d%s%s%s", snap.state, snap.controller, snap.controller_ok,
                  snap.step_median_ms, snap.deadline_misses, *snap.position_ned_m, snap.estimate_age_s,
                  "up" if snap.link_up else "down", snap.lock_holder or "-", snap.stats.vicon_frames, snap.stats.ticks,
                  snap.stats.force_commands, " REPLAY" if snap.replay else "",
-                 f" decode_errors={self.decode_errors}" if self.decode_errors else "")
+                 f" decode_errors={self.decode_errors}" if self.decode_errors else "",
+                 f" ADVISORY: {snap.advisory}" if snap.advisory else "")
 
     def write_stats(self) -> None:
         if not self.options.stats_out:

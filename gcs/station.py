@@ -34,6 +34,7 @@ from blimp.frames import FloatArray
 from blimp.params import THESIS_BLIMP, AirshipParams
 from blimp.vehicle import THESIS_VEHICLE, VehicleDescription
 from blimp.wire import (
+    Advisory,
     AltimeterSample,
     ForceCommand,
     GpsFix,
@@ -49,6 +50,7 @@ from blimp.wire import (
 from controllers.base import Controller
 from gcs import foxglove
 from gcs.arbitration import ForceSource, arbitrate
+from gcs.envelope import Envelope, EnvelopeConfig
 from gcs.estimator import ViconEstimator, ViconEstimatorConfig
 from gcs.gps_estimator import GpsImuConfig, GpsImuEstimator
 from gcs.guidance import NAN3, Guidance, GuidanceConfig
@@ -113,6 +115,8 @@ class GcsConfig:
     """"vicon" (the lab: markers on sensor/vicon) or "gps_imu" (outdoors: sensor/gps, sensor/imu, sensor/altimeter)."""
     gps: GpsImuConfig = field(default_factory=GpsImuConfig)
     guidance: GuidanceConfig = field(default_factory=GuidanceConfig)
+    envelope: EnvelopeConfig = field(default_factory=EnvelopeConfig)
+    """When the station warns that the wind or the vehicle's position says a target may not be held."""
     runner: RunnerConfig = field(default_factory=RunnerConfig)
     supervisor: SupervisorConfig = field(default_factory=SupervisorConfig)
     estimator: ViconEstimatorConfig = field(default_factory=ViconEstimatorConfig)
@@ -288,6 +292,8 @@ class StationSnapshot:
     deadline_misses: int
     replay: bool
     stats: StationStats
+    advisory: str = ""
+    """The envelope's advisory sentence ("" when all clear)."""
 
 
 @dataclass
@@ -317,6 +323,7 @@ class Station:
         self.gps = GpsImuEstimator(config.gps) if config.estimator_source == "gps_imu" else None
         self.wind = WindEstimator(params, config.wind)
         self.guidance = Guidance(config.guidance)
+        self.envelope = Envelope(config.envelope, params)
         self.supervisor = Supervisor(config.supervisor)
         self.supervisor.set_review_failure(self._review_failure(runner.active))
         self.stopwatch = stopwatch
@@ -493,7 +500,8 @@ class Station:
             estimate_age_s=self.estimate_age_s(now_ns),
             link_up=bool(self._status is not None and self._status.link_ok),
             lock_holder=self.supervisor.lock_holder or "", step_median_ms=times.get("median_ms", math.nan),
-            deadline_misses=self.runner.deadline_misses, replay=self.replay, stats=replace(self.stats))
+            deadline_misses=self.runner.deadline_misses, replay=self.replay, stats=replace(self.stats),
+            advisory=self.envelope.text)
 
     def estimate_age_s(self, now_ns: int) -> float:
         return math.nan if self._good_rx_ns is None else max(0.0, (now_ns - self._good_rx_ns) * 1e-9)
@@ -524,6 +532,7 @@ class Station:
         if d.state not in FLYING:
             self._predicted = ()
         out.extend((VehicleCommand.TOPIC, VehicleCommand(stamp, a, r)) for a, r in d.vehicle_cmds)
+        self._advise(stamp, est, d.state in FLYING, out)
         self._report(now_ns, stamp, out)
         self._last_tick_ns = now_ns
         return self._filter(out)
@@ -635,6 +644,20 @@ class Station:
         out.append((ForceCommand.TOPIC, ForceCommand(stamp, (float(force[0]), float(force[1]), float(force[2])),
                                                      label, ok)))
 
+    def _advise(self, stamp: int, est: StateEstimate | None, flying: bool, out: list[Output]) -> None:
+        """The envelope's advisories (``gcs.envelope``): published on change and while raised; said in the log."""
+        before = self.envelope.active
+        msg = self.envelope.update(stamp, est.wind_ned_m_s if est is not None else None,
+                                   est.position_ned_m if est is not None else None,
+                                   self.guidance.reference_ned_m if flying else None, flying)
+        if msg is None:
+            return
+        out.append((Advisory.TOPIC, msg))
+        if msg.active != before:
+            text = msg.text or "advisories cleared"
+            self.events.append((stamp, f"advisory: {text}"))
+            (log.warning if msg.active else log.info)("advisory: %s", text)
+
     def _report(self, now_ns: int, stamp: int, out: list[Output]) -> None:
         """The status (on every transition and at its rate) and the Foxglove scene (at its rate)."""
         new = self._log_transitions(now_ns)
@@ -706,6 +729,7 @@ class Station:
                           "activated_ns": a.activated_ns, "reached_ns": a.reached_ns, "done_ns": a.done_ns,
                           "error_m": a.error_m} for a in self.guidance.arrivals],
             "events": [{"stamp_ns": s, "text": t} for s, t in self.events[-200:]],
+            "advisories_raised": self.envelope.raised, "holdable_wind_m_s": self.envelope.holdable_wind_m_s,
             "stats": self.stats.__dict__.copy(),
         }
 

@@ -28,7 +28,7 @@ import numpy as np
 
 from blimp.config import require
 from blimp.frames import FloatArray
-from blimp.linearize import hover_trim, trim
+from blimp.linearize import hover_trim, wind_trim
 from blimp.model import AirshipModel, actuator_into, rk4_into
 from blimp.params import THESIS_BLIMP, AirshipParams
 from blimp.wire import Reference
@@ -376,25 +376,6 @@ class Plant:
         frac = np.clip(t / scenario.wind_ramp_s, 0.0, 1.0)
         acc = np.where(t < scenario.wind_ramp_s, 1.0 / scenario.wind_ramp_s, 0.0)
         return frac[:, None] * w, acc[:, None] * w
-
-
-def wind_trim(model: AirshipModel, wind_ned_m_s: Sequence[float], altitude_m: float = 1.0,
-              north_east_m: tuple[float, float] = (0.0, 0.0)) -> tuple[FloatArray, FloatArray]:
-    """State and force that hold a position in a steady wind with the nose into it (the level-hull
-    branch, found from an air-speed guess equal to the wind). Raises ``ValueError`` if there is none
-    within the force limits."""
-    w = np.asarray(wind_ned_m_s, dtype=float)
-    speed = float(np.hypot(w[0], w[1]))
-    yaw = math.atan2(-w[1], -w[0]) if speed > 0 else 0.0
-    guess = np.zeros(12)
-    guess[0] = speed
-    fixed = {"north_m": north_east_m[0], "east_m": north_east_m[1], "altitude_m": altitude_m, "yaw_rad": yaw}
-    t = trim(model, fixed, free_states=("u_m_s", "v_m_s", "w_m_s", "roll_rad", "pitch_rad"), wind_ned_m_s=w,
-             x_guess=guess)
-    if not t.ok or np.any(np.abs(t.u) > np.asarray(model.params.force_limit_n)):
-        raise ValueError(f"no trim holds the position in wind {w.tolist()} m/s within the force limits "
-                         f"(residual {t.residual:.3g}, force {np.round(t.u, 3).tolist()})")
-    return t.x.copy(), t.u.copy()
 
 
 def simulate_compiled(g: FloatArray, scenario: Scenario, plant: Plant | None = None) -> ClosedLoopRun:

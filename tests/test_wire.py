@@ -30,6 +30,7 @@ SAMPLES = [
                           0, 0.01, True, True, "op-1", (3.0, 1.0, -2.5), ((0.0, 0.0, -2.0),),
                           ((0.1, 0.0, -2.0), (0.2, 0.0, -2.0)), False),
     wire.SimClock(9, 60.0),
+    wire.Advisory(10, ("wind_beyond_envelope", "off_reference"), "wind 2.1 m/s ...", 2.1, 2.2, math.nan),
 ]
 
 

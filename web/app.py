@@ -37,7 +37,8 @@ if TYPE_CHECKING:  # viser itself is imported by the caller that makes the serve
 
 log = logging.getLogger(__name__)
 
-SUBSCRIBED = (wire.StateEstimate, wire.SupervisorStatus, wire.Reference, wire.ForceCommand, wire.VehicleStatus)
+SUBSCRIBED = (wire.StateEstimate, wire.SupervisorStatus, wire.Reference, wire.ForceCommand, wire.VehicleStatus,
+              wire.Advisory)
 PLOT_WINDOWS_S = ("10", "30", "60", "120", "300")
 SPEEDS = ("0.25", "0.5", "1", "2", "4", "8")
 
@@ -477,12 +478,18 @@ class Dashboard:
         """A fixed x range (seconds before now): uPlot's own x auto-range does not follow later data."""
         return {"x": {"time": False, "auto": False, "range": (-window_s, 0.0)}}
 
-    def _banner_html(self) -> str:
+    def _banner_html(self, advisory: object = None) -> str:
+        """Live or replay, and below it the station's advisory (``gcs.envelope``) while one is raised."""
         if self.replay is not None:
-            return ('<div id="blimp-banner" style="background:#e65100;color:white;padding:8px;font-weight:bold;'
-                    f'text-align:center">REPLAY: {html.escape(self.replay.path.name)}, commands disabled</div>')
-        return ('<div id="blimp-banner" style="background:#1b5e20;color:white;padding:6px;text-align:center">'
-                f'LIVE: {html.escape(self.config.vehicle_id)}</div>')
+            top = ('<div id="blimp-banner" style="background:#e65100;color:white;padding:8px;font-weight:bold;'
+                   f'text-align:center">REPLAY: {html.escape(self.replay.path.name)}, commands disabled</div>')
+        else:
+            top = ('<div id="blimp-banner" style="background:#1b5e20;color:white;padding:6px;text-align:center">'
+                   f'LIVE: {html.escape(self.config.vehicle_id)}</div>')
+        if isinstance(advisory, wire.Advisory) and advisory.active:
+            top += ('<div id="blimp-advisory" style="background:#f9a825;color:black;padding:6px;font-weight:bold;'
+                    f'text-align:center">&#9888; {html.escape(advisory.text)}</div>')
+        return top
 
     def update_panel(self, p: _Panel) -> None:
         """Refresh one browser's status, lock and controller widgets (a few Hz); nothing while it is being built."""
@@ -495,6 +502,7 @@ class Dashboard:
             lock_text = self.control.describe(p.client.client_id)
             holds = self.control.holds(p.client.client_id)
             ss = state.get(wire.SupervisorStatus)
+            advisory = state.get(wire.Advisory)
             queue = list(self.draft_queue)
         cells = "".join(
             f'<tr><td style="padding:1px 6px;color:#555">{html.escape(k)}</td>'
@@ -533,7 +541,7 @@ class Dashboard:
             f"{i + 1}. N {q[0]:+.2f} E {q[1]:+.2f} alt {-q[2]:.2f}" for i, q in enumerate(queue))
         if h.queue_md.content != qtxt:
             h.queue_md.content = qtxt
-        banner = self._banner_html()
+        banner = self._banner_html(advisory)
         if h.banner.content != banner:
             h.banner.content = banner
         if h.live.visible != replay:

@@ -128,9 +128,10 @@ class TargetOperator:
 
 def count_warnings(station: Station) -> int:
     """Warnings the station has said so far: supervisor transitions out of flight into anything but "armed"
-    (hold, failsafe, estop, landed, disarmed; not the arming steps) and the runner's controller fallbacks."""
+    (hold, failsafe, estop, landed, disarmed; not the arming steps), the runner's controller fallbacks and the
+    envelope's advisories raised (``gcs.envelope``: wind beyond what the airframe holds, blown off the reference)."""
     n = sum(1 for t in station.supervisor.transitions if t.to_state != "armed" and t.from_state != "disarmed")
-    return n + sum(1 for e in station.runner.events if "fell back" in e)
+    return n + sum(1 for e in station.runner.events if "fell back" in e) + station.envelope.raised
 
 
 def _targets_msg(stamp_ns: int, points: tuple[tuple[float, float, float], ...]) -> OperatorTargets:
@@ -258,6 +259,7 @@ def flight_figures(flown: FlownFlight) -> dict[str, Any]:
         "deadline_misses": int(np.sum(res.solve_time_s[called] > dt)),
         "solve_time_p99_ms": float(np.percentile(res.solve_time_s[called], 99) * 1e3) if called.any() else None,
         "wind_estimate_rms_m_s": _wind_error(flown), "warnings": count_warnings_summary(res.station_summary),
+        "advisories": int(res.station_summary.get("advisories_raised", 0)),
         "blown_away_silently": op.blown_away, "final_state": str(res.station_summary["state"]),
         "flight_s": float(len(res.t_s) * dt), "wall_s": flown.wall_time_s,
         "per_target": [{"position_ned_m": list(r.position_ned_m), "activated_s": r.activated_s, "reached": r.reached,
@@ -270,7 +272,7 @@ def flight_figures(flown: FlownFlight) -> dict[str, Any]:
 def count_warnings_summary(summary: dict[str, Any]) -> int:
     """:func:`count_warnings` from a station summary (transitions into anything but "armed", fallbacks)."""
     n = sum(1 for t in summary["transitions"] if t["to"] != "armed" and t["from"] != "disarmed")
-    return n + sum(1 for e in summary["events"] if "fell back" in e["text"])
+    return n + sum(1 for e in summary["events"] if "fell back" in e["text"]) + int(summary.get("advisories_raised", 0))
 
 
 def _track(res: ScenarioResult, every_s: float = 1.0) -> list[list[float]]:

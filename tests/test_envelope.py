@@ -1,0 +1,84 @@
+"""The envelope: what the airframe holds in wind, and the station saying so (gcs.envelope)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from blimp.params import THESIS_BLIMP
+from blimp.vehicle import FINNED_BLIMP
+from blimp.wire import Advisory, decode, encode
+from controllers.registry import build_controller
+from gcs.envelope import Envelope, EnvelopeConfig, holdable_wind_m_s
+from studies.harness import ScenarioResult, run_scenario
+from studies.scenarios import get_scenario
+
+S = 1_000_000_000
+
+
+def test_the_thesis_airframe_holds_about_2_2_m_s_and_the_finned_more() -> None:
+    thesis = holdable_wind_m_s(THESIS_BLIMP)
+    assert 2.0 <= thesis <= 2.3  # the first head wind without a trim within ±5 N (the gap up to ~2.9 m/s)
+    assert holdable_wind_m_s(FINNED_BLIMP) > thesis
+
+
+def test_wind_beyond_the_envelope_is_said_at_once_and_cleared_without_flicker() -> None:
+    env = Envelope(EnvelopeConfig(holdable_wind_m_s=2.0), THESIS_BLIMP)
+    assert env.update(0, (0.0, -1.0, 0.0), None, None, False) is None  # all clear and nothing to say
+    msg = env.update(1 * S, (0.0, -1.9, 0.0), None, None, False)  # 1.9 >= 0.9 × 2.0, before any flight
+    assert isinstance(msg, Advisory) and msg.active == ("wind_beyond_envelope",)
+    assert "1.9 m/s" in msg.text and "2.0 m/s" in msg.text
+    assert decode(encode(msg)) == msg
+    assert env.update(1 * S + S // 2, (0.0, -1.9, 0.0), None, None, False) is None  # repeated at 1 Hz only
+    assert env.update(2 * S, (0.0, -1.9, 0.0), None, None, False) is not None
+    held = env.update(3 * S, (0.0, -1.0, 0.0), None, None, False)  # below again: held for 3 s, worst named
+    assert held is not None and held.active == ("wind_beyond_envelope",) and "1.9 m/s" in held.text
+    cleared = env.update(6 * S, (0.0, -1.0, 0.0), None, None, False)
+    assert cleared is not None and cleared.active == () and cleared.text == ""
+    assert env.raised == 1
+
+
+def test_off_the_reference_is_said_from_3_m_when_flying_only() -> None:
+    env = Envelope(EnvelopeConfig(holdable_wind_m_s=2.0), THESIS_BLIMP)
+    assert env.update(0, None, (0.0, 3.5, -2.0), (0.0, 0.0, -2.0), False) is None  # not flying: no reference
+    msg = env.update(S, None, (0.0, 3.5, -2.0), (0.0, 0.0, -2.0), True)
+    assert msg is not None and msg.active == ("off_reference",) and msg.off_reference_m == pytest.approx(3.5)
+    assert "3.5 m" in msg.text
+    assert math.isnan(msg.wind_m_s)
+
+
+def test_bad_envelope_settings_name_the_field() -> None:
+    with pytest.raises(ValueError, match="off_reference_m"):
+        EnvelopeConfig(off_reference_m=0.0).validate()
+    with pytest.raises(ValueError, match="wind_margin"):
+        EnvelopeConfig(wind_margin=1.5).validate()
+
+
+def test_the_station_says_so_before_the_wind_blows_it_5_m_off() -> None:
+    """The real station (studies.harness) in a 4 m/s side wind it cannot hold: the advisory comes first."""
+    family = get_scenario("station_wind")
+    sc = next(m for m in family.members if m.name.endswith("from090_4mps"))
+    r = run_scenario(sc, lambda p: build_controller("pid", p), controller_name="pid")
+    assert isinstance(r, ScenarioResult)
+    dist = r.position_error_m()
+    assert float(np.max(dist)) > 5.0, "the scenario was meant to be beyond the envelope"
+    t_off = float(r.t_s[np.argmax(dist > 5.0)])
+    said = [e for e in r.station_summary["events"] if e["text"].startswith("advisory: ")]
+    assert said, "the station never said anything"
+    assert said[0]["stamp_ns"] * 1e-9 < t_off
+    assert r.station_summary["advisories_raised"] >= 1
+
+
+def test_the_dashboard_shows_a_raised_advisory_as_a_banner() -> None:
+    from types import SimpleNamespace
+
+    from web.app import Dashboard
+
+    fake = SimpleNamespace(replay=None, config=SimpleNamespace(vehicle_id="blimp1"))
+    adv = Advisory(0, ("off_reference",), "blown off: 3.4 m from the reference", 1.2, 2.2, 3.4)
+    html_on = Dashboard._banner_html(fake, adv)  # type: ignore[arg-type]
+    assert 'id="blimp-advisory"' in html_on and "blown off: 3.4 m" in html_on and "LIVE: blimp1" in html_on
+    clear = Advisory(1, (), "", 1.2, 2.2, 0.5)
+    assert 'id="blimp-advisory"' not in Dashboard._banner_html(fake, clear)  # type: ignore[arg-type]
