@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import contextlib
 import json
+import logging
 import math
 import multiprocessing as mp
 import os
@@ -45,6 +46,8 @@ TaskArgs = tuple[dict[str, Any], str, str]
 def flight_task(args: TaskArgs) -> Record:
     """Fly one plan (in a worker) and return its record; a failed flight leaves ``LOGS/<key>.mcap``."""
     plan_d, logs_dir, hook = args
+    # the station's advisories and events are counted in the record; in a worker they are not for the terminal
+    logging.getLogger("gcs").setLevel(logging.ERROR)
     if hook:
         os.environ[CRASH_ENV] = hook
     plan = FlightPlan.from_dict(plan_d)
