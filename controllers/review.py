@@ -19,7 +19,8 @@ a status (``pass`` / ``warn`` / ``fail``), the numbers it is based on and a mess
   leaves no output error (offset-free). Not the turning designs (``heading.turn_first_rad``): they
   run only until the nose is round (and off the wind no heading is a steady state).
 * **Detectability**: rank test of the disturbance-augmented model at every operating point.
-* **Hard MV constraints**: force limits positive, every trim force inside them (with margin).
+* **Hard MV constraints**: force limits positive, the hover trim inside them (fail), every scheduled trim
+  inside them (warn: a head wind the model cannot hold station in; with margin).
 * **Other hard constraints**: move limits can reach the trims within the control horizon.
 * **Soft constraints**: bounds consistent, trims inside them, the slack penalty large against the
   output weights and exact (linear term).
@@ -431,9 +432,14 @@ def _check_hard_mv(ctrl: LinearMpc) -> Check:
             "worst_point_m_s": ctrl._specs[worst][1]}
     if np.any(lim <= 0) or not np.all(np.isfinite(lim)):
         return Check("Hard MV constraints", FAIL, "force limits must be finite and > 0", nums)
-    if ratios[worst] > 1.0:
-        return Check("Hard MV constraints", FAIL, f"trim force outside the hard limits at {ctrl._specs[worst][1]} m/s: "
+    over = sorted(ctrl._specs[i][1] for i, r in enumerate(ratios) if r > 1.0)
+    nums["untrimmable_from_m_s"] = over[0] if over else None
+    if over and over[0] <= 0.0:
+        return Check("Hard MV constraints", FAIL, "trim force outside the hard limits at hover: "
                      "the bounds conflict with the equilibrium", nums)
+    if over:  # the top of the schedule: a wind this model cannot hold station in, whatever the controller
+        return Check("Hard MV constraints", WARN, f"no trim inside the hard limits from {over[0]:g} m/s head wind: "
+                     "this model holds station only below it", nums)
     if ratios[worst] > 0.9:
         return Check("Hard MV constraints", WARN, "trim force within 10 % of a limit: little authority left", nums)
     return Check("Hard MV constraints", PASS, "every trim force inside the hard limits", nums)

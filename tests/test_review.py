@@ -8,6 +8,7 @@ from dataclasses import replace
 
 import pytest
 
+from blimp.params import THESIS_BLIMP
 from controllers.mpc import LinearMpc, MpcConfig
 from controllers.review import FAIL, PASS, WARN, review
 from studies.bench_controllers import blas_threads
@@ -78,3 +79,17 @@ def test_thesis_literal_matlab_weights_are_flagged() -> None:
     assert rep.check("QP Hessian matrix validity").status == FAIL
     assert rep.check("QP Hessian matrix validity").numbers["max_condition_number"] > 1e12
     assert rep.check("Closed-loop nominal stability").status == FAIL
+
+
+def test_a_model_that_cannot_trim_the_top_of_the_schedule_warns_but_flies() -> None:
+    """Drag x1.2 (a campaign's model mismatch): no trim inside ±5 N at the 8 m/s point; a head wind this model
+    cannot hold station in whatever the controller, so a warning, not a refusal to arm."""
+    from controllers.registry import build_controller
+    from gcs.runner import review_verdict
+    from studies.harness import Mismatch
+
+    params = Mismatch(mass=1.0, added_mass=1.0, drag=1.2).apply(THESIS_BLIMP)
+    ctrl = build_controller("mpc", params)
+    assert review_verdict("mpc", ctrl) == "warn"
+    check = next(c for c in review(ctrl, params).checks if c.name == "Hard MV constraints")
+    assert check.numbers["untrimmable_from_m_s"] == 8.0 and "from 8 m/s" in check.message
