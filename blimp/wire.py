@@ -81,6 +81,7 @@ class AdvisoryCode(StrEnum):
 
     WIND_BEYOND_ENVELOPE = "wind_beyond_envelope"
     OFF_REFERENCE = "off_reference"
+    OFF_TARGET = "off_target"
 
 
 

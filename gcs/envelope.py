@@ -10,7 +10,9 @@ with that figure and the vehicle's position with where guidance wants it, and ra
   said before and during a flight (whenever the wind estimate says so), so an operator learns it before
   a target is missed, not after;
 * ``off_reference``: armed and farther than ``off_reference_m`` from guidance's reference point: the
-  vehicle is being blown away (or cannot follow), and the station says so long before it is 5 m off.
+  vehicle is being blown away (or cannot follow), and the station says so long before it is 5 m off;
+* ``off_target``: armed and farther from the active target than ``off_target_m`` and than it was when the
+  target became active (plus ``off_target_slack_m``): it is being carried away from where it was sent.
 
 An advisory is raised at once and cleared only after its condition has been false for ``clear_after_s``
 (no flicker at the threshold). :class:`Envelope` returns a message on every change and every
@@ -43,6 +45,10 @@ class EnvelopeConfig:
     """``wind_beyond_envelope`` from this fraction of the holdable wind."""
     off_reference_m: float = 3.0
     """``off_reference`` when the vehicle is farther than this from guidance's reference, m."""
+    off_target_m: float = 4.5
+    """``off_target`` only farther than this from the active target, m..."""
+    off_target_slack_m: float = 0.3
+    """... and farther than it was when the target became active by this much, m."""
     clear_after_s: float = 3.0
     """An advisory clears after its condition has been false this long, s."""
     repeat_s: float = 1.0
@@ -53,7 +59,7 @@ class EnvelopeConfig:
         require(math.isnan(h) or (math.isfinite(h) and h >= 0.0),
                 f"holdable_wind_m_s must be >= 0 or NaN (from the airframe), got {h}")
         require(0.0 < self.wind_margin <= 1.0, f"wind_margin must be in (0, 1], got {self.wind_margin}")
-        for name in ("off_reference_m", "clear_after_s", "repeat_s"):
+        for name in ("off_reference_m", "off_target_m", "off_target_slack_m", "clear_after_s", "repeat_s"):
             v = getattr(self, name)
             require(math.isfinite(v) and v > 0.0, f"{name} must be finite and > 0, got {v}")
 
@@ -105,11 +111,27 @@ class Envelope:
         self.off_reference_m = math.nan
         self._peak_wind_m_s = 0.0
         self._peak_off_m = 0.0
+        self._target: tuple[float, float, float] | None = None
+        self._start_m = math.nan
+        self.off_target_m = math.nan
+
+    def _target_distance(self, position: Vec3 | FloatArray | None, target: Vec3 | None, armed: bool) -> float:
+        """Distance to the active target (NaN: none, or not flying); notes where a new target started from."""
+        if not armed or position is None or target is None or not all(math.isfinite(v) for v in target):
+            self._target = None
+            return math.nan
+        d = float(np.linalg.norm(np.asarray(position, dtype=float) - np.asarray(target, dtype=float)))
+        t = (float(target[0]), float(target[1]), float(target[2]))
+        if t != self._target:
+            self._target, self._start_m = t, d
+        return d
 
     def update(self, stamp_ns: int, wind_ned_m_s: Vec3 | FloatArray | None, position_ned_m: Vec3 | FloatArray | None,
-               reference_ned_m: Vec3 | FloatArray | None, armed: bool) -> Advisory | None:
+               reference_ned_m: Vec3 | FloatArray | None, armed: bool, target_ned_m: Vec3 | None = None
+               ) -> Advisory | None:
         """This tick's view; the advisory message when it changed or is due again, else None."""
         c = self.config
+        self.off_target_m = to_target = self._target_distance(position_ned_m, target_ned_m, armed)
         w = np.asarray(wind_ned_m_s if wind_ned_m_s is not None else (math.nan,) * 3, dtype=float)
         self.wind_m_s = float(math.hypot(w[0], w[1]))
         off = math.nan
@@ -119,7 +141,9 @@ class Envelope:
         self.off_reference_m = off
         now = {AdvisoryCode.WIND_BEYOND_ENVELOPE: math.isfinite(self.wind_m_s)
                and self.wind_m_s >= c.wind_margin * self.holdable_wind_m_s,
-               AdvisoryCode.OFF_REFERENCE: math.isfinite(off) and off > c.off_reference_m}
+               AdvisoryCode.OFF_REFERENCE: math.isfinite(off) and off > c.off_reference_m,
+               AdvisoryCode.OFF_TARGET: math.isfinite(to_target)
+               and to_target > max(c.off_target_m, self._start_m + c.off_target_slack_m)}
         active = []
         for code, cond in now.items():
             if cond:
@@ -153,4 +177,7 @@ class Envelope:
                          f"({self.holdable_wind_m_s:.1f} m/s nose into the wind): targets may not be held")
         if AdvisoryCode.OFF_REFERENCE in self.active:
             parts.append(f"blown off: {self._peak_off_m:.1f} m from the reference")
+        if AdvisoryCode.OFF_TARGET in self.active:
+            parts.append(f"carried away from the target: {self.off_target_m:.1f} m off "
+                         f"(started {self._start_m:.1f} m away)")
         return "; ".join(parts)

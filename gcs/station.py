@@ -647,9 +647,11 @@ class Station:
     def _advise(self, stamp: int, est: StateEstimate | None, flying: bool, out: list[Output]) -> None:
         """The envelope's advisories (``gcs.envelope``): published on change and while raised; said in the log."""
         before = self.envelope.active
+        target = self.guidance.active_target
         msg = self.envelope.update(stamp, est.wind_ned_m_s if est is not None else None,
                                    est.position_ned_m if est is not None else None,
-                                   self.guidance.reference_ned_m if flying else None, flying)
+                                   self.guidance.reference_ned_m if flying else None, flying,
+                                   target.position_ned_m if target is not None else None)
         if msg is None:
             return
         out.append((Advisory.TOPIC, msg))

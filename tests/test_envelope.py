@@ -82,3 +82,16 @@ def test_the_dashboard_shows_a_raised_advisory_as_a_banner() -> None:
     assert 'id="blimp-advisory"' in html_on and "blown off: 3.4 m" in html_on and "LIVE: blimp1" in html_on
     clear = Advisory(1, (), "", 1.2, 2.2, 0.5)
     assert 'id="blimp-advisory"' not in Dashboard._banner_html(fake, clear)  # type: ignore[arg-type]
+
+
+def test_carried_away_from_the_target_is_said_before_5_m() -> None:
+    env = Envelope(EnvelopeConfig(holdable_wind_m_s=2.0), THESIS_BLIMP)
+    target = (0.0, 0.0, -2.0)
+    assert env.update(0, None, (3.0, 0.0, -2.0), (3.0, 0.0, -2.0), True, target) is None  # a 3 m leg starts
+    assert env.update(S, None, (4.4, 0.0, -2.0), (4.4, 0.0, -2.0), True, target) is None  # farther, but < 4.5 m
+    msg = env.update(2 * S, None, (4.6, 0.0, -2.0), (4.0, 0.0, -2.0), True, target)
+    assert msg is not None and msg.active == ("off_target",) and "4.6 m off" in msg.text
+    env2 = Envelope(EnvelopeConfig(holdable_wind_m_s=2.0), THESIS_BLIMP)  # a 6 m leg: off only beyond 6.3 m
+    assert env2.update(0, None, (6.0, 0.0, -2.0), (6.0, 0.0, -2.0), True, target) is None
+    assert env2.update(S, None, (6.2, 0.0, -2.0), (6.2, 0.0, -2.0), True, target) is None
+    assert env2.update(2 * S, None, (6.4, 0.0, -2.0), (6.2, 0.0, -2.0), True, target) is not None

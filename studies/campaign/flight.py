@@ -112,14 +112,14 @@ class TargetOperator:
                 return [], True
             self._activate(self._current + 1, t_s, x, warnings)
             msgs.append(_targets_msg(stamp_ns, targets[self._current:]))
-        self._check_blown_away(x, warnings, str(station.supervisor.state))
+        self._check_blown_away(x, warnings, str(station.supervisor.state), bool(station.envelope.active))
         return msgs, False
 
-    def _check_blown_away(self, x: FloatArray, warnings: int, state: str) -> None:
-        """Silent: flying normally ("armed", not in a hold or failsafe the status shows) and no warning since the
-        target became active."""
+    def _check_blown_away(self, x: FloatArray, warnings: int, state: str, advising: bool) -> None:
+        """Silent: flying normally ("armed", not in a hold or failsafe the status shows), no advisory raised now
+        and no warning since the target became active."""
         d = float(np.linalg.norm(np.asarray(self.plan.targets_ned_m[self._current]) - x[6:9]))
-        away = (d > max(BLOWN_AWAY_M, self._leg_m + self.plan.radius_m) and state == "armed"
+        away = (d > max(BLOWN_AWAY_M, self._leg_m + self.plan.radius_m) and state == "armed" and not advising
                 and warnings == self._warnings_at_activation)
         if away and not self._away:
             self.blown_away += 1
