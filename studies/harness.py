@@ -5,7 +5,8 @@
 * the plant: :class:`plant_emulator.sim.PlantSimulator` (nonlinear 6-DOF model at 100 Hz, motor
   lag and ±5 N saturation, the scenario's wind, VICON markers with 1 mm noise and occlusions);
 * the estimator: :class:`gcs.estimator.ViconEstimator` fed every VICON frame (and optionally the
-  gyro), queried at each control tick; or ``estimator="truth"``: the true state and wind;
+  gyro), queried at each control tick; ``estimator="truth"``: the true state and wind; or
+  ``estimator="gps_imu"``: the station's GPS/IMU estimator on the emulated GNSS, IMU and altimeter;
 * the controller at a fixed rate (default 10 Hz): at tick ``t_k`` it gets the estimate and the
   reference at ``t_k`` and ``dt_s``; its force is applied for the next control period. When it
   fails (``ok=False``) or the estimate is unhealthy the last command is held (counted).
@@ -40,7 +41,9 @@ from blimp.linearize import hover_trim
 from blimp.model import AirshipModel
 from blimp.params import K_DLIN, K_KAX, K_KCR, THESIS_BLIMP, AirshipParams, ModelConstants
 from blimp.wire import (
+    AltimeterSample,
     ForceCommand,
+    GpsFix,
     ImuSample,
     OperatorCommand,
     OperatorTargets,
@@ -257,8 +260,8 @@ def run_scenario(scenario: Scenario | ScenarioFamily, controller: Controller | C
     ``controller`` is a controller object (``reset(F0)`` before each run, F0 the initial motor force)
     or a factory taking the model
     parameters (required with ``mismatch``: the factory receives ``mismatch.apply(plant_params)``).
-    ``estimator``: ``"vicon"`` (markers → :class:`ViconEstimator`) or ``"truth"``. ``use_imu`` also
-    feeds the emulated gyro to the estimator. ``wind_sensor`` fills the VICON estimate's wind (NaN:
+    ``estimator``: ``"vicon"`` (markers → :class:`ViconEstimator`), ``"truth"`` or ``"gps_imu"`` (outdoors).
+    ``use_imu`` also feeds the emulated gyro to the estimator. ``wind_sensor`` fills the VICON estimate's wind (NaN:
     not observable from markers) with the true wind, as an ideal anemometer would, so a controller's
     use of the wind can be judged apart from wind estimation. Same seed, same run.
     """
@@ -286,6 +289,9 @@ def run_scenario(scenario: Scenario | ScenarioFamily, controller: Controller | C
                     controller_name=controller_name)
 
 
+ESTIMATORS = ("vicon", "truth", "gps_imu")
+"""What a scenario's station estimates from: VICON markers, the plant's true state, or (outdoors) the emulated
+GNSS fixes, IMU and altimeter through the station's GPS/IMU estimator."""
 LAB_GEOFENCE = GeofenceConfig(north_m=(-1000.0, 1000.0), east_m=(-1000.0, 1000.0), down_m=(-200.0, 1.0))
 """The scenarios fly in open air (the thesis's 200 s forward flight covers 200 m): the station's geofence
 is this box, so a scenario measures the controller, not the lab's walls."""
@@ -389,8 +395,8 @@ def _run_one(scenario: Scenario, controller: Controller | ControllerFactory, *, 
     targets ``operator.act`` sends (and the flight ends early when it says so). ``tap`` sees every
     message in and out of the station; ``configure`` adjusts the station's config (e.g. guidance).
     """
-    if estimator not in ("vicon", "truth"):
-        raise ValueError(f"estimator must be 'vicon' or 'truth', got {estimator!r}")
+    if estimator not in ESTIMATORS:
+        raise ValueError(f"estimator must be one of {', '.join(ESTIMATORS)}, got {estimator!r}")
     n_sub_f = physics_rate_hz / control_rate_hz
     n_sub = round(n_sub_f)
     if n_sub < 1 or abs(n_sub - n_sub_f) > 1e-9 * n_sub_f:
@@ -407,8 +413,9 @@ def _run_one(scenario: Scenario, controller: Controller | ControllerFactory, *, 
     name = str(controller_name or getattr(ctrl, "name", type(ctrl).__name__))
 
     vicon_cfg = vicon or ViconConfig()
-    sensors = SensorsConfig(vicon=vicon_cfg, imu=ImuConfig(enabled=use_imu), gps=GpsConfig(enabled=False),
-                            altimeter=AltimeterConfig(enabled=False))
+    outdoors = estimator == "gps_imu"  # the station's GPS/IMU estimator on the emulated GNSS, IMU and altimeter
+    sensors = SensorsConfig(vicon=replace(vicon_cfg, enabled=not outdoors), imu=ImuConfig(enabled=use_imu or outdoors),
+                            gps=GpsConfig(enabled=outdoors), altimeter=AltimeterConfig(enabled=outdoors))
     x0, f0 = _initial_state(scenario, plant_params)
     sim = PlantSimulator(PlantConfig(physics_rate_hz=physics_rate_hz, seed=seed,
                                      initial_altitude_m=max(0.0, scenario.initial.altitude_m),
@@ -421,6 +428,8 @@ def _run_one(scenario: Scenario, controller: Controller | ControllerFactory, *, 
     cfg = harness_station_config(name, control_rate_hz=control_rate_hz, use_imu=use_imu,
                                  estimator_config=estimator_config or ViconEstimatorConfig.from_vicon(vicon_cfg),
                                  fallback=name if name not in REGISTRY else None)
+    if outdoors:
+        cfg = replace(cfg, estimator_source="gps_imu")
     if configure is not None:
         cfg = configure(cfg)
     built: dict[str, Controller] = {name: ctrl}
@@ -542,9 +551,17 @@ def _run_one(scenario: Scenario, controller: Controller | ControllerFactory, *, 
                     if tap is not None:
                         tap(ImuSample.TOPIC, m, m.stamp_ns)
                     station.on_imu(m, m.stamp_ns)
+                elif isinstance(m, GpsFix):
+                    if tap is not None:
+                        tap(GpsFix.TOPIC, m, m.stamp_ns)
+                    station.on_gps(m, m.stamp_ns)
+                elif isinstance(m, AltimeterSample):
+                    if tap is not None:
+                        tap(AltimeterSample.TOPIC, m, m.stamp_ns)
+                    station.on_altimeter(m, m.stamp_ns)
     wall = time.perf_counter() - wall0
     kind = estimator + ("+wind" if wind_sensor and estimator == "vicon" else "")
-    est_stats = asdict(station.estimator.stats) if truth is None else {}
+    est_stats = asdict(station.estimator.stats) if truth is None and not outdoors else {}
     cut = slice(0, K)
     return ScenarioResult(
         scenario, name, seed, kind, dt_ctrl, t_s[cut], xs[cut], vg[cut], refs[cut], f_cmd[cut], f_app[cut],

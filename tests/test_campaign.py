@@ -60,7 +60,7 @@ def one_worker(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, list[dic
     ({"wind": {"speed_m_s": [2.0, 1.0]}}, r"campaign\.wind\.speed_m_s: range reversed \(2 > 1\)"),
     ({"flights_per_controller": 0}, r"campaign\.flights_per_controller: must be in \[1, "),
     ({"controllers": ["pid", "nope"]}, r"campaign\.controllers: unknown controller 'nope'"),
-    ({"estimator": "gps"}, r"campaign\.estimator: 'gps' is not yet drivable"),
+    ({"estimator": "sonar"}, r"campaign\.estimator: expected one of vicon, gps, truth, got 'sonar'"),
     ({"start": {"mode": "sky"}}, r"campaign\.start\.mode: expected one of air, ground"),
     ({"mission": {"targets": [3, 1]}}, r"campaign\.mission\.targets: range reversed"),
     ({"airframe": "no_such_vehicle.toml"}, r"airframe: .*no_such_vehicle"),
@@ -265,3 +265,18 @@ def test_the_robust_tuning_cost_and_settings() -> None:
     table = settings_of(cfg)
     assert build_controller("pid", settings=table).config == cfg  # type: ignore[attr-defined]
     assert gain_value(cfg, "lateral.kp") == cfg.lateral.kp
+
+
+def test_an_outdoor_flight_flies_on_the_gps_imu_estimate(tmp_path: Path) -> None:
+    """estimator = "gps": the station estimates from the emulated GNSS, IMU and altimeter; a 2 m radius."""
+    spec = tiny(estimator="gps", controllers=["pid"], flights_per_controller=1,
+                mission={**TINY["campaign"]["mission"], "radius_m": 2.0, "deadline_s": 30.0})
+    res = run_campaign(spec, tmp_path, workers=1)
+    assert res.complete and res.flown == 1
+    (rec,) = res.records
+    assert rec["status"] == "ok", rec
+    f = rec["figures"]
+    assert f["flight_s"] > 10.0
+    assert f["final_state"] == "armed"  # the GPS estimate stayed healthy: no failsafe
+    assert f["max_excursion_m"] < 20.0  # measured 11.2 m: the PID on a GNSS-grade estimate (1 m white + 1.5 m
+    # wandering per axis, 2 m vertical), not lost; outdoor flight quality is the flight-in-wind issue

@@ -39,6 +39,8 @@ from studies.campaign.spec import resolve_airframe
 from studies.harness import HARNESS_OPERATOR, Mismatch, ScenarioResult, _run_one
 from studies.scenarios import InitialState, Scenario, StepProgram, wind_from
 
+HARNESS_ESTIMATOR = {"vicon": "vicon", "gps": "gps_imu", "truth": "truth"}
+"""A spec's estimator -> the harness's (``studies.harness.ESTIMATORS``)."""
 BLOWN_AWAY_M = 5.0
 """A vehicle farther than this from its active target (and farther than the leg it started) with no
 warning said since the target became active is "blown away silently", m."""
@@ -185,7 +187,7 @@ def fly(plan: FlightPlan) -> FlownFlight:
         return build_controller(plan.controller, params, plan.settings)
 
     t0 = time.perf_counter()
-    res = _run_one(scenario_of(plan), factory, seed=plan.sensor_seed, estimator=plan.estimator,
+    res = _run_one(scenario_of(plan), factory, seed=plan.sensor_seed, estimator=HARNESS_ESTIMATOR[plan.estimator],
                    plant_params=vehicle.airship, mismatch=mismatch, control_rate_hz=plan.control_rate_hz,
                    physics_rate_hz=100.0, vicon=None, estimator_config=None, use_imu=False, wind_sensor=False,
                    controller_name=plan.controller, operator=op, tap=tap, configure=configure)

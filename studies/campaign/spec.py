@@ -19,8 +19,9 @@ from blimp.config import ConfigError
 from blimp.vehicle import FINNED_VEHICLE, THESIS_VEHICLE, VehicleDescription, load_vehicle
 from controllers.registry import REGISTRY
 
-ESTIMATORS = ("vicon", "truth")
-"""Estimators a campaign flight can fly on today (``gps`` is refused: not yet drivable in the harness)."""
+ESTIMATORS = ("vicon", "gps", "truth")
+"""What a campaign flight's station estimates from: VICON markers, the emulated GNSS + IMU + altimeter through the
+station's GPS/IMU estimator (``gps``), or the true state (``truth``)."""
 AIRFRAME_NAMES = {"thesis": THESIS_VEHICLE, "finned": FINNED_VEHICLE}
 START_MODES = ("air", "ground")
 
@@ -283,11 +284,8 @@ def _controllers(t: _Table) -> tuple[str, ...]:
 
 def _estimator(t: _Table) -> str:
     v = t.text("estimator", "vicon")
-    if v in ("gps", "gps_imu"):
-        raise SpecError(f"{t.name('estimator')}: 'gps' is not yet drivable in the lockstep harness (it feeds "
-                        "VICON markers or the truth only); use 'vicon' or 'truth'")
     if v not in ESTIMATORS:
-        raise SpecError(f"{t.name('estimator')}: expected one of vicon, truth (gps: not yet), got {v!r}")
+        raise SpecError(f"{t.name('estimator')}: expected one of {', '.join(ESTIMATORS)}, got {v!r}")
     return v
 
 
