@@ -15,8 +15,8 @@ with that figure and the vehicle's position with where guidance wants it, and ra
   target became active (plus ``off_target_slack_m``): it is being carried away from where it was sent.
 
 An advisory is raised at once and cleared only after its condition has been false for ``clear_after_s``
-(no flicker at the threshold). :class:`Envelope` returns a message on every change and every
-``repeat_s`` while one is raised.
+(no flicker at the threshold). :class:`Envelope` returns a message on its first view (all clear or
+not), on every change and every ``repeat_s`` while one is raised.
 """
 
 from __future__ import annotations
@@ -164,7 +164,8 @@ class Envelope:
         self.raised += sum(1 for a in new if a not in self.active)
         self.active = new
         self.text = self._sentence()
-        due = bool(new) and (self._next_ns is None or stamp_ns >= self._next_ns)
+        # the first view is said too (all clear or not): listeners and the log learn the state from the start
+        due = self._next_ns is None or (bool(new) and stamp_ns >= self._next_ns)
         if not (changed or due):
             return None
         self._next_ns = stamp_ns + round(c.repeat_s * 1e9)

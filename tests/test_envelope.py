@@ -26,7 +26,9 @@ def test_the_thesis_airframe_holds_about_2_2_m_s_and_the_finned_more() -> None:
 
 def test_wind_beyond_the_envelope_is_said_at_once_and_cleared_without_flicker() -> None:
     env = Envelope(EnvelopeConfig(holdable_wind_m_s=2.0), THESIS_BLIMP)
-    assert env.update(0, (0.0, -1.0, 0.0), None, None, False) is None  # all clear and nothing to say
+    first = env.update(0, (0.0, -1.0, 0.0), None, None, False)  # the first view is said, all clear
+    assert first is not None and first.active == () and first.text == ""
+    assert env.update(S // 2, (0.0, -1.0, 0.0), None, None, False) is None  # all clear and nothing new
     msg = env.update(1 * S, (0.0, -1.9, 0.0), None, None, False)  # 1.9 >= 0.9 × 2.0, before any flight
     assert isinstance(msg, Advisory) and msg.active == ("wind_beyond_envelope",)
     assert "1.9 m/s" in msg.text and "2.0 m/s" in msg.text
@@ -42,7 +44,7 @@ def test_wind_beyond_the_envelope_is_said_at_once_and_cleared_without_flicker() 
 
 def test_off_the_reference_is_said_from_3_m_when_flying_only() -> None:
     env = Envelope(EnvelopeConfig(holdable_wind_m_s=2.0), THESIS_BLIMP)
-    assert env.update(0, None, (0.0, 3.5, -2.0), (0.0, 0.0, -2.0), False) is None  # not flying: no reference
+    assert env.update(0, None, (0.0, 3.5, -2.0), (0.0, 0.0, -2.0), False).active == ()  # type: ignore[union-attr]
     msg = env.update(S, None, (0.0, 3.5, -2.0), (0.0, 0.0, -2.0), True)
     assert msg is not None and msg.active == ("off_reference",) and msg.off_reference_m == pytest.approx(3.5)
     assert "3.5 m" in msg.text
@@ -87,11 +89,11 @@ def test_the_dashboard_shows_a_raised_advisory_as_a_banner() -> None:
 def test_carried_away_from_the_target_is_said_before_5_m() -> None:
     env = Envelope(EnvelopeConfig(holdable_wind_m_s=2.0), THESIS_BLIMP)
     target = (0.0, 0.0, -2.0)
-    assert env.update(0, None, (3.0, 0.0, -2.0), (3.0, 0.0, -2.0), True, target) is None  # a 3 m leg starts
+    assert env.update(0, None, (3.0, 0.0, -2.0), (3.0, 0.0, -2.0), True, target).active == ()  # type: ignore[union-attr]
     assert env.update(S, None, (4.4, 0.0, -2.0), (4.4, 0.0, -2.0), True, target) is None  # farther, but < 4.5 m
     msg = env.update(2 * S, None, (4.6, 0.0, -2.0), (4.0, 0.0, -2.0), True, target)
     assert msg is not None and msg.active == ("off_target",) and "4.6 m off" in msg.text
     env2 = Envelope(EnvelopeConfig(holdable_wind_m_s=2.0), THESIS_BLIMP)  # a 6 m leg: off only beyond 6.3 m
-    assert env2.update(0, None, (6.0, 0.0, -2.0), (6.0, 0.0, -2.0), True, target) is None
+    assert env2.update(0, None, (6.0, 0.0, -2.0), (6.0, 0.0, -2.0), True, target).active == ()  # type: ignore[union-attr]
     assert env2.update(S, None, (6.2, 0.0, -2.0), (6.2, 0.0, -2.0), True, target) is None
     assert env2.update(2 * S, None, (6.4, 0.0, -2.0), (6.2, 0.0, -2.0), True, target) is not None

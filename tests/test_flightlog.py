@@ -420,7 +420,9 @@ def test_read_log_refuses_a_damaged_chunk_and_salvage_keeps_the_others() -> None
     assert len(chunks) >= 3
     p, n = chunks[1]
     damaged[p + 9 + n // 2] ^= 0xFF
-    with pytest.raises(FlightLogError, match=r"1 damaged chunk\(s\), chunk ending at byte \d+: CRCValidationError"):
+    # a flipped byte in a zstd chunk is caught by the decompressor or by the CRC, whichever meets it first
+    damaged_msg = r"1 damaged chunk\(s\), chunk ending at byte \d+: (CRCValidationError|ZstdError)"
+    with pytest.raises(FlightLogError, match=damaged_msg):
         read_log(io.BytesIO(bytes(damaged)))
     out = io.BytesIO()
     res = salvage(io.BytesIO(bytes(damaged)), out)
