@@ -13,7 +13,7 @@ from blimp.wire import Advisory, decode, encode
 from controllers.registry import build_controller
 from gcs.envelope import Envelope, EnvelopeConfig, holdable_wind_m_s
 from studies.harness import ScenarioResult, run_scenario
-from studies.scenarios import get_scenario
+from studies.scenarios import ScenarioFamily, get_scenario
 
 S = 1_000_000_000
 
@@ -61,6 +61,7 @@ def test_bad_envelope_settings_name_the_field() -> None:
 def test_the_station_says_so_before_the_wind_blows_it_5_m_off() -> None:
     """The real station (studies.harness) in a 4 m/s side wind it cannot hold: the advisory comes first."""
     family = get_scenario("station_wind")
+    assert isinstance(family, ScenarioFamily)
     sc = next(m for m in family.members if m.name.endswith("from090_4mps"))
     r = run_scenario(sc, lambda p: build_controller("pid", p), controller_name="pid")
     assert isinstance(r, ScenarioResult)

@@ -91,5 +91,6 @@ def test_a_model_that_cannot_trim_the_top_of_the_schedule_warns_but_flies() -> N
     params = Mismatch(mass=1.0, added_mass=1.0, drag=1.2).apply(THESIS_BLIMP)
     ctrl = build_controller("mpc", params)
     assert review_verdict("mpc", ctrl) == "warn"
+    assert isinstance(ctrl, LinearMpc)
     check = next(c for c in review(ctrl, params).checks if c.name == "Hard MV constraints")
     assert check.numbers["untrimmable_from_m_s"] == 8.0 and "from 8 m/s" in check.message
