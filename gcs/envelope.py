@@ -180,5 +180,6 @@ class Envelope:
             parts.append(f"blown off: {self._peak_off_m:.1f} m from the reference")
         if AdvisoryCode.OFF_TARGET in self.active:
             parts.append(f"carried away from the target: {self.off_target_m:.1f} m off "
-                         f"(started {self._start_m:.1f} m away)")
+                         f"(started {self._start_m:.1f} m away)" if math.isfinite(self.off_target_m)
+                         else "was carried away from the target")
         return "; ".join(parts)
