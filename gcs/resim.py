@@ -119,12 +119,8 @@ def resimulate(log: Any, controller: str, config: Any = None) -> ResimResult:
                 next_tick += period_ns
             continue
         now = clock_ns if clock_ns is not None else 0
-        if isinstance(msg, wire.ImuSample):
-            station.on_imu(msg, msg.stamp_ns)
-        elif isinstance(msg, wire.GpsFix):
-            station.on_gps(msg, msg.stamp_ns)
-        elif isinstance(msg, wire.AltimeterSample):
-            station.on_altimeter(msg, msg.stamp_ns)
+        if isinstance(msg, wire.ImuSample | wire.GpsFix | wire.AltimeterSample):
+            station.on_sensor(msg, msg.stamp_ns)
         elif isinstance(msg, wire.VehicleStatus):
             station.on_vehicle_status(msg, now)
             for held in pending:  # operator input recorded before the station's first link report

@@ -408,6 +408,17 @@ class Station:
         if self.gps is not None:
             self.gps.update_altimeter(msg)
 
+    def on_sensor(self, msg: wire.SensorMessage, rx_ns: int, replay: bool = False) -> None:
+        """Any sensor sample, to its ``on_*`` by type (VICON, IMU, GPS, altimeter)."""
+        if isinstance(msg, ViconMarkers):
+            self.on_vicon(msg, rx_ns, replay)
+        elif isinstance(msg, ImuSample):
+            self.on_imu(msg, rx_ns, replay)
+        elif isinstance(msg, GpsFix):
+            self.on_gps(msg, rx_ns, replay)
+        else:
+            self.on_altimeter(msg, rx_ns, replay)
+
     def on_vehicle_status(self, msg: VehicleStatus, rx_ns: int, replay: bool = False) -> None:
         self._mark(replay, rx_ns)
         self._status = msg

@@ -41,9 +41,7 @@ from blimp.linearize import hover_trim
 from blimp.model import AirshipModel
 from blimp.params import K_DLIN, K_KAX, K_KCR, THESIS_BLIMP, AirshipParams, ModelConstants
 from blimp.wire import (
-    AltimeterSample,
     ForceCommand,
-    GpsFix,
     ImuSample,
     OperatorCommand,
     OperatorTargets,
@@ -543,22 +541,9 @@ def _run_one(scenario: Scenario, controller: Controller | ControllerFactory, *, 
         wind_now = chunk.wind_ned_m_s[-1]
         if truth is None:
             for m in chunk.messages:
-                if isinstance(m, ViconMarkers):
-                    if tap is not None:
-                        tap(ViconMarkers.TOPIC, m, m.stamp_ns)
-                    station.on_vicon(m, m.stamp_ns)
-                elif isinstance(m, ImuSample):
-                    if tap is not None:
-                        tap(ImuSample.TOPIC, m, m.stamp_ns)
-                    station.on_imu(m, m.stamp_ns)
-                elif isinstance(m, GpsFix):
-                    if tap is not None:
-                        tap(GpsFix.TOPIC, m, m.stamp_ns)
-                    station.on_gps(m, m.stamp_ns)
-                elif isinstance(m, AltimeterSample):
-                    if tap is not None:
-                        tap(AltimeterSample.TOPIC, m, m.stamp_ns)
-                    station.on_altimeter(m, m.stamp_ns)
+                if tap is not None:
+                    tap(type(m).TOPIC, m, m.stamp_ns)
+                station.on_sensor(m, m.stamp_ns)
     wall = time.perf_counter() - wall0
     kind = estimator + ("+wind" if wind_sensor and estimator == "vicon" else "")
     est_stats = asdict(station.estimator.stats) if truth is None and not outdoors else {}

@@ -183,6 +183,8 @@ def summary_line(m: dict[str, Any]) -> str:
             f"{_fmt(m['realtime_factor'], '.0f')}× real time")
 
 
+SHORT_OUTPUT_NAMES = {"u_m_s": "u", "north_m": "x", "east_m": "y", "altitude_m": "z"}
+"""Output names as the tables print them."""
 DIVERGED_M = 5.0
 """A run whose final position error, or whose steady-state error in any tracked output, exceeds this
 (m, or m/s for speed) diverged: it is reported as such, never as "ok"."""
@@ -201,7 +203,7 @@ def verdict(m: dict[str, Any]) -> str:
         return "diverged"
     if m.get("held") is False:
         return "lost" + (", back at the end" if m.get("recovered") else "")
-    short = {"u_m_s": "u", "north_m": "x", "east_m": "y", "altitude_m": "z"}
+    short = SHORT_OUTPUT_NAMES
     unsettled = [f"{short.get(k, k)}{s['size']:+g}" for k, v in m["outputs"].items() for s in v.get("steps", [])
                  if s.get("settling_time_s") is None]
     if unsettled:
@@ -233,7 +235,7 @@ def table_row(scenario: str, controller: str, m: dict[str, Any] | None, status: 
         row["misses"] = str(sum(r["deadline_misses"] for r in runs))
         row["failures"] = str(sum(r["controller_failures"] for r in runs))
         return row
-    short = {"u_m_s": "u", "north_m": "x", "east_m": "y", "altitude_m": "z"}
+    short = SHORT_OUTPUT_NAMES
     row["rms error"] = " ".join(f"{short.get(k, k)} {_fmt(v['rms_error'], '.3f')}" for k, v in m["outputs"].items())
     settle, over = [], []
     for k, v in m["outputs"].items():

@@ -33,7 +33,7 @@ from controllers.base import Controller
 from controllers.registry import build_controller
 from gcs.recorder import McapRecorder
 from gcs.station import GcsConfig, Station
-from plant_emulator.wind import GustConfig, WindConfig
+from plant_emulator.wind import WindConfig
 from studies.campaign.missions import FlightPlan
 from studies.campaign.spec import resolve_airframe
 from studies.harness import HARNESS_OPERATOR, Mismatch, ScenarioResult, _run_one
@@ -146,7 +146,7 @@ def scenario_of(plan: FlightPlan) -> Scenario:
     n, e, d = plan.start_ned_m
     steady = wind_from(plan.wind_from_deg, plan.wind_speed_m_s)
     wind = WindConfig(steady_ned_m_s=steady,
-                      gusts=tuple(GustConfig(g.start_s, g.duration_s, g.amplitude_ned_m_s) for g in plan.gusts),
+                      gusts=plan.gusts,
                       turbulence_sigma_m_s=plan.turbulence_sigma_m_s,
                       turbulence_length_scale_m=plan.turbulence_length_scale_m,
                       turbulence_airspeed_m_s=max(1.0, plan.wind_speed_m_s))

@@ -16,18 +16,9 @@ from typing import Any
 
 import numpy as np
 
+from blimp.wire import Vec3
+from plant_emulator.wind import GustConfig
 from studies.campaign.spec import AIRFRAME_NAMES, CampaignSpec, MissionSpec, Range
-
-Vec3 = tuple[float, float, float]
-
-
-@dataclass(frozen=True)
-class GustPlan:
-    """One 1-cosine gust: start, length, peak velocity (world NED)."""
-
-    start_s: float
-    duration_s: float
-    amplitude_ned_m_s: Vec3
 
 
 @dataclass(frozen=True)
@@ -56,7 +47,7 @@ class FlightPlan:
     wind_from_deg: float
     turbulence_sigma_m_s: float
     turbulence_length_scale_m: float
-    gusts: tuple[GustPlan, ...]
+    gusts: tuple[GustConfig, ...]
     mismatch: dict[str, float]
     """:class:`studies.harness.Mismatch` fields."""
     settings: dict[str, Any] | None = None
@@ -88,7 +79,7 @@ class FlightPlan:
         t3 = lambda v: (float(v[0]), float(v[1]), float(v[2]))  # noqa: E731
         return FlightPlan(**{
             **d, "start_ned_m": t3(d["start_ned_m"]), "targets_ned_m": tuple(t3(p) for p in d["targets_ned_m"]),
-            "gusts": tuple(GustPlan(g["start_s"], g["duration_s"], t3(g["amplitude_ned_m_s"])) for g in d["gusts"]),
+            "gusts": tuple(GustConfig(g["start_s"], g["duration_s"], t3(g["amplitude_ned_m_s"])) for g in d["gusts"]),
             "mismatch": dict(d["mismatch"]), "settings": d.get("settings"), "tag": d.get("tag", "")})
 
 
@@ -121,7 +112,7 @@ def _targets(rng: np.random.Generator, m: MissionSpec, start: np.ndarray, n: int
     return out
 
 
-def _gusts(rng: np.random.Generator, spec: CampaignSpec, duration_s: float) -> tuple[GustPlan, ...]:
+def _gusts(rng: np.random.Generator, spec: CampaignSpec, duration_s: float) -> tuple[GustConfig, ...]:
     w = spec.wind
     n = int(rng.integers(w.gusts[0], w.gusts[1] + 1))
     out = []
@@ -129,7 +120,7 @@ def _gusts(rng: np.random.Generator, spec: CampaignSpec, duration_s: float) -> t
         length = _uniform(rng, w.gust_duration_s)
         start = float(rng.uniform(0.0, max(1.0, duration_s - length)))
         speed, heading = _uniform(rng, w.gust_speed_m_s), float(rng.uniform(0.0, 2.0 * math.pi))
-        out.append(GustPlan(start, length, (speed * math.cos(heading), speed * math.sin(heading), 0.0)))
+        out.append(GustConfig(start, length, (speed * math.cos(heading), speed * math.sin(heading), 0.0)))
     return tuple(out)
 
 
@@ -167,7 +158,7 @@ def _airframe_source(spec: CampaignSpec) -> str:
     return "" if spec.airframe in AIRFRAME_NAMES else str(Path(spec.source).parent)
 
 
-def _with_gusts(plan: FlightPlan, gusts: tuple[GustPlan, ...]) -> FlightPlan:
+def _with_gusts(plan: FlightPlan, gusts: tuple[GustConfig, ...]) -> FlightPlan:
     return replace(plan, gusts=gusts)
 
 
