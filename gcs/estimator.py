@@ -720,15 +720,27 @@ class ViconEstimator:
         self.stats.markers_gated += int(gated)
         return int(used)
 
-    def _estimate(self, x: _FilterState, stamp_ns: int) -> StateEstimate:
+    def _healthy(self, d: list[float], stamp_ns: int) -> bool:
+        """Health of an estimate at ``stamp_ns`` whose covariance diagonal is ``d``."""
         c = self.config
+        return (self._last_good_ns is not None
+                and (stamp_ns - self._last_good_ns) * 1e-9 <= c.coast_timeout_s
+                and max(d[0], d[1], d[2]) <= c.max_position_std_m**2
+                and max(d[3], d[4], d[5]) <= c.max_velocity_std_m_s**2
+                and max(d[6], d[7], d[8]) <= c.max_attitude_std_rad**2)
+
+    def ingest_healthy(self, markers: ViconMarkers) -> bool | None:
+        """:meth:`ingest` and the health :meth:`update`'s estimate would have, without building it
+        (the ground station's per-frame path: it reads the estimate only at its ticks). None: the frame
+        was rejected or the filter is not initialised."""
+        if not self.ingest(markers):
+            return None
+        return self._healthy(self._x.P.diagonal().tolist(), markers.stamp_ns)  # type: ignore[union-attr]
+
+    def _estimate(self, x: _FilterState, stamp_ns: int) -> StateEstimate:
         d = x.P.diagonal().tolist()
         pos_std = (math.sqrt(max(d[0], 0.0)), math.sqrt(max(d[1], 0.0)), math.sqrt(max(d[2], 0.0)))
-        healthy = (self._last_good_ns is not None
-                   and (stamp_ns - self._last_good_ns) * 1e-9 <= c.coast_timeout_s
-                   and max(pos_std) <= c.max_position_std_m
-                   and max(d[3], d[4], d[5]) <= c.max_velocity_std_m_s**2
-                   and max(d[6], d[7], d[8]) <= c.max_attitude_std_rad**2)
+        healthy = self._healthy(d, stamp_ns)
         a = x.s.tolist()
         return StateEstimate(stamp_ns, (a[0], a[1], a[2]), (a[3], a[4], a[5]), euler_from_quat(a[6:10]),
                              (a[10], a[11], a[12]), _NAN3, pos_std, healthy, self.source)

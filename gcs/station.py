@@ -376,12 +376,12 @@ class Station:
         self.stats.vicon_frames += 1
         if self.gps is not None:
             return
-        est = self.estimator.update(msg)
-        if est is None:
+        healthy = self.estimator.ingest_healthy(msg)
+        if healthy is None:
             return
         self._offset_ns = msg.stamp_ns - rx_ns
-        self._healthy = est.healthy
-        if est.healthy:
+        self._healthy = healthy
+        if healthy:
             self._good_rx_ns = rx_ns
 
     def on_imu(self, msg: ImuSample, rx_ns: int, replay: bool = False) -> None:

@@ -82,15 +82,23 @@ class WindEstimator:
         """One-sigma uncertainty of the north and east wind, m/s."""
         return np.sqrt(np.diag(self.P))
 
-    def _ground_accel(self, est: StateEstimate, force_body_n: FloatArray, wind_ned: FloatArray) -> FloatArray:
+    def _ground_accel(self, est: StateEstimate, force_body_n: FloatArray,
+                      winds_ned: list[FloatArray]) -> list[FloatArray]:
+        """The model's ground acceleration (world NED) at ``est`` under ``force_body_n``, one per wind of
+        ``winds_ned`` (the attitude and its rotation are worked out once)."""
         roll, pitch, yaw = est.attitude_rpy_rad
         R_wb = R_world_body(roll, pitch, yaw)
-        v_air_body = R_wb.T @ (np.asarray(est.velocity_ned_m_s) - wind_ned)
-        x = np.concatenate([v_air_body, est.rates_frd_rad_s, est.position_ned_m, est.attitude_rpy_rad])
-        xd = self.model.f(x, force_body_n, wind_ned)
-        omega = np.asarray(est.rates_frd_rad_s)
-        # d/dt (R_wb v_air) = R_wb (v̇_air + ω × v_air) in steady wind
-        return R_wb @ (xd[0:3] + np.cross(omega, v_air_body))
+        v_ground = np.asarray(est.velocity_ned_m_s, dtype=float)
+        wx, wy, wz = est.rates_frd_rad_s
+        rest = np.array([wx, wy, wz, *est.position_ned_m, roll, pitch, yaw])
+        out = []
+        for wind_ned in winds_ned:
+            v = R_wb.T @ (v_ground - wind_ned)
+            xd = self.model.f(np.concatenate([v, rest]), force_body_n, wind_ned)
+            # d/dt (R_wb v_air) = R_wb (v̇_air + ω × v_air) in steady wind
+            out.append(R_wb @ (xd[0:3] + np.array([wy * v[2] - wz * v[1], wz * v[0] - wx * v[2],
+                                                   wx * v[1] - wy * v[0]])))
+        return out
 
     def update(self, estimate: StateEstimate, applied_force_body_n: FloatArray, frozen: bool = False) -> StateEstimate:
         """Fold in a new estimate; ``applied_force_body_n`` is the force commanded since the previous one.
@@ -127,14 +135,13 @@ class WindEstimator:
     def _correct(self, prev: StateEstimate, now: StateEstimate, force: FloatArray, dt: float) -> None:
         cfg = self.config
         wind = np.array([self.wind_ne_m_s[0], self.wind_ne_m_s[1], 0.0])
-        a_pred = self._ground_accel(prev, force, wind)
+        h = 1e-4
+        a_pred, a_n, a_e = self._ground_accel(prev, force, [wind, wind + np.array([h, 0.0, 0.0]),
+                                                            wind + np.array([0.0, h, 0.0])])
         a_meas = (np.asarray(now.velocity_ned_m_s) - np.asarray(prev.velocity_ned_m_s)) / dt
         H = np.empty((3, 2))
-        h = 1e-4
-        for j in range(2):
-            dw = wind.copy()
-            dw[j] += h
-            H[:, j] = (self._ground_accel(prev, force, dw) - a_pred) / h
+        H[:, 0] = (a_n - a_pred) / h
+        H[:, 1] = (a_e - a_pred) / h
         if not (np.all(np.isfinite(a_pred)) and np.all(np.isfinite(a_meas)) and np.all(np.isfinite(H))):
             return
         self.P = self.P + np.eye(2) * cfg.wind_walk_m_s_sqrt_s**2 * dt

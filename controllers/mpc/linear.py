@@ -20,7 +20,9 @@ speed); the state comes from the ground station's estimate. Each step:
 
 from __future__ import annotations
 
+import copy
 import math
+from collections import OrderedDict
 from dataclasses import dataclass
 from typing import Any
 
@@ -72,6 +74,35 @@ from controllers.mpc.observer import (
 from controllers.mpc.qp import Design
 
 _OK_STATUSES = ("solved", "solved inaccurate")
+
+DESIGN_CACHE_SIZE = 256
+"""Operating points and designs kept per process (least recently used dropped), so that the second
+controller of the same design and model (every flight of a campaign after a worker's first, a
+scenario compare, a switch back) copies its designs instead of trimming, linearising and condensing
+again; about 1 s of a thesis-preset build. Keyed on the frozen config, the frozen model parameters and
+the operating point; a copy is handed out (the designs carry per-controller state), the OSQP
+instance is always the controller's own."""
+_POINT_CACHE: OrderedDict[tuple[Any, ...], tuple[OperatingPoint, Observer, FloatArray]] = OrderedDict()
+_DESIGN_CACHE: OrderedDict[tuple[Any, ...], Design] = OrderedDict()
+
+
+def _cached(cache: OrderedDict[tuple[Any, ...], Any], key: tuple[Any, ...]) -> Any:
+    hit = cache.get(key)
+    if hit is not None:
+        cache.move_to_end(key)
+    return hit
+
+
+def _remember(cache: OrderedDict[tuple[Any, ...], Any], key: tuple[Any, ...], value: Any) -> None:
+    cache[key] = value
+    while len(cache) > DESIGN_CACHE_SIZE:
+        cache.popitem(last=False)
+
+
+def clear_design_cache() -> None:
+    """Forget every cached operating point and design of this process (tests, benchmarks of the build)."""
+    _POINT_CACHE.clear()
+    _DESIGN_CACHE.clear()
 
 
 @dataclass
@@ -181,6 +212,11 @@ class LinearMpc:
         if self.ops[i] is None:
             cfg = self.config
             g, V, yaw = self._specs[i]
+            key = (cfg, self.model_params, self._specs[i])
+            hit = _cached(_POINT_CACHE, key)
+            if hit is not None:
+                self.ops[i], self.observers[i], self.Bdist[i] = copy.deepcopy(hit)
+                return self.ops[i]
             if yaw == 0.0:
                 op = operating_point(self.model, V, self.dt_s, cfg.trim_altitude_m, cfg.force_limit_n)
                 if not op.ok:
@@ -193,6 +229,7 @@ class LinearMpc:
                                                 cfg.kf_disturbance_noise, cfg.kf_measurement_noise)
             self.Bdist[i] = Bdist
             self.ops[i] = op
+            _remember(_POINT_CACHE, key, copy.deepcopy((op, self.observers[i], Bdist)))
         return self.ops[i]
 
     def _design(self, i: int, mode: str) -> Design:
@@ -200,7 +237,13 @@ class LinearMpc:
         d = self.designs.get((i, mode))
         if d is None:
             op = self._point(i)
-            d = Design(self.config, op, mode, self.Bdist[i])
+            key = (self.config, self.model_params, self._specs[i], mode)
+            template = _cached(_DESIGN_CACHE, key)
+            if template is None:
+                d = Design(self.config, op, mode, self.Bdist[i])
+                _remember(_DESIGN_CACHE, key, copy.deepcopy(d, {id(self.config): self.config}))
+            else:  # this controller's own copy, on its own operating point
+                d = copy.deepcopy(template, {id(self.config): self.config, id(template.op): op})
             d.setup_solver()
             prev = getattr(self, "_previous_designs", {}).get((i, mode))
             if prev is not None and prev.last_solution is not None:  # continue from the superseded model's plan
