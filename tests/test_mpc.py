@@ -397,3 +397,27 @@ def test_finned_mpc_turns_into_a_wind_rising_from_behind_and_comes_back_to_its_p
         assert m["recovered"] and m["final_position_error_m"] < 0.3 and m["controller_failures"] == 0, m
         into_wind = math.radians(dict(member.scenario.labels)["from_deg"])
         assert abs(math.remainder(float(member.x[-1, 11]) - into_wind, 2 * math.pi)) < 0.1
+
+
+def test_a_second_controller_of_the_same_design_copies_the_cached_designs_and_flies_identically() -> None:
+    from controllers.mpc.linear import clear_design_cache
+
+    cfg = replace(MpcConfig.thesis(), operating_airspeeds_m_s=(0.0, 0.5, 1.0))
+
+    def ref(t: float) -> Reference:
+        return position_reference(1.0, -1.0, 1.5)
+
+    clear_design_cache()
+    fresh = LinearMpc(cfg)
+    cached = LinearMpc(cfg)
+    # its own designs and its own OSQP instances: nothing shared with the first controller
+    for key, d in cached.designs.items():
+        assert d is not fresh.designs[key] and d.solver is not fresh.designs[key].solver
+        assert d.op is cached.ops[key[0]] and d.P_dense is not fresh.designs[key].P_dense
+    a = closed_loop(fresh, ref, 8.0, wind=np.array([0.4, -0.3, 0.0]))
+    b = closed_loop(cached, ref, 8.0, wind=np.array([0.4, -0.3, 0.0]))
+    assert np.array_equal(a["f"], b["f"])  # bit for bit
+    assert np.abs(a["f"]).max() > 0.1  # it did fly
+    # a third, built after both flew, starts from the untouched designs: the same flight again
+    c = closed_loop(LinearMpc(cfg), ref, 8.0, wind=np.array([0.4, -0.3, 0.0]))
+    assert np.array_equal(a["f"], c["f"])
