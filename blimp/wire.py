@@ -172,6 +172,18 @@ class AltimeterSample:
 
 
 @dataclass(frozen=True)
+class MagnetometerSample:
+    """One magnetometer reading, body FRD: the Earth's field plus the vehicle's own (hard-iron) field."""
+
+    TOPIC: ClassVar[str] = "sensor/mag"
+    VERSION: ClassVar[int] = 1
+    stamp_ns: int
+    """Time of the reading, ns."""
+    field_frd_gauss: Vec3
+    """Magnetic field, body FRD, gauss (MAVLink HIGHRES_IMU's xmag/ymag/zmag; with offset and noise)."""
+
+
+@dataclass(frozen=True)
 class StateEstimate:
     """The ground station's estimate of the vehicle state (what controllers and the UI see)."""
 
@@ -406,12 +418,12 @@ class Advisory:
     """Distance from guidance's reference point, m (NaN: not flying)."""
 
 
-SensorMessage = ViconMarkers | ImuSample | GpsFix | AltimeterSample
+SensorMessage = ViconMarkers | ImuSample | GpsFix | AltimeterSample | MagnetometerSample
 MESSAGE_TYPES: dict[str, type] = {
     cls.__name__: cls
-    for cls in (ViconMarkers, ImuSample, GpsFix, AltimeterSample, StateEstimate, Reference, ForceCommand,
-                VehicleAttitude, VehicleStatus, OperatorTargets, OperatorCommand, VehicleCommand, SupervisorStatus,
-                SimClock, Advisory)
+    for cls in (ViconMarkers, ImuSample, GpsFix, AltimeterSample, MagnetometerSample, StateEstimate, Reference,
+                ForceCommand, VehicleAttitude, VehicleStatus, OperatorTargets, OperatorCommand, VehicleCommand,
+                SupervisorStatus, SimClock, Advisory)
 }
 
 

@@ -12,7 +12,8 @@ I/O loop, :mod:`bridge.process`, passes ``time.monotonic_ns()`` minus its start)
   a loss brings the link back (counted in ``link_recoveries``), and the stream requests are sent again.
 * **Telemetry** → wire messages, stamped with the *vehicle's* time fields (the emulator sends simulated
   time since its start, so VICON markers and the IMU share one time base):
-  HIGHRES_IMU → :class:`~blimp.wire.ImuSample` (``time_usec``), GPS_RAW_INT → :class:`~blimp.wire.GpsFix`
+  HIGHRES_IMU → :class:`~blimp.wire.ImuSample` (``time_usec``) and, when its ``fields_updated`` bits 6-8
+  say so, :class:`~blimp.wire.MagnetometerSample` (same stamp), GPS_RAW_INT → :class:`~blimp.wire.GpsFix`
   (``valid_at_ns`` = ``time_usec``, the measurement instant; ``stamp_ns`` = the vehicle's clock when the
   fix arrived, see :meth:`MavlinkBridge.vehicle_clock_ns`), DISTANCE_SENSOR (downward) →
   :class:`~blimp.wire.AltimeterSample` (``time_boot_ms``), ATTITUDE → :class:`~blimp.wire.VehicleAttitude`
@@ -49,6 +50,8 @@ M = mavlink2
 FORCE_DISARM_MAGIC = 21196
 """param2 of MAV_CMD_COMPONENT_ARM_DISARM that disarms even in the air."""
 UINT16_MAX = 65535
+HIGHRES_IMU_MAG_BITS = 0b111000000
+"""HIGHRES_IMU ``fields_updated`` bits of xmag, ymag, zmag: the message carries a new magnetometer reading."""
 DEFAULT_STREAM_RATES_HZ: dict[str, float] = {
     "HIGHRES_IMU": 100.0,
     "ATTITUDE": 50.0,
@@ -494,6 +497,11 @@ class MavlinkBridge:
         self._published.append(wire.ImuSample(
             stamp_ns=stamp, gyro_frd_rad_s=(float(msg.xgyro), float(msg.ygyro), float(msg.zgyro)),
             accel_frd_m_s2=(float(msg.xacc), float(msg.yacc), float(msg.zacc))))
+        if int(msg.fields_updated) & HIGHRES_IMU_MAG_BITS == HIGHRES_IMU_MAG_BITS:  # a new magnetometer reading
+            field = (float(msg.xmag), float(msg.ymag), float(msg.zmag))
+            if all(math.isfinite(v) for v in field):
+                self.counters["mag"] += 1
+                self._published.append(wire.MagnetometerSample(stamp_ns=stamp, field_frd_gauss=field))
 
     def _on_gps_raw_int(self, msg: Any, now_ns: int) -> None:
         valid_at = int(msg.time_usec) * 1000

@@ -4,7 +4,14 @@
   used, ``bias_calibration_s``) integrated as ZYX Euler rates; roll and pitch are pulled toward the
   accelerometer's gravity direction with time constant ``tilt_time_constant_s`` when the specific
   force is within ``gravity_tolerance`` of g (a complementary filter; a blimp accelerates gently).
-  Yaw is gyro-only after calibration and drifts with the residual bias: no magnetometer here.
+  Yaw comes from the magnetometer (:meth:`GpsImuEstimator.update_magnetometer`): the first reading
+  sets it, later ones correct it through a two-state Kalman filter of yaw and the gyro's z bias (the
+  gyro propagates it in between). A reading is the field less the calibrated hard-iron offset
+  (``mag_hard_iron_frd_gauss``), levelled with the estimated roll and pitch; its heading plus the
+  declination (``declination_deg``) is true yaw. Readings whose strength is off the expected field by
+  more than ``mag_strength_tolerance`` (a steel beam, a motor at full current) or whose heading
+  innovation fails the gate are refused and counted. Without a magnetometer (``use_magnetometer``
+  False, or no readings) the yaw is the gyro's alone, starting at 0, and drifts with the residual bias.
 * **Position and velocity** (world NED): a linear Kalman filter, state ``[p, v]``, driven by the
   accelerometer rotated into NED plus gravity (white acceleration noise ``accel_noise_m_s2_sqrt_hz``),
   corrected by GPS position (``eph``/``epv`` as σ; the fix is moved from its ``valid_at_ns`` to the
@@ -26,7 +33,7 @@ import numpy as np
 
 from blimp.config import require
 from blimp.frames import R_world_body, geodetic_to_ned, wrap_pi
-from blimp.wire import AltimeterSample, GpsFix, ImuSample, StateEstimate
+from blimp.wire import AltimeterSample, GpsFix, ImuSample, MagnetometerSample, StateEstimate
 
 G_M_S2 = 9.80665
 _NAN3 = (math.nan, math.nan, math.nan)
@@ -63,6 +70,26 @@ class GpsImuConfig:
     gate_nis: float = 25.0
     """A GPS fix whose position innovation has a normalised square above this per axis (5σ) is a jump:
     refused and counted (``gps_refused``, ``last_refusal``), not followed."""
+    use_magnetometer: bool = True
+    """Take the yaw from the magnetometer (False: gyro only)."""
+    declination_deg: float = 3.0
+    """Magnetic declination at home, east positive, degrees (PX4 SITL's home, Zurich: 3.0)."""
+    mag_hard_iron_frd_gauss: tuple[float, float, float] = (0.04, -0.03, 0.02)
+    """The vehicle's own field as its compass calibration measured it, body FRD, gauss (subtracted)."""
+    mag_strength_gauss: float = 0.48
+    """Expected strength of the Earth's field at home, gauss."""
+    mag_strength_tolerance: float = 0.25
+    """A reading whose strength (after the hard-iron offset) is off ``mag_strength_gauss`` by more than
+    this fraction is a magnetic disturbance: refused."""
+    mag_heading_std_rad: float = 0.05
+    """σ of the magnetometer's heading, rad (about 3°: noise, residual calibration and tilt error)."""
+    gyro_noise_rad_s_sqrt_hz: float = 0.0003
+    """Yaw process noise: the gyro's white noise density, rad/s/√Hz."""
+    gyro_bias_walk_rad_s_sqrt_s: float = 1e-4
+    """Process noise of the z gyro bias, rad/s/√s."""
+    mag_gate_nis: float = 16.0
+    """A heading innovation beyond this normalised square (4σ) is refused (after the first 10 s of readings,
+    while the filter converges, it is always taken)."""
 
     def validate(self) -> None:
         for name in ("accel_noise_m_s2_sqrt_hz", "gps_velocity_std_m_s", "altimeter_std_m", "tilt_time_constant_s",
@@ -72,6 +99,14 @@ class GpsImuConfig:
         require(math.isfinite(self.bias_calibration_s) and self.bias_calibration_s >= 0,
                 f"bias_calibration_s must be >= 0, got {self.bias_calibration_s}")
         require(-90 <= self.home_lat_deg <= 90, f"home_lat_deg must be in [-90, 90], got {self.home_lat_deg}")
+        for name in ("mag_strength_gauss", "mag_strength_tolerance", "mag_heading_std_rad", "gyro_noise_rad_s_sqrt_hz",
+                     "gyro_bias_walk_rad_s_sqrt_s", "mag_gate_nis"):
+            v = getattr(self, name)
+            require(math.isfinite(v) and v > 0, f"{name} must be finite and > 0, got {v}")
+        require(math.isfinite(self.declination_deg) and -180 <= self.declination_deg <= 180,
+                f"declination_deg must be in [-180, 180], got {self.declination_deg}")
+        require(len(self.mag_hard_iron_frd_gauss) == 3 and all(math.isfinite(v) for v in self.mag_hard_iron_frd_gauss),
+                f"mag_hard_iron_frd_gauss must be 3 finite values, got {self.mag_hard_iron_frd_gauss}")
 
 
 class GpsImuEstimator:
@@ -98,6 +133,11 @@ class GpsImuEstimator:
         self.rejected = 0
         self.gps_refused = 0
         self.last_refusal = ""
+        self.yaw_P: np.ndarray | None = None
+        """Covariance of [yaw, z gyro bias] once the magnetometer has set the yaw (None before)."""
+        self._mag_first_ns: int | None = None
+        self.mag_used = 0
+        self.mag_refused = 0
 
     @property
     def initialised(self) -> bool:
@@ -134,6 +174,10 @@ class GpsImuEstimator:
             self.rpy = self.rpy + rpy_dot * dt
             self._level_from(f, min(1.0, dt / c.tilt_time_constant_s))
             self.rpy[2] = wrap_pi(float(self.rpy[2]))
+            if self.yaw_P is not None:  # the yaw's uncertainty grows with the gyro's noise and bias
+                F = np.array([[1.0, -dt * cr / max(cp, 1e-3)], [0.0, 1.0]])
+                Q = np.diag([c.gyro_noise_rad_s_sqrt_hz**2 * dt, c.gyro_bias_walk_rad_s_sqrt_s**2 * dt])
+                self.yaw_P = F @ self.yaw_P @ F.T + Q
         self._accel_ned = R_world_body(*self.rpy) @ f + np.array([0.0, 0.0, G_M_S2])
         if self.x is not None and self.t_ns is not None and s.stamp_ns > self.t_ns:
             self._predict(s.stamp_ns)
@@ -213,6 +257,48 @@ class GpsImuEstimator:
             Hv[:, 3:6] = np.eye(3)
             self._correct(Hv, v, np.eye(3) * c.gps_velocity_std_m_s**2)
         self._fix_ns = t
+        return True
+
+    def magnetic_heading(self, field_frd_gauss: tuple[float, float, float]) -> float | None:
+        """True yaw from one reading at the current roll and pitch (None: a disturbed or invalid reading)."""
+        c = self.config
+        m = np.asarray(field_frd_gauss, dtype=float) - np.asarray(c.mag_hard_iron_frd_gauss)
+        strength = float(np.linalg.norm(m))
+        if not (math.isfinite(strength) and abs(strength - c.mag_strength_gauss)
+                <= c.mag_strength_tolerance * c.mag_strength_gauss):
+            return None
+        level = R_world_body(float(self.rpy[0]), float(self.rpy[1]), 0.0) @ m  # body → heading frame
+        if math.hypot(level[0], level[1]) < 0.2 * strength:  # field nearly vertical: no heading in it
+            return None
+        return wrap_pi(math.radians(c.declination_deg) - math.atan2(float(level[1]), float(level[0])))
+
+    def update_magnetometer(self, s: MagnetometerSample) -> bool:
+        """Set (first reading) or correct the yaw and the z gyro bias; True when the reading was used."""
+        c = self.config
+        if not c.use_magnetometer or not self._calibrated:
+            return False
+        heading = self.magnetic_heading(s.field_frd_gauss)
+        if heading is None:
+            self.mag_refused += 1
+            return False
+        if self.yaw_P is None:
+            self.rpy[2] = heading
+            self.yaw_P = np.diag([c.mag_heading_std_rad**2, 0.003**2])
+            self._mag_first_ns = s.stamp_ns
+            self.mag_used += 1
+            return True
+        innovation = wrap_pi(heading - float(self.rpy[2]))
+        S = float(self.yaw_P[0, 0]) + c.mag_heading_std_rad**2
+        settled = self._mag_first_ns is not None and (s.stamp_ns - self._mag_first_ns) * 1e-9 > 10.0
+        if settled and innovation * innovation / S > c.mag_gate_nis:
+            self.mag_refused += 1
+            return False
+        K = self.yaw_P[:, 0] / S
+        self.rpy[2] = wrap_pi(float(self.rpy[2]) + K[0] * innovation)
+        self.gyro_bias[2] += K[1] * innovation
+        self.yaw_P = self.yaw_P - np.outer(K, self.yaw_P[0, :])
+        self.yaw_P = 0.5 * (self.yaw_P + self.yaw_P.T)
+        self.mag_used += 1
         return True
 
     def update_altimeter(self, s: AltimeterSample) -> bool:

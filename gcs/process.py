@@ -40,6 +40,7 @@ from blimp.wire import (
     AltimeterSample,
     GpsFix,
     ImuSample,
+    MagnetometerSample,
     OperatorCommand,
     OperatorTargets,
     VehicleStatus,
@@ -55,6 +56,7 @@ INPUTS: dict[str, type] = {
     ImuSample.TOPIC: ImuSample,
     GpsFix.TOPIC: GpsFix,
     AltimeterSample.TOPIC: AltimeterSample,
+    MagnetometerSample.TOPIC: MagnetometerSample,
     VehicleStatus.TOPIC: VehicleStatus,
     OperatorTargets.TOPIC: OperatorTargets,
     OperatorCommand.TOPIC: OperatorCommand,
@@ -187,12 +189,8 @@ class GcsProcess:
                 st.on_imu(msg, rx, replay)
             return
         now = self._now_ns() if sim else rx_mono_ns
-        if isinstance(msg, GpsFix | AltimeterSample):
-            rx = msg.stamp_ns if sim else rx_mono_ns
-            if isinstance(msg, GpsFix):
-                st.on_gps(msg, rx, replay)
-            else:
-                st.on_altimeter(msg, rx, replay)
+        if isinstance(msg, GpsFix | AltimeterSample | MagnetometerSample):
+            st.on_sensor(msg, msg.stamp_ns if sim else rx_mono_ns, replay)
             return
         if isinstance(msg, VehicleStatus):
             self._status, self._status_wall = msg, time.monotonic()

@@ -39,6 +39,7 @@ from blimp.wire import (
     ForceCommand,
     GpsFix,
     ImuSample,
+    MagnetometerSample,
     OperatorCommand,
     OperatorTargets,
     StateEstimate,
@@ -408,14 +409,21 @@ class Station:
         if self.gps is not None:
             self.gps.update_altimeter(msg)
 
+    def on_magnetometer(self, msg: MagnetometerSample, rx_ns: int, replay: bool = False) -> None:
+        self._mark(replay, rx_ns)
+        if self.gps is not None:
+            self.gps.update_magnetometer(msg)
+
     def on_sensor(self, msg: wire.SensorMessage, rx_ns: int, replay: bool = False) -> None:
-        """Any sensor sample, to its ``on_*`` by type (VICON, IMU, GPS, altimeter)."""
+        """Any sensor sample, to its ``on_*`` by type (VICON, IMU, GPS, altimeter, magnetometer)."""
         if isinstance(msg, ViconMarkers):
             self.on_vicon(msg, rx_ns, replay)
         elif isinstance(msg, ImuSample):
             self.on_imu(msg, rx_ns, replay)
         elif isinstance(msg, GpsFix):
             self.on_gps(msg, rx_ns, replay)
+        elif isinstance(msg, MagnetometerSample):
+            self.on_magnetometer(msg, rx_ns, replay)
         else:
             self.on_altimeter(msg, rx_ns, replay)
 

@@ -38,14 +38,15 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from blimp.config import require
-from blimp.frames import FloatArray, ned_to_geodetic
+from blimp.frames import FloatArray, R_world_body, ned_to_geodetic
 from blimp.vehicle import THESIS_VEHICLE, check_markers
-from blimp.wire import AltimeterSample, GpsFix, ImuSample, SensorMessage, ViconMarkers
+from blimp.wire import AltimeterSample, GpsFix, ImuSample, MagnetometerSample, SensorMessage, ViconMarkers
 from plant_emulator.kernel_support import dot3, geometric_stream, normal_stream, uniform_stream
 
 IntArray = NDArray[np.int64]
 
 _SENSOR_SEED_DOMAIN = 0x53454E53
+_MAG_SEED_DOMAIN = 0x4D4147
 """Mixed into the seed so the sensors' random streams differ from the wind's for the same seed."""
 
 
@@ -212,6 +213,46 @@ class AltimeterConfig:
 
 
 @dataclass(frozen=True)
+class MagnetometerConfig:
+    """Three-axis magnetometer of the flight controller, body FRD: the Earth's field at home turned into
+    the body, plus the vehicle's own constant field (hard iron) and white noise. Defaults: the field at
+    PX4 SITL's home (Zurich, WMM 2025: declination 3.0° east, inclination 63.5° down, 0.48 gauss) and
+    a hard-iron offset of a few hundredths of a gauss, as from motor magnets and wiring."""
+
+    enabled: bool = True
+    rate_hz: float = 50.0
+    """Output rate, Hz (must divide the physics rate)."""
+    declination_deg: float = 3.0
+    """Angle from true north to magnetic north, east positive, degrees."""
+    inclination_deg: float = 63.5
+    """Dip of the field below the horizontal, degrees (positive in the northern hemisphere)."""
+    strength_gauss: float = 0.48
+    """Total field strength, gauss."""
+    hard_iron_frd_gauss: tuple[float, float, float] = (0.04, -0.03, 0.02)
+    """The vehicle's own constant field, body FRD, gauss (what a compass calibration measures)."""
+    noise_gauss: float = 0.003
+    """White noise per axis and sample, 1σ, gauss."""
+
+    def validate(self) -> None:
+        _positive(self.rate_hz, "rate_hz")
+        require(math.isfinite(self.declination_deg) and -180.0 <= self.declination_deg <= 180.0,
+                f"declination_deg must be in [-180, 180], got {self.declination_deg}")
+        require(math.isfinite(self.inclination_deg) and -90.0 < self.inclination_deg < 90.0,
+                f"inclination_deg must be in (-90, 90), got {self.inclination_deg}")
+        _positive(self.strength_gauss, "strength_gauss")
+        require(len(self.hard_iron_frd_gauss) == 3 and all(math.isfinite(v) and abs(v) <= 2.0
+                                                          for v in self.hard_iron_frd_gauss),
+                f"hard_iron_frd_gauss must be 3 finite values within 2 gauss, got {self.hard_iron_frd_gauss}")
+        _nonneg(self.noise_gauss, "noise_gauss")
+
+    @property
+    def field_ned_gauss(self) -> FloatArray:
+        """The Earth's field at home, world NED, gauss."""
+        d, i = math.radians(self.declination_deg), math.radians(self.inclination_deg)
+        return self.strength_gauss * np.array([math.cos(i) * math.cos(d), math.cos(i) * math.sin(d), math.sin(i)])
+
+
+@dataclass(frozen=True)
 class HomeConfig:
     """Geodetic origin of the local NED frame (default: PX4 SITL's home, Zurich)."""
 
@@ -238,9 +279,10 @@ class SensorsConfig:
     imu: ImuConfig = field(default_factory=ImuConfig)
     gps: GpsConfig = field(default_factory=GpsConfig)
     altimeter: AltimeterConfig = field(default_factory=AltimeterConfig)
+    mag: MagnetometerConfig = field(default_factory=MagnetometerConfig)
 
     def validate(self) -> None:
-        for name in ("vicon", "imu", "gps", "altimeter"):
+        for name in ("vicon", "imu", "gps", "altimeter", "mag"):
             try:
                 getattr(self, name).validate()
             except ValueError as exc:
@@ -665,6 +707,37 @@ class Altimeter(_Sensor):
         return out
 
 
+class Magnetometer(_Sensor):
+    """Body-frame magnetic field: ``R_world_bodyᵀ B_ned + hard iron + noise`` (see :class:`MagnetometerConfig`)."""
+
+    def __init__(self, config: MagnetometerConfig, physics_dt_s: float, seed_seq: np.random.SeedSequence) -> None:
+        config.validate()
+        super().__init__("mag", config.rate_hz, physics_dt_s)
+        self.config = config
+        self._field_ned = config.field_ned_gauss
+        self._hard_iron = np.asarray(config.hard_iron_frd_gauss, dtype=float)
+        self._rng = np.random.default_rng(seed_seq)
+
+    def sample_steps(self, first_step: int, x: FloatArray, x_dot: FloatArray, specific_force_body_m_s2: FloatArray,
+                     stamps_ns: list[int]) -> list[SensorMessage]:
+        """Magnetometer readings in this chunk (see :meth:`_Sensor.sample_steps`)."""
+        offset, count = self._start_chunk(first_step, x.shape[0])
+        if count == 0:
+            return []
+        field = self.measure(x[offset::self.decimation][:count])
+        return [MagnetometerSample(s, (m[0], m[1], m[2])) for s, m in
+                zip(stamps_ns[offset::self.decimation], field.tolist(), strict=True)]
+
+    def measure(self, x: FloatArray) -> FloatArray:
+        """Measured field (M, 3), body FRD, gauss, at the states ``x`` (M, 12)."""
+        xa = _as_rows("x", x, 12)
+        out = np.empty((xa.shape[0], 3))
+        noise = self._rng.standard_normal((xa.shape[0], 3)) * self.config.noise_gauss
+        for j, row in enumerate(xa):
+            out[j] = R_world_body(row[9], row[10], row[11]).T @ self._field_ned + self._hard_iron + noise[j]
+        return out
+
+
 class SensorSuite:
     """All enabled sensors of the vehicle; merges their messages by stamp."""
 
@@ -679,8 +752,11 @@ class SensorSuite:
         self.imu = ImuSensor(config.imu, physics_dt_s, imu_seq) if config.imu.enabled else None
         self.gps = GpsSensor(config.gps, home, physics_dt_s, gps_seq) if config.gps.enabled else None
         self.altimeter = Altimeter(config.altimeter, physics_dt_s, alt_seq) if config.altimeter.enabled else None
-        self._sensors: list[ViconSensor | ImuSensor | GpsSensor | Altimeter] = [
-            s for s in (self.vicon, self.imu, self.gps, self.altimeter) if s is not None]
+        # its own seed domain: the other sensors' draws are those of the suites before it had a magnetometer
+        mag_seq = np.random.SeedSequence([seed, _SENSOR_SEED_DOMAIN, _MAG_SEED_DOMAIN])
+        self.mag = Magnetometer(config.mag, physics_dt_s, mag_seq) if config.mag.enabled else None
+        self._sensors: list[ViconSensor | ImuSensor | GpsSensor | Altimeter | Magnetometer] = [
+            s for s in (self.vicon, self.imu, self.gps, self.altimeter, self.mag) if s is not None]
 
     def sample(self, step_index: ArrayLike, x: ArrayLike, x_dot: ArrayLike, specific_force_body_m_s2: ArrayLike,
                wind_ned_m_s: ArrayLike) -> list[SensorMessage]:
@@ -688,7 +764,7 @@ class SensorSuite:
         time k*physics_dt_s; x_dot[i] (N,12), specific_force_body_m_s2[i] (N,3) and wind (N,3) are
         the matching arrays. Returns the sensor messages produced in this chunk, ordered by stamp_ns
         (stamp = round(k*dt*1e9) for the measurement instant, plus latency for GPS; ties keep the
-        order VICON, IMU, GPS, altimeter). Stateful across calls (biases, Gauss-Markov errors,
+        order VICON, IMU, GPS, altimeter, magnetometer). Stateful across calls (biases, Gauss-Markov errors,
         occlusion runs, GPS latency buffer), chunk-size invariant."""
         k, xa, x_dot_a, sf, wind = _check_chunk(step_index, x, x_dot, specific_force_body_m_s2, wind_ned_m_s)
         if k.shape[0] == 0:

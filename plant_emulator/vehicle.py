@@ -50,7 +50,7 @@ from pymavlink.dialects.v20 import common as mavlink2
 from blimp import vehicle_link as vl
 from blimp.frames import R_world_body, ned_to_geodetic, quat_from_euler
 from blimp.params import THESIS_BLIMP, AirshipParams
-from blimp.wire import AltimeterSample, GpsFix, ImuSample
+from blimp.wire import AltimeterSample, GpsFix, ImuSample, MagnetometerSample
 
 log = logging.getLogger(__name__)
 
@@ -274,6 +274,7 @@ class Vehicle:
         self._imu: ImuSample | None = None
         self._gps: GpsFix | None = None
         self._alt: AltimeterSample | None = None
+        self._mag: MagnetometerSample | None = None
         self._imu_rx_ns: int | None = None
         self._gps_rx_ns: int | None = None
         self._alt_rx_ns: int | None = None
@@ -364,6 +365,8 @@ class Vehicle:
                 self._gps, self._gps_rx_ns = m, now_ns
             elif isinstance(m, AltimeterSample):
                 self._alt, self._alt_rx_ns = m, now_ns
+            elif isinstance(m, MagnetometerSample):
+                self._mag = m
 
     def poll(self, now_ns: int, exclude: Collection[int] = ()) -> list[bytes]:
         """Failsafe check and due telemetry; return what to send.
@@ -742,8 +745,13 @@ class Vehicle:
                 return None
             self._sent_stamp["imu"] = imu.stamp_ns
             a, g = imu.accel_frd_m_s2, imu.gyro_frd_rad_s
+            # the magnetometer rides along (fields_updated bits 6-8) when it has a reading not yet sent
+            mag, updated, m = self._mag, 0b111111, (0.0, 0.0, 0.0)
+            if mag is not None and self._sent_stamp.get("mag") != mag.stamp_ns:
+                self._sent_stamp["mag"] = mag.stamp_ns
+                m, updated = mag.field_frd_gauss, 0b111111111
             return self.mav.highres_imu_encode(imu.stamp_ns // 1000, a[0], a[1], a[2], g[0], g[1], g[2],
-                                               0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 20.0, 0b111111, 0)
+                                               m[0], m[1], m[2], 0.0, 0.0, 0.0, 20.0, updated, 0)
         if msg_id == M.MAVLINK_MSG_ID_GPS_RAW_INT:
             gps = self._gps
             if gps is None or (only_new and self._sent_stamp.get("gps") == gps.stamp_ns):

@@ -56,7 +56,14 @@ from controllers.registry import REGISTRY, build_controller
 from gcs.estimator import ViconEstimator, ViconEstimatorConfig
 from gcs.runner import ControllerRunner, review_verdict
 from gcs.station import GcsConfig, Output, Station, trim_force_body_n
-from plant_emulator.sensors import AltimeterConfig, GpsConfig, ImuConfig, SensorsConfig, ViconConfig
+from plant_emulator.sensors import (
+    AltimeterConfig,
+    GpsConfig,
+    ImuConfig,
+    MagnetometerConfig,
+    SensorsConfig,
+    ViconConfig,
+)
 from plant_emulator.sim import PlantConfig, PlantSimulator
 from studies.scenarios import REFERENCE_FIELDS, Scenario, ScenarioFamily, StepEvent
 
@@ -321,6 +328,9 @@ class _TruthEstimator:
     def update(self, markers: ViconMarkers) -> StateEstimate | None:
         return self._est
 
+    def ingest_healthy(self, markers: ViconMarkers) -> bool | None:
+        return None if self._est is None else self._est.healthy
+
     def update_imu(self, imu: ImuSample) -> None:
         return None
 
@@ -413,7 +423,8 @@ def _run_one(scenario: Scenario, controller: Controller | ControllerFactory, *, 
     vicon_cfg = vicon or ViconConfig()
     outdoors = estimator == "gps_imu"  # the station's GPS/IMU estimator on the emulated GNSS, IMU and altimeter
     sensors = SensorsConfig(vicon=replace(vicon_cfg, enabled=not outdoors), imu=ImuConfig(enabled=use_imu or outdoors),
-                            gps=GpsConfig(enabled=outdoors), altimeter=AltimeterConfig(enabled=outdoors))
+                            gps=GpsConfig(enabled=outdoors), altimeter=AltimeterConfig(enabled=outdoors),
+                            mag=MagnetometerConfig(enabled=outdoors))
     x0, f0 = _initial_state(scenario, plant_params)
     sim = PlantSimulator(PlantConfig(physics_rate_hz=physics_rate_hz, seed=seed,
                                      initial_altitude_m=max(0.0, scenario.initial.altitude_m),

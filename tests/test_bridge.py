@@ -593,3 +593,17 @@ def test_vicon_source_publishes_frames_in_ned_metres_with_occlusion_as_nan() -> 
     assert a.positions_ned_m[1] == pytest.approx((0.0, -0.4, -0.9))
     assert all(math.isnan(c) for c in b.positions_ned_m[1])
     wire.decode(wire.encode(b), wire.ViconMarkers)  # NaN travels as null
+
+
+def test_the_magnetometer_rides_in_highres_imu_and_is_published_only_when_its_bits_say_new(rig: Rig) -> None:
+    vehicle = M.MAVLink(None, rig.bridge.vehicle_system, 1)
+    rig.published.clear()
+    mag_bits = 0b111111111  # accel, gyro, mag
+    for k, bits in enumerate((mag_bits, 0b111111, mag_bits)):
+        msg = vehicle.highres_imu_encode(1_000_000 + 10_000 * k, 0, 0, -9.8, 0, 0, 0, 0.21, -0.03, 0.43, 0, 0, 0, 20,
+                                         bits)
+        rig.published += rig.bridge.receive(vl.pack(vehicle, msg), rig.now_ns).messages
+    mags = rig.of(wire.MagnetometerSample)
+    assert [m.stamp_ns for m in mags] == [1_000_000_000, 1_020_000_000]  # the IMU's stamp; not the one without
+    assert mags[0].field_frd_gauss == pytest.approx((0.21, -0.03, 0.43), abs=1e-6)  # gauss, float32
+    assert len(rig.of(wire.ImuSample)) == 3 and rig.bridge.counters["mag"] == 2

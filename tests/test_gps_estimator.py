@@ -8,7 +8,7 @@ import math
 import numpy as np
 import pytest
 
-from blimp.wire import AltimeterSample, GpsFix, ImuSample
+from blimp.wire import AltimeterSample, GpsFix, ImuSample, MagnetometerSample
 from controllers.base import estimate_from_state, position_reference
 from controllers.registry import build_controller
 from gcs.gps_estimator import GpsImuConfig, GpsImuEstimator
@@ -108,3 +108,66 @@ def test_a_gps_jump_is_refused_and_a_gap_is_flagged_then_recovered() -> None:
     assert gap[-1][3] > gap[0][3]  # and the reported uncertainty grows while coasting
     after = [r for r in rows if r[0] >= 36.0]
     assert after and all(r[2] for r in after) and max(abs(r[1]) for r in after) < 4.0
+
+
+def _fly_heading(yaw_deg: float, config: GpsImuConfig, seconds: float = 40.0, seed: int = 7) -> np.ndarray:
+    """Sit 2 s on the ground at ``yaw_deg``, then hover and turn 90° on the PID (flown on truth); the yaw
+    error of the estimate (rad) every 0.1 s after the first 3 s."""
+    sim = PlantSimulator(PlantConfig(seed=seed, initial_yaw_deg=yaw_deg))
+    pid = build_controller("pid")
+    est = GpsImuEstimator(config)
+    force = np.zeros(3)
+    errs = []
+    for k in range(round(seconds * 10)):
+        for m in sim.advance(force, 10).messages:
+            if isinstance(m, ImuSample):
+                est.update_imu(m)
+            elif isinstance(m, GpsFix):
+                est.update_gps(m)
+            elif isinstance(m, AltimeterSample):
+                est.update_altimeter(m)
+            elif isinstance(m, MagnetometerSample):
+                est.update_magnetometer(m)
+        t_s = (k + 1) * 0.1
+        x = sim.state
+        if t_s > 2.0:
+            turn = math.radians(yaw_deg + (90.0 if t_s > 15.0 else 0.0))
+            force = pid.step(estimate_from_state(x), position_reference(0.0, 0.0, 2.0, yaw_rad=turn), 0.1).force_body_n
+        e = est.estimate_at(sim.t_ns)
+        if e is not None and t_s > 3.0:
+            errs.append(abs(math.remainder(e.attitude_rpy_rad[2] - x[11], math.tau)))
+    return np.array(errs)
+
+
+def test_the_magnetometer_gives_the_yaw_from_any_start_heading() -> None:
+    """Outdoors the hull starts at whatever heading it was walked out at: the magnetometer (declination and
+    the calibrated hard-iron offset taken off) sets the yaw and keeps it through a 90° turn; without it the
+    yaw starts at 0 and stays wrong by the start heading."""
+    for yaw_deg in (122.6, -75.0):
+        err = _fly_heading(yaw_deg, GpsImuConfig())
+        assert len(err) > 300
+        assert np.degrees(err.max()) < 3.0, (yaw_deg, np.degrees(err.max()))  # measured 0.6-0.7°
+        assert np.degrees(np.percentile(err, 50)) < 1.0  # measured 0.3-0.4°
+    blind = _fly_heading(122.6, GpsImuConfig(use_magnetometer=False), seconds=10.0)
+    assert np.degrees(np.median(blind)) > 100.0  # the gyro alone: wrong by the start heading
+    # the hard-iron offset left in (no compass calibration): off by about 10°, and so the calibration matters
+    raw = _fly_heading(122.6, GpsImuConfig(mag_hard_iron_frd_gauss=(0.0, 0.0, 0.0)), seconds=15.0)
+    assert 4.0 < np.degrees(np.median(raw)) < 20.0
+
+
+def test_a_disturbed_or_vertical_field_is_refused_and_a_level_reading_gives_declination() -> None:
+    est = GpsImuEstimator(GpsImuConfig(bias_calibration_s=0.0))
+    est.rpy[:] = 0.0
+    strength = 0.48
+    level = (strength * math.cos(math.radians(63.5)), 0.0, strength * math.sin(math.radians(63.5)))
+    off = np.asarray(GpsImuConfig().mag_hard_iron_frd_gauss)
+    # magnetic north on the nose, declination 3° east: true yaw 3°
+    assert est.update_magnetometer(MagnetometerSample(1, tuple((np.asarray(level) + off).tolist())))
+    assert math.degrees(est.rpy[2]) == pytest.approx(3.0, abs=1e-6)
+    # a reading twice as strong (a steel beam, a motor at full current) is refused and counted
+    assert not est.update_magnetometer(MagnetometerSample(2, tuple((2 * np.asarray(level) + off).tolist())))
+    assert est.mag_refused == 1 and est.mag_used == 1
+    # a field with (almost) no horizontal part gives no heading
+    assert est.magnetic_heading((0.0 + off[0], 0.0 + off[1], strength + off[2])) is None
+    with pytest.raises(ValueError, match="declination_deg"):
+        GpsImuConfig(declination_deg=400.0).validate()

@@ -23,6 +23,7 @@ from plant_emulator.sensors import (
     HomeConfig,
     ImuConfig,
     ImuSensor,
+    MagnetometerConfig,
     SensorsConfig,
     SensorSuite,
     ViconConfig,
@@ -449,3 +450,36 @@ def test_suite_and_loader_report_the_sensor_and_field() -> None:
     cfg = load(SensorsConfig, {"vicon": {"marker_names": ["a", "b", "c"],
                                          "marker_positions_frd_m": [[1, 0, 0], [0, 1, 0], [0, 0, 1]]}})
     assert cfg.vicon.marker_positions_frd_m == ((1.0, 0.0, 0.0), (0.0, 1.0, 0.0), (0.0, 0.0, 1.0))
+
+
+# ----------------------------------------------------------------------------------------------
+# magnetometer
+
+
+def test_magnetometer_reads_the_earth_field_in_the_body_plus_its_hard_iron() -> None:
+    from blimp.frames import R_world_body
+    from blimp.wire import MagnetometerSample
+
+    cfg = SensorsConfig(mag=MagnetometerConfig(noise_gauss=0.0))
+    k, x, x_dot, sf, wind = synthetic_truth(400)
+    mags = of_type(SensorSuite(cfg, HOME, DT, seed=1).sample(k, x, x_dot, sf, wind), MagnetometerSample)
+    assert len(mags) == 200  # 50 Hz over 4 s at the 100 Hz physics
+    m = MagnetometerConfig()
+    b = m.field_ned_gauss
+    assert np.linalg.norm(b) == pytest.approx(0.48) and math.degrees(math.atan2(b[1], b[0])) == pytest.approx(3.0)
+    for msg in mags[::37]:
+        row = x[round(msg.stamp_ns * 1e-9 / DT)]
+        want = R_world_body(row[9], row[10], row[11]).T @ b + np.asarray(m.hard_iron_frd_gauss)
+        np.testing.assert_allclose(msg.field_frd_gauss, want, atol=1e-12)
+    noisy = of_type(SensorSuite(SensorsConfig(), HOME, DT, seed=1).sample(k, x, x_dot, sf, wind), MagnetometerSample)
+    resid = np.array([a.field_frd_gauss for a in noisy]) - np.array([a.field_frd_gauss for a in mags])
+    assert np.std(resid) == pytest.approx(0.003, rel=0.15)
+    with pytest.raises(ValueError, match=r"mag\.inclination_deg"):
+        SensorsConfig(mag=MagnetometerConfig(inclination_deg=95.0)).validate()
+
+
+def test_adding_the_magnetometer_left_the_other_sensors_draws_as_they_were() -> None:
+    truth = synthetic_truth(1000)
+    with_mag = SensorSuite(SensorsConfig(), HOME, DT, seed=4).sample(*truth)
+    without = SensorSuite(SensorsConfig(mag=MagnetometerConfig(enabled=False)), HOME, DT, seed=4).sample(*truth)
+    assert encoded([m for m in with_mag if type(m).__name__ != "MagnetometerSample"]) == encoded(without)

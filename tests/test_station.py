@@ -15,10 +15,7 @@ import pytest
 
 from blimp.config import ConfigError
 from blimp.wire import (
-    AltimeterSample,
     ForceCommand,
-    GpsFix,
-    ImuSample,
     OperatorCommand,
     OperatorTargets,
     Reference,
@@ -40,11 +37,12 @@ REPO = Path(__file__).resolve().parents[1]
 class Flight:
     """Plant + station in lockstep (the process's sim clock): VICON frames, a vehicle that obeys orders."""
 
-    def __init__(self, controllers: tuple[str, ...] = ("pid",), stopwatch: Any = None, **cfg: Any) -> None:
+    def __init__(self, controllers: tuple[str, ...] = ("pid",), stopwatch: Any = None, yaw_deg: float = 0.0,
+                 **cfg: Any) -> None:
         config = GcsConfig(controllers=controllers, controller=controllers[0], **cfg)
         built = {n: build_controller(n) for n in controllers}
         self.st: Station = make_station(config, stopwatch=stopwatch, controllers=built)
-        self.sim = PlantSimulator(PlantConfig(seed=2))
+        self.sim = PlantSimulator(PlantConfig(seed=2, initial_yaw_deg=yaw_deg))
         self.armed = False
         self.force = np.zeros(3)
         self.k = 0
@@ -77,14 +75,7 @@ class Flight:
             self.k += 1
             if self.vicon:
                 for m in chunk.messages:
-                    if isinstance(m, ViconMarkers):
-                        self.st.on_vicon(m, m.stamp_ns, self.replay)
-                    elif isinstance(m, ImuSample):
-                        self.st.on_imu(m, m.stamp_ns, self.replay)
-                    elif isinstance(m, GpsFix):
-                        self.st.on_gps(m, m.stamp_ns, self.replay)
-                    elif isinstance(m, AltimeterSample):
-                        self.st.on_altimeter(m, m.stamp_ns, self.replay)
+                    self.st.on_sensor(m, m.stamp_ns, self.replay)
             status = VehicleStatus(self.now(), True, 0.1, self.armed, 4, False, math.nan, math.nan, "", 0, 0, False)
             self.st.on_vehicle_status(status, self.now())
             self.handle(self.st.tick(self.now()))
@@ -313,6 +304,26 @@ def test_outdoor_estimator_in_the_loop() -> None:
     assert abs(x[8] + 1.5) < 0.3  # the altimeter holds the height
     assert math.dist(x[6:8], (0.0, 0.0)) < 4.0  # GPS-grade horizontal hold
     assert f.st.supervisor.state == "armed"
+
+
+def test_outdoors_from_a_start_heading_the_magnetometer_gives_the_yaw_and_the_target_is_reached() -> None:
+    """Walked out nose south-east (130°): the GPS/IMU estimate takes its yaw from the magnetometer, so the
+    station flies to a point 4 m north-east instead of off in a direction rotated by the start heading."""
+    f = Flight(estimator_source="gps_imu", yaw_deg=130.0)
+    f.run(1.5)
+    est = f.of(StateEstimate)[-1]
+    assert est.healthy and abs(math.remainder(est.attitude_rpy_rad[2] - math.radians(130.0), math.tau)) < 0.05
+    f.arm([(3.0, 3.0, -1.5)], [math.nan])
+    f.run(40.0)
+    x = f.sim.state
+    est = f.of(StateEstimate)[-1]
+    assert math.dist(est.position_ned_m[:2], (3.0, 3.0)) < 0.7  # where the station believes it is
+    # GPS-grade: 1 m white and 1.5 m wandering error per axis (2.2 m in this seed); a yaw wrong by the
+    # start heading would have put the leg 7.7 m off
+    assert math.dist(x[6:8], (3.0, 3.0)) < 4.0
+    assert abs(math.remainder(est.attitude_rpy_rad[2] - x[11], math.tau)) < math.radians(5.0)
+    # readings while the tilt estimate is off in hard manoeuvres fail the heading gate and are refused
+    assert f.st.gps is not None and f.st.gps.mag_used > 1500 and f.st.gps.mag_refused < 0.1 * f.st.gps.mag_used
 
 
 def test_geofence_breach_flies_back_inside() -> None:

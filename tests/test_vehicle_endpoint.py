@@ -520,3 +520,17 @@ def test_realtime_runs_paced_to_the_wall_clock() -> None:
         emu.link.close()
     assert emu.sim.t_s == pytest.approx(0.5)
     assert 0.45 < wall < 0.8
+
+
+def test_highres_imu_carries_a_new_magnetometer_reading_once(gcs: Gcs, vehicle: Vehicle) -> None:
+    from blimp.wire import MagnetometerSample
+
+    gcs.now_ns = 200 * MS
+    feed_plant(vehicle, gcs.now_ns, msgs=[imu(gcs.now_ns), MagnetometerSample(200 * MS, (0.25, 0.01, 0.42))])
+    (hr,) = types(gcs.poll(), "HIGHRES_IMU")
+    assert hr.fields_updated == 0b111111111  # accel, gyro and mag new
+    assert (hr.xmag, hr.ymag, hr.zmag) == pytest.approx((0.25, 0.01, 0.42), abs=1e-6)
+    gcs.now_ns = 300 * MS  # a new IMU sample, the same magnetometer reading: not sent again
+    feed_plant(vehicle, gcs.now_ns, msgs=[imu(gcs.now_ns)])
+    (hr,) = types(gcs.poll(), "HIGHRES_IMU")
+    assert hr.fields_updated == 0b111111 and (hr.xmag, hr.ymag, hr.zmag) == (0.0, 0.0, 0.0)

@@ -17,6 +17,7 @@ SAMPLES = [
     ImuSample(2_000, (0.01, -0.02, 0.03), (0.1, 0.2, -9.8)),
     GpsFix(5_000, 4_800, 3, 47.397742, 8.545594, 490.0, (0.5, -0.25, 0.0), 1.2, 2.0, 11),
     AltimeterSample(3_000, NAN, 0.2, 7.0),
+    wire.MagnetometerSample(4_000, (0.2, -0.01, 0.43)),
     wire.StateEstimate(1, (1.0, 2.0, -3.0), (0.1, 0.0, 0.0), (0.0, -0.29, 1.0), (0.0, 0.0, 0.01),
                        (NAN, NAN, NAN), (0.001, 0.001, 0.002), True, "vicon"),
     wire.Reference(2, "speed", 1.0, NAN, 0.0, 1.0, NAN, (NAN, NAN, NAN)),

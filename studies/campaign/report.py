@@ -218,7 +218,9 @@ def plot_all(out: Path, spec: CampaignSpec, summary: dict[str, Any], records: li
         bins = [b for b in summary[c]["by_wind_speed"] if b["n"]]
         x = [(b["from_m_s"] + b["to_m_s"]) / 2 for b in bins]
         y = [b["rate"] for b in bins]
-        err = [[b["rate"] - b["wilson95"][0] for b in bins], [b["wilson95"][1] - b["rate"] for b in bins]]
+        # clamped: at a rate of 0 or 1 the interval's end meets the rate up to rounding (1e-17 below it)
+        err = [[max(0.0, b["rate"] - b["wilson95"][0]) for b in bins],
+               [max(0.0, b["wilson95"][1] - b["rate"]) for b in bins]]
         ax.errorbar(x, y, yerr=err, marker="o", capsize=3, label=c)
     ax.set(xlabel="steady wind speed, m/s", ylabel="success rate (95 % Wilson)", ylim=(-0.05, 1.05),
            title=f"{spec.name}: success against wind speed")
