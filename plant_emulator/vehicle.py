@@ -18,11 +18,17 @@ It behaves like vehicle firmware:
   DISTANCE_SENSOR carry the simulated sensors' samples: each new sample is sent once, at most at
   the stream's rate (so a 5 Hz GPS needs a stream rate of at least 5 Hz to send every fix).
 * SYS_STATUS: sensors present / enabled / healthy (gyro, accel, GPS, laser/ultrasonic position,
-  motor outputs, XY/Z control = the GCS's command stream, battery, PREARM_CHECK when armable) and a
-  simulated 3S battery. ``errors_count1`` = failsafe entries, ``errors_count2`` = rejected setpoints,
-  ``errors_comm`` = rejected datagrams.
+  motor outputs, XY/Z control = the GCS's command stream, battery, PREARM_CHECK when armable; the geofence
+  health bit set, not present: no fence onboard, none breached) and a simulated 3S battery.
+  ``errors_count1`` = failsafe entries, ``errors_count2`` = rejected setpoints, ``errors_comm`` = rejected
+  datagrams.
 * The parameter protocol (float parameters, :data:`PARAMS`) and COMMAND_ACK for every
   COMMAND_LONG / COMMAND_INT addressed to it.
+* What stock ground stations ask on connect (:mod:`plant_emulator.ground_protocols`): the mission
+  protocol (an empty mission; uploads refused with MISSION_ACK UNSUPPORTED and a STATUSTEXT), MAVLink FTP
+  declined at once with a NAK (no file system, so MAVProxy and QGroundControl fetch parameters with
+  PARAM_REQUEST_LIST without waiting), ``MAV_CMD_GET_HOME_POSITION``, and AUTOPILOT_VERSION capabilities
+  that claim only what the vehicle does (:data:`CAPABILITIES`).
 * Force setpoints (:mod:`blimp.vehicle_link`) are applied only while armed; when they stop for
   longer than ``FS_CMD_TMO`` the vehicle enters failsafe (zero thrust, CRITICAL, a STATUSTEXT) and
   leaves it only after ``FS_RECOVER_N`` consecutive valid setpoints, each within the timeout of the
@@ -51,6 +57,7 @@ from blimp import vehicle_link as vl
 from blimp.frames import R_world_body, ned_to_geodetic, quat_from_euler
 from blimp.params import THESIS_BLIMP, AirshipParams
 from blimp.wire import AltimeterSample, GpsFix, ImuSample
+from plant_emulator import ground_protocols as gp
 
 log = logging.getLogger(__name__)
 
@@ -83,6 +90,15 @@ SENSORS_PRESENT = (
     | M.MAV_SYS_STATUS_SENSOR_Z_ALTITUDE_CONTROL | M.MAV_SYS_STATUS_SENSOR_XY_POSITION_CONTROL
     | M.MAV_SYS_STATUS_SENSOR_BATTERY | M.MAV_SYS_STATUS_PREARM_CHECK
 )
+NO_FAULT_BITS = M.MAV_SYS_STATUS_GEOFENCE
+"""Health bits set although the subsystem is not present: the vehicle has no fence (the ground station keeps
+the geofence), so none is breached. A clear geofence health bit means "breached" to ground stations: MAVProxy
+announced "fence breach" at the first SYS_STATUS (ArduPilot reports it healthy while no fence is breached)."""
+CAPABILITIES = (M.MAV_PROTOCOL_CAPABILITY_MAVLINK2 | M.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT
+                | M.MAV_PROTOCOL_CAPABILITY_COMMAND_INT)
+"""AUTOPILOT_VERSION capabilities: MAVLink 2 (and signing), float parameters, COMMAND_INT. Not claimed: FTP
+(declined), missions (none stored), and SET_POSITION_TARGET_LOCAL_NED, which carries only the force-setpoint
+contract here (position and velocity targets are rejected)."""
 _CONTROL_BITS = M.MAV_SYS_STATUS_SENSOR_Z_ALTITUDE_CONTROL | M.MAV_SYS_STATUS_SENSOR_XY_POSITION_CONTROL
 _SENSOR_STALE_NS = 1_000_000_000
 """A sensor with no sample for this long is reported unhealthy."""
@@ -289,6 +305,12 @@ class Vehicle:
             "PARAM_SET": self._on_param_set,
             "TIMESYNC": self._on_timesync,
             "PING": self._on_ping,
+            "FILE_TRANSFER_PROTOCOL": self._on_ftp,
+            "MISSION_REQUEST_LIST": self._on_mission_request_list,
+            "MISSION_REQUEST_INT": self._on_mission_request,
+            "MISSION_REQUEST": self._on_mission_request,
+            "MISSION_COUNT": self._on_mission_count,
+            "MISSION_CLEAR_ALL": self._on_mission_clear_all,
         }
         self._commands: dict[int, Callable[[Any, int], tuple[int, list[Any]]]] = {
             M.MAV_CMD_COMPONENT_ARM_DISARM: self._cmd_arm_disarm,
@@ -296,6 +318,7 @@ class Vehicle:
             M.MAV_CMD_GET_MESSAGE_INTERVAL: self._cmd_get_message_interval,
             M.MAV_CMD_REQUEST_MESSAGE: self._cmd_request_message,
             M.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES: self._cmd_request_capabilities,
+            M.MAV_CMD_GET_HOME_POSITION: self._cmd_get_home_position,
         }
 
     # ------------------------------------------------------------------------------------------
@@ -490,6 +513,41 @@ class Vehicle:
         if msg.target_system == 0 and msg.target_component == 0:  # a request: echo it back to the sender
             self._send(self.mav.ping_encode(msg.time_usec, msg.seq, msg.get_srcSystem(), msg.get_srcComponent()))
 
+    # -- what ground stations ask on connect (plant_emulator.ground_protocols)
+
+    def _on_ftp(self, msg: Any, now_ns: int) -> None:
+        if msg.target_network != 0 or not self._for_us(msg.target_system, msg.target_component):
+            return
+        reply = gp.ftp_reply(msg.payload)
+        if reply is not None:
+            self.counters["ftp_declined"] += 1
+            self._send(self.mav.file_transfer_protocol_encode(0, msg.get_srcSystem(), msg.get_srcComponent(), reply))
+
+    def _on_mission_request_list(self, msg: Any, now_ns: int) -> None:
+        if self._for_us(msg.target_system, msg.target_component):
+            self._send(self.mav.mission_count_encode(msg.get_srcSystem(), msg.get_srcComponent(), 0,
+                                                     msg.mission_type))
+
+    def _on_mission_request(self, msg: Any, now_ns: int) -> None:
+        if self._for_us(msg.target_system, msg.target_component):  # no item exists: any sequence number is wrong
+            self._send(self.mav.mission_ack_encode(msg.get_srcSystem(), msg.get_srcComponent(),
+                                                   M.MAV_MISSION_INVALID_SEQUENCE, msg.mission_type))
+
+    def _on_mission_count(self, msg: Any, now_ns: int) -> None:
+        if not self._for_us(msg.target_system, msg.target_component):
+            return
+        result = gp.mission_upload_result(int(msg.count))
+        if result != M.MAV_MISSION_ACCEPTED:
+            self._count_once("mission_upload_refused", f"refusing a mission upload of {msg.count} items "
+                             f"(type {msg.mission_type}): no mission storage", logging.INFO)
+            self._statustext(M.MAV_SEVERITY_WARNING, gp.MISSION_REFUSED_TEXT)
+        self._send(self.mav.mission_ack_encode(msg.get_srcSystem(), msg.get_srcComponent(), result, msg.mission_type))
+
+    def _on_mission_clear_all(self, msg: Any, now_ns: int) -> None:
+        if self._for_us(msg.target_system, msg.target_component):  # nothing stored: cleared already
+            self._send(self.mav.mission_ack_encode(msg.get_srcSystem(), msg.get_srcComponent(),
+                                                   M.MAV_MISSION_ACCEPTED, msg.mission_type))
+
     # -- parameters
 
     def _param_value(self, name: str) -> Any:
@@ -679,12 +737,14 @@ class Vehicle:
     def _cmd_request_capabilities(self, p: tuple[float, ...], now_ns: int) -> tuple[int, list[Any]]:
         return M.MAV_RESULT_ACCEPTED, [self._autopilot_version()]
 
+    def _cmd_get_home_position(self, p: tuple[float, ...], now_ns: int) -> tuple[int, list[Any]]:
+        return M.MAV_RESULT_ACCEPTED, [self._home_position(now_ns)]  # deprecated, still sent by MAVProxy
+
     # ------------------------------------------------------------------------------------------
     # Message builders
 
     def _autopilot_version(self) -> Any:
-        caps = (M.MAV_PROTOCOL_CAPABILITY_MAVLINK2 | M.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT
-                | M.MAV_PROTOCOL_CAPABILITY_COMMAND_INT | M.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED)
+        caps = CAPABILITIES
         major, minor, patch = FIRMWARE_VERSION
         version = (major << 24) | (minor << 16) | (patch << 8) | M.FIRMWARE_VERSION_TYPE_DEV
         uid = 0xB11F_0000_0000_0000 | self.system_id
@@ -790,7 +850,7 @@ class Vehicle:
         enabled = present & ~(M.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS | _CONTROL_BITS)
         if self.armed:
             enabled |= M.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS | _CONTROL_BITS
-        health = M.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS
+        health = M.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS | NO_FAULT_BITS
         if self._sensor_healthy(self._imu_rx_ns, now_ns):
             health |= M.MAV_SYS_STATUS_SENSOR_3D_GYRO | M.MAV_SYS_STATUS_SENSOR_3D_ACCEL
         gps_ok = self._sensor_healthy(self._gps_rx_ns, now_ns, _GPS_STALE_NS) and self._gps is not None \

@@ -327,9 +327,9 @@ def test_unknown_and_unhandled_messages_are_counted(gcs: Gcs, vehicle: Vehicle) 
     unknown = bytearray(vl.pack(gcs.mav, gcs.mav.heartbeat_encode(6, 8, 0, 0, 0)))
     unknown[7:10] = (0x10, 0x27, 0x00)  # message id 10000
     gcs.send_raw(bytes(unknown))
-    gcs.send(gcs.mav.mission_request_list_encode(1, 1))
+    gcs.send(gcs.mav.manual_control_encode(1, 0, 0, 500, 0, 0))
     assert vehicle.counters["unknown_message"] == 1
-    assert vehicle.counters["unhandled:MISSION_REQUEST_LIST"] == 1
+    assert vehicle.counters["unhandled:MANUAL_CONTROL"] == 1
 
 
 def test_signing_rejects_unsigned_and_forged_accepts_signed() -> None:
@@ -390,8 +390,10 @@ def test_request_message_answers_autopilot_version_and_home(gcs: Gcs) -> None:
     replies = gcs.command(M.MAV_CMD_REQUEST_MESSAGE, M.MAVLINK_MSG_ID_AUTOPILOT_VERSION)
     assert gcs.ack(replies, M.MAV_CMD_REQUEST_MESSAGE) == M.MAV_RESULT_ACCEPTED
     (ver,) = types(replies, "AUTOPILOT_VERSION")
-    assert ver.capabilities & M.MAV_PROTOCOL_CAPABILITY_MAVLINK2
-    assert ver.capabilities & M.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT
+    # exactly what it does: MAVLink 2, float parameters, COMMAND_INT; no FTP (declined), no missions (none
+    # stored), no SET_POSITION_TARGET_LOCAL_NED (only the force contract rides on it: targets are rejected)
+    assert ver.capabilities == (M.MAV_PROTOCOL_CAPABILITY_MAVLINK2 | M.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT
+                                | M.MAV_PROTOCOL_CAPABILITY_COMMAND_INT)
     replies = gcs.command(M.MAV_CMD_REQUEST_MESSAGE, M.MAVLINK_MSG_ID_HOME_POSITION)
     (home,) = types(replies, "HOME_POSITION")
     assert home.latitude == round(47.397742e7) and home.altitude == 488_000
@@ -520,3 +522,73 @@ def test_realtime_runs_paced_to_the_wall_clock() -> None:
         emu.link.close()
     assert emu.sim.t_s == pytest.approx(0.5)
     assert 0.45 < wall < 0.8
+
+
+# ------------------------------------------------------------------------------------------------
+# What ground stations ask on connect (plant_emulator.ground_protocols)
+
+
+def _ftp_request(gcs: Gcs, opcode: int, seq: int = 7, session: int = 3, data: bytes = b"",
+                 target: int = 1) -> list[Any]:
+    from plant_emulator import ground_protocols as gp
+
+    payload = gp.FTP_HEADER.pack(seq, session, opcode, len(data), 0, 0, 0, 0) + data
+    return gcs.send(gcs.mav.file_transfer_protocol_encode(0, target, 1, list(payload.ljust(251, b"\x00"))))
+
+
+def test_ftp_is_declined_at_once_with_a_nak(gcs: Gcs, vehicle: Vehicle) -> None:
+    from plant_emulator import ground_protocols as gp
+
+    # MAVProxy's and QGroundControl's first request: open @PARAM/param.pck -> NAK FileNotFound, addressed to it
+    (reply,) = types(_ftp_request(gcs, gp.OP_OPEN_FILE_RO, data=b"@PARAM/param.pck?withdefaults=1"),
+                     "FILE_TRANSFER_PROTOCOL")
+    assert (reply.target_system, reply.target_component) == (255, vl.GCS_COMPONENT_ID)
+    assert gp.ftp_parse(reply.payload) == (8, 3, gp.OP_NAK, 1, gp.OP_OPEN_FILE_RO, bytes([gp.ERR_FILE_NOT_FOUND]))
+    (reply,) = types(_ftp_request(gcs, gp.OP_LIST_DIRECTORY, seq=65535, data=b"/"), "FILE_TRANSFER_PROTOCOL")
+    assert gp.ftp_parse(reply.payload) == (0, 3, gp.OP_NAK, 1, gp.OP_LIST_DIRECTORY, bytes([gp.ERR_FILE_NOT_FOUND]))
+    (reply,) = types(_ftp_request(gcs, gp.OP_BURST_READ_FILE), "FILE_TRANSFER_PROTOCOL")
+    assert gp.ftp_parse(reply.payload)[2:] == (gp.OP_NAK, 1, gp.OP_BURST_READ_FILE, bytes([gp.ERR_UNKNOWN_COMMAND]))
+    (reply,) = types(_ftp_request(gcs, gp.OP_TERMINATE_SESSION), "FILE_TRANSFER_PROTOCOL")
+    assert gp.ftp_parse(reply.payload)[2:] == (gp.OP_ACK, 0, gp.OP_TERMINATE_SESSION, b"")
+    # replies (a peer's ACK/NAK) and requests for another system are not answered
+    assert types(_ftp_request(gcs, gp.OP_NAK), "FILE_TRANSFER_PROTOCOL") == []
+    assert types(_ftp_request(gcs, gp.OP_OPEN_FILE_RO, target=9), "FILE_TRANSFER_PROTOCOL") == []
+    assert vehicle.counters["ftp_declined"] == 4 and vehicle.counters["handler_error"] == 0
+
+
+def test_mission_download_is_empty_and_uploads_are_refused_with_a_reason(gcs: Gcs, vehicle: Vehicle) -> None:
+    from plant_emulator import ground_protocols as gp
+
+    for mission_type in (M.MAV_MISSION_TYPE_MISSION, M.MAV_MISSION_TYPE_FENCE, M.MAV_MISSION_TYPE_RALLY):
+        (count,) = types(gcs.send(gcs.mav.mission_request_list_encode(1, 1, mission_type)), "MISSION_COUNT")
+        assert (count.count, count.mission_type, count.target_system, count.target_component) == \
+            (0, mission_type, 255, vl.GCS_COMPONENT_ID)
+    (ack,) = types(gcs.send(gcs.mav.mission_request_int_encode(1, 1, 0)), "MISSION_ACK")
+    assert ack.type == M.MAV_MISSION_INVALID_SEQUENCE
+    replies = gcs.send(gcs.mav.mission_count_encode(1, 1, 3, M.MAV_MISSION_TYPE_MISSION))
+    (ack,) = types(replies, "MISSION_ACK")
+    assert (ack.type, ack.target_system) == (M.MAV_MISSION_UNSUPPORTED, 255)
+    (text,) = types(replies, "STATUSTEXT")
+    assert text.text == gp.MISSION_REFUSED_TEXT and len(gp.MISSION_REFUSED_TEXT) <= 50
+    assert text.severity == M.MAV_SEVERITY_WARNING
+    # an empty upload and a clear leave what is there (nothing): accepted
+    (ack,) = types(gcs.send(gcs.mav.mission_count_encode(1, 1, 0, M.MAV_MISSION_TYPE_MISSION)), "MISSION_ACK")
+    assert ack.type == M.MAV_MISSION_ACCEPTED
+    (ack,) = types(gcs.send(gcs.mav.mission_clear_all_encode(1, 1, M.MAV_MISSION_TYPE_ALL)), "MISSION_ACK")
+    assert (ack.type, ack.mission_type) == (M.MAV_MISSION_ACCEPTED, M.MAV_MISSION_TYPE_ALL)
+    assert types(gcs.send(gcs.mav.mission_request_list_encode(2, 1)), "MISSION_COUNT") == []  # not for us
+
+
+def test_sys_status_claims_no_fence_breach_and_get_home_position_is_answered(gcs: Gcs) -> None:
+    (st,) = types(gcs.run(1100 * MS), "SYS_STATUS")[-1:]
+    fence = M.MAV_SYS_STATUS_GEOFENCE
+    # no fence onboard: not present, not enabled, and not breached (MAVProxy said "fence breach" on a clear bit)
+    assert (st.onboard_control_sensors_present & fence, st.onboard_control_sensors_enabled & fence) == (0, 0)
+    assert st.onboard_control_sensors_health & fence == fence
+    gyro_accel = M.MAV_SYS_STATUS_SENSOR_3D_GYRO | M.MAV_SYS_STATUS_SENSOR_3D_ACCEL
+    assert st.onboard_control_sensors_health & gyro_accel == gyro_accel  # the IMU is fed
+    assert st.onboard_control_sensors_present & M.MAV_SYS_STATUS_SENSOR_3D_MAG == 0  # no magnetometer emulated
+    replies = gcs.command(M.MAV_CMD_GET_HOME_POSITION)
+    assert gcs.ack(replies, M.MAV_CMD_GET_HOME_POSITION) == M.MAV_RESULT_ACCEPTED
+    (home,) = types(replies, "HOME_POSITION")
+    assert home.longitude == round(8.545594e7)
