@@ -7,7 +7,7 @@ import logging
 import sys
 from typing import Any
 
-from blimp.cli_grammar import add_mavlink_argument
+from blimp.cli_grammar import add_forward_argument, add_mavlink_argument
 from blimp.zenoh_session import add_zenoh_arguments
 
 log = logging.getLogger("bridge")
@@ -29,7 +29,8 @@ EPILOG = """\
 examples:
   blimp bridge --connect tcp/127.0.0.1:7447 --mode client            # vehicle sends to 127.0.0.1:14540
   blimp bridge --mavlink udpout:192.168.1.50:14550 --signing-key blimp.key
-  blimp bridge --no-mavlink --vicon 192.168.1.10:801 --vicon-subject blimp   # VICON markers only"""
+  blimp bridge --no-mavlink --vicon 192.168.1.10:801 --vicon-subject blimp   # VICON markers only
+  blimp bridge --forward udpout:127.0.0.1:14550    # QGroundControl watches beside the station"""
 
 
 def add_parser(subparsers: Any) -> argparse.ArgumentParser:
@@ -40,6 +41,7 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
                          help="udpin:HOST:PORT (listen; the vehicle sends to us; default udpin:127.0.0.1:14540) or "
                          "udpout:HOST:PORT (send to a vehicle that listens)")
     p.add_argument("--no-mavlink", action="store_true", help="no vehicle link (e.g. VICON only)")
+    add_forward_argument(p)
     add_zenoh_arguments(p)
     p.add_argument("--signing-key", metavar="FILE", help="MAVLink 2 signing key file (32 raw bytes or 64 hex digits, "
                    "as the emulator's): sign everything sent, reject unsigned or wrongly signed frames")
@@ -104,6 +106,25 @@ def build_settings(args: argparse.Namespace, wall_unix_ns: int) -> Any:
     return settings
 
 
+def check_forward(forward: list[str], link_url: str | None) -> None:
+    """ValueError naming the ``--forward`` URL that is malformed, given twice, or the vehicle link ``link_url``."""
+    from bridge.process import parse_link_url
+
+    seen: set[tuple[str, int]] = set()
+    vehicle = parse_link_url(link_url) if link_url is not None else None
+    for url in forward:
+        try:
+            f = parse_link_url(url)
+        except ValueError:
+            raise ValueError(f"--forward {url!r}: expected udpout:HOST:PORT (send to a ground station that listens, "
+                             f"e.g. udpout:127.0.0.1:14550) or udpin:HOST:PORT (wait for one to send)") from None
+        if (f.host, f.port) in seen:
+            raise ValueError(f"--forward {url}: {f.host}:{f.port} is given twice")
+        if vehicle is not None and (f.host, f.port) == (vehicle.host, vehicle.port):
+            raise ValueError(f"--forward {url} is the vehicle link itself (--mavlink {link_url})")
+        seen.add((f.host, f.port))
+
+
 def run(args: argparse.Namespace) -> int:
     import time
 
@@ -128,12 +149,15 @@ def run(args: argparse.Namespace) -> int:
         link_url = None if args.no_mavlink else args.mavlink
         if link_url is not None:
             parse_link_url(link_url)
+        if args.forward and link_url is None:
+            raise ValueError("--forward needs a vehicle link to forward (it was turned off with --no-mavlink)")
+        check_forward(args.forward, link_url)
     except (OSError, ValueError) as exc:
         sys.stderr.write(f"blimp bridge: bad configuration: {exc}\n")
         return 2
     try:
         return run_bridge(settings, link_url, args.vehicle_id, args.mode, args.connect, args.listen, vicon,
-                          args.status_period, zenoh_config=args.zenoh_config)
+                          args.status_period, zenoh_config=args.zenoh_config, forward=args.forward)
     except Exception as exc:  # port in use, zenoh cannot open its session
         log.error("cannot start: %s: %s", type(exc).__name__, exc)
         return 1

@@ -26,6 +26,11 @@ I/O loop, :mod:`bridge.process`, passes ``time.monotonic_ns()`` minus its start)
   too), resent every ``command_retry_s`` until a COMMAND_ACK or ``command_attempts`` tries.
 * **Signing**: with a key, everything sent is signed and unsigned or wrongly signed frames are rejected
   (counted as ``unsigned`` / ``bad_signature``). Malformed datagrams are counted, never raised.
+* **Ground stations beside it** (``forward_peers``, :mod:`bridge.forwarding`): every frame accepted from the
+  vehicle is also given out for the forward endpoints (:attr:`Output.forward`, byte for byte), except those
+  addressed to the bridge; a peer's datagrams (:meth:`MavlinkBridge.receive_peer`) reach the vehicle only
+  signed as the link requires and only if they change nothing that flies; refusals are answered to that
+  peer (:attr:`Output.to_peers`) and counted in :attr:`MavlinkBridge.refusals` as ``peer:REASON``.
 """
 
 from __future__ import annotations
@@ -42,6 +47,7 @@ from pymavlink.dialects.v20 import common as mavlink2
 from blimp import vehicle_link as vl
 from blimp import wire
 from blimp.zenoh_session import is_replay
+from bridge import forwarding
 
 log = logging.getLogger(__name__)
 
@@ -97,6 +103,8 @@ class BridgeSettings:
     signing_link_id: int = 1
     signing_timestamp0: int = 0
     """Signing timestamp (10 µs units since 2015) at ``now_ns = 0``; the I/O loop gives the wall clock."""
+    forward_peers: int = 0
+    """Number of forward endpoints (other ground stations beside the bridge, :mod:`bridge.forwarding`)."""
 
     def validate(self) -> None:
         """Raise ValueError naming the first bad setting."""
@@ -124,6 +132,8 @@ class BridgeSettings:
             raise ValueError(f"signing key must be 32 bytes, got {len(self.signing_key)}")
         if not 0 <= self.signing_link_id <= 255:
             raise ValueError(f"signing_link_id must be in [0, 255], got {self.signing_link_id}")
+        if self.forward_peers < 0:
+            raise ValueError(f"forward_peers must be >= 0, got {self.forward_peers}")
 
 
 @dataclass
@@ -132,10 +142,16 @@ class Output:
 
     datagrams: list[bytes] = field(default_factory=list)
     messages: list[Any] = field(default_factory=list)
+    forward: list[bytes] = field(default_factory=list)
+    """The vehicle's frames for every forward endpoint (empty without ``forward_peers``)."""
+    to_peers: list[tuple[int, bytes]] = field(default_factory=list)
+    """``(peer index, datagram)``: the bridge's answers to one forward endpoint (refusals)."""
 
     def extend(self, other: Output) -> None:
         self.datagrams.extend(other.datagrams)
         self.messages.extend(other.messages)
+        self.forward.extend(other.forward)
+        self.to_peers.extend(other.to_peers)
 
 
 @dataclass
@@ -164,6 +180,15 @@ class MavlinkBridge:
         self._last_logged: dict[str, int] = {}
         self._outbox: list[bytes] = []
         self._published: list[Any] = []
+        self._forward: list[bytes] = []
+        self._to_peers: list[tuple[int, bytes]] = []
+        self._peer_decoders = []
+        for _ in range(settings.forward_peers):  # one parser (and signature check) per endpoint
+            peer_mav = M.MAVLink(None, srcSystem=settings.system_id, srcComponent=settings.component_id)
+            if settings.signing_key is not None:
+                vl.setup_signing(peer_mav, settings.signing_key, settings.signing_link_id, settings.signing_timestamp0)
+            self._peer_decoders.append(vl.DatagramDecoder(peer_mav))
+        self._protected_streams = frozenset(getattr(M, f"MAVLINK_MSG_ID_{name}") for name in settings.stream_rates_hz)
 
         self.vehicle_system: int | None = settings.target_system or None
         self.link_ok = False
@@ -216,6 +241,34 @@ class MavlinkBridge:
             except Exception as exc:  # a malformed field must never take the bridge down
                 self._count_reject("handler_error", f"{msg.get_type()}: {type(exc).__name__}: {exc}", now_ns)
         self._update_link(now_ns)
+        return self._drain()
+
+    def receive_peer(self, peer: int, datagram: bytes, now_ns: int) -> Output:
+        """Handle one datagram from forward endpoint ``peer``: what may reach the vehicle goes in
+        :attr:`Output.datagrams` (the peer's frames unchanged), refusals are answered in :attr:`Output.to_peers`."""
+        self._tick(now_ns)
+        decoder = self._peer_decoders[peer]
+        if decoder.mav.signing.secret_key is not None:
+            decoder.mav.signing.timestamp = max(decoder.mav.signing.timestamp, self.mav.signing.timestamp)
+        self.counters["peer_rx_datagrams"] += 1
+        result = decoder.decode(datagram)
+        for kind, detail in result.errors:
+            self._refuse("peer", kind, f"{detail} (forward endpoint {peer})", now_ns)
+        for msg in result.messages:
+            try:
+                reason = forwarding.peer_refusal(msg, self._protected_streams, self.vehicle_system)
+            except Exception as exc:  # a malformed field refuses the message, never takes the bridge down
+                self._refuse("peer", "handler_error", f"{msg.get_type()}: {type(exc).__name__}: {exc}", now_ns)
+                continue
+            if reason is None:
+                self._outbox.append(bytes(msg.get_msgbuf()))
+                self.counters["peer_forwarded"] += 1
+                continue
+            self._refuse("peer", reason, f"{msg.get_type()} from {msg.get_srcSystem()}/{msg.get_srcComponent()} "
+                         f"on forward endpoint {peer}", now_ns,
+                         logging.INFO if reason in forwarding.QUIET_REASONS else logging.WARNING)
+            for reply in forwarding.refusal_replies(self.mav, msg, reason):
+                self._to_peers.append((peer, vl.pack(self.mav, reply)))
         return self._drain()
 
     def poll(self, now_ns: int) -> Output:
@@ -379,8 +432,8 @@ class MavlinkBridge:
         self._outbox.append(vl.pack(self.mav, msg))
 
     def _drain(self) -> Output:
-        out = Output(self._outbox, self._published)
-        self._outbox, self._published = [], []
+        out = Output(self._outbox, self._published, self._forward, self._to_peers)
+        self._outbox, self._published, self._forward, self._to_peers = [], [], [], []
         self.counters["tx_messages"] += len(out.datagrams)
         return out
 
@@ -395,10 +448,10 @@ class MavlinkBridge:
         self._log_limited(f"rx:{kind}", logging.WARNING,
                           f"rejected datagram ({kind}): {detail} [{self.counters[kind]} so far]", now_ns)
 
-    def _refuse(self, what: str, reason: str, detail: str, now_ns: int) -> None:
+    def _refuse(self, what: str, reason: str, detail: str, now_ns: int, level: int = logging.WARNING) -> None:
         key = f"{what}:{reason}"
         self.refusals[key] += 1
-        self._log_limited(key, logging.WARNING, f"refused {what} ({reason}): {detail} [{self.refusals[key]} so far]",
+        self._log_limited(key, level, f"refused {what} ({reason}): {detail} [{self.refusals[key]} so far]",
                           now_ns)
 
     # ------------------------------------------------------------------------------------------
@@ -464,6 +517,9 @@ class MavlinkBridge:
         if src != self.vehicle_system:
             self.counters["other_system"] += 1
             return
+        if self._peer_decoders and not forwarding.addressed_to(msg, self.settings.system_id,
+                                                               self.settings.component_id):
+            self._forward.append(bytes(msg.get_msgbuf()))
         handler = _HANDLERS.get(kind)
         if handler is None:
             self.counters["ignored"] += 1
@@ -544,8 +600,9 @@ class MavlinkBridge:
             self._publish_status(now_ns)
 
     def _on_command_ack(self, msg: Any, now_ns: int) -> None:
-        if msg.target_system not in (0, self.settings.system_id):
-            return
+        if msg.target_system not in (0, self.settings.system_id) \
+                or msg.target_component not in (0, self.settings.component_id):
+            return  # another ground station's (a forward endpoint's, which may share our system id)
         p = self._pending.get(msg.command)
         result_name = _RESULT_NAMES.get(int(msg.result), str(msg.result))
         if p is None:

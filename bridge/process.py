@@ -6,12 +6,15 @@ publisher per telemetry topic and subscribers on ``gcs/force_cmd`` and ``gcs/veh
 (zenoh's threads) only queue the sample and wake the loop through a socket pair; everything else runs on
 the loop's thread: ``select`` on the UDP socket and the wake-up socket with a 20 ms deadline, then the
 core's ``receive`` / ``handle_sample`` / ``poll``, whose output is sent and published. Optionally a
-:class:`bridge.vicon.ViconSource` thread publishes VICON markers.
+:class:`bridge.vicon.ViconSource` thread publishes VICON markers. Each ``--forward`` endpoint (other ground
+stations beside the bridge, :mod:`bridge.forwarding`) is one more UDP socket of the same kind in the same
+``select``: it gets the vehicle's frames, and what it sends goes through the core's ``receive_peer``.
 """
 
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import logging
 import math
 import select
@@ -123,8 +126,9 @@ class BridgeProcess:
     """Wires the core, the UDP link and zenoh together; :meth:`run` is the loop."""
 
     def __init__(self, settings: BridgeSettings, link: UdpLink | None, session: Any, vehicle_id: str,
-                 status_period_s: float = 1.0) -> None:
-        self.core = MavlinkBridge(settings)
+                 status_period_s: float = 1.0, forward: list[UdpLink] | None = None) -> None:
+        self.forward = list(forward or [])
+        self.core = MavlinkBridge(dataclasses.replace(settings, forward_peers=len(self.forward)))
         self.link = link
         self.session = session
         self.vehicle_id = vehicle_id
@@ -181,12 +185,18 @@ class BridgeProcess:
     def _apply(self, out: Output) -> None:
         if out.datagrams and self.link is not None:
             self.link.send(out.datagrams)
+        if out.forward:
+            for f in self.forward:
+                f.send(out.forward)
+        for peer, datagram in out.to_peers:
+            self.forward[peer].send((datagram,))
         for m in out.messages:
             self.publish(m)
 
     def run(self) -> int:
         next_status = time.monotonic() + self.status_period_s
         socks: list[Any] = [self._wake_r] + ([self.link.sock] if self.link is not None else [])
+        socks += [f.sock for f in self.forward]
         while not self._stop:
             readable, _, _ = select.select(socks, [], [], LOOP_PERIOD_S)
             if self._wake_r in readable:
@@ -196,6 +206,9 @@ class BridgeProcess:
             if self.link is not None:
                 for datagram in self.link.receive_all():
                     self._apply(self.core.receive(datagram, self.now_ns()))
+            for peer, f in enumerate(self.forward):
+                for datagram in f.receive_all():
+                    self._apply(self.core.receive_peer(peer, datagram, self.now_ns()))
             while self._inbox:
                 topic, payload, attachment = self._inbox.popleft()
                 self.samples_in += 1
@@ -214,6 +227,9 @@ class BridgeProcess:
             extra += f" vicon_frames={self.vicon.frames}" + (f" vicon_errors={self.vicon.errors}"
                                                              if self.vicon.errors else "")
         if self.link is not None:
+            if self.forward:
+                extra += " forward " + " ".join(f"{f.url} rx={f.rx_datagrams} tx={f.tx_datagrams}"
+                                                for f in self.forward)
             log.info("%s udp_rx=%d udp_tx=%d%s", self.core.status_line(self.now_ns()), self.link.rx_datagrams,
                      self.link.tx_datagrams, extra)
         else:
@@ -232,16 +248,19 @@ class BridgeProcess:
 
 def run_bridge(settings: BridgeSettings, link_url: str | None, vehicle_id: str, mode: str, connect: list[str],
                listen: list[str], vicon: dict[str, Any] | None = None, status_period_s: float = 1.0,
-               zenoh_config: str | None = None) -> int:
-    """Open the socket, zenoh and VICON; run until SIGINT/SIGTERM; close everything (exit code)."""
+               zenoh_config: str | None = None, forward: list[str] | None = None) -> int:
+    """Open the sockets, zenoh and VICON; run until SIGINT/SIGTERM; close everything (exit code)."""
     url = parse_link_url(link_url) if link_url is not None else None
+    forward_urls = [parse_link_url(f) for f in forward or []]
     link = UdpLink(url) if url is not None else None
+    forward_links: list[UdpLink] = []
     session = None
     source = None
     proc = None
     try:
+        forward_links.extend(UdpLink(f) for f in forward_urls)
         session = open_session(mode, connect, listen, zenoh_config)
-        proc = BridgeProcess(settings, link, session, vehicle_id, status_period_s)
+        proc = BridgeProcess(settings, link, session, vehicle_id, status_period_s, forward_links)
 
         def on_signal(signum: int, frame: FrameType | None) -> None:
             log.info("signal %d: stopping", signum)
@@ -260,7 +279,8 @@ def run_bridge(settings: BridgeSettings, link_url: str | None, vehicle_id: str, 
             where = "off" if link is None else f"{url} (local {link.local_address[0]}:{link.local_address[1]})"
             sys.stdout.write(f"bridge ready: mavlink {where} zenoh {mode} {','.join(connect) or '-'} vehicle-id "
                              f"{vehicle_id} signing {'on' if settings.signing_key else 'off'}"
-                             f"{' vicon ' + vicon['host'] if vicon else ''}\n")
+                             f"{' vicon ' + vicon['host'] if vicon else ''}"
+                             f"{' forward ' + ','.join(map(str, forward_urls)) if forward_urls else ''}\n")
             sys.stdout.flush()
             return proc.run()
         finally:
@@ -275,4 +295,6 @@ def run_bridge(settings: BridgeSettings, link_url: str | None, vehicle_id: str, 
             session.close()
         if link is not None:
             link.close()
+        for f in forward_links:
+            f.close()
         log.info("bridge stopped")

@@ -3,8 +3,10 @@
 Starts, each as its own process with its log in ``--log-dir``: the zenoh router (``blimp router``;
 skipped when ``--connect`` names an external one), the plant emulator (MAVLink 2 on loopback UDP,
 VICON markers on zenoh), the bridge, the ground station, the MCAP recorder and (unless
-``--headless``) the web UI. It then acts as an operator over the same ``operator/*`` topics the
-web UI uses: runs a mission from :mod:`gcs.missions` and prints one telemetry line per second.
+``--headless``) the web UI; ``--forward udpout:127.0.0.1:14550`` lets QGroundControl (or MAVProxy,
+MAVSDK) watch the flight beside the station through the bridge (arming stays with the station). It then
+acts as an operator over the same ``operator/*`` topics the web UI uses: runs a mission from
+:mod:`gcs.missions` and prints one telemetry line per second.
 
 Interactive (default): take off to a hover with ``--controller``, then release the control lock so
 an operator can take over in the browser. ``--headless --duration S --scenario NAME`` runs a
@@ -29,7 +31,8 @@ from types import FrameType
 from typing import Any
 
 from blimp import wire
-from blimp.cli_grammar import DEFAULT_VEHICLE_ID, add_duration_argument
+from blimp.cli_grammar import DEFAULT_VEHICLE_ID, add_duration_argument, add_forward_argument
+from bridge.cli import check_forward
 from gcs.missions import MissionRunner, mission_names
 from stack.launcher import READY_TIMEOUT_S, Child, ChildNotReadyError, Launcher, blimp_argv, free_port
 from stack.operator import OperatorClient
@@ -62,6 +65,7 @@ def add_parser(subparsers: Any) -> None:
                         "with DIR/router.json5, TLS on 127.0.0.1), the demo's missions as user web; e.g. "
                         "config/zenoh after config/zenoh/make-certs.sh (docs/security.md)")
     p.add_argument("--web-port", type=int, default=8080, help="web UI port on 127.0.0.1 (default 8080)")
+    add_forward_argument(p)  # the bridge's: e.g. --forward udpout:127.0.0.1:14550 and QGroundControl watches
     p.add_argument("--log-dir", default="out/demo", help="process logs and the flight log go here (default out/demo)")
 
 
@@ -94,8 +98,8 @@ def stack(args: argparse.Namespace, endpoint: str, log_dir: Path, blimp: list[st
         emu += ["--config", str(config)]
     children += [
         child("emulator", emu, "emulator"),
-        child("bridge", [*blimp, "bridge", "--mavlink", f"udpin:127.0.0.1:{mav_port}", *vid, *zc, *secured("bridge")],
-              "bridge ready"),
+        child("bridge", [*blimp, "bridge", "--mavlink", f"udpin:127.0.0.1:{mav_port}", *vid, *zc, *secured("bridge"),
+                         *(a for url in getattr(args, "forward", []) for a in ("--forward", url))], "bridge ready"),
         child("gcs", [*blimp, "gcs", "--controller", args.controller, *vid, *zc, *secured("gcs")], "gcs ready"),
     ]
     if not args.headless:
@@ -154,7 +158,11 @@ class Telemetry:
 
 
 def run(args: argparse.Namespace) -> int:
-
+    try:
+        check_forward(getattr(args, "forward", []), None)
+    except ValueError as exc:
+        print(f"blimp demo: {exc}", file=sys.stderr)  # noqa: T201
+        return 2
     scenario = args.scenario or ("two_targets" if args.headless else "hover")
     log_dir = Path(args.log_dir)
     log_dir.mkdir(parents=True, exist_ok=True)
