@@ -15,7 +15,10 @@ checked by the bridge before any of it reaches the vehicle (:meth:`bridge.mavlin
   messages, but whatever would change what flies is refused by the bridge, answered so the peer does not
   wait (COMMAND_ACK DENIED, MISSION_ACK DENIED) and said in a STATUSTEXT: arming, modes, setpoints, manual
   control, parameter writes, mission uploads, FTP writes, and the rates of the streams the bridge asked for.
-  Deny by default: a message type not in :data:`PEER_MESSAGES` is refused.
+  Deny by default: a message type not in :data:`PEER_MESSAGES` is refused. The answers go out in the
+  vehicle's name (its system and autopilot component: the bridge is the vehicle's gate on that endpoint),
+  because MAVSDK and QGroundControl match a COMMAND_ACK to the command's target and otherwise time out
+  (MAVSDK's disarm came back TIMEOUT after seconds of retries); the STATUSTEXT names the bridge.
 """
 
 from __future__ import annotations

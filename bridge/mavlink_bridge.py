@@ -183,6 +183,7 @@ class MavlinkBridge:
         self._forward: list[bytes] = []
         self._to_peers: list[tuple[int, bytes]] = []
         self._peer_decoders = []
+        self._proxies: dict[tuple[int, int], Any] = {}
         for _ in range(settings.forward_peers):  # one parser (and signature check) per endpoint
             peer_mav = M.MAVLink(None, srcSystem=settings.system_id, srcComponent=settings.component_id)
             if settings.signing_key is not None:
@@ -267,9 +268,26 @@ class MavlinkBridge:
             self._refuse("peer", reason, f"{msg.get_type()} from {msg.get_srcSystem()}/{msg.get_srcComponent()} "
                          f"on forward endpoint {peer}", now_ns,
                          logging.INFO if reason in forwarding.QUIET_REASONS else logging.WARNING)
-            for reply in forwarding.refusal_replies(self.mav, msg, reason):
-                self._to_peers.append((peer, vl.pack(self.mav, reply)))
+            proxy = self._proxy_mav()
+            for reply in forwarding.refusal_replies(proxy, msg, reason):
+                self._to_peers.append((peer, vl.pack(proxy, reply)))
         return self._drain()
+
+    def _proxy_mav(self) -> Any:
+        """The encoder of answers to peers: in the vehicle's name (system, autopilot component) once it is known,
+        so a ground station that matches a COMMAND_ACK to its target (MAVSDK, QGroundControl) gets the refusal at
+        once instead of timing out; signed with the bridge's key and link id. Its STATUSTEXT says "bridge:"."""
+        system = self.vehicle_system or self.settings.system_id
+        component = self.settings.target_component if self.vehicle_system else self.settings.component_id
+        mav = self._proxies.get((system, component))
+        if mav is None:
+            mav = self._proxies[(system, component)] = M.MAVLink(None, srcSystem=system, srcComponent=component)
+            if self.settings.signing_key is not None:
+                vl.setup_signing(mav, self.settings.signing_key, self.settings.signing_link_id,
+                                 self.mav.signing.timestamp)
+        if mav.signing.secret_key is not None:
+            mav.signing.timestamp = max(mav.signing.timestamp, self.mav.signing.timestamp)
+        return mav
 
     def poll(self, now_ns: int) -> Output:
         """Timers: own heartbeat, link timeout, command retries, periodic status."""

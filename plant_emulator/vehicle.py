@@ -95,10 +95,12 @@ NO_FAULT_BITS = M.MAV_SYS_STATUS_GEOFENCE
 the geofence), so none is breached. A clear geofence health bit means "breached" to ground stations: MAVProxy
 announced "fence breach" at the first SYS_STATUS (ArduPilot reports it healthy while no fence is breached)."""
 CAPABILITIES = (M.MAV_PROTOCOL_CAPABILITY_MAVLINK2 | M.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT
-                | M.MAV_PROTOCOL_CAPABILITY_COMMAND_INT)
-"""AUTOPILOT_VERSION capabilities: MAVLink 2 (and signing), float parameters, COMMAND_INT. Not claimed: FTP
-(declined), missions (none stored), and SET_POSITION_TARGET_LOCAL_NED, which carries only the force-setpoint
-contract here (position and velocity targets are rejected)."""
+                | M.MAV_PROTOCOL_CAPABILITY_COMMAND_INT | M.MAV_PROTOCOL_CAPABILITY_MISSION_INT)
+"""AUTOPILOT_VERSION capabilities: MAVLink 2 (and signing), float parameters, COMMAND_INT, and the mission
+protocol in its MISSION_*_INT form (MAVSDK downloads a mission only from a vehicle that says so; the
+mission is always empty and uploads are refused with a reason). Not claimed: FTP (declined), the float
+mission items, and SET_POSITION_TARGET_LOCAL_NED, which carries only the force-setpoint contract here
+(position and velocity targets are rejected)."""
 _CONTROL_BITS = M.MAV_SYS_STATUS_SENSOR_Z_ALTITUDE_CONTROL | M.MAV_SYS_STATUS_SENSOR_XY_POSITION_CONTROL
 _SENSOR_STALE_NS = 1_000_000_000
 """A sensor with no sample for this long is reported unhealthy."""

@@ -150,6 +150,8 @@ def test_a_peer_cannot_change_what_flies(rig: Rig, what: str, reason: str, reply
     assert rig.vehicle.counters["rx_messages"] == rx_before
     assert rig.bridge.refusals == {f"peer:{reason}": 1}
     replies = rig.peer_replies
+    # answered in the vehicle's name (MAVSDK and QGroundControl match an ack to the command's target)
+    assert all((m.get_srcSystem(), m.get_srcComponent()) == (1, 1) for m in replies)
     if reply == "COMMAND_ACK":
         (ack,) = types(replies, "COMMAND_ACK")
         assert (ack.command, ack.result, ack.target_system, ack.target_component) == \
@@ -187,6 +189,13 @@ def test_with_signing_a_peer_must_sign_with_the_links_key_and_its_signature_is_k
         assert len(passed) == 1 and passed[0][2] & M.MAVLINK_IFLAG_SIGNED and passed[0][-13] == 3
         assert len(types(rig.to_peer, "PARAM_VALUE")) == 15
         assert all(m.get_msgbuf()[2] & M.MAVLINK_IFLAG_SIGNED for m in rig.to_peer)  # the vehicle's signatures
+        # the bridge's answers to a refused command are signed too, with its key (a peer with the key checks them)
+        rig.peer_send(rig.peer_mav.command_long_encode(1, 1, M.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0, 0, 0, 0))
+        checker = vl.DatagramDecoder(M.MAVLink(None, *PEER))
+        vl.setup_signing(checker.mav, KEY, 9, T0_SIGN)
+        (ack,) = types(rig.peer_replies, "COMMAND_ACK")
+        result = checker.decode(bytes(ack.get_msgbuf()))
+        assert result.errors == [] and result.messages[0].result == M.MAV_RESULT_DENIED
 
 
 def test_garbage_from_a_peer_is_counted_and_refused() -> None:

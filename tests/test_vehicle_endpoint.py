@@ -390,10 +390,10 @@ def test_request_message_answers_autopilot_version_and_home(gcs: Gcs) -> None:
     replies = gcs.command(M.MAV_CMD_REQUEST_MESSAGE, M.MAVLINK_MSG_ID_AUTOPILOT_VERSION)
     assert gcs.ack(replies, M.MAV_CMD_REQUEST_MESSAGE) == M.MAV_RESULT_ACCEPTED
     (ver,) = types(replies, "AUTOPILOT_VERSION")
-    # exactly what it does: MAVLink 2, float parameters, COMMAND_INT; no FTP (declined), no missions (none
-    # stored), no SET_POSITION_TARGET_LOCAL_NED (only the force contract rides on it: targets are rejected)
+    # exactly what it does: MAVLink 2, float parameters, COMMAND_INT, the MISSION_INT protocol (an empty
+    # mission); no FTP (declined), no SET_POSITION_TARGET_LOCAL_NED (only the force contract rides on it)
     assert ver.capabilities == (M.MAV_PROTOCOL_CAPABILITY_MAVLINK2 | M.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT
-                                | M.MAV_PROTOCOL_CAPABILITY_COMMAND_INT)
+                                | M.MAV_PROTOCOL_CAPABILITY_COMMAND_INT | M.MAV_PROTOCOL_CAPABILITY_MISSION_INT)
     replies = gcs.command(M.MAV_CMD_REQUEST_MESSAGE, M.MAVLINK_MSG_ID_HOME_POSITION)
     (home,) = types(replies, "HOME_POSITION")
     assert home.latitude == round(47.397742e7) and home.altitude == 488_000
