@@ -204,3 +204,55 @@ def test_garbage_from_a_peer_is_counted_and_refused() -> None:
     assert out.datagrams == [] and sum(bridge.refusals.values()) >= 1
     with pytest.raises(ValueError, match="forward_peers"):
         BridgeSettings(forward_peers=-1).validate()
+
+
+# ------------------------------------------------------------------------------------------------
+# The option: one grammar on the bridge and the demo, bad URLs named
+
+
+def _subparser(name: str) -> Any:
+    import argparse
+
+    import commands
+
+    action = next(a for a in commands.build_parser()._actions if isinstance(a, argparse._SubParsersAction))
+    return action.choices[name]
+
+
+@pytest.mark.parametrize("name", ["bridge", "demo"])
+def test_forward_means_one_thing_on_the_bridge_and_the_demo(name: str) -> None:
+    from blimp.cli_grammar import FORWARD_HELP
+
+    parser = _subparser(name)
+    (action,) = [a for a in parser._actions if "--forward" in a.option_strings]
+    assert action.help == FORWARD_HELP and "14550" in FORWARD_HELP
+    args = parser.parse_args(["--forward", "udpout:127.0.0.1:14550", "--forward", "udpin:127.0.0.1:14551"])
+    assert args.forward == ["udpout:127.0.0.1:14550", "udpin:127.0.0.1:14551"]
+    assert parser.parse_args([]).forward == []
+
+
+@pytest.mark.parametrize(("forward", "error"), [
+    (["udp:127.0.0.1:14550"], "--forward 'udp:127.0.0.1:14550': expected udpout:HOST:PORT"),
+    (["udpout:127.0.0.1:99999"], "--forward 'udpout:127.0.0.1:99999': expected"),
+    (["udpout:127.0.0.1:14550", "udpin:127.0.0.1:14550"], "127.0.0.1:14550 is given twice"),
+    (["udpout:127.0.0.1:14540"], "is the vehicle link itself (--mavlink udpin:127.0.0.1:14540)"),
+])
+def test_a_bad_forward_url_is_named(forward: list[str], error: str) -> None:
+    from bridge.cli import check_forward
+
+    with pytest.raises(ValueError, match=error.replace("(", r"\(").replace(")", r"\)")):
+        check_forward(forward, "udpin:127.0.0.1:14540")
+
+
+def test_the_demo_hands_its_forward_urls_to_the_bridge(tmp_path: Any) -> None:
+    from stack.demo import stack
+    from stack.launcher import Launcher
+
+    args = _subparser("demo").parse_args(["--headless", "--forward", "udpout:127.0.0.1:14550",
+                                          "--forward", "udpout:127.0.0.1:14560"])
+    children = stack(args, "tcp/127.0.0.1:7447", tmp_path, ["blimp"], Launcher(tmp_path))
+    (bridge,) = [c for c in children if c.name == "bridge"]
+    argv = list(bridge.argv)
+    assert argv[argv.index("--forward") + 1] == "udpout:127.0.0.1:14550"
+    assert argv.count("--forward") == 2 and argv[-1] == "udpout:127.0.0.1:14560"
+    assert all("--forward" not in c.argv for c in children if c.name != "bridge")
