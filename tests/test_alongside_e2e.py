@@ -68,7 +68,7 @@ def test_mavproxy_and_mavsdk_watch_a_hover_beside_the_station(processes: Process
     mavsdk_log: list[str] = []
 
     def silence(level: Any, msg: str, file: Any, line: int) -> bool:
-        mavsdk_log.append(str(msg))
+        mavsdk_log.append(f"{level} {msg}")
         return True  # keep MAVSDK's own logging off stdout
 
     mavsdk.log_subscribe(silence)
@@ -144,6 +144,8 @@ def test_mavproxy_and_mavsdk_watch_a_hover_beside_the_station(processes: Process
     assert results["disarm"] == "COMMAND_DENIED"  # at once: the bridge answers in the vehicle's name
     assert results["still_armed"] is True and results["after"].relative_altitude_m > 1.2
     assert list(results["mission"]) == []  # the vehicle's empty mission (MISSION_COUNT 0)
+    assert any("bridge: arm/disarm only by the station" in ln for ln in mavsdk_log), mavsdk_log  # told why
+    assert not [ln for ln in mavsdk_log if re.search(r"time ?out|error|not supported|retr|fail", ln, re.I)], mavsdk_log
     bridge_log = (demo_dir / "bridge.log").read_text()
     assert re.search(r"refused peer \(arming\): COMMAND_LONG from 245/190", bridge_log), bridge_log[-2000:]
     emulator_log = (demo_dir / "emulator.log").read_text()
