@@ -201,6 +201,8 @@ def vehicle_settings(config: EmulatorConfig, signing_key: bytes | None, wall_uni
         home_alt_m=home.alt_m, rates_hz=config.telemetry.as_rates(), signing_key=signing_key,
         signing_link_id=config.signing_link_id, signing_timestamp0=vl.signing_timestamp(wall_unix_ns),
         unix_time_offset_ns=wall_unix_ns,
+        sensors=frozenset(name for name in ("imu", "gps", "altimeter")
+                          if getattr(config.plant.sensors, name).enabled),
     )
 
 

@@ -101,6 +101,11 @@ protocol in its MISSION_*_INT form (MAVSDK downloads a mission only from a vehic
 mission is always empty and uploads are refused with a reason). Not claimed: FTP (declined), the float
 mission items, and SET_POSITION_TARGET_LOCAL_NED, which carries only the force-setpoint contract here
 (position and velocity targets are rejected)."""
+_SENSOR_BITS = {
+    "imu": M.MAV_SYS_STATUS_SENSOR_3D_GYRO | M.MAV_SYS_STATUS_SENSOR_3D_ACCEL,
+    "gps": M.MAV_SYS_STATUS_SENSOR_GPS,
+    "altimeter": M.MAV_SYS_STATUS_SENSOR_LASER_POSITION,
+}
 _CONTROL_BITS = M.MAV_SYS_STATUS_SENSOR_Z_ALTITUDE_CONTROL | M.MAV_SYS_STATUS_SENSOR_XY_POSITION_CONTROL
 _SENSOR_STALE_NS = 1_000_000_000
 """A sensor with no sample for this long is reported unhealthy."""
@@ -195,6 +200,9 @@ class VehicleSettings:
     unix_time_offset_ns: int = 0
     """UNIX time at ``now_ns = 0`` for SYSTEM_TIME (0: unknown, sent as 0)."""
     battery_capacity_mah: float = 2200.0
+    sensors: frozenset[str] = frozenset({"imu", "gps", "altimeter"})
+    """The emulated sensors that exist (``imu``, ``gps``, ``altimeter``): only these are reported present in
+    SYS_STATUS (a VICON-only vehicle with its GPS turned off does not claim an unhealthy GPS)."""
 
 
 @dataclass
@@ -240,6 +248,13 @@ class Vehicle:
         self._decoder = vl.DatagramDecoder(self.mav)
         if settings.signing_key is not None:
             vl.setup_signing(self.mav, settings.signing_key, settings.signing_link_id, settings.signing_timestamp0)
+        unknown_sensors = set(settings.sensors) - set(_SENSOR_BITS)
+        if unknown_sensors:
+            raise ValueError(f"unknown sensors {sorted(unknown_sensors)}; known: {sorted(_SENSOR_BITS)}")
+        self._absent_bits = 0
+        for name, bits in _SENSOR_BITS.items():
+            if name not in settings.sensors:
+                self._absent_bits |= bits
         self.counters: Counter[str] = Counter()
         self._logged_kinds: set[str] = set()
         self._outbox: list[bytes] = []
@@ -848,7 +863,7 @@ class Vehicle:
                                            eph, epv, vel, cog, sats, 0, h_acc, v_acc, 0, 0, 0)
 
     def _sys_status(self, now_ns: int) -> Any:
-        present = SENSORS_PRESENT
+        present = SENSORS_PRESENT & ~self._absent_bits
         enabled = present & ~(M.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS | _CONTROL_BITS)
         if self.armed:
             enabled |= M.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS | _CONTROL_BITS

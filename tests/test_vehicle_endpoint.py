@@ -592,3 +592,25 @@ def test_sys_status_claims_no_fence_breach_and_get_home_position_is_answered(gcs
     assert gcs.ack(replies, M.MAV_CMD_GET_HOME_POSITION) == M.MAV_RESULT_ACCEPTED
     (home,) = types(replies, "HOME_POSITION")
     assert home.longitude == round(8.545594e7)
+
+
+def test_sys_status_reports_present_only_the_sensors_the_emulator_has() -> None:
+    import dataclasses
+
+    from plant_emulator.config import EmulatorConfig
+    from plant_emulator.process import vehicle_settings
+
+    cfg = EmulatorConfig()
+    sensors = dataclasses.replace(cfg.plant.sensors, gps=dataclasses.replace(cfg.plant.sensors.gps, enabled=False))
+    no_gps = dataclasses.replace(cfg, plant=dataclasses.replace(cfg.plant, sensors=sensors))
+    settings = vehicle_settings(no_gps, None, 0)
+    assert settings.sensors == {"imu", "altimeter"}
+    gcs = Gcs(Vehicle(settings))
+    (st,) = types(gcs.run(1100 * MS), "SYS_STATUS")[-1:]
+    gps, laser = M.MAV_SYS_STATUS_SENSOR_GPS, M.MAV_SYS_STATUS_SENSOR_LASER_POSITION
+    assert st.onboard_control_sensors_present & gps == 0 and st.onboard_control_sensors_enabled & gps == 0
+    assert st.onboard_control_sensors_present & laser == laser  # the altimeter is there (not fed here: unhealthy)
+    assert st.onboard_control_sensors_health & laser == 0
+    assert vehicle_settings(cfg, None, 0).sensors == {"imu", "gps", "altimeter"}
+    with pytest.raises(ValueError, match="unknown sensors \\['lidar'\\]"):
+        Vehicle(VehicleSettings(sensors=frozenset({"imu", "lidar"})))
