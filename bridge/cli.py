@@ -23,7 +23,11 @@ MAV_FRAME_BODY_FRD, FORCE_SET; see blimp/vehicle_link.py), only while the link i
 arm/disarm -> COMMAND_LONG MAV_CMD_COMPONENT_ARM_DISARM, resent until COMMAND_ACK. Samples marked as
 replay, NaN or out-of-range forces are refused and counted. The bridge sends its own HEARTBEAT (MAV_TYPE_GCS)
 at 1 Hz and asks for the telemetry rates it needs whenever the link comes up. No vehicle heartbeat for
---link-timeout: link_ok=false, force commands stop; the next heartbeat brings the link back."""
+--link-timeout: link_ok=false, force commands stop; the next heartbeat brings the link back.
+--forward URL (repeatable) gives the vehicle's MAVLink to other ground stations (QGroundControl on
+udpout:127.0.0.1:14550, MAVProxy, MAVSDK): they read everything; what would change the flight (arming,
+setpoints, modes, parameter/mission/FTP writes, the bridge's stream rates) is refused and answered, and with
+--signing-key their frames must be signed with that key (see bridge/forwarding.py)."""
 
 EPILOG = """\
 examples:

@@ -33,7 +33,9 @@ time (a silent GCS is waited for at most lockstep_wall_timeout_s, then time move
 EPILOG = """\
 examples:
   blimp emulator                                   # real time, sends to 127.0.0.1:14540
-  blimp emulator --mavlink udpin:0.0.0.0:14550     # listen; QGroundControl / MAVProxy connect to it
+  blimp emulator --mavlink udpout:127.0.0.1:14550  # to QGroundControl alone (it listens on 14550)
+  blimp emulator --mavlink udpin:127.0.0.1:14560   # listen; MAVProxy --master=udpout:127.0.0.1:14560
+  (beside the station: blimp bridge --forward udpout:127.0.0.1:14550, or blimp demo --forward ...)
   blimp emulator --clock lockstep --duration 60 --seed 3 --no-zenoh   # 60 simulated seconds
   blimp emulator --config emulator.toml --connect tcp/127.0.0.1:7447 --mode client
 

@@ -18,9 +18,9 @@ It behaves like vehicle firmware:
   DISTANCE_SENSOR carry the simulated sensors' samples: each new sample is sent once, at most at
   the stream's rate (so a 5 Hz GPS needs a stream rate of at least 5 Hz to send every fix).
 * SYS_STATUS: sensors present (those the emulator has, ``VehicleSettings.sensors``) / enabled / healthy
-  (gyro, accel, GPS, laser/ultrasonic position,
-  motor outputs, XY/Z control = the GCS's command stream, battery, PREARM_CHECK when armable; the geofence
-  health bit set, not present: no fence onboard, none breached) and a simulated 3S battery.
+  (gyro, accel, GPS, laser/ultrasonic position, motor outputs, XY/Z control = the GCS's command stream,
+  battery, PREARM_CHECK when armable; the geofence health bit set, not present: no fence onboard, none
+  breached) and a simulated 3S battery.
   ``errors_count1`` = failsafe entries, ``errors_count2`` = rejected setpoints, ``errors_comm`` = rejected
   datagrams.
 * The parameter protocol (float parameters, :data:`PARAMS`) and COMMAND_ACK for every
