@@ -24,8 +24,8 @@ from conftest import Processes, blimp_command, free_udp_port
 
 pytestmark = pytest.mark.e2e
 MAVPROXY = Path(os.environ.get("BLIMP_MAVPROXY", "/tmp/mavproxy-venv/bin/mavproxy.py"))
-needs_mavproxy = pytest.mark.skipif(
-    not MAVPROXY.exists() and os.environ.get("CI") != "true",
+needs_mavproxy = pytest.mark.skipif(  # with CI=true a missing MAVProxy stops the session (conftest)
+    not MAVPROXY.exists(),
     reason=f"MAVProxy not installed at {MAVPROXY} (python3 -m venv /tmp/mavproxy-venv && "
            "/tmp/mavproxy-venv/bin/pip install MAVProxy; or set BLIMP_MAVPROXY)")
 SPURIOUS = re.compile(r"fence|FTP|timed? ?out|fail|error|denied|unknown|exception|traceback|link \d+ down|no link"
