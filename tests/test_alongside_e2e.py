@@ -85,7 +85,7 @@ def test_mavproxy_and_mavsdk_watch_a_hover_beside_the_station(processes: Process
     state.mkdir()
     mpx = processes.start(
         [str(MAVPROXY), f"--master=udpin:127.0.0.1:{mpx_port}", "--non-interactive", "--mav20",
-         f"--state-basedir={state}", "--cmd=repeat add 4 param fetch; repeat add 2 status GLOBAL_POSITION_INT"],
+         f"--state-basedir={state}", "--cmd=repeat add 4 param fetch; repeat add 1 status GLOBAL_POSITION_INT"],
         name="mavproxy", env={"HOME": str(tmp_path), "MAVLINK20": "1"}, cwd=tmp_path)
     results: dict[str, Any] = {}
     times: dict[str, float] = {}
