@@ -1,4 +1,4 @@
-"""``blimp bridge``: the vehicle link, MAVLink 2 over UDP ⇄ zenoh (and VICON DataStream → zenoh)."""
+"""``blimp bridge``: the vehicle link, MAVLink 2 over UDP, TCP or serial ⇄ zenoh (and VICON DataStream → zenoh)."""
 
 from __future__ import annotations
 
@@ -23,22 +23,27 @@ MAV_FRAME_BODY_FRD, FORCE_SET; see blimp/vehicle_link.py), only while the link i
 arm/disarm -> COMMAND_LONG MAV_CMD_COMPONENT_ARM_DISARM, resent until COMMAND_ACK. Samples marked as
 replay, NaN or out-of-range forces are refused and counted. The bridge sends its own HEARTBEAT (MAV_TYPE_GCS)
 at 1 Hz and asks for the telemetry rates it needs whenever the link comes up. No vehicle heartbeat for
---link-timeout: link_ok=false, force commands stop; the next heartbeat brings the link back."""
+--link-timeout: link_ok=false, force commands stop; the next heartbeat brings the link back. The same
+rules hold on every link (UDP, TCP, serial radio); a TCP or serial peer that goes away is reconnected."""
 
 EPILOG = """\
 examples:
   blimp bridge --connect tcp/127.0.0.1:7447 --mode client            # vehicle sends to 127.0.0.1:14540
   blimp bridge --mavlink udpout:192.168.1.50:14550 --signing-key blimp.key
+  blimp bridge --mavlink serial:/dev/ttyUSB0:57600 --signing-key blimp.key      # SiK telemetry radio
+  blimp bridge --mavlink tcp:192.168.4.1:5760                                  # a WiFi board's TCP server
   blimp bridge --no-mavlink --vicon 192.168.1.10:801 --vicon-subject blimp   # VICON markers only"""
 
 
 def add_parser(subparsers: Any) -> argparse.ArgumentParser:
     p: argparse.ArgumentParser = subparsers.add_parser(
-        "bridge", help="vehicle link: MAVLink 2 over UDP <-> zenoh (and VICON -> zenoh)", description=DESCRIPTION,
+        "bridge", help="vehicle link: MAVLink 2 over UDP/TCP/serial <-> zenoh (and VICON -> zenoh)", description=DESCRIPTION,
         epilog=EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
     add_mavlink_argument(p, default="udpin:127.0.0.1:14540", legacy=("--link",),
-                         help="udpin:HOST:PORT (listen; the vehicle sends to us; default udpin:127.0.0.1:14540) or "
-                         "udpout:HOST:PORT (send to a vehicle that listens)")
+                         help="udpin:HOST:PORT (listen; the vehicle sends to us; default udpin:127.0.0.1:14540), "
+                         "udpout:HOST:PORT (send to a vehicle that listens), tcp:HOST:PORT (connect to a vehicle's "
+                         "TCP server), tcpin:HOST:PORT (TCP server the vehicle connects to) or serial:DEVICE:BAUD "
+                         "(a telemetry radio, e.g. serial:/dev/ttyUSB0:57600)")
     p.add_argument("--no-mavlink", action="store_true", help="no vehicle link (e.g. VICON only)")
     add_zenoh_arguments(p)
     p.add_argument("--signing-key", metavar="FILE", help="MAVLink 2 signing key file (32 raw bytes or 64 hex digits, "

@@ -1,7 +1,7 @@
 """``blimp link-check``: check a vehicle's MAVLink link on its own: arm it, hold altitude, print telemetry.
 
-No zenoh, no ground station: it talks to the vehicle (the emulator or the real blimp) over UDP MAVLink 2
-the way the bridge does, so a link can be checked before the stack is started. It waits for the vehicle's
+No zenoh, no ground station: it talks to the vehicle (the emulator or the real blimp) over MAVLink 2 on any
+link of :mod:`blimp.links` (UDP, TCP, a serial radio) the way the bridge does, so a link can be checked before the stack is started. It waits for the vehicle's
 heartbeat, arms it, sends force setpoints (``blimp.vehicle_link``) at 10 Hz from a PD hover law with the
 trim force as feed-forward, prints one telemetry line per second, and disarms at the end of
 ``--duration``. ``blimp hover`` is its old, deprecated name.
@@ -12,8 +12,6 @@ from __future__ import annotations
 import argparse
 import math
 import os
-import select
-import socket
 import sys
 import time
 from dataclasses import dataclass
@@ -51,28 +49,19 @@ def hover_force_body_n(position_ned_m: FloatArray, velocity_ned_m_s: FloatArray,
     return np.clip(f_body, -gains.force_limit_n, gains.force_limit_n)
 
 
-def _parse_udpin(url: str) -> tuple[str, int]:
-    scheme, _, rest = url.partition(":")
-    host, _, port = rest.rpartition(":")
-    if scheme != "udpin" or not host or not port.isdigit():
-        raise ValueError(f"link must look like udpin:HOST:PORT (we listen, the vehicle sends to us), got {url!r}")
-    return host, int(port)
-
-
 def run_link_check(link_url: str, altitude_m: float, duration_s: float, print_fn: Any = print) -> dict[str, Any]:
     """Check the link by flying the scripted hover; returns a summary (final altitude, max error, counts)."""
     from pymavlink.dialects.v20 import common as mavlink2
 
+    from blimp.links import open_link
     from blimp.model import AirshipModel
-    from blimp.vehicle_link import encode_force_setpoint
+    from blimp.vehicle_link import DatagramDecoder, encode_force_setpoint, pack
 
     net_weight = AirshipModel().params.net_weight_n
-    host, port = _parse_udpin(link_url)
-    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    sock.bind((host, port))
-    sock.setblocking(False)
+    link = open_link(link_url, udp_reply="last")
     mav = mavlink2.MAVLink(None, srcSystem=255, srcComponent=190)
-    vehicle_addr: tuple[str, int] | None = None
+    decoder = DatagramDecoder(mavlink2.MAVLink(None, srcSystem=255, srcComponent=190))
+    heard = False
     target = np.array([0.0, 0.0, -altitude_m])
     pos = np.zeros(3)
     vel = np.zeros(3)
@@ -89,36 +78,30 @@ def run_link_check(link_url: str, altitude_m: float, duration_s: float, print_fn
     summary: dict[str, Any] = {"received": 0}
 
     def send(msg: Any) -> None:
-        if vehicle_addr is not None:
-            sock.sendto(msg.pack(mav), vehicle_addr)
+        link.send([pack(mav, msg)])
 
     try:
         while True:
             now = time.monotonic()
             if now - start > duration_s:
                 break
-            ready, _, _ = select.select([sock], [], [], max(0.0, min(next_cmd, next_print) - now))
-            if ready:
-                while True:
-                    try:
-                        data, addr = sock.recvfrom(65535)
-                    except BlockingIOError:
-                        break
-                    vehicle_addr = addr
-                    for msg in mav.parse_buffer(data) or []:
-                        summary["received"] += 1
-                        kind = msg.get_type()
-                        if kind == "HEARTBEAT" and msg.get_srcComponent() == 1:
-                            armed = bool(msg.base_mode & mavlink2.MAV_MODE_FLAG_SAFETY_ARMED)
-                            status = msg.system_status
-                        elif kind == "LOCAL_POSITION_NED":
-                            pos = np.array([msg.x, msg.y, msg.z])
-                            vel = np.array([msg.vx, msg.vy, msg.vz])
-                            t_boot_ms = msg.time_boot_ms
-                        elif kind == "ATTITUDE":
-                            roll, pitch, yaw = msg.roll, msg.pitch, msg.yaw
+            link.wait_readable(max(0.0, min(next_cmd, next_print) - now))
+            for frame in link.receive_all():
+                heard = True
+                for msg in decoder.decode(frame).messages:
+                    summary["received"] += 1
+                    kind = msg.get_type()
+                    if kind == "HEARTBEAT" and msg.get_srcComponent() == 1:
+                        armed = bool(msg.base_mode & mavlink2.MAV_MODE_FLAG_SAFETY_ARMED)
+                        status = msg.system_status
+                    elif kind == "LOCAL_POSITION_NED":
+                        pos = np.array([msg.x, msg.y, msg.z])
+                        vel = np.array([msg.vx, msg.vy, msg.vz])
+                        t_boot_ms = msg.time_boot_ms
+                    elif kind == "ATTITUDE":
+                        roll, pitch, yaw = msg.roll, msg.pitch, msg.yaw
             now = time.monotonic()
-            if vehicle_addr is None:
+            if not heard:
                 continue
             if now >= next_hb:
                 send(mav.heartbeat_encode(mavlink2.MAV_TYPE_GCS, mavlink2.MAV_AUTOPILOT_INVALID, 0, 0, 0))
@@ -128,7 +111,7 @@ def run_link_check(link_url: str, altitude_m: float, duration_s: float, print_fn
                 arm_sent = now
             if now >= next_cmd:
                 force = hover_force_body_n(pos, vel, roll, pitch, yaw, target, net_weight)
-                sock.sendto(encode_force_setpoint(mav, t_boot_ms, 1, 1, force.tolist()).pack(mav), vehicle_addr)
+                send(encode_force_setpoint(mav, t_boot_ms, 1, 1, force.tolist()))
                 next_cmd += 0.1
                 if armed:
                     errors.append(float(np.linalg.norm(target - pos)))
@@ -140,18 +123,18 @@ def run_link_check(link_url: str, altitude_m: float, duration_s: float, print_fn
                     f"yaw={math.degrees(yaw):6.1f}deg"
                 )
                 next_print += 1.0
-        if vehicle_addr is not None:
+        if heard:
             send(mav.command_long_encode(1, 1, mavlink2.MAV_CMD_COMPONENT_ARM_DISARM, 0, 0, 0, 0, 0, 0, 0, 0))
     finally:
-        sock.close()
-    summary.update(final_altitude_m=float(-pos[2]), armed=armed,
+        link.close()
+    summary.update(final_altitude_m=float(-pos[2]), armed=armed, link=link.status(),
                    max_error_last_10s_m=max(errors[-100:]) if errors else math.nan)
     return summary
 
 
 DESCRIPTION = """\
 Check a vehicle's MAVLink link on its own (no zenoh, no ground station): listen for the vehicle (the
-emulator or the real blimp) on a UDP MAVLink link, arm it, hold a hover at --altitude with a PD law plus
+emulator or the real blimp) on a MAVLink link (UDP, TCP or a serial radio), arm it, hold a hover at --altitude with a PD law plus
 trim feed-forward, print telemetry once per second, and disarm at the end."""
 
 EPILOG = """\
@@ -164,8 +147,9 @@ examples:
 
 def _add_arguments(p: argparse.ArgumentParser) -> None:
     add_mavlink_argument(p, default=os.environ.get("BLIMP_GCS_LINK", "udpin:127.0.0.1:14540"), legacy=("--link",),
-                         help="udpin:HOST:PORT where to listen for the vehicle (default udpin:127.0.0.1:14540, the "
-                         "PX4 SITL layout; environment BLIMP_GCS_LINK)")
+                         help="the vehicle's link: udpin:HOST:PORT where to listen (default udpin:127.0.0.1:14540, "
+                         "the PX4 SITL layout; environment BLIMP_GCS_LINK), udpout:, tcp:HOST:PORT, tcpin:HOST:PORT "
+                         "or serial:DEVICE:BAUD")
     p.add_argument("--altitude", type=float, default=2.0, help="hover altitude above home, m (default 2)")
     add_duration_argument(p, default=math.inf)
 
@@ -182,9 +166,20 @@ def add_parser(subparsers: Any) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from blimp.links import parse_link_url
+
     if getattr(args, "command", None) == "hover":
         print("blimp hover is deprecated: use 'blimp link-check'", file=sys.stderr)  # noqa: T201
-    summary = run_link_check(args.mavlink, args.altitude, args.duration)
+    try:
+        parse_link_url(args.mavlink)
+    except ValueError as exc:
+        print(f"blimp link-check: {exc}", file=sys.stderr)  # noqa: T201
+        return 2
+    try:
+        summary = run_link_check(args.mavlink, args.altitude, args.duration)
+    except OSError as exc:
+        print(f"blimp link-check: cannot open {args.mavlink}: {exc}", file=sys.stderr)  # noqa: T201
+        return 1
     print(f"link check finished: {summary['received']} messages received, "  # noqa: T201
           f"final altitude {summary['final_altitude_m']:.2f} m, "
           f"max position error over the last 10 s {summary['max_error_last_10s_m']:.2f} m")

@@ -1,10 +1,12 @@
-"""The bridge process: the thin UDP + zenoh loop around :class:`bridge.mavlink_bridge.MavlinkBridge`.
+"""The bridge process: the thin link + zenoh loop around :class:`bridge.mavlink_bridge.MavlinkBridge`.
 
-One UDP socket (``udpin:HOST:PORT``: bound there, answers whoever sent last, the PX4-SITL layout where the
-vehicle sends to us; ``udpout:HOST:PORT``: sends to the vehicle, which listens), one zenoh session with a
+One vehicle link (:mod:`blimp.links`; ``udpin:HOST:PORT``: bound there, answers whoever sent last, the
+PX4-SITL layout where the vehicle sends to us; ``udpout:HOST:PORT``: sends to the vehicle, which listens;
+``tcp:HOST:PORT`` / ``tcpin:HOST:PORT``: a TCP client / server, ``serial:DEVICE:BAUD``: a telemetry radio,
+both framed into whole MAVLink frames and reconnected when the peer goes), one zenoh session with a
 publisher per telemetry topic and subscribers on ``gcs/force_cmd`` and ``gcs/vehicle_cmd``. Zenoh callbacks
 (zenoh's threads) only queue the sample and wake the loop through a socket pair; everything else runs on
-the loop's thread: ``select`` on the UDP socket and the wake-up socket with a 20 ms deadline, then the
+the loop's thread: ``select`` on the link and the wake-up socket with a 20 ms deadline, then the
 core's ``receive`` / ``handle_sample`` / ``poll``, whose output is sent and published. Optionally a
 :class:`bridge.vicon.ViconSource` thread publishes VICON markers.
 """
@@ -21,18 +23,16 @@ import sys
 import threading
 import time
 from collections import deque
-from collections.abc import Iterable
-from dataclasses import dataclass
 from types import FrameType
 from typing import Any
 
 from blimp import wire
+from blimp.links import Link, open_link, parse_link_url
 from blimp.zenoh_session import open_session
 from bridge.mavlink_bridge import BridgeSettings, MavlinkBridge, Output
 
 log = logging.getLogger(__name__)
 
-MAX_DATAGRAM = 65535
 LOOP_PERIOD_S = 0.02
 INBOX_LIMIT = 1024
 """Zenoh samples waiting for the loop; a flood beyond this drops the oldest (stale commands)."""
@@ -41,88 +41,10 @@ TELEMETRY_TOPICS = (wire.ImuSample.TOPIC, wire.GpsFix.TOPIC, wire.AltimeterSampl
 COMMAND_TOPICS = (wire.ForceCommand.TOPIC, wire.VehicleCommand.TOPIC)
 
 
-@dataclass(frozen=True)
-class LinkUrl:
-    mode: str
-    host: str
-    port: int
-
-    def __str__(self) -> str:
-        return f"{self.mode}:{self.host}:{self.port}"
-
-
-def parse_link_url(url: str) -> LinkUrl:
-    """``udpin:HOST:PORT`` or ``udpout:HOST:PORT`` (also with ``//`` after the colon); ValueError otherwise."""
-    scheme, sep, rest = url.partition(":")
-    rest = rest.removeprefix("//")
-    host, _, port = rest.rpartition(":")
-    host = host.strip("[]")
-    if not sep or scheme not in ("udpin", "udpout") or not host or not port.isdigit() or not 0 < int(port) < 65536:
-        raise ValueError(f"MAVLink link must look like udpin:HOST:PORT (we listen, the vehicle sends to us) or "
-                         f"udpout:HOST:PORT (we send to the vehicle), got {url!r}")
-    return LinkUrl(scheme, host, int(port))
-
-
-class UdpLink:
-    """The bridge's UDP socket. udpin: replies go to the last sender; udpout: everything goes to the target."""
-
-    def __init__(self, url: LinkUrl) -> None:
-        self.url = url
-        family = socket.AF_INET6 if ":" in url.host else socket.AF_INET
-        self.sock = socket.socket(family, socket.SOCK_DGRAM)
-        self.sock.setblocking(False)
-        self.peer: Any = None
-        if url.mode == "udpin":
-            self.sock.bind((url.host, url.port))
-        else:
-            self.sock.bind(("::" if family == socket.AF_INET6 else "0.0.0.0", 0))
-            self.peer = socket.getaddrinfo(url.host, url.port, family, socket.SOCK_DGRAM)[0][4]
-        self.send_errors = 0
-        self.rx_datagrams = 0
-        self.tx_datagrams = 0
-
-    @property
-    def local_address(self) -> tuple[str, int]:
-        host, port = self.sock.getsockname()[:2]
-        return str(host), int(port)
-
-    def receive_all(self) -> list[bytes]:
-        out: list[bytes] = []
-        while True:
-            try:
-                data, addr = self.sock.recvfrom(MAX_DATAGRAM)
-            except (BlockingIOError, InterruptedError):
-                return out
-            except ConnectionRefusedError:  # ICMP port unreachable from an earlier send (udpout, vehicle down)
-                continue
-            except OSError as exc:
-                log.debug("recvfrom: %s", exc)
-                return out
-            if self.url.mode == "udpin":
-                self.peer = addr
-            self.rx_datagrams += 1
-            out.append(data)
-
-    def send(self, datagrams: Iterable[bytes]) -> None:
-        if self.peer is None:
-            return  # udpin before the vehicle's first datagram: nobody to talk to yet
-        for d in datagrams:
-            try:
-                self.sock.sendto(d, self.peer)
-                self.tx_datagrams += 1
-            except OSError as exc:  # refused / unreachable: the vehicle is down; the link timeout says so
-                self.send_errors += 1
-                if self.send_errors == 1:
-                    log.debug("sendto %s: %s", self.peer, exc)
-
-    def close(self) -> None:
-        self.sock.close()
-
-
 class BridgeProcess:
     """Wires the core, the UDP link and zenoh together; :meth:`run` is the loop."""
 
-    def __init__(self, settings: BridgeSettings, link: UdpLink | None, session: Any, vehicle_id: str,
+    def __init__(self, settings: BridgeSettings, link: Link | None, session: Any, vehicle_id: str,
                  status_period_s: float = 1.0) -> None:
         self.core = MavlinkBridge(settings)
         self.link = link
@@ -186,8 +108,8 @@ class BridgeProcess:
 
     def run(self) -> int:
         next_status = time.monotonic() + self.status_period_s
-        socks: list[Any] = [self._wake_r] + ([self.link.sock] if self.link is not None else [])
         while not self._stop:
+            socks: list[Any] = [self._wake_r] + (self.link.selectables() if self.link is not None else [])
             readable, _, _ = select.select(socks, [], [], LOOP_PERIOD_S)
             if self._wake_r in readable:
                 with contextlib.suppress(BlockingIOError):
@@ -214,8 +136,7 @@ class BridgeProcess:
             extra += f" vicon_frames={self.vicon.frames}" + (f" vicon_errors={self.vicon.errors}"
                                                              if self.vicon.errors else "")
         if self.link is not None:
-            log.info("%s udp_rx=%d udp_tx=%d%s", self.core.status_line(self.now_ns()), self.link.rx_datagrams,
-                     self.link.tx_datagrams, extra)
+            log.info("%s link[%s]%s", self.core.status_line(self.now_ns()), self.link.status(), extra)
         else:
             log.info("mavlink off%s", extra)
 
@@ -235,7 +156,7 @@ def run_bridge(settings: BridgeSettings, link_url: str | None, vehicle_id: str, 
                zenoh_config: str | None = None) -> int:
     """Open the socket, zenoh and VICON; run until SIGINT/SIGTERM; close everything (exit code)."""
     url = parse_link_url(link_url) if link_url is not None else None
-    link = UdpLink(url) if url is not None else None
+    link = open_link(url, udp_reply="last") if url is not None else None
     session = None
     source = None
     proc = None
@@ -257,7 +178,7 @@ def run_bridge(settings: BridgeSettings, link_url: str | None, vehicle_id: str, 
                                      math.radians(vicon.get("x_heading_deg", 0.0)), vicon.get("datastream"))
                 proc.vicon = source
                 source.start()
-            where = "off" if link is None else f"{url} (local {link.local_address[0]}:{link.local_address[1]})"
+            where = "off" if link is None else link.describe()
             sys.stdout.write(f"bridge ready: mavlink {where} zenoh {mode} {','.join(connect) or '-'} vehicle-id "
                              f"{vehicle_id} signing {'on' if settings.signing_key else 'off'}"
                              f"{' vicon ' + vicon['host'] if vicon else ''}\n")

@@ -34,6 +34,8 @@ EPILOG = """\
 examples:
   blimp emulator                                   # real time, sends to 127.0.0.1:14540
   blimp emulator --mavlink udpin:0.0.0.0:14550     # listen; QGroundControl / MAVProxy connect to it
+  blimp emulator --mavlink tcpin:127.0.0.1:5760    # a TCP server, as a WiFi board is
+  blimp emulator --mavlink serial:/dev/pts/7:57600 # a serial port (a pty pair or a radio)
   blimp emulator --clock lockstep --duration 60 --seed 3 --no-zenoh   # 60 simulated seconds
   blimp emulator --config emulator.toml --connect tcp/127.0.0.1:7447 --mode client
 
@@ -51,7 +53,9 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
                    "default config/vehicle.toml, see blimp/vehicle.py)")
     add_mavlink_argument(p, default=None, legacy=("--link",),
                          help="udpout:HOST:PORT (send to a ground station that listens; default "
-                         "udpout:127.0.0.1:14540) or udpin:HOST:PORT (listen, answer whoever sends)")
+                         "udpout:127.0.0.1:14540), udpin:HOST:PORT (listen, answer whoever sends), tcpin:HOST:PORT "
+                         "(a TCP server, as a WiFi board is), tcp:HOST:PORT (connect to a TCP server) or "
+                         "serial:DEVICE:BAUD (a serial port, as a telemetry radio is)")
     p.add_argument("--clock", choices=("realtime", "lockstep"), help="physics clock (default realtime)")
     p.add_argument("--seed", type=int, help="seed of wind and sensor noise")
     add_duration_argument(p, until="until Ctrl-C or SIGTERM, or the config's duration_s")

@@ -14,6 +14,7 @@ from dataclasses import dataclass, field, replace
 from typing import Any
 
 from blimp.config import ConfigError, load, overlay, require
+from blimp.links import LinkUrl, parse_link_url
 from blimp.params import THESIS_BLIMP, AirshipParams
 from blimp.vehicle import VehicleDescription
 from blimp.vehicle_link import DEFAULT_MAX_ABS_FORCE_N
@@ -24,33 +25,8 @@ CLOCKS = ("realtime", "lockstep")
 ZENOH_MODES = ("peer", "client", "router")
 
 
-@dataclass(frozen=True)
-class LinkAddress:
-    """A parsed link URL."""
-
-    mode: str
-    """``udpout``: send to HOST:PORT (and answer whoever writes back); ``udpin``: listen on HOST:PORT
-    and send to every peer heard from in the last few seconds."""
-    host: str
-    port: int
-
-
-def parse_link_url(url: str) -> LinkAddress:
-    """Parse ``udpout:HOST:PORT`` or ``udpin:HOST:PORT`` (``//`` after the colon is allowed)."""
-    scheme, sep, rest = url.partition(":")
-    if not sep or scheme not in ("udpout", "udpin"):
-        raise ValueError(f"link URL {url!r}: expected udpout:HOST:PORT or udpin:HOST:PORT")
-    rest = rest.removeprefix("//")
-    host, sep, port_text = rest.rpartition(":")
-    if not sep or not host:
-        raise ValueError(f"link URL {url!r}: expected udpout:HOST:PORT or udpin:HOST:PORT")
-    try:
-        port = int(port_text)
-    except ValueError:
-        raise ValueError(f"link URL {url!r}: port {port_text!r} is not a number") from None
-    if not 0 < port < 65536 and not (scheme == "udpin" and port == 0):
-        raise ValueError(f"link URL {url!r}: port must be in [1, 65535]")
-    return LinkAddress(scheme, host.strip("[]"), port)
+LinkAddress = LinkUrl
+"""A parsed link URL (:class:`blimp.links.LinkUrl`; the one grammar of every process)."""
 
 
 @dataclass(frozen=True)
@@ -93,7 +69,8 @@ class EmulatorConfig:
     single fields of it (a plant that differs from the model the ground station designs on)."""
     link_url: str = "udpout:127.0.0.1:14540"
     """MAVLink link: ``udpout:HOST:PORT`` sends to a GCS listening there (PX4 SITL layout);
-    ``udpin:HOST:PORT`` listens there and answers whoever sends."""
+    ``udpin:HOST:PORT`` listens there and answers whoever sends; ``tcpin:HOST:PORT`` a TCP server (a WiFi
+    board), ``tcp:HOST:PORT`` a TCP client, ``serial:DEVICE:BAUD`` a serial port (:mod:`blimp.links`)."""
     system_id: int = 1
     """MAVLink system id of the vehicle."""
     component_id: int = 1

@@ -1,6 +1,7 @@
 """The emulator process: the thin I/O loop around the pure plant and the sans-I/O vehicle.
 
-One UDP socket (non-blocking, ``select`` with a deadline), one :class:`PlantSimulator`, one
+One vehicle link (:mod:`blimp.links`: UDP, TCP client or server, serial; ``select`` with a deadline;
+a stream link hands over whole frames), one :class:`PlantSimulator`, one
 :class:`Vehicle`, optionally one zenoh session that publishes the VICON markers
 (``blimp.wire.key(vehicle_id, ViconMarkers.TOPIC)``, ``blimp.wire.encode``) the way a VICON bridge
 would. IMU, GPS and altimeter go over MAVLink (HIGHRES_IMU, GPS_RAW_INT, DISTANCE_SENSOR).
@@ -26,14 +27,9 @@ Clocks:
 from __future__ import annotations
 
 import contextlib
-import errno
 import logging
 import math
-import select
 import signal
-import socket
-import struct
-import sys
 import time
 from collections.abc import Callable, Iterable
 from types import FrameType
@@ -43,126 +39,23 @@ import numpy as np
 
 from blimp import vehicle_link as vl
 from blimp import wire
+from blimp.links import PEER_TIMEOUT_S, UdpLink  # noqa: F401 - re-exported (tests open the emulator's link)
+from blimp.links import Link, open_link
 from blimp.model import AirshipModel
 from blimp.zenoh_session import open_session
-from plant_emulator.config import EmulatorConfig, LinkAddress
+from plant_emulator.config import EmulatorConfig
 from plant_emulator.sim import PlantSimulator, SimChunk
 from plant_emulator.vehicle import Vehicle, VehicleSettings
 
 log = logging.getLogger(__name__)
 
-PEER_TIMEOUT_S = 10.0
-"""A peer that has not sent for this long no longer receives telemetry (udpin and udpout)."""
 MAX_REALTIME_LAG_S = 0.5
-MAX_DATAGRAM = 65535
 LOCAL_POSITION_NED_ID = 32
-
-
-_SO_TIMESTAMPNS: int | None = getattr(socket, "SO_TIMESTAMPNS", 35 if sys.platform == "linux" else None)
-"""Kernel receive stamps (``struct timespec``, wall clock); Python does not name the Linux option."""
-_TIMESPEC = struct.Struct("@ll")
-_CMSG_SPACE = socket.CMSG_SPACE(_TIMESPEC.size) if hasattr(socket, "CMSG_SPACE") else 0
-
-
-def _arrival(ancdata: list[tuple[int, int, bytes]], now: float) -> float:
-    """Arrival time of a datagram on the clock that reads ``now``, from its kernel receive stamp."""
-    for level, kind, data in ancdata:
-        if level == socket.SOL_SOCKET and kind == _SO_TIMESTAMPNS and len(data) >= _TIMESPEC.size:
-            sec, nsec = _TIMESPEC.unpack_from(data)
-            return now - max(0.0, time.time() - (sec + nsec * 1e-9))
-    return now
 
 
 SILENT_TIMEOUTS_BEFORE_REALTIME = 4
 """Lockstep: after this many wall timeouts in a row without a setpoint the GCS counts as silent and
 time moves at about real-time pace (about 1 s at the default 0.25 s timeout)."""
-
-
-class UdpLink:
-    """The vehicle's UDP socket: sends every datagram to the target (udpout) and to recent peers."""
-
-    def __init__(self, address: LinkAddress, clock: Callable[[], float] = time.monotonic) -> None:
-        self.address = address
-        self._clock = clock
-        family = socket.AF_INET6 if ":" in address.host else socket.AF_INET
-        self.sock = socket.socket(family, socket.SOCK_DGRAM)
-        self.sock.setblocking(False)
-        self.target: tuple[str, int] | None = None
-        if address.mode == "udpin":
-            self.sock.bind((address.host, address.port))
-        else:
-            self.sock.bind(("::" if family == socket.AF_INET6 else "0.0.0.0", 0))
-            resolved = socket.getaddrinfo(address.host, address.port, family, socket.SOCK_DGRAM)[0][4]
-            self.target = (str(resolved[0]), int(resolved[1]))
-        self.peers: dict[Any, float] = {}
-        self.send_errors = 0
-        if _SO_TIMESTAMPNS is not None:
-            with contextlib.suppress(OSError):
-                self.sock.setsockopt(socket.SOL_SOCKET, _SO_TIMESTAMPNS, 1)
-
-    @property
-    def local_address(self) -> tuple[str, int]:
-        host, port = self.sock.getsockname()[:2]
-        return str(host), int(port)
-
-    def fileno(self) -> int:
-        return self.sock.fileno()
-
-    def wait_readable(self, timeout_s: float) -> bool:
-        readable, _, _ = select.select([self.sock], [], [], max(0.0, timeout_s))
-        return bool(readable)
-
-    def receive_all(self) -> list[bytes]:
-        """Every datagram waiting now (never blocks)."""
-        return [data for data, _ in self.receive_all_stamped()]
-
-    def receive_all_stamped(self) -> list[tuple[bytes, float]]:
-        """Every datagram waiting now with its arrival time on this link's clock, s (never blocks).
-
-        The arrival time is the kernel's receive stamp (``SO_TIMESTAMPNS``, wall clock, mapped onto
-        the link's clock) where the platform gives one, else the time it is read. It matters after a
-        stall: datagrams that waited in the socket arrived while the process was not running.
-        """
-        out: list[tuple[bytes, float]] = []
-        while True:
-            try:
-                data, ancdata, _, addr = self.sock.recvmsg(MAX_DATAGRAM, _CMSG_SPACE)
-            except (BlockingIOError, InterruptedError):
-                return out
-            except ConnectionRefusedError:  # ICMP port unreachable from an earlier send
-                continue
-            except OSError as exc:
-                log.debug("recvmsg: %s", exc)
-                return out
-            now = self._clock()
-            self.peers[addr] = now
-            out.append((data, min(now, _arrival(ancdata, now))))
-
-    def destinations(self) -> list[Any]:
-        now = self._clock()
-        for addr in [a for a, t in self.peers.items() if now - t > PEER_TIMEOUT_S]:
-            del self.peers[addr]
-        dests: list[Any] = [] if self.target is None else [self.target]
-        dests.extend(a for a in self.peers if self.target is None or a[:2] != self.target)
-        return dests
-
-    def send(self, datagrams: Iterable[bytes]) -> None:
-        datagrams = list(datagrams)
-        if not datagrams:
-            return
-        for dest in self.destinations():
-            for d in datagrams:
-                try:
-                    self.sock.sendto(d, dest)
-                except (BlockingIOError, ConnectionRefusedError, InterruptedError):
-                    self.send_errors += 1
-                except OSError as exc:
-                    self.send_errors += 1
-                    if exc.errno not in (errno.ENETUNREACH, errno.EHOSTUNREACH):
-                        log.debug("sendto %s: %s", dest, exc)
-
-    def close(self) -> None:
-        self.sock.close()
 
 
 class ZenohPublisher:
@@ -207,7 +100,7 @@ def vehicle_settings(config: EmulatorConfig, signing_key: bytes | None, wall_uni
 class Emulator:
     """Wires the plant, the vehicle, the socket and zenoh together; :meth:`run` is the loop."""
 
-    def __init__(self, config: EmulatorConfig, link: UdpLink, publisher: ZenohPublisher | None = None,
+    def __init__(self, config: EmulatorConfig, link: Link, publisher: ZenohPublisher | None = None,
                  signing_key: bytes | None = None, clock: Callable[[], float] = time.monotonic) -> None:
         config.validate()
         self.config = config
@@ -232,7 +125,7 @@ class Emulator:
 
     def run(self) -> int:
         c = self.config
-        log.info("emulator: system %d/%d on %s (local %s:%d), clock %s, physics %g Hz, zenoh %s",
+        log.info("emulator: system %d/%d on %s (local %s:%s), clock %s, physics %g Hz, zenoh %s",
                  c.system_id, c.component_id, c.link_url, *self.link.local_address, c.clock,
                  c.plant.physics_rate_hz,
                  "off" if self.publisher is None else f"on as {wire.key(c.vehicle_id, wire.ViconMarkers.TOPIC)}")
@@ -403,14 +296,15 @@ class Emulator:
                  "peers=%d %s", self.sim.t_s, "ARMED" if v.armed else "disarmed",
                  " FAILSAFE" if v.failsafe else "", x[6], x[7], x[8], math.degrees(x[11]), *cmd,
                  v.counters["rx_messages"], v.counters["tx_messages"], len(self.link.peers),
-                 " ".join(f"{k}={n}" for k, n in sorted(interesting.items())))
+                 " ".join(f"{k}={n}" for k, n in sorted(interesting.items()))
+                 + (f" link: {self.link.status()}" if getattr(self.link, "stream", False) else ""))
 
 
 def run_emulator(config: EmulatorConfig) -> int:
     """Open the socket and zenoh, run until the duration or SIGINT/SIGTERM, close everything."""
     config.validate()
     key = None if config.signing_key_file is None else vl.load_signing_key(config.signing_key_file)
-    link = UdpLink(config.link)
+    link = open_link(config.link)
     publisher = None
     try:
         if config.zenoh_enabled:

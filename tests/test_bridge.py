@@ -448,9 +448,13 @@ def test_link_urls() -> None:
 
     assert str(parse_link_url("udpin:127.0.0.1:14540")) == "udpin:127.0.0.1:14540"
     assert parse_link_url("udpout://10.0.0.5:14550").host == "10.0.0.5"
-    for bad in ("tcp:127.0.0.1:5760", "udpin:127.0.0.1", "udpin::14540", "udpout:host:99999"):
+    assert str(parse_link_url("tcp:127.0.0.1:5760")) == "tcp:127.0.0.1:5760"
+    assert parse_link_url("serial:/dev/ttyUSB0:57600").baud == 57600
+    for bad in ("ftp:127.0.0.1:5760", "udpin:127.0.0.1", "udpin::14540", "udpout:host:99999"):
         with pytest.raises(ValueError, match="udpin:HOST:PORT"):
             parse_link_url(bad)
+    with pytest.raises(ValueError, match="baud rate 1234 is not one of"):
+        parse_link_url("serial:/dev/ttyUSB0:1234")
 
 
 def test_bridge_command_without_the_vicon_package_exits_2_and_says_what_to_install(

@@ -56,7 +56,7 @@ def emulator_error(tmp_path: Path, toml: str) -> str:
     ("[emulator.airship]\nmass_kg = -1.0\n", r"emulator\.airship: .*mass_kg must be > 0"),
     ("[emulator.airship]\nforce_limit_n = [5.0, -5.0, 5.0]\n", r"emulator\.airship: .*force_limit_n"),
     ("[emulator.telemetry]\nheartbeat_hz = 5000.0\n", r"emulator\.telemetry: heartbeat_hz must be in \[0, 1000\]"),
-    ("[emulator]\nlink_url = \"tcp:1.2.3.4:5\"\n", r"link_url: link URL 'tcp:1\.2\.3\.4:5'"),
+    ("[emulator]\nlink_url = \"ftp:1.2.3.4:5\"\n", r"link_url: link URL 'ftp:1\.2\.3\.4:5'"),
     ("[emulator]\nzenoh_connect = [\"127.0.0.1:7447\"]\n", r"zenoh_connect: zenoh endpoint '127\.0\.0\.1:7447'"),
     ("[emulator]\nclock = \"sometimes\"\n", r"clock must be one of realtime, lockstep, got 'sometimes'"),
     ("[emulator]\nvehicle_id = \"a/b\"\n", r"vehicle_id must be non-empty"),
