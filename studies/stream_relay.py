@@ -159,6 +159,13 @@ class _Relay:
         self.down = StreamFaultCore(down, seed + 1_000_003)
         self.clock = clock
         self._lock = threading.Lock()
+        self._inject: list[bytes] = []
+
+    def inject_up(self, data: bytes) -> None:
+        """Send bytes to the vehicle as they are, past the faults, between two of the ground side's writes
+        (a foreign transmitter on the radio's channel)."""
+        with self._lock:
+            self._inject.append(bytes(data))
 
     def _endpoints(self) -> tuple[Any, Any]:
         """(ground fd, vehicle fd); either may be None (not connected)."""
@@ -211,6 +218,9 @@ class _Relay:
         ground, vehicle = self._endpoints()
         with self._lock:
             up_due, down_due = self.up.due(now), self.down.due(now)
+            if self._inject and self.up.next_due_s() is None:  # at a boundary of the ground side's writes
+                up_due.extend(self._inject)
+                self._inject.clear()
         for fd, chunks in ((vehicle, up_due), (ground, down_due)):
             if fd is None:
                 continue
