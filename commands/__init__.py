@@ -26,6 +26,7 @@ SUBCOMMANDS = {
     "campaign": "studies.campaign.cli",
     "bench": "studies.bench",
     "link-check": "bridge.link_check",
+    "conformance": "bridge.conformance",
     "hover": "bridge.link_check",  # deprecated name of link-check, registered (hidden) by the same module
 }
 
@@ -34,7 +35,7 @@ GROUPS: tuple[tuple[str, tuple[str, ...]], ...] = (
     ("vehicle links", ("emulator", "bridge", "router")),
     ("logs", ("log", "replay")),
     ("lab", ("scenario", "campaign", "tune", "bench")),
-    ("checks", ("link-check",)),
+    ("checks", ("link-check", "conformance")),
 )
 """How ``blimp --help`` lists the subcommands; a subcommand in no group is not listed (``hover``)."""
 

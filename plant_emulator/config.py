@@ -47,6 +47,8 @@ class TelemetryRatesConfig:
     """Sends each new GPS fix, at most at this rate (keep it >= the GPS rate)."""
     distance_sensor_hz: float = DEFAULT_RATES_HZ["DISTANCE_SENSOR"]
     """Sends each new altimeter sample, at most at this rate."""
+    position_target_local_ned_hz: float = DEFAULT_RATES_HZ["POSITION_TARGET_LOCAL_NED"]
+    """The force the motors are commanded now (the setpoint echo)."""
 
     def as_rates(self) -> dict[str, float]:
         """Rates keyed by MAVLink message name."""

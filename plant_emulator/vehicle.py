@@ -12,7 +12,8 @@ It behaves like vehicle firmware:
   ``base_mode`` (``CUSTOM_MODE_ENABLED | GUIDED_ENABLED``, ``SAFETY_ARMED`` when armed),
   ``custom_mode`` = :data:`blimp.vehicle_link.CUSTOM_MODE_FORCE` and ``system_status`` STANDBY
   (disarmed), ACTIVE (armed) or CRITICAL (command-loss failsafe).
-* Telemetry streams (:data:`DEFAULT_RATES_HZ`, changeable with ``MAV_CMD_SET_MESSAGE_INTERVAL``).
+* Telemetry streams (:data:`DEFAULT_RATES_HZ`, changeable with ``MAV_CMD_SET_MESSAGE_INTERVAL``);
+  POSITION_TARGET_LOCAL_NED echoes the force the motors are commanded (the applied setpoint).
   The vehicle's "estimate" in ATTITUDE*, LOCAL_POSITION_NED and GLOBAL_POSITION_INT is the plant's
   truth (the ground station estimates from the raw sensors); HIGHRES_IMU, GPS_RAW_INT and
   DISTANCE_SENSOR carry the simulated sensors' samples: each new sample is sent once, at most at
@@ -71,8 +72,11 @@ DEFAULT_RATES_HZ: dict[str, float] = {
     "HIGHRES_IMU": 50.0,
     "GPS_RAW_INT": 10.0,
     "DISTANCE_SENSOR": 20.0,
+    "POSITION_TARGET_LOCAL_NED": 10.0,
 }
-"""Default stream rates, Hz (0: off). Sensor streams send each new sample at most at this rate."""
+"""Default stream rates, Hz (0: off). Sensor streams send each new sample at most at this rate.
+POSITION_TARGET_LOCAL_NED reports the force the motors are commanded now (the setpoint, zero when
+disarmed or in failsafe) in the force-setpoint encoding (docs/vehicle-contract.md)."""
 
 STREAM_IDS: dict[str, int] = {name: getattr(M, f"MAVLINK_MSG_ID_{name}") for name in DEFAULT_RATES_HZ}
 _SENSOR_STREAMS = {"HIGHRES_IMU", "GPS_RAW_INT", "DISTANCE_SENSOR"}
@@ -714,6 +718,11 @@ class Vehicle:
         if msg_id == M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE:
             landed = M.MAV_LANDED_STATE_ON_GROUND if self._ground_contact else M.MAV_LANDED_STATE_IN_AIR
             return self.mav.extended_sys_state_encode(M.MAV_VTOL_STATE_UNDEFINED, landed)
+        if msg_id == M.MAVLINK_MSG_ID_POSITION_TARGET_LOCAL_NED:
+            fx, fy, fz = self.force_command_body_n(now_ns)
+            return self.mav.position_target_local_ned_encode(boot_ms, vl.FORCE_SETPOINT_FRAME,
+                                                             vl.FORCE_SETPOINT_TYPE_MASK, 0.0, 0.0, 0.0, 0.0, 0.0,
+                                                             0.0, fx, fy, fz, 0.0, 0.0)
         if msg_id == M.MAVLINK_MSG_ID_SYSTEM_TIME:
             offset = self.settings.unix_time_offset_ns
             unix_us = 0 if offset == 0 else (offset + now_ns) // 1000
