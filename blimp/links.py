@@ -103,7 +103,8 @@ def parse_link_url(url: str) -> LinkUrl:
         raise ValueError(f"link URL {url!r}: {what} {port_text!r} is not a number (expected {URL_FORMS})") from None
     if scheme == "serial":
         if port not in COMMON_BAUD_RATES:
-            raise ValueError(f"link URL {url!r}: baud rate {port} is not one of {', '.join(map(str, COMMON_BAUD_RATES))}")
+            rates = ", ".join(map(str, COMMON_BAUD_RATES))
+            raise ValueError(f"link URL {url!r}: baud rate {port} is not one of {rates}")
         return LinkUrl(scheme, host, port)
     if not 0 < port < 65536 and not (scheme in ("udpin", "tcpin") and port == 0):
         raise ValueError(f"link URL {url!r}: port must be in [1, 65535] (expected {URL_FORMS})")
@@ -573,7 +574,7 @@ class TcpClientLink(_StreamLink):
 
     def wait_readable(self, timeout_s: float) -> bool:
         if self.sock is not None and self._connecting and not self._closed:  # wait for the connection too
-            _, writable, _ = select.select([], [self.sock], [], max(0.0, min(timeout_s, RECONNECT_PERIOD_S)))
+            select.select([], [self.sock], [], max(0.0, min(timeout_s, RECONNECT_PERIOD_S)))
             self._ensure()
             return False
         return super().wait_readable(timeout_s)

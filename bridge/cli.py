@@ -37,7 +37,8 @@ examples:
 
 def add_parser(subparsers: Any) -> argparse.ArgumentParser:
     p: argparse.ArgumentParser = subparsers.add_parser(
-        "bridge", help="vehicle link: MAVLink 2 over UDP/TCP/serial <-> zenoh (and VICON -> zenoh)", description=DESCRIPTION,
+        "bridge", help="vehicle link: MAVLink 2 over UDP/TCP/serial <-> zenoh (and VICON -> zenoh)",
+        description=DESCRIPTION,
         epilog=EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
     add_mavlink_argument(p, default="udpin:127.0.0.1:14540", legacy=("--link",),
                          help="udpin:HOST:PORT (listen; the vehicle sends to us; default udpin:127.0.0.1:14540), "

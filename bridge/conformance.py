@@ -312,7 +312,10 @@ class Conformance:
         for i in missing:  # the protocol's answer to a lossy link: ask for the missing indices
             t = s.clock()
             s.send(s.mav.param_request_read_encode(s.system or 1, vl.VEHICLE_COMPONENT_ID, b"", i))
-            got = s.wait(lambda m, i=i: m.get_type() == "PARAM_VALUE" and m.param_index == i, 0.5, t)
+            def is_index(m: Any, i: int = i) -> bool:
+                return bool(m.get_type() == "PARAM_VALUE" and m.param_index == i)
+
+            got = s.wait(is_index, 0.5, t)
             if got is not None:
                 values[i] = got[1]
         names = {_name(m.param_id): m for m in values.values()}
@@ -362,7 +365,7 @@ class Conformance:
         sts = s.of("SYS_STATUS")
         prearm_ok = bool(sts) and bool(sts[-1][1].onboard_control_sensors_health & M.MAV_SYS_STATUS_PREARM_CHECK)
         t = s.clock()
-        result, dt = s.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1.0)
+        result, _ = s.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1.0)
         shown = s.heartbeat(t, _armed, self.c.state_report_s) if result == M.MAV_RESULT_ACCEPTED else None
         if prearm_ok:
             ok = result == M.MAV_RESULT_ACCEPTED and shown is not None
@@ -415,7 +418,8 @@ class Conformance:
         tmo = self.params.get("FS_CMD_TMO")
         recover_n = round(self.params.get("FS_RECOVER_N", 5.0))
         if tmo is None or not any(_armed(m) for _, m in s.of("HEARTBEAT")[-1:]):
-            self.add("failsafe.command_loss", None, "-", "CRITICAL within FS_CMD_TMO + slack", "not armed or no FS_CMD_TMO")
+            self.add("failsafe.command_loss", None, "-", "CRITICAL within FS_CMD_TMO + slack",
+                     "not armed or no FS_CMD_TMO")
             self.add("failsafe.recovery", None, "-", "ACTIVE after FS_RECOVER_N setpoints", "not checked")
             return
         last = self._stream_setpoints(c.test_force_n, 0.3)
@@ -430,7 +434,8 @@ class Conformance:
                  f"CRITICAL {delay * 1e3:.0f} ms after the last setpoint, force echo zero {zero}",
                  f"CRITICAL in [{(tmo - 0.05) * 1e3:.0f}, {(tmo + c.failsafe_slack_s) * 1e3:.0f}] ms, zero force")
         if fs is None:
-            self.add("failsafe.recovery", None, "-", f"ACTIVE after {recover_n} setpoints", "no failsafe to recover from")
+            self.add("failsafe.recovery", None, "-", f"ACTIVE after {recover_n} setpoints",
+                     "no failsafe to recover from")
             return
         self.failsafe_seen = True
         t = s.clock()

@@ -1,10 +1,10 @@
 """``blimp link-check``: check a vehicle's MAVLink link on its own: arm it, hold altitude, print telemetry.
 
 No zenoh, no ground station: it talks to the vehicle (the emulator or the real blimp) over MAVLink 2 on any
-link of :mod:`blimp.links` (UDP, TCP, a serial radio) the way the bridge does, so a link can be checked before the stack is started. It waits for the vehicle's
-heartbeat, arms it, sends force setpoints (``blimp.vehicle_link``) at 10 Hz from a PD hover law with the
-trim force as feed-forward, prints one telemetry line per second, and disarms at the end of
-``--duration``. ``blimp hover`` is its old, deprecated name.
+link of :mod:`blimp.links` (UDP, TCP, a serial radio) the way the bridge does, so a link can be checked
+before the stack is started. It waits for the vehicle's heartbeat, arms it, sends force setpoints
+(``blimp.vehicle_link``) at 10 Hz from a PD hover law with the trim force as feed-forward, prints one
+telemetry line per second, and disarms at the end of ``--duration``. ``blimp hover`` is its old, deprecated name.
 """
 
 from __future__ import annotations
@@ -134,8 +134,8 @@ def run_link_check(link_url: str, altitude_m: float, duration_s: float, print_fn
 
 DESCRIPTION = """\
 Check a vehicle's MAVLink link on its own (no zenoh, no ground station): listen for the vehicle (the
-emulator or the real blimp) on a MAVLink link (UDP, TCP or a serial radio), arm it, hold a hover at --altitude with a PD law plus
-trim feed-forward, print telemetry once per second, and disarm at the end."""
+emulator or the real blimp) on a MAVLink link (UDP, TCP or a serial radio), arm it, hold a hover at
+--altitude with a PD law plus trim feed-forward, print telemetry once per second, and disarm at the end."""
 
 EPILOG = """\
 examples:

@@ -39,8 +39,12 @@ import numpy as np
 
 from blimp import vehicle_link as vl
 from blimp import wire
-from blimp.links import PEER_TIMEOUT_S, UdpLink  # noqa: F401 - re-exported (tests open the emulator's link)
-from blimp.links import Link, open_link
+from blimp.links import (  # noqa: F401 - PEER_TIMEOUT_S, UdpLink re-exported (tests open the emulator's link)
+    PEER_TIMEOUT_S,
+    Link,
+    UdpLink,
+    open_link,
+)
 from blimp.model import AirshipModel
 from blimp.zenoh_session import open_session
 from plant_emulator.config import EmulatorConfig

@@ -28,7 +28,8 @@ def test_the_kit_figures_are_the_emulators_defaults() -> None:
     assert DEFAULT_RATES_HZ["HEARTBEAT"] == CONTRACT.heartbeat_hz
     assert DEFAULT_RATES_HZ["SYS_STATUS"] >= CONTRACT.sys_status_min_hz
     s = VehicleSettings()
-    defaults = {"FS_CMD_TMO": s.command_timeout_s, "FS_RECOVER_N": s.recover_setpoints, "FS_FORCE_MAX": s.max_abs_force_n}
+    defaults = {"FS_CMD_TMO": s.command_timeout_s, "FS_RECOVER_N": s.recover_setpoints,
+                "FS_FORCE_MAX": s.max_abs_force_n}
     for name, lo, hi in CONTRACT.required_params:
         p = PARAM_BY_NAME[name]
         assert (p.min_value, p.max_value) == (lo, hi)

@@ -222,7 +222,7 @@ def test_serial_link_over_a_pty_pair_reads_frames_and_survives_an_empty_read() -
             time.sleep(0.0005)
         assert _recv_until(link, len(frames)) == frames
         link.send(frames[:2])
-        wait_for(lambda: link._out == bytearray(), 2.0, "written")  # type: ignore[attr-defined]
+        wait_for(lambda: link._out == bytearray(), 2.0, "written")
         time.sleep(0.05)
         assert os.read(master, 4096) == frames[0] + frames[1]
     finally:
