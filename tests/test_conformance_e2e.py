@@ -98,3 +98,33 @@ def test_conformance_command_line_errors(capsys: pytest.CaptureFixture[str]) -> 
     assert "link URL 'ftp:127.0.0.1:1': expected" in capsys.readouterr().err
     assert main(["conformance", f"udpin:127.0.0.1:{free_udp_port()}", "--wait", "0.3"]) == 3
     assert "no vehicle heartbeat on udpin:127.0.0.1:" in capsys.readouterr().err
+
+
+def test_the_vehicle_echoes_the_force_it_applies_and_zero_when_it_does_not() -> None:
+    """POSITION_TARGET_LOCAL_NED (the contract's setpoint echo), on the sans-I/O vehicle."""
+    from pymavlink.dialects.v20 import common as M  # noqa: N812
+
+    from blimp import vehicle_link as vl
+    from plant_emulator.vehicle import FORCE_DISARM_MAGIC, Vehicle
+
+    v = Vehicle()
+    gcs = M.MAVLink(None, 255, vl.GCS_COMPONENT_ID)
+    rx = vl.DatagramDecoder(M.MAVLink(None, 255, vl.GCS_COMPONENT_ID))
+
+    def echo(now_ns: int) -> tuple[float, float, float]:
+        (frame,) = v.emit(M.MAVLINK_MSG_ID_POSITION_TARGET_LOCAL_NED, now_ns)
+        (m,) = rx.decode(frame).messages
+        assert (m.coordinate_frame, m.type_mask) == (vl.FORCE_SETPOINT_FRAME, vl.FORCE_SETPOINT_TYPE_MASK)
+        return (m.afx, m.afy, m.afz)
+
+    def send(msg: object, now_ns: int) -> None:
+        v.receive(vl.pack(gcs, msg), now_ns)
+
+    send(vl.encode_force_setpoint(gcs, 0, 1, 1, (1.0, 0.0, -2.0)), 0)
+    assert echo(1_000_000) == (0.0, 0.0, 0.0)  # disarmed: not applied
+    send(gcs.command_long_encode(1, 1, M.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, FORCE_DISARM_MAGIC, 0, 0, 0, 0, 0),
+         2_000_000)
+    send(vl.encode_force_setpoint(gcs, 3, 1, 1, (1.0, 0.0, -2.0)), 3_000_000)
+    assert echo(4_000_000) == (1.0, 0.0, -2.0)
+    assert v.poll(600_000_000) and v.failsafe  # 0.5 s without a setpoint
+    assert echo(600_000_000) == (0.0, 0.0, 0.0)
