@@ -3,6 +3,7 @@ signing) on its own, and the TCP and serial links over loopback and a pseudo-ter
 
 from __future__ import annotations
 
+import contextlib
 import os
 import random
 import socket
@@ -249,3 +250,45 @@ def test_udp_link_reply_last_answers_only_the_last_sender() -> None:
         for s in (a, b):
             s.close()
         link.close()
+
+
+def test_link_check_flies_over_a_serial_link_with_noise() -> None:
+    """``blimp link-check`` on a pty pair: the test plays the vehicle (heartbeats and telemetry with noise
+    between the frames); the check hears it and sends its arm command and force setpoints over the stream."""
+    import threading
+
+    from bridge.link_check import run_link_check
+
+    master, slave = os.openpty()
+    tty.setraw(slave)
+    os.set_blocking(master, False)
+    vehicle = M.MAVLink(None, 1, 1)
+    stop = threading.Event()
+    seen = StreamFramer()
+    uplink: list[bytes] = []
+
+    def play_vehicle() -> None:
+        rng = random.Random(2)
+        t_ms = 0
+        while not stop.wait(0.05):
+            t_ms += 50
+            out = vl.pack(vehicle, vehicle.heartbeat_encode(M.MAV_TYPE_AIRSHIP, 0, 1, 1, 3, 3))
+            out += bytes(rng.randrange(256) for _ in range(rng.randint(0, 9)))  # line noise between frames
+            out += vl.pack(vehicle, vehicle.local_position_ned_encode(t_ms, 0.0, 0.0, -0.5, 0.0, 0.0, 0.0))
+            os.write(master, out)
+            with contextlib.suppress(BlockingIOError):
+                uplink.extend(seen.feed(os.read(master, 4096)))
+
+    thread = threading.Thread(target=play_vehicle, daemon=True)
+    thread.start()
+    try:
+        summary = run_link_check(f"serial:{os.ttyname(slave)}:57600", 1.0, 1.5, print_fn=lambda _: None)
+    finally:
+        stop.set()
+        thread.join(2.0)
+        os.close(master)
+        os.close(slave)
+    assert summary["received"] >= 30 and summary["final_altitude_m"] == pytest.approx(0.5)
+    decoder = vl.DatagramDecoder(M.MAVLink(None, 1, 1))
+    sent = [m.get_type() for fr in uplink for m in decoder.decode(fr).messages]
+    assert "COMMAND_LONG" in sent and sent.count("SET_POSITION_TARGET_LOCAL_NED") >= 10
