@@ -233,8 +233,11 @@ PEER_TIMEOUT_S = 10.0
 RECONNECT_PERIOD_S = 0.5
 """TCP client / serial: how often a lost peer is tried again."""
 SEND_BUFFER_LIMIT = 64 * 1024
-"""Stream links: bytes waiting for the transport beyond this are dropped (a stale command is worse
-than none: the vehicle's command-loss failsafe is the right reaction to a link this slow)."""
+"""TCP links: bytes waiting for the transport beyond this are dropped, whole frames at a time (a stale
+command is worse than none: the vehicle's command-loss failsafe is the right reaction to a link this slow)."""
+SERIAL_BUFFER_S = 0.25
+"""Serial links hold at most this much line time in their send buffer (57600 baud, 10 bits a byte: 1440
+bytes): a radio asked for more than it carries drops frames (counted ``tx_dropped``) instead of lagging."""
 _READ_SIZE = 65536
 
 _SO_TIMESTAMPNS: int | None = getattr(socket, "SO_TIMESTAMPNS", 35 if sys.platform == "linux" else None)
@@ -426,6 +429,7 @@ class _StreamLink(Link):
         self._out = bytearray()
         self._next_attempt = 0.0
         self._closed = False
+        self.send_buffer_limit = SEND_BUFFER_LIMIT
 
     # subclasses: _ensure() (open/accept/reconnect as needed), _read() -> bytes | None (None: peer gone),
     # _write(data) -> int, _drop() (forget the peer), _fds()
@@ -497,7 +501,7 @@ class _StreamLink(Link):
             if not self.peers:
                 self.counters["tx_dropped"] += 1
                 continue
-            if len(self._out) + len(f) > SEND_BUFFER_LIMIT:
+            if len(self._out) + len(f) > self.send_buffer_limit:
                 self.counters["tx_dropped"] += 1
                 continue
             self._out.extend(f)
@@ -676,6 +680,7 @@ class SerialLink(_StreamLink):
 
     def __init__(self, url: LinkUrl, clock: Callable[[], float] = time.monotonic) -> None:
         super().__init__(url, clock)
+        self.send_buffer_limit = max(512, round(url.baud / 10 * SERIAL_BUFFER_S))
         self.port: Any = None
         self._open(first=True)
 

@@ -148,8 +148,8 @@ def _recv_until(link: object, n: int, timeout_s: float = 3.0) -> list[bytes]:
     got: list[bytes] = []
 
     def more() -> bool:
-        link.wait_readable(0.02)  # type: ignore[attr-defined]
-        got.extend(link.receive_all())  # type: ignore[attr-defined]
+        link.wait_readable(0.02)
+        got.extend(link.receive_all())
         return len(got) >= n
 
     wait_for(more, timeout_s, f"{n} frames")
@@ -226,6 +226,12 @@ def test_serial_link_over_a_pty_pair_reads_frames_and_survives_an_empty_read() -
         wait_for(lambda: link._out == bytearray(), 2.0, "written")
         time.sleep(0.05)
         assert os.read(master, 4096) == frames[0] + frames[1]
+        # nobody reads the radio: once the tty's own buffer is full the link keeps at most 0.25 s of line
+        # time (1440 bytes at 57600 baud) and drops whole frames beyond it, rather than lagging behind
+        assert link.send_buffer_limit == 1440
+        for _ in range(400):
+            link.send(frames)
+        assert link.counters["tx_dropped"] > 0 and len(link._out) <= 1440
     finally:
         link.close()
         os.close(master)
