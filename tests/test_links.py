@@ -17,6 +17,7 @@ from pymavlink.dialects.v20 import common as M  # noqa: N812 - MAVLink's own con
 from blimp import vehicle_link as vl
 from blimp.links import (
     MAX_FRAME,
+    Link,
     SerialLink,
     StreamFramer,
     TcpClientLink,
@@ -144,7 +145,7 @@ def test_stream_fault_core_splits_and_merges() -> None:
     assert b"".join(chunks) == b"a" * 20 + b"b" * 20 and max(map(len, chunks)) <= 5 and len(chunks) >= 8
 
 
-def _recv_until(link: object, n: int, timeout_s: float = 3.0) -> list[bytes]:
+def _recv_until(link: Link, n: int, timeout_s: float = 3.0) -> list[bytes]:
     got: list[bytes] = []
 
     def more() -> bool:
