@@ -21,6 +21,7 @@ SUBCOMMANDS = {
     "router": "blimp.router_cli",
     "log": "gcs.log_cli",
     "replay": "bridge.replay_cli",
+    "foxglove": "gcs.foxglove_cli",
     "scenario": "studies.scenario_cli",
     "tune": "studies.tune_cli",
     "campaign": "studies.campaign.cli",
@@ -32,7 +33,7 @@ SUBCOMMANDS = {
 GROUPS: tuple[tuple[str, tuple[str, ...]], ...] = (
     ("fly", ("demo", "web", "gcs")),
     ("vehicle links", ("emulator", "bridge", "router")),
-    ("logs", ("log", "replay")),
+    ("logs", ("log", "replay", "foxglove")),
     ("lab", ("scenario", "campaign", "tune", "bench")),
     ("checks", ("link-check",)),
 )

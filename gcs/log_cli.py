@@ -1,7 +1,8 @@
 """``blimp log``: record a vehicle's key space to MCAP, summarise a log, salvage a truncated one.
 
 * ``blimp log record [--vehicle-id ID] --out FILE [--connect ENDPOINT] [--duration S]``: the recorder
-  process (``gcs.recorder.run_recorder``).
+  process (``gcs.recorder.run_recorder``); Foxglove's channels beside the wire channels unless
+  ``--no-foxglove`` (``--vehicle``, ``--gcs-config``: what its scene draws).
 * ``blimp log info FILE``: duration, start/end, per-topic message count and rate, schema name and
   encoding (:func:`blimp.flightlog.read_info`: a complete file is summarised from its summary section
   without reading the data; a truncated one is read as a stream up to its last complete record).
@@ -29,6 +30,7 @@ from typing import IO, Any
 from blimp.cli_grammar import add_duration_argument
 from blimp.flightlog import FlightLogError, LogInfo, SalvageResult, read_info, salvage_file
 from blimp.zenoh_session import add_zenoh_arguments
+from gcs.foxglove_cli import add_view_arguments
 
 log = logging.getLogger(__name__)
 
@@ -105,6 +107,9 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
     r.add_argument("--replayed", choices=("mark", "skip"), default="mark",
                    help="samples marked as replay: record them on replay=1 channels (mark) or drop them")
     r.add_argument("--force", action="store_true", help="overwrite --out if it exists")
+    r.add_argument("--no-foxglove", dest="foxglove", action="store_false",
+                   help="do not write Foxglove's channels beside the wire channels (docs/foxglove.md)")
+    add_view_arguments(r)
     i = actions.add_parser("info", help="summarise an MCAP log (also a truncated one)")
     i.add_argument("file", metavar="FILE")
     i.add_argument("--json", action="store_true", help="print the summary as JSON")
@@ -146,12 +151,22 @@ def run(args: argparse.Namespace, out: IO[str] | None = None) -> int:
                     out.write("warning: no message could be recovered\n")
             return EXIT_OK
         if args.log_action == "record":
+            from blimp.config import ConfigError
             from gcs.recorder import run_recorder
 
+            try:
+                view = None
+                if args.foxglove:
+                    from gcs.foxglove_live import make_view
+
+                    view = make_view(args.vehicle_id, args.vehicle, args.gcs_config)
+            except ConfigError as exc:
+                sys.stderr.write(f"blimp log record: {exc}\n")
+                return EXIT_BAD_INPUT
             result = run_recorder(args.vehicle_id, args.out, mode=args.mode, connect=args.connect, listen=args.listen,
                                   duration_s=args.duration, flush_interval_s=args.flush_interval,
                                   replayed=args.replayed, overwrite=args.force,
-                                  zenoh_config=args.zenoh_config)
+                                  zenoh_config=args.zenoh_config, view=view)
             out.write(f"recorded {result.stats.messages} messages on {result.stats.channels} channels to "
                       f"{result.path} in {result.duration_s:.1f} s\n")
             return EXIT_OK

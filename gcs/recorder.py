@@ -5,8 +5,9 @@ channel per zenoh key, the payload exactly as on the wire, replayed samples on `
 flushes bounded by an interval). What this module adds:
 
 * :class:`McapRecorder`: the writer with the ground station's well-known schemas (the keys of
-  ``gcs.foxglove.TOPICS``, no wire envelope, get their Foxglove schema name, so Foxglove shows the
-  flight in 3-D without set-up).
+  ``gcs.foxglove.TOPICS``, no wire envelope, get their Foxglove schema name) and, given a
+  :class:`gcs.foxglove_view.FoxgloveView`, Foxglove's own channels beside the wire channels (view
+  channels: derived from each live sample, stamped with its log time; docs/foxglove.md).
 * :func:`run_recorder`: a zenoh subscriber on ``blimp/<vehicle_id>/**`` whose callback only queues
   ``(key, payload, attachment, receive time)``; the main thread hands the samples to the writer,
   flushes (and fsyncs) on a timer, logs counts once per status period, and closes the file cleanly on
@@ -36,6 +37,7 @@ from blimp.flightlog import FlightLogWriter, WellKnown, WriterStats, envelope
 from blimp.flightlog.writer import REPLAYED_POLICIES
 from blimp.zenoh_session import open_session
 from gcs import foxglove
+from gcs.foxglove_view import VIEW_NAME, FoxgloveView
 
 log = logging.getLogger(__name__)
 
@@ -51,11 +53,23 @@ def foxglove_schemas() -> WellKnown:
 
 
 class McapRecorder(FlightLogWriter):
-    """:class:`blimp.flightlog.FlightLogWriter` with the Foxglove topics' schemas (``well_known``)."""
+    """:class:`blimp.flightlog.FlightLogWriter` with the Foxglove topics' schemas (``well_known``) and an
+    optional Foxglove view: each live (not replayed) sample written is also fed to ``view`` and what it
+    makes goes to view channels at the same log time. The wire channels are the same with or without it."""
 
-    def __init__(self, stream: IO[bytes], **options: Any) -> None:
+    def __init__(self, stream: IO[bytes], *, view: FoxgloveView | None = None, **options: Any) -> None:
         options.setdefault("well_known", foxglove_schemas())
         super().__init__(stream, **options)
+        self.view = view
+
+    def write(self, key: str, payload: bytes, log_time_ns: int, publish_time_ns: int | None = None, *,
+              replay: bool = False) -> None:
+        super().write(key, payload, log_time_ns, publish_time_ns, replay=replay)
+        if self.view is not None and not replay:
+            for m in self.view.feed_payload(key, payload, log_time_ns):
+                c = m.channel
+                self.write_view(c.topic, (c.schema_name, c.schema_encoding, c.schema_data), c.message_encoding,
+                                m.data, m.log_time_ns, VIEW_NAME)
 
 
 # ----------------------------------------------------------------------------------------------
@@ -92,12 +106,13 @@ def run_recorder(vehicle_id: str, out_path: str | os.PathLike[str], *, mode: str
                  connect: Iterable[str] = (), listen: Iterable[str] = (), duration_s: float | None = None,
                  flush_interval_s: float = 1.0, replayed: str = "mark", status_period_s: float = 1.0,
                  overwrite: bool = False, fsync: bool = True, stop: threading.Event | None = None,
-                 zenoh_config: str | None = None) -> RecordResult:
+                 zenoh_config: str | None = None, view: FoxgloveView | None = None) -> RecordResult:
     """Record ``blimp/<vehicle_id>/**`` to ``out_path`` until the duration, SIGINT/SIGTERM or ``stop``.
 
     ``replayed``: ``"mark"`` records replayed samples on ``replay=1`` channels, ``"skip"`` drops them.
     Signal handlers are installed only when called from the main thread. ``zenoh_config``: a zenoh JSON5
     config file under the session (TLS, credentials; :func:`blimp.zenoh_session.session_config`).
+    ``view``: also write Foxglove's channels (:class:`McapRecorder`).
     """
     if replayed not in REPLAYED_POLICIES:
         raise ValueError(f"replayed must be 'mark' or 'skip', got {replayed!r}")
@@ -117,7 +132,7 @@ def run_recorder(vehicle_id: str, out_path: str | os.PathLike[str], *, mode: str
     session = None
     t_start = time.monotonic()
     with path.open("wb") as f:
-        rec = McapRecorder(f, flush_interval_s=flush_interval_s, replayed=replayed)
+        rec = McapRecorder(f, flush_interval_s=flush_interval_s, replayed=replayed, view=view)
         try:
             session = open_session(mode, connect, listen, zenoh_config)
             sub = session.declare_subscriber(key_expr, queue.on_sample)

@@ -86,8 +86,9 @@ class GcsConfig:
     """SupervisorStatus rate, Hz (and on every transition)."""
     scene_rate_hz: float = 2.0
     """Foxglove SceneUpdate rate, Hz (pose and transforms go with every estimate)."""
-    foxglove: bool = True
-    """Publish the Foxglove topics."""
+    foxglove: bool = False
+    """Also publish the old Foxglove JSON topics ``foxglove/*`` (vehicle-time stamps, skeleton schemas). Off:
+    Foxglove's own channels come from the wire, in the recorder and in ``blimp foxglove`` (docs/foxglove.md)."""
     use_imu: bool = False
     """Feed the gyro (sensor/imu) to the VICON filter (holds attitude through occlusions). Off by default:
     IMU (through the bridge) and VICON (direct) can arrive out of stamp order, and the filter takes samples

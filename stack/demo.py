@@ -3,8 +3,9 @@
 Starts, each as its own process with its log in ``--log-dir``: the zenoh router (``blimp router``;
 skipped when ``--connect`` names an external one), the plant emulator (MAVLink 2 on loopback UDP,
 VICON markers on zenoh), the bridge, the ground station, the MCAP recorder and (unless
-``--headless``) the web UI. It then acts as an operator over the same ``operator/*`` topics the
-web UI uses: runs a mission from :mod:`gcs.missions` and prints one telemetry line per second.
+``--headless``) the web UI, and with ``--foxglove [PORT]`` the live Foxglove endpoint. It then acts
+as an operator over the same ``operator/*`` topics the web UI uses: runs a mission from
+:mod:`gcs.missions` and prints one telemetry line per second.
 
 Interactive (default): take off to a hover with ``--controller``, then release the control lock so
 an operator can take over in the browser. ``--headless --duration S --scenario NAME`` runs a
@@ -62,6 +63,9 @@ def add_parser(subparsers: Any) -> None:
                         "with DIR/router.json5, TLS on 127.0.0.1), the demo's missions as user web; e.g. "
                         "config/zenoh after config/zenoh/make-certs.sh (docs/security.md)")
     p.add_argument("--web-port", type=int, default=8080, help="web UI port on 127.0.0.1 (default 8080)")
+    p.add_argument("--foxglove", type=int, nargs="?", const=8765, default=None, metavar="PORT",
+                   help="also serve the flight live to Foxglove on ws://127.0.0.1:PORT (default 8765; "
+                        "'blimp foxglove', docs/foxglove.md)")
     p.add_argument("--log-dir", default="out/demo", help="process logs and the flight log go here (default out/demo)")
 
 
@@ -98,6 +102,9 @@ def stack(args: argparse.Namespace, endpoint: str, log_dir: Path, blimp: list[st
               "bridge ready"),
         child("gcs", [*blimp, "gcs", "--controller", args.controller, *vid, *zc, *secured("gcs")], "gcs ready"),
     ]
+    if args.foxglove is not None:
+        children.append(child("foxglove", [*blimp, "foxglove", "--port", str(args.foxglove), *vid, *zc,
+                                           *secured("recorder")], "foxglove endpoint ready"))
     if not args.headless:
         children.append(child("web", [*blimp, "web", "--port", str(args.web_port), "--log-dir", str(log_dir), *vid,
                                       *zc, *secured("web")], "web ready"))
@@ -192,6 +199,9 @@ def run(args: argparse.Namespace) -> int:
         if not args.headless:
             print(f"web UI: http://127.0.0.1:{args.web_port}   zenoh router: {endpoint}   "  # noqa: T201
                   f"flight log: {log_dir / 'flight.mcap'}")
+        if args.foxglove is not None:
+            print(f"Foxglove: ws://127.0.0.1:{args.foxglove} (layout config/foxglove/blimp_layout.json)",  # noqa: T201
+                  flush=True)
         print(f"flying mission {scenario!r} with {args.controller}; Ctrl-C stops everything", flush=True)  # noqa: T201
         mission = MissionRunner(scenario)
         printed = 0

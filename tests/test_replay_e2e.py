@@ -31,9 +31,11 @@ STARTUP_S = 20.0
 
 
 def _recorded(path: Path) -> list[tuple[str, bytes, dict[str, str]]]:
+    """The wire channels' messages (Foxglove's view channels, metadata view=foxglove, left out)."""
     with path.open("rb") as f:
         reader = SeekingReader(f)
-        return [(ch.topic, m.data, dict(ch.metadata)) for _, ch, m in reader.iter_messages(log_time_order=True)]
+        return [(ch.topic, m.data, dict(ch.metadata)) for _, ch, m in reader.iter_messages(log_time_order=True)
+                if "view" not in ch.metadata]
 
 
 def _recorder_count(text: str) -> int:

@@ -18,6 +18,7 @@ from blimp.flightlog.files import check_path, load_log, read_info, salvage_file
 from blimp.flightlog.plan import ReplayClock, ReplayPlan, apply_command, check_speed
 from blimp.flightlog.reader import (
     MCAP_MAGIC,
+    VIEW_KEY,
     ChannelInfo,
     FlightLogError,
     LogInfo,
@@ -46,8 +47,8 @@ from blimp.flightlog.writer import (
 
 __all__ = [
     "LIBRARY", "MCAP_MAGIC", "MESSAGE_ENCODING", "RAW_MESSAGE_ENCODING", "REPLAY_METADATA", "SCHEMA_ENCODING",
-    "ChannelInfo", "FlightLogError", "FlightLogWriter", "LogInfo", "RecordedLog", "ReplayClock", "ReplayPlan",
-    "SalvageResult", "StreamRead", "WellKnown", "WriterStats", "apply_command", "check_head", "check_path",
-    "check_speed", "envelope", "iter_records", "load_log", "permissive_schema", "read_info", "read_log", "salvage",
-    "salvage_file", "scan", "summarize",
+    "VIEW_KEY", "ChannelInfo", "FlightLogError", "FlightLogWriter", "LogInfo", "RecordedLog", "ReplayClock",
+    "ReplayPlan", "SalvageResult", "StreamRead", "WellKnown", "WriterStats", "apply_command", "check_head",
+    "check_path", "check_speed", "envelope", "iter_records", "load_log", "permissive_schema", "read_info", "read_log",
+    "salvage", "salvage_file", "scan", "summarize",
 ]

@@ -11,8 +11,9 @@ corrupt length never allocates.
   everything before the cut.
 * :func:`summarize` - :class:`LogInfo`: from the summary section of a complete file without reading
   the data, else by :func:`scan` (a stream read).
-* :func:`read_log` - :class:`RecordedLog`: keys, log times and payloads of every message in log-time
-  order (file order among equal times). Only a complete, undamaged log is read; anything else raises
+* :func:`read_log` - :class:`RecordedLog`: keys, log times and payloads of every wire message in
+  log-time order (file order among equal times; view channels, metadata ``view``, are
+  skipped). Only a complete, undamaged log is read; anything else raises
   :class:`FlightLogError` saying what is wrong and how much :func:`salvage` would recover.
 * :func:`salvage` - every complete record of a (possibly truncated or damaged) log into a new, chunked,
   indexed log: nothing recoverable is lost, and :class:`SalvageResult` says what could not be read.
@@ -33,6 +34,9 @@ from mcap.writer import LIBRARY_IDENTIFIER, Writer
 
 log = logging.getLogger(__name__)
 
+VIEW_KEY = "view"
+"""Channel metadata key of a view channel (value: the view's name, e.g. ``foxglove``): messages derived from
+the wire for a viewer, written by ``FlightLogWriter.write_view``; :func:`read_log` skips them."""
 MCAP_MAGIC = b"\x89MCAP0\r\n"
 SALVAGE_HINT = "run 'blimp log salvage {name} OUT.mcap'"
 
@@ -303,7 +307,9 @@ def read_log(stream: IO[bytes], size: int | None = None, name: str = "", *, chec
     """Every message of a complete, undamaged MCAP stream, in log-time order (file order among equal times).
 
     ``check_keys``: every channel topic must be a plain zenoh key (no wildcards), as in a log written by
-    :class:`blimp.flightlog.FlightLogWriter`; a foreign log (ROS topics) is refused. A truncated or
+    :class:`blimp.flightlog.FlightLogWriter`; a foreign log (ROS topics) is refused. View channels (channel
+    metadata ``view``: Foxglove's messages beside the wire, :meth:`FlightLogWriter.write_view`) are not
+    wire samples and are skipped, with their messages. A truncated or
     damaged log raises :class:`FlightLogError` that says where it breaks and how many messages before
     that :func:`salvage` recovers.
     """
@@ -316,15 +322,19 @@ def read_log(stream: IO[bytes], size: int | None = None, name: str = "", *, chec
     payloads: list[bytes] = []
     times: list[int] = []
     orphans = 0
+    views: set[int] = set()
     for rec in iter_records(stream, size, res):
         if isinstance(rec, Message):
             k = channel_key.get(rec.channel_id)
             if k is None:
-                orphans += 1
+                if rec.channel_id not in views:
+                    orphans += 1
                 continue
             key_index.append(k)
             payloads.append(rec.data)
             times.append(rec.log_time)
+        elif isinstance(rec, Channel) and rec.metadata.get(VIEW_KEY):
+            views.add(rec.id)
         elif isinstance(rec, Channel) and rec.id not in channel_key:
             k = index_of.get(rec.topic)
             if k is None:

@@ -19,6 +19,11 @@ Channels and schemas (the on-disk format every log of this project has):
 * A sample a replay published (zenoh attachment ``replay=1``) goes to its own channel on the same
   topic with channel metadata ``{"replay": "1"}``; :meth:`FlightLogWriter.record` decides from the
   attachment, and ``replayed="skip"`` drops such samples instead.
+* *View* channels sit beside the wire channels (:meth:`FlightLogWriter.write_view`): messages derived
+  from the wire for a viewer (Foxglove's own schemas, ``gcs.foxglove_view``), on topics that are not
+  zenoh keys, with channel metadata ``{"view": NAME}``. They are never wire bytes: the reader
+  (``read_log``: replay, the dashboard, the re-simulation) skips them, so a log with or without them
+  replays the same.
 
 Times: ``log_time`` is the caller's receive time (ns); ``publish_time`` the publisher's when known,
 else the log time. A message's own ``stamp_ns`` stays inside the payload.
@@ -40,6 +45,7 @@ from typing import IO, Any
 from mcap.writer import LIBRARY_IDENTIFIER, CompressionType, Writer
 
 from blimp import wire
+from blimp.flightlog.reader import VIEW_KEY
 from blimp.zenoh_session import is_replay
 
 log = logging.getLogger(__name__)
@@ -135,11 +141,13 @@ class WriterStats:
     """Replayed samples dropped by :meth:`FlightLogWriter.record` (``replayed="skip"``)."""
     other_attachments: int = 0
     """Samples recorded whose attachment was something other than the replay mark (recorded as live)."""
+    view_messages: int = 0
+    """Messages written on view channels (not counted in ``messages``, ``bytes``, ``channels``)."""
 
     def line(self) -> str:
         return (f"messages={self.messages} bytes={self.bytes} channels={self.channels} schemas={self.schemas} "
                 f"unknown_type={self.unknown_type_messages} replayed={self.replayed_messages} "
-                f"flushes={self.flushes}")
+                f"flushes={self.flushes} view={self.view_messages}")
 
 
 class _Channel:
@@ -193,6 +201,9 @@ class FlightLogWriter:
         self._closed = False
         self._messages = self._bytes = self._flushes = 0
         self._skipped_replayed = self._other_attachments = 0
+        self._views: dict[str, tuple[int, str]] = {}  # topic -> (channel id, message encoding)
+        self._view_schemas: dict[tuple[str, str, bytes], int] = {}
+        self._view_messages = 0
 
     # -- writing
 
@@ -231,6 +242,26 @@ class FlightLogWriter:
         self.write(key, payload, log_time_ns, publish_time_ns, replay=replay)
         return True
 
+    def write_view(self, topic: str, schema: tuple[str, str, bytes], message_encoding: str, data: bytes,
+                   log_time_ns: int, view: str = "foxglove") -> None:
+        """Record one message on a view channel: ``topic`` (not a zenoh key), ``schema`` = (name, encoding,
+        bytes) registered once, channel metadata ``{"view": view}``. A topic keeps its first schema and
+        message encoding; another one for the same topic is refused (``ValueError``)."""
+        if self._closed:
+            raise ValueError("flight log writer is closed")
+        ch = self._views.get(topic)
+        if ch is None:
+            sid = self._view_schemas.get(schema)
+            if sid is None:
+                sid = self._view_schemas[schema] = self._writer.register_schema(*schema)
+            ch = self._views[topic] = (self._writer.register_channel(topic, message_encoding, sid, {VIEW_KEY: view}),
+                                       message_encoding)
+        elif ch[1] != message_encoding:
+            raise ValueError(f"view channel {topic}: message encoding {message_encoding!r}, registered {ch[1]!r}")
+        self._writer.add_message(ch[0], log_time_ns, data, log_time_ns, 0)
+        self._view_messages += 1
+        self._dirty = True
+
     @property
     def stats(self) -> WriterStats:
         """Counts so far (computed on demand: the write path only bumps two integers)."""
@@ -239,7 +270,8 @@ class FlightLogWriter:
             messages=self._messages, bytes=self._bytes, channels=len(chans), schemas=len(self._schemas),
             unknown_type_messages=sum(c.messages for c in chans if c.unknown),
             replayed_messages=sum(c.messages for c in chans if c.replay), flushes=self._flushes,
-            skipped_replayed=self._skipped_replayed, other_attachments=self._other_attachments)
+            skipped_replayed=self._skipped_replayed, other_attachments=self._other_attachments,
+            view_messages=self._view_messages)
 
     def per_topic(self) -> dict[str, int]:
         """Messages written per topic (zenoh key), replayed channels included."""
