@@ -75,9 +75,31 @@ def make_view(vehicle_id: str, vehicle_file: str | None = None, gcs_config: str 
 # the endpoint
 
 
+@dataclass
+class Endpoint:
+    """A running Foxglove WebSocket server, its SDK context and one SDK channel per view channel (by topic).
+    Keep it referenced while serving: channels of a context that is garbage-collected are closed."""
+
+    server: Any
+    context: Any
+    channels: dict[str, Any]
+
+    @property
+    def port(self) -> int:
+        return int(self.server.port)
+
+    def log(self, m: ViewMessage) -> None:
+        self.channels[m.channel.topic].log(m.data, log_time=m.log_time_ns)
+
+    def stop(self) -> None:
+        self.server.stop()
+        for ch in self.channels.values():
+            ch.close()
+
+
 def start_endpoint(channels: Iterable[ViewChannel], host: str = "127.0.0.1", port: int = DEFAULT_PORT,
-                   name: str = "blimp") -> tuple[Any, dict[str, Any]]:
-    """A Foxglove WebSocket server (own SDK context) and one SDK channel per view channel, by topic.
+                   name: str = "blimp") -> Endpoint:
+    """A Foxglove WebSocket server (own SDK context) and one SDK channel per view channel, advertised at once.
     Raises :class:`PortInUseError` when ``host:port`` is taken."""
     import foxglove
 
@@ -93,7 +115,7 @@ def start_endpoint(channels: Iterable[ViewChannel], host: str = "127.0.0.1", por
     for c in channels:
         schema = foxglove.Schema(name=c.schema_name, encoding=c.schema_encoding, data=c.schema_data)
         sdk[c.topic] = foxglove.Channel(c.topic, schema=schema, message_encoding=c.message_encoding, context=ctx)
-    return server, sdk
+    return Endpoint(server, ctx, sdk)
 
 
 @dataclass
@@ -126,13 +148,13 @@ def run_endpoint(view: FoxgloveView, *, host: str = "127.0.0.1", port: int = DEF
             stop.set()
 
         old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
-    server, channels = start_endpoint(view.channels.values(), host, port)
+    endpoint = start_endpoint(view.channels.values(), host, port)
     session = None
     try:
         session = open_session(mode, connect, listen, zenoh_config)
         sub = session.declare_subscriber(wire.key(view.vehicle_id, "**"), on_sample)
         log.info("foxglove endpoint ready: ws://%s:%d (subprotocol foxglove.sdk.v1), %d channels of %s",
-                 host, server.port, len(channels), wire.key(view.vehicle_id, "**"))
+                 host, endpoint.port, len(endpoint.channels), wire.key(view.vehicle_id, "**"))
         t0 = time.monotonic()
         next_status = t0 + status_period_s
         while not stop.is_set() and (duration_s is None or time.monotonic() - t0 < duration_s):
@@ -140,7 +162,7 @@ def run_endpoint(view: FoxgloveView, *, host: str = "127.0.0.1", port: int = DEF
                 key, payload, t_ns = queue.popleft()
                 out: list[ViewMessage] = view.feed_payload(key, payload, t_ns)
                 for m in out:
-                    channels[m.channel.topic].log(m.data, log_time=m.log_time_ns)
+                    endpoint.log(m)
                 stats.messages += len(out)
             now = time.monotonic()
             if status_period_s > 0 and now >= next_status:
@@ -151,7 +173,7 @@ def run_endpoint(view: FoxgloveView, *, host: str = "127.0.0.1", port: int = DEF
     finally:
         if session is not None:
             session.close()
-        server.stop()
+        endpoint.stop()
         for s, h in old.items():
             signal.signal(s, h)
     log.info("foxglove endpoint stopped: samples=%d messages=%d", stats.samples, stats.messages)

@@ -287,3 +287,46 @@ def test_blimp_foxglove_refuses_a_taken_port_and_a_remote_host_in_one_line(capsy
     assert "--host 0.0.0.0 is not loopback" in err and "--allow-remote" in err
     assert main(["foxglove", "--vehicle", "/nonexistent/vehicle.toml"]) == 2
     assert "vehicle file /nonexistent/vehicle.toml does not exist" in capsys.readouterr().err
+
+
+def test_the_endpoint_advertises_every_channel_and_serves_what_the_view_makes() -> None:
+    """In-process: the SDK server and channels of gcs.foxglove_live (kept alive by the Endpoint; a dropped
+    context closes its channels) and a WebSocket client speaking Foxglove's protocol."""
+    import gc
+    import threading
+
+    from foxglove_client import Session, watch
+
+    from gcs.foxglove_live import start_endpoint
+
+    view = FoxgloveView("b1")
+    endpoint = start_endpoint(view.channels.values(), "127.0.0.1", 0)
+    gc.collect()
+    stop = threading.Event()
+
+    def feed() -> None:
+        k = 0
+        while not stop.wait(0.02):
+            for m in view.feed(_estimate(0.01 * k, 0.0, -1.0), T0 + k):
+                endpoint.log(m)
+            k += 1
+
+    feeder = threading.Thread(target=feed)
+    feeder.start()
+    try:
+        def enough(s: Session) -> bool:
+            return sum(t == "/b1/pose" for t, _, _ in s.messages) >= 5
+
+        s = watch(f"ws://127.0.0.1:{endpoint.port}", ["/b1/pose", "/b1/plot/estimate"], enough, timeout_s=20.0,
+                  expect_topics={f"/b1/{x}" for x in SUFFIXES})
+    finally:
+        stop.set()
+        feeder.join()
+        endpoint.stop()
+    assert s.server_info["op"] == "serverInfo" and len(s.channels) == len(SUFFIXES)
+    assert {c["schemaName"] for t, c in s.channels.items() if t.startswith("/b1/scene/")} == {"foxglove.SceneUpdate"}
+    poses = [(lt, b) for t, lt, b in s.messages if t == "/b1/pose"]
+    assert len(poses) >= 5 and all(stamp_ns(b["timestamp"]) == lt for lt, b in poses)
+    xs = [b["pose"]["position"]["x"] for _, b in poses]
+    assert xs == sorted(xs) and xs[-1] > xs[0]  # in order, moving north
+    assert any(t == "/b1/plot/estimate" and b["altitude_m"] == 1.0 for t, _, b in s.messages)
