@@ -78,7 +78,7 @@ def _recorded(path: Path) -> tuple[Any, list[tuple[str, bytes]]]:
         reader = SeekingReader(f)
         summary = reader.get_summary()
         msgs = [(ch.topic, m.data) for _, ch, m in reader.iter_messages(log_time_order=True)
-                if ch.metadata.get("replay") != "1"]
+                if ch.metadata.get("replay") != "1" and "view" not in ch.metadata]  # the wire, not Foxglove's view
     return summary, msgs
 
 

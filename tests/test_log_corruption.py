@@ -23,6 +23,7 @@ from conftest import REPO_ROOT, Processes, blimp_command, free_tcp_port, wait_fo
 from mcap.writer import CompressionType, Writer
 
 from blimp import wire
+from blimp.flightlog import load_log
 from gcs.log_cli import read_info
 from gcs.recorder import McapRecorder
 
@@ -305,7 +306,8 @@ def test_recorder_killed_with_sigkill_loses_at_most_about_one_second(processes: 
         assert res.end_ns is not None
         before_kill = [t for t in sent if t <= t_kill]
         lost_s = (before_kill[-1] - res.end_ns) * 1e-9  # log_time is the recorder's receive time (wall clock)
-        lost_msgs = len(before_kill) - res.messages
+        wire_msgs = len(load_log(tmp_path / "crash.salvaged.mcap"))  # not the Foxglove view's messages beside them
+        lost_msgs = len(before_kill) - wire_msgs
         logging.getLogger(__name__).info(f"SIGKILL: {lost_msgs} messages / {lost_s:.3f} s lost, "
                                          f"{res.messages} salvaged")
         assert lost_s <= 1.0 + 0.5, (lost_s, lost_msgs)  # the flush interval plus a margin for a loaded machine

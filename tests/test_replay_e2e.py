@@ -93,15 +93,18 @@ def test_record_info_and_replay_byte_for_byte(processes: Processes, tmp_path: Pa
                                                                           if kk == k and not m]
         with log_path.open("rb") as f:
             summary = SeekingReader(f).get_summary()
-        assert summary is not None
+        assert summary is not None and summary.statistics is not None
         schema_names = {s.name for s in summary.schemas.values()}
         assert set(wire.MESSAGE_TYPES) <= schema_names and "FutureThing" in schema_names
+        in_file = summary.statistics.message_count  # the wire's plus Foxglove's view channels beside them
+        views = {ch.topic for ch in summary.channels.values() if ch.metadata.get("view") == "foxglove"}
+        assert in_file > len(published) and f"/{VEHICLE}/pose" in views and f"/{VEHICLE}/log" in views
 
         # 2. blimp log info on it
         info = subprocess.run([*blimp_command(), "log", "info", str(log_path)], capture_output=True, text=True,
                               timeout=30)
         assert info.returncode == 0, info.stderr
-        assert "complete" in info.stdout and f"messages: {len(published)} on " in info.stdout
+        assert "complete" in info.stdout and f"messages: {in_file} on " in info.stdout
         for cls in wire.MESSAGE_TYPES.values():
             key = wire.key(VEHICLE, cls.TOPIC)  # type: ignore[attr-defined]
             assert re.search(rf"{re.escape(key)}\s+40\s+[\d.]+\s+{cls.__name__} \(jsonschema\) / json", info.stdout), \
