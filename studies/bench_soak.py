@@ -32,6 +32,7 @@ from typing import Any
 from blimp import wire
 from stack.launcher import Child, Launcher, blimp_argv, free_port
 from stack.operator import OperatorClient
+from studies.progress import ProgressLine
 
 LOOP_NED_M = ((0.0, 0.0, -1.5), (2.0, 0.0, -1.5), (2.0, 0.0, -2.0), (0.0, 0.0, -2.0))
 """The loop, flown at heading 0 (north and back tail first, up and down). The soak measures memory and
@@ -139,6 +140,7 @@ def run_soak(sim_seconds: float, workdir: Path, wall_limit_s: float | None = Non
                            f"udpout:127.0.0.1:{udp}", "--vehicle-id", VEHICLE, "--zenoh-connect", endpoint,
                            "--zenoh-mode", "client", "--seed", "5", "--duration", str(sim_seconds + 30.0)], None)
         t_start_sim: float | None = None
+        eta = ProgressLine(sim_seconds)  # its clock starts with the flight
         k = 0
         target_since = 0.0
         next_sample = time.monotonic()
@@ -164,6 +166,7 @@ def run_soak(sim_seconds: float, workdir: Path, wall_limit_s: float | None = Non
             if st is not None and st.state == "armed":
                 if t_start_sim is None:
                     t_start_sim, target_since = sim, sim
+                    eta.t0 = now
                     op.target(LOOP_NED_M[k])
                 at = est is not None and math.dist(est.position_ned_m, LOOP_NED_M[k]) < 0.4
                 if (at and sim - target_since > 10.0) or sim - target_since > TARGET_DWELL_SIM_S:
@@ -180,7 +183,7 @@ def run_soak(sim_seconds: float, workdir: Path, wall_limit_s: float | None = Non
                 rss = sum(v for v in samples[-1]["rss_mb"].values() if math.isfinite(v))
                 progress(f"soak: {flown:7.0f} / {sim_seconds:.0f} simulated s after {now - t_wall0:6.0f} wall s "
                          f"({flown / max(now - t_wall0, 1e-9):.2f}x real time), state "
-                         f"{st.state if st is not None else '-'}, RSS total {rss:.0f} MB")
+                         f"{st.state if st is not None else '-'}, RSS total {rss:.0f} MB, {eta.timing(flown)}")
             if t_start_sim is not None and sim - t_start_sim >= sim_seconds:
                 break
             time.sleep(0.02)

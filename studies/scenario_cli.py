@@ -37,6 +37,7 @@ from studies.harness import (
     write_json,
     write_outputs,
 )
+from studies.progress import ProgressLine
 from studies.scenarios import COMPARE_SCENARIOS, ScenarioFamily, get_scenario, scenario_names
 
 ENERGY_SCENARIOS = ("forward", "track")
@@ -285,6 +286,7 @@ def compare(controllers: list[str], scenarios: list[str], out: Path, *, seed: in
     total = len(controllers) * len(scenarios)
     i = 0
     t0 = time.perf_counter()
+    eta = ProgressLine(total)
     for c in controllers:
         try:
             build_controller(c, AIRFRAMES[airframe], settings.get(c))
@@ -298,7 +300,7 @@ def compare(controllers: list[str], scenarios: list[str], out: Path, *, seed: in
                 rows.append(table_row(s, c, None, "unavailable"))
                 results.setdefault(c, {})[s] = {"status": "unavailable", "reason": reason}
                 continue
-            print_fn(f"[{i}/{total}] {s} with {c} ({time.perf_counter() - t0:.0f} s elapsed)")
+            print_fn(f"[{i}/{total}] {s} with {c} ({eta.timing(i - 1)})")
             kept: list[Any] = []
             try:
                 m = run_one(s, c, out / c / s, seed=seed, truth=truth, mismatch=mismatch, use_imu=use_imu,
@@ -361,6 +363,7 @@ def energy(a: str, b: str, scenarios: list[str], out: Path, *, seed: int = 1, tr
              f"seed {seed}, {estimator} estimate, {airframe} airframe. E(e): the least "
              "∫|F|dt (N s) of any design tracking within e (root-sum-square of the outputs' RMS errors).\n"]
     k = 0
+    eta = ProgressLine(total)
     for s in scenarios:
         sc = get_scenario(s)
         points: list[FrontPoint] = []
@@ -371,7 +374,7 @@ def energy(a: str, b: str, scenarios: list[str], out: Path, *, seed: int = 1, tr
             pt = point_of(d, metrics(res))
             points.append(pt)
             print_fn(f"[{k}/{total}] {s} {d.controller} {d.label}: error {pt.error:.3f}, energy "
-                     f"{pt.energy_n_s:.1f} N s, failures {pt.failures} ({time.perf_counter() - t0:.0f} s elapsed)")
+                     f"{pt.energy_n_s:.1f} N s, failures {pt.failures} ({eta.timing(k)})")
         rows = compare_at_equal_error(points, a, b)
         report["scenarios"][s] = {"points": [p.__dict__ for p in points], "rows": rows,
                                   "fronts": {c: [p.__dict__ for p in front([q for q in points if q.controller == c])]

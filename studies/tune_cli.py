@@ -110,6 +110,7 @@ def run(args: argparse.Namespace, out: TextIO | None = None) -> int:
             return 2
     from blimp.params import FINNED_BLIMP, THESIS_BLIMP
     from controllers.pid import PidConfig, gains_vector
+    from studies.progress import ProgressLine
     from studies.pso import (
         DEFAULT_BOUNDS,
         SCALAR_GAINS,
@@ -157,9 +158,11 @@ def run(args: argparse.Namespace, out: TextIO | None = None) -> int:
     SwarmEvaluator(scenarios[:1], params, cost=cost).costs(gains_vector(initial, params))  # JIT (once per process)
     t1 = time.perf_counter()
 
+    eta = ProgressLine(pso.iterations)
+
     def progress(rec: PsoIteration) -> None:
         print(f"iter {rec.iteration:3d}/{pso.iterations}  best {rec.best_cost:10.4f}  mean {rec.mean_cost:10.4f}  "
-              f"{_fmt_gains(rec.best_gains)}", file=out, flush=True)
+              f"{_fmt_gains(rec.best_gains)}  ({eta.timing(rec.iteration)})", file=out, flush=True)
 
     result = tune_pid(scenarios, pso, initial, params=params, progress=progress)
     t2 = time.perf_counter()

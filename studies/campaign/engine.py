@@ -19,22 +19,21 @@ from __future__ import annotations
 import contextlib
 import json
 import logging
-import math
 import multiprocessing as mp
 import os
-import sys
 import time
 import traceback
 from collections.abc import Callable, Iterable, Iterator
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from multiprocessing.connection import Connection, wait
 from pathlib import Path
-from typing import Any, TextIO
+from typing import Any
 
 from studies.campaign.flight import CRASH_ENV, flight_figures, fly, write_mcap
 from studies.campaign.missions import FlightPlan, all_plans
 from studies.campaign.spec import CampaignSpec
 from studies.harness import _clean
+from studies.progress import ProgressLine
 
 JSONL = "flights.jsonl"
 LOGS = "logs"
@@ -225,39 +224,22 @@ def ray_run(ray: Any, tasks: Iterable[tuple[int, TaskArgs]]) -> Iterator[Outcome
 
 
 @dataclass
-class Progress:
-    """A progress line on stderr: done/total, running success rate, ETA (one updating line on a TTY)."""
+class Progress(ProgressLine):
+    """The campaign's progress line on stderr (:class:`studies.progress.ProgressLine`): done/total flights,
+    running success rate, errors, elapsed, ETA."""
 
-    total: int
-    stream: TextIO = field(default_factory=lambda: sys.stderr)
-    every_s: float = 10.0
-    done: int = 0
+    label: str = "campaign"
+    unit: str = "flights"
     successes: int = 0
     errors: int = 0
-    t0: float = field(default_factory=time.monotonic)
-    _last: float = -math.inf
-
-    def line(self) -> str:
-        el = time.monotonic() - self.t0
-        eta = el / self.done * (self.total - self.done) if self.done else math.nan
-        rate = f"{100.0 * self.successes / self.done:.0f}%" if self.done else "-"
-        fmt = lambda s: "?" if not math.isfinite(s) else f"{int(s) // 60}m{int(s) % 60:02d}s"  # noqa: E731
-        err = f", {self.errors} error(s)" if self.errors else ""
-        return (f"campaign: {self.done}/{self.total} flights, success {self.successes}/{self.done} ({rate}){err}, "
-                f"elapsed {fmt(el)}, ETA {fmt(eta)}")
 
     def update(self, record: Record) -> None:
-        self.done += 1
         self.successes += bool(record.get("success"))
         self.errors += record.get("status") == "error"
-        tty = self.stream.isatty()
-        now = time.monotonic()
-        if tty:
-            self.stream.write("\r" + self.line() + ("\n" if self.done == self.total else ""))
-        elif now - self._last >= self.every_s or self.done == self.total:
-            self.stream.write(self.line() + "\n")
-            self._last = now
-        self.stream.flush()
+        done = int(self.done) + 1
+        rate = f"{100.0 * self.successes / done:.0f}%"
+        err = f", {self.errors} error(s)" if self.errors else ""
+        self.set(done, f"success {self.successes}/{done} ({rate}){err}")
 
 
 # ----------------------------------------------------------------------------------------------

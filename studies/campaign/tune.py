@@ -28,6 +28,7 @@ from controllers.pid import PidConfig
 from studies.campaign.engine import Progress, Record, run_campaign
 from studies.campaign.missions import FlightPlan, sample_plan
 from studies.campaign.spec import CampaignSpec, load_spec
+from studies.progress import ProgressLine
 from studies.pso import DEFAULT_BOUNDS, GainBound, PsoConfig, PsoIteration, config_with, pid_config_toml, pso_search
 
 EXCURSION_CAP_M = 20.0
@@ -109,9 +110,12 @@ def run(args: argparse.Namespace) -> int:
     _say(f"tuning {len(bounds)} PID gains on campaign {spec.name}: {pso.particles} particles × {pso.iterations} "
          f"iterations × {flights} flights each ({pso.particles * (pso.iterations + 1) * flights} flights)")
 
+    eta = ProgressLine(pso.iterations)
+
     def progress(rec: PsoIteration) -> None:
         gains = ", ".join(f"{k}={v:.3g}" for k, v in rec.best_gains.items())
-        _say(f"iter {rec.iteration}/{pso.iterations}  best cost {rec.best_cost:.3f}  mean {rec.mean_cost:.3f}  {gains}")
+        _say(f"iter {rec.iteration}/{pso.iterations}  best cost {rec.best_cost:.3f}  mean {rec.mean_cost:.3f}  {gains}"
+             f"  ({eta.timing(rec.iteration)})")
 
     t0 = time.perf_counter()
     with tempfile.TemporaryDirectory(prefix="tune-campaign-") as tmp:
