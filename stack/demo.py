@@ -162,6 +162,9 @@ class Telemetry:
 
 def run(args: argparse.Namespace) -> int:
 
+    if args.foxglove is not None and not 1 <= args.foxglove <= 65535:
+        print(f"blimp demo: --foxglove {args.foxglove} is not a TCP port (1-65535)", file=sys.stderr)  # noqa: T201
+        return 2
     scenario = args.scenario or ("two_targets" if args.headless else "hover")
     log_dir = Path(args.log_dir)
     log_dir.mkdir(parents=True, exist_ok=True)
