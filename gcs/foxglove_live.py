@@ -124,6 +124,8 @@ class EndpointStats:
     """Zenoh samples received."""
     messages: int = 0
     """Foxglove messages logged."""
+    errors: int = 0
+    """Samples the view failed on (logged once, then counted)."""
 
 
 def run_endpoint(view: FoxgloveView, *, host: str = "127.0.0.1", port: int = DEFAULT_PORT, mode: str = "peer",
@@ -160,7 +162,13 @@ def run_endpoint(view: FoxgloveView, *, host: str = "127.0.0.1", port: int = DEF
         while not stop.is_set() and (duration_s is None or time.monotonic() - t0 < duration_s):
             while queue:
                 key, payload, t_ns = queue.popleft()
-                out: list[ViewMessage] = view.feed_payload(key, payload, t_ns)
+                try:
+                    out: list[ViewMessage] = view.feed_payload(key, payload, t_ns)
+                except Exception:
+                    stats.errors += 1
+                    if stats.errors == 1:
+                        log.exception("Foxglove view failed on a sample of %s (further failures only counted)", key)
+                    continue
                 for m in out:
                     endpoint.log(m)
                 stats.messages += len(out)
@@ -176,5 +184,6 @@ def run_endpoint(view: FoxgloveView, *, host: str = "127.0.0.1", port: int = DEF
         endpoint.stop()
         for s, h in old.items():
             signal.signal(s, h)
-    log.info("foxglove endpoint stopped: samples=%d messages=%d", stats.samples, stats.messages)
+    log.info("foxglove endpoint stopped: samples=%d messages=%d errors=%d", stats.samples, stats.messages,
+             stats.errors)
     return stats

@@ -55,18 +55,29 @@ def foxglove_schemas() -> WellKnown:
 class McapRecorder(FlightLogWriter):
     """:class:`blimp.flightlog.FlightLogWriter` with the Foxglove topics' schemas (``well_known``) and an
     optional Foxglove view: each live (not replayed) sample written is also fed to ``view`` and what it
-    makes goes to view channels at the same log time. The wire channels are the same with or without it."""
+    makes goes to view channels at the same log time. The wire channels are the same with or without it,
+    and a view that fails on a sample costs that sample's view only (logged once, counted in
+    ``view_errors``): the wire is recorded regardless."""
 
     def __init__(self, stream: IO[bytes], *, view: FoxgloveView | None = None, **options: Any) -> None:
         options.setdefault("well_known", foxglove_schemas())
         super().__init__(stream, **options)
         self.view = view
+        self.view_errors = 0
 
     def write(self, key: str, payload: bytes, log_time_ns: int, publish_time_ns: int | None = None, *,
               replay: bool = False) -> None:
         super().write(key, payload, log_time_ns, publish_time_ns, replay=replay)
         if self.view is not None and not replay:
-            for m in self.view.feed_payload(key, payload, log_time_ns):
+            try:
+                out = self.view.feed_payload(key, payload, log_time_ns)
+            except Exception:
+                self.view_errors += 1
+                if self.view_errors == 1:
+                    log.exception("Foxglove view failed on a sample of %s (the wire channels are recorded "
+                                  "regardless; further failures are only counted)", key)
+                return
+            for m in out:
                 c = m.channel
                 self.write_view(c.topic, (c.schema_name, c.schema_encoding, c.schema_data), c.message_encoding,
                                 m.data, m.log_time_ns, VIEW_NAME)

@@ -330,3 +330,19 @@ def test_the_endpoint_advertises_every_channel_and_serves_what_the_view_makes() 
     xs = [b["pose"]["position"]["x"] for _, b in poses]
     assert xs == sorted(xs) and xs[-1] > xs[0]  # in order, moving north
     assert any(t == "/b1/plot/estimate" and b["altitude_m"] == 1.0 for t, _, b in s.messages)
+
+
+def test_a_failing_view_costs_its_own_channels_only(caplog: pytest.LogCaptureFixture) -> None:
+    class Broken(FoxgloveView):
+        def feed(self, msg: object, now_ns: int) -> list[ViewMessage]:
+            raise RuntimeError("a bug in the view")
+
+    buf = io.BytesIO()
+    rec = McapRecorder(buf, view=Broken("b1"))
+    samples = wire_samples("b1", 3)
+    for n, (k, p) in enumerate(samples):
+        rec.write(k, p, T0 + n)
+    rec.close()
+    assert len(read_log(io.BytesIO(buf.getvalue()))) == len(samples) and rec.stats.view_messages == 0
+    assert rec.view_errors > 5 and sum("a bug in the view" in r.getMessage() or r.exc_info is not None
+                                       for r in caplog.records) == 1  # said once
