@@ -8,6 +8,9 @@
   without reading the data; a truncated one is read as a stream up to its last complete record).
 * ``blimp log salvage IN OUT``: every complete record of IN into a new, chunked, indexed MCAP file OUT
   (:func:`blimp.flightlog.salvage_file`).
+* ``blimp log foxglove IN OUT``: IN copied with Foxglove's channels derived from its wire channels, stamped
+  with their log times (:func:`blimp.flightlog.add_views_file`, ``gcs.foxglove_view``): for logs recorded
+  before the recorder wrote them, or with ``--no-foxglove``.
 
 This module only presents: the reading and salvage are :mod:`blimp.flightlog`'s.
 
@@ -118,6 +121,12 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
     s.add_argument("output", metavar="OUT")
     s.add_argument("--force", action="store_true", help="overwrite OUT if it exists")
     s.add_argument("--json", action="store_true", help="print the result as JSON")
+    fx = actions.add_parser("foxglove", help="copy a log with Foxglove's channels added (a log recorded without them)")
+    fx.add_argument("input", metavar="IN")
+    fx.add_argument("output", metavar="OUT")
+    fx.add_argument("--vehicle-id", default=None, metavar="ID", help="only this vehicle's topics (default: every one)")
+    add_view_arguments(fx)
+    fx.add_argument("--force", action="store_true", help="overwrite OUT if it exists")
     return p
 
 
@@ -150,6 +159,8 @@ def run(args: argparse.Namespace, out: IO[str] | None = None) -> int:
                 if res.messages == 0:
                     out.write("warning: no message could be recovered\n")
             return EXIT_OK
+        if args.log_action == "foxglove":
+            return _add_foxglove(args, out)
         if args.log_action == "record":
             from blimp.config import ConfigError
             from gcs.recorder import run_recorder
@@ -174,3 +185,36 @@ def run(args: argparse.Namespace, out: IO[str] | None = None) -> int:
         sys.stderr.write(f"blimp log {args.log_action}: {exc}\n")
         return EXIT_BAD_INPUT
     raise AssertionError(args.log_action)
+
+
+def _add_foxglove(args: argparse.Namespace, out: IO[str]) -> int:
+    """``blimp log foxglove IN OUT``: one view per vehicle found in the keys (or only ``--vehicle-id``)."""
+    from blimp.config import ConfigError
+    from blimp.flightlog import add_views_file
+    from blimp.vehicle import load_vehicle
+    from gcs.foxglove_live import gcs_geofence
+    from gcs.foxglove_view import FoxgloveView
+
+    try:
+        vehicle, fence = load_vehicle(args.vehicle), gcs_geofence(args.gcs_config)
+    except ConfigError as exc:
+        sys.stderr.write(f"blimp log foxglove: {exc}\n")
+        return EXIT_BAD_INPUT
+    views: dict[str, FoxgloveView] = {}
+
+    def derive(key: str, payload: bytes, log_time_ns: int) -> list[Any]:
+        parts = key.split("/", 2)
+        if len(parts) < 3 or parts[0] != "blimp" or (args.vehicle_id and parts[1] != args.vehicle_id):
+            return []
+        view = views.get(parts[1])
+        if view is None:
+            view = views[parts[1]] = FoxgloveView(parts[1], vehicle, geofence=fence)
+        return [(c.topic, (c.schema_name, c.schema_encoding, c.schema_data), c.message_encoding, m.data, m.log_time_ns)
+                for m in view.feed_payload(key, payload, log_time_ns) for c in (m.channel,)]
+
+    res = add_views_file(args.input, args.output, derive, overwrite=args.force)
+    out.write(f"{args.output}: {res.messages} messages copied, {res.view_messages} Foxglove messages added for "
+              f"{', '.join(sorted(views)) or 'no vehicle'}"
+              + (f" ({res.replaced_view_messages} of the input's own view channels replaced)"
+                 if res.replaced_view_messages else "") + "\n")
+    return EXIT_OK

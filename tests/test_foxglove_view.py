@@ -346,3 +346,34 @@ def test_a_failing_view_costs_its_own_channels_only(caplog: pytest.LogCaptureFix
     assert len(read_log(io.BytesIO(buf.getvalue()))) == len(samples) and rec.stats.view_messages == 0
     assert rec.view_errors > 5 and sum("a bug in the view" in r.getMessage() or r.exc_info is not None
                                        for r in caplog.records) == 1  # said once
+
+
+def test_blimp_log_foxglove_adds_the_view_a_recorder_would_have_written(tmp_path: Path) -> None:
+    """A log recorded without the view, then given it offline: the same wire channels, and the same Foxglove
+    messages byte for byte as a recorder with the view wrote (one translator, fed in the same order)."""
+    from commands import main
+    from gcs.foxglove_live import make_view
+
+    plain, with_view = tmp_path / "plain.mcap", tmp_path / "recorded.mcap"
+    plain.write_bytes(_record(None))
+    with_view.write_bytes(_record(make_view("b1")))  # as 'blimp log record' builds it
+    out = tmp_path / "added.mcap"
+    assert main(["log", "foxglove", str(plain), str(out)]) == 0
+
+    def views(path: Path) -> list[tuple[str, int, bytes]]:
+        with path.open("rb") as f:
+            return [(ch.topic, m.log_time, m.data) for _, ch, m in SeekingReader(f).iter_messages(log_time_order=False)
+                    if ch.metadata.get("view") == "foxglove"]
+
+    assert views(out) == views(with_view) and len(views(out)) > 100
+    a, b = read_log(io.BytesIO(plain.read_bytes())), read_log(io.BytesIO(out.read_bytes()))
+    assert (a.keys, a.payloads, a.log_times_ns) == (b.keys, b.payloads, b.log_times_ns)
+    with out.open("rb") as f:  # replay=1 channels survive as they were
+        summary = SeekingReader(f).get_summary()
+    assert summary is not None and any(ch.metadata.get("replay") == "1" for ch in summary.channels.values())
+    again = tmp_path / "again.mcap"  # a log that has the view: it is derived anew, not doubled
+    assert main(["log", "foxglove", str(out), str(again)]) == 0 and views(again) == views(out)
+    assert main(["log", "foxglove", str(out), str(again)]) == 2  # OUT exists
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(plain.read_bytes()[:-300])
+    assert main(["log", "foxglove", str(cut), str(tmp_path / "x.mcap")]) == 2 and not (tmp_path / "x.mcap").exists()

@@ -14,17 +14,20 @@ is tested by a round trip through ``BytesIO`` (tests/test_flightlog.py). Only :m
 Errors are :class:`FlightLogError` (a ``ValueError``) with a text naming the file and what is wrong.
 """
 
-from blimp.flightlog.files import check_path, load_log, read_info, salvage_file
+from blimp.flightlog.files import add_views_file, check_path, load_log, read_info, salvage_file
 from blimp.flightlog.plan import ReplayClock, ReplayPlan, apply_command, check_speed
 from blimp.flightlog.reader import (
     MCAP_MAGIC,
     VIEW_KEY,
+    AddViewsResult,
     ChannelInfo,
     FlightLogError,
     LogInfo,
     RecordedLog,
     SalvageResult,
     StreamRead,
+    ViewRecord,
+    add_views,
     check_head,
     iter_records,
     read_log,
@@ -47,8 +50,8 @@ from blimp.flightlog.writer import (
 
 __all__ = [
     "LIBRARY", "MCAP_MAGIC", "MESSAGE_ENCODING", "RAW_MESSAGE_ENCODING", "REPLAY_METADATA", "SCHEMA_ENCODING",
-    "VIEW_KEY", "ChannelInfo", "FlightLogError", "FlightLogWriter", "LogInfo", "RecordedLog", "ReplayClock",
-    "ReplayPlan", "SalvageResult", "StreamRead", "WellKnown", "WriterStats", "apply_command", "check_head",
-    "check_path", "check_speed", "envelope", "iter_records", "load_log", "permissive_schema", "read_info", "read_log",
-    "salvage", "salvage_file", "scan", "summarize",
+    "VIEW_KEY", "AddViewsResult", "ChannelInfo", "FlightLogError", "FlightLogWriter", "LogInfo", "RecordedLog",
+    "ReplayClock", "ReplayPlan", "SalvageResult", "StreamRead", "ViewRecord", "WellKnown", "WriterStats", "add_views",
+    "add_views_file", "apply_command", "check_head", "check_path", "check_speed", "envelope", "iter_records",
+    "load_log", "permissive_schema", "read_info", "read_log", "salvage", "salvage_file", "scan", "summarize",
 ]

@@ -7,13 +7,17 @@ name the path: missing, not a regular file, and everything :func:`blimp.flightlo
 from __future__ import annotations
 
 import os
+from collections.abc import Callable, Iterable
 from pathlib import Path
 
 from blimp.flightlog.reader import (
+    AddViewsResult,
     FlightLogError,
     LogInfo,
     RecordedLog,
     SalvageResult,
+    ViewRecord,
+    add_views,
     check_head,
     read_log,
     salvage,
@@ -59,3 +63,22 @@ def salvage_file(in_path: PathLike, out_path: PathLike, overwrite: bool = False)
             raise FlightLogError(f"{dst}: exists; choose another output" + ("" if same else " or pass --force"))
         with dst.open("wb") as fo:
             return salvage(fi, fo, size, str(src))
+
+
+def add_views_file(in_path: PathLike, out_path: PathLike, derive: Callable[[str, bytes, int], Iterable[ViewRecord]],
+                   overwrite: bool = False, view: str = "foxglove") -> AddViewsResult:
+    """:func:`blimp.flightlog.add_views` from file to file (OUT as for :func:`salvage_file`; removed again when
+    IN turns out truncated or damaged)."""
+    src, dst = Path(in_path), Path(out_path)
+    size = check_path(src)
+    with src.open("rb") as fi:
+        check_head(fi, size, str(src))
+        same = dst.exists() and dst.resolve() == src.resolve()
+        if dst.exists() and (not overwrite or same):
+            raise FlightLogError(f"{dst}: exists; choose another output" + ("" if same else " or pass --force"))
+        try:
+            with dst.open("wb") as fo:
+                return add_views(fi, fo, derive, size, str(src), view)
+        except FlightLogError:
+            dst.unlink(missing_ok=True)
+            raise

@@ -17,13 +17,15 @@ corrupt length never allocates.
   :class:`FlightLogError` saying what is wrong and how much :func:`salvage` would recover.
 * :func:`salvage` - every complete record of a (possibly truncated or damaged) log into a new, chunked,
   indexed log: nothing recoverable is lost, and :class:`SalvageResult` says what could not be read.
+* :func:`add_views` - a complete log copied with view channels derived from its wire messages (Foxglove's
+  channels for a log recorded without them).
 """
 
 from __future__ import annotations
 
 import logging
 import struct
-from collections.abc import Iterator
+from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass, field
 from typing import IO, Any
 
@@ -449,3 +451,98 @@ def salvage(src: IO[bytes], dst: IO[bytes], size: int | None = None, name: str =
     writer.finish()
     return SalvageResult(n, len(channel_ids), len(schema_ids), t0, t1, res.complete, res.readable_bytes, size,
                          res.stopped_because, skipped, res.damaged_chunks)
+
+
+# ----------------------------------------------------------------------------------------------
+# views added to a log
+
+
+ViewRecord = tuple[str, tuple[str, str, bytes], str, bytes, int]
+"""One view message: (topic, (schema name, schema encoding, schema bytes), message encoding, data, log time ns)."""
+
+
+@dataclass
+class AddViewsResult:
+    """What :func:`add_views` wrote."""
+
+    messages: int
+    """Messages copied as they were (every channel but the input's own view channels)."""
+    view_messages: int
+    """Messages written on the new view channels."""
+    replaced_view_messages: int = 0
+    """Messages of view channels the input already had (left out: the view is derived again)."""
+
+
+def add_views(src: IO[bytes], dst: IO[bytes], derive: Callable[[str, bytes, int], Iterable[ViewRecord]],
+              size: int | None = None, name: str = "", view: str = "foxglove") -> AddViewsResult:
+    """Copy a complete, undamaged log to ``dst`` with view channels (metadata ``{"view": view}``) derived from it.
+
+    Every schema, channel (with its metadata), message (log and publish time, sequence), metadata and attachment
+    record is copied as it is, except the input's own view channels, which are left out and derived anew.
+    ``derive(key, payload, log_time_ns)`` is called for each message of a live wire channel (not ``replay=1``)
+    in file order (the recorder's arrival order), as the recorder would have called its view. A truncated
+    or damaged log raises :class:`FlightLogError` (salvage it first); ``dst`` is then incomplete.
+    """
+    size = check_head(src, size, name)
+    res = StreamRead()
+    writer = Writer(dst)
+    started = False
+    schema_ids: dict[int, int] = {}
+    channel_ids: dict[int, tuple[int, str, bool]] = {}  # input id -> (output id, topic, live wire channel)
+    views: set[int] = set()
+    view_channels: dict[str, int] = {}
+    view_schemas: dict[tuple[str, str, bytes], int] = {}
+    out = added = replaced = 0
+
+    def start(profile: str = "", library: str = "") -> None:
+        nonlocal started
+        if not started:
+            writer.start(profile=profile, library=f"{library}; {view} view added ({LIBRARY_IDENTIFIER})")
+            started = True
+
+    for rec in iter_records(src, size, res):
+        if isinstance(rec, Header):
+            start(rec.profile, rec.library)
+            continue
+        start()
+        if isinstance(rec, Message):
+            if rec.channel_id in views:
+                replaced += 1
+                continue
+            ch = channel_ids.get(rec.channel_id)
+            if ch is None:
+                continue
+            writer.add_message(ch[0], rec.log_time, rec.data, rec.publish_time, rec.sequence)
+            out += 1
+            if not ch[2]:
+                continue
+            for topic, schema, encoding, data, log_time in derive(ch[1], rec.data, rec.log_time):
+                vid = view_channels.get(topic)
+                if vid is None:
+                    sid = view_schemas.get(schema)
+                    if sid is None:
+                        sid = view_schemas[schema] = writer.register_schema(*schema)
+                    vid = view_channels[topic] = writer.register_channel(topic, encoding, sid, {VIEW_KEY: view})
+                writer.add_message(vid, log_time, data, log_time, 0)
+                added += 1
+        elif isinstance(rec, Schema):
+            if rec.id not in schema_ids:
+                schema_ids[rec.id] = writer.register_schema(rec.name, rec.encoding, rec.data)
+        elif isinstance(rec, Channel):
+            if rec.metadata.get(VIEW_KEY):
+                views.add(rec.id)
+            elif rec.id not in channel_ids:
+                cid = writer.register_channel(rec.topic, rec.message_encoding, schema_ids.get(rec.schema_id, 0),
+                                              dict(rec.metadata))
+                channel_ids[rec.id] = (cid, rec.topic, rec.metadata.get("replay") != "1")
+        elif isinstance(rec, Metadata):
+            writer.add_metadata(rec.name, dict(rec.metadata))
+        elif isinstance(rec, Attachment):
+            writer.add_attachment(rec.create_time, rec.log_time, rec.name, rec.media_type, rec.data)
+    start()
+    writer.finish()
+    if not res.complete or res.damaged_chunks:
+        why = res.damage[0] if res.damaged_chunks else res.stopped_because
+        raise FlightLogError(f"{_label(name)}not a complete, undamaged log ({why}); "
+                             f"{SALVAGE_HINT.format(name=name or 'LOG.mcap')} first")
+    return AddViewsResult(out, added, replaced)
