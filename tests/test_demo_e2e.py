@@ -48,6 +48,8 @@ def test_headless_demo_flies_two_targets_and_lands(processes: Processes, tmp_pat
     with (tmp_path / "flight.mcap").open("rb") as f:  # closed and indexed by a clean stop
         summary = SeekingReader(f).get_summary()
     assert summary is not None and summary.statistics is not None and summary.statistics.message_count > 1000
+    fox = (tmp_path / "foxglove.log").read_text()
+    assert "closed channel" not in fox and "errors=0" in fox, fox[-2000:]  # every message reached its channel
     _foxglove_log_checks(tmp_path / "flight.mcap", "blimp1")
 
 
