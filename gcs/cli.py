@@ -15,7 +15,8 @@ Run the ground station: VICON markers (sensor/vicon) -> pose and wind estimate -
 operator's targets (operator/targets) -> the selected controller at a fixed rate -> force commands
 (gcs/force_cmd) for the bridge, under a supervisor (arming from the control-lock holder, hold on a stale
 estimate, failsafe, e-stop, geofence; operator/command). Publishes gcs/estimate, gcs/reference,
-gcs/status (10 Hz and on every transition), gcs/vehicle_cmd and Foxglove topics under foxglove/.
+gcs/status (10 Hz and on every transition), gcs/vehicle_cmd (and, with [gcs] foxglove = true, the old
+Foxglove JSON topics under foxglove/; Foxglove's own channels come from 'blimp log record' and 'blimp foxglove').
 
 Clocks: 'realtime' paces the loop with a monotonic timer; 'sim' steps when the sensor stamps cross each
 control period (for the emulator's lockstep clock)."""
