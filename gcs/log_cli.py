@@ -1,12 +1,16 @@
 """``blimp log``: record a vehicle's key space to MCAP, summarise a log, salvage a truncated one.
 
 * ``blimp log record [--vehicle-id ID] --out FILE [--connect ENDPOINT] [--duration S]``: the recorder
-  process (``gcs.recorder.run_recorder``).
+  process (``gcs.recorder.run_recorder``); Foxglove's channels beside the wire channels unless
+  ``--no-foxglove`` (``--vehicle``, ``--gcs-config``: what its scene draws).
 * ``blimp log info FILE``: duration, start/end, per-topic message count and rate, schema name and
   encoding (:func:`blimp.flightlog.read_info`: a complete file is summarised from its summary section
   without reading the data; a truncated one is read as a stream up to its last complete record).
 * ``blimp log salvage IN OUT``: every complete record of IN into a new, chunked, indexed MCAP file OUT
   (:func:`blimp.flightlog.salvage_file`).
+* ``blimp log foxglove IN OUT``: IN copied with Foxglove's channels derived from its wire channels, stamped
+  with their log times (:func:`blimp.flightlog.add_views_file`, ``gcs.foxglove_view``): for logs recorded
+  before the recorder wrote them, or with ``--no-foxglove``.
 
 This module only presents: the reading and salvage are :mod:`blimp.flightlog`'s.
 
@@ -29,6 +33,7 @@ from typing import IO, Any
 from blimp.cli_grammar import add_duration_argument
 from blimp.flightlog import FlightLogError, LogInfo, SalvageResult, read_info, salvage_file
 from blimp.zenoh_session import add_zenoh_arguments
+from gcs.foxglove_cli import add_view_arguments
 
 log = logging.getLogger(__name__)
 
@@ -105,6 +110,9 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
     r.add_argument("--replayed", choices=("mark", "skip"), default="mark",
                    help="samples marked as replay: record them on replay=1 channels (mark) or drop them")
     r.add_argument("--force", action="store_true", help="overwrite --out if it exists")
+    r.add_argument("--no-foxglove", dest="foxglove", action="store_false",
+                   help="do not write Foxglove's channels beside the wire channels (docs/foxglove.md)")
+    add_view_arguments(r)
     i = actions.add_parser("info", help="summarise an MCAP log (also a truncated one)")
     i.add_argument("file", metavar="FILE")
     i.add_argument("--json", action="store_true", help="print the summary as JSON")
@@ -113,6 +121,12 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
     s.add_argument("output", metavar="OUT")
     s.add_argument("--force", action="store_true", help="overwrite OUT if it exists")
     s.add_argument("--json", action="store_true", help="print the result as JSON")
+    fx = actions.add_parser("foxglove", help="copy a log with Foxglove's channels added (a log recorded without them)")
+    fx.add_argument("input", metavar="IN")
+    fx.add_argument("output", metavar="OUT")
+    fx.add_argument("--vehicle-id", default=None, metavar="ID", help="only this vehicle's topics (default: every one)")
+    add_view_arguments(fx)
+    fx.add_argument("--force", action="store_true", help="overwrite OUT if it exists")
     return p
 
 
@@ -145,13 +159,25 @@ def run(args: argparse.Namespace, out: IO[str] | None = None) -> int:
                 if res.messages == 0:
                     out.write("warning: no message could be recovered\n")
             return EXIT_OK
+        if args.log_action == "foxglove":
+            return _add_foxglove(args, out)
         if args.log_action == "record":
+            from blimp.config import ConfigError
             from gcs.recorder import run_recorder
 
+            try:
+                view = None
+                if args.foxglove:
+                    from gcs.foxglove_live import make_view
+
+                    view = make_view(args.vehicle_id, args.vehicle, args.gcs_config)
+            except ConfigError as exc:
+                sys.stderr.write(f"blimp log record: {exc}\n")
+                return EXIT_BAD_INPUT
             result = run_recorder(args.vehicle_id, args.out, mode=args.mode, connect=args.connect, listen=args.listen,
                                   duration_s=args.duration, flush_interval_s=args.flush_interval,
                                   replayed=args.replayed, overwrite=args.force,
-                                  zenoh_config=args.zenoh_config)
+                                  zenoh_config=args.zenoh_config, view=view)
             out.write(f"recorded {result.stats.messages} messages on {result.stats.channels} channels to "
                       f"{result.path} in {result.duration_s:.1f} s\n")
             return EXIT_OK
@@ -159,3 +185,36 @@ def run(args: argparse.Namespace, out: IO[str] | None = None) -> int:
         sys.stderr.write(f"blimp log {args.log_action}: {exc}\n")
         return EXIT_BAD_INPUT
     raise AssertionError(args.log_action)
+
+
+def _add_foxglove(args: argparse.Namespace, out: IO[str]) -> int:
+    """``blimp log foxglove IN OUT``: one view per vehicle found in the keys (or only ``--vehicle-id``)."""
+    from blimp.config import ConfigError
+    from blimp.flightlog import add_views_file
+    from blimp.vehicle import load_vehicle
+    from gcs.foxglove_live import gcs_geofence
+    from gcs.foxglove_view import FoxgloveView
+
+    try:
+        vehicle, fence = load_vehicle(args.vehicle), gcs_geofence(args.gcs_config)
+    except ConfigError as exc:
+        sys.stderr.write(f"blimp log foxglove: {exc}\n")
+        return EXIT_BAD_INPUT
+    views: dict[str, FoxgloveView] = {}
+
+    def derive(key: str, payload: bytes, log_time_ns: int) -> list[Any]:
+        parts = key.split("/", 2)
+        if len(parts) < 3 or parts[0] != "blimp" or (args.vehicle_id and parts[1] != args.vehicle_id):
+            return []
+        view = views.get(parts[1])
+        if view is None:
+            view = views[parts[1]] = FoxgloveView(parts[1], vehicle, geofence=fence)
+        return [(c.topic, (c.schema_name, c.schema_encoding, c.schema_data), c.message_encoding, m.data, m.log_time_ns)
+                for m in view.feed_payload(key, payload, log_time_ns) for c in (m.channel,)]
+
+    res = add_views_file(args.input, args.output, derive, overwrite=args.force)
+    out.write(f"{args.output}: {res.messages} messages copied, {res.view_messages} Foxglove messages added for "
+              f"{', '.join(sorted(views)) or 'no vehicle'}"
+              + (f" ({res.replaced_view_messages} of the input's own view channels replaced)"
+                 if res.replaced_view_messages else "") + "\n")
+    return EXIT_OK
