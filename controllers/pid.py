@@ -96,12 +96,12 @@ G_LIMIT = 18  # [3]
 G_TRIM_W = 21  # trim force, world NED [3]
 G_TAIL_X = 24
 G_TRACK_YAW = 25  # start of the steering block [N_STEER] (S_* layout)
-G_ILIM = 42  # [5] integrator limits in output units (G_TRACK_YAW + N_STEER)
-G_KROLL = 47
-G_KPITCH = 48
-G_KTHETA = 49
-G_WASHOUT = 50
-N_GAINS = 51
+G_ILIM = 43  # [5] integrator limits in output units (G_TRACK_YAW + N_STEER)
+G_KROLL = 48
+G_KPITCH = 49
+G_KTHETA = 50
+G_WASHOUT = 51
+N_GAINS = 52
 
 # steering vector (heading management; a block of the PID gains, and the SMC's own)
 S_TRACK_YAW = 0
@@ -121,7 +121,8 @@ S_MAX_HEAD_ERR = 13
 S_WIND_P = 14
 S_WIND_D = 15
 S_TAIL_FIRST = 16
-N_STEER = 17
+S_WIND_FIRST = 17
+N_STEER = 18
 
 # memory vector
 M_I = 0  # integrators [5]
@@ -208,11 +209,12 @@ def steer(mode, ref, x, wind_ned, st, state, out):  # pragma: no cover - compile
         vrn = ref[4] if math.isfinite(ref[4]) else 0.0
         vre = ref[5] if math.isfinite(ref[5]) else 0.0
         vr = math.sqrt(vrn * vrn + vre * vre)
+        in_wind = wh > st[S_WIND_MIN] or (state[0] == H_WIND and wh > WIND_EXIT_FRACTION * st[S_WIND_MIN])
         if math.isfinite(ref[3]):
             hmode = H_REF
             yaw_d = ref[3]
             w_lat = st[S_LAT_REF]
-        elif vr > st[S_SIGMA_LO]:
+        elif vr > st[S_SIGMA_LO] and not (in_wind and st[S_WIND_FIRST] != 0.0):
             # a moving reference (line track): nose along its velocity, turned by a line-of-sight angle
             # toward the path; the blend to the heading loop is the speed mode's cruise blend
             hmode = H_TRACK
@@ -222,14 +224,17 @@ def steer(mode, ref, x, wind_ned, st, state, out):  # pragma: no cover - compile
             yaw_d = track + _clip(los, -st[S_LOS_MAX], st[S_LOS_MAX])
             sigma = _clip((vr - st[S_SIGMA_LO]) / (st[S_SIGMA_HI] - st[S_SIGMA_LO]), 0.0, 1.0)
             w_lat = 1.0 - sigma
-        elif wh > st[S_WIND_MIN] or (state[0] == H_WIND and wh > WIND_EXIT_FRACTION * st[S_WIND_MIN]):
+        elif in_wind:
             hmode = H_WIND
             e_lat = -math.sin(yaw) * en + math.cos(yaw) * ee
             crab = _clip(st[S_CRAB] * e_lat, -st[S_CRAB_MAX], st[S_CRAB_MAX])
+            # the air past the (moving) reference point: the wind less the reference's own velocity
+            fn = wind_ned[0] - (vrn if st[S_WIND_FIRST] != 0.0 else 0.0)
+            fe = wind_ned[1] - (vre if st[S_WIND_FIRST] != 0.0 else 0.0)
             if st[S_TAIL_FIRST] != 0.0:  # tail into the wind: the nose points downwind
-                yaw_w = math.atan2(wind_ned[1], wind_ned[0]) - crab
+                yaw_w = math.atan2(fe, fn) - crab
             else:
-                yaw_w = math.atan2(-wind_ned[1], -wind_ned[0]) + crab
+                yaw_w = math.atan2(-fe, -fn) + crab
             if int(state[0]) != H_WIND and int(state[0]) != H_HOLD:
                 state[1] = yaw
             # a weak wind (whose estimated direction is also the least sure) moves the set-point only
@@ -539,6 +544,11 @@ class SteeringConfig:
     also turns the hull the right way. The model's propeller and hull are symmetric fore and aft, so
     holding either way costs the same drag. False: the nose into the wind, as the thesis and DESIGN.md
     assume."""
+    wind_before_track: bool = False
+    """Position mode with a moving reference (guidance's transit between targets) in a wind above
+    ``into_wind_min_m_s``: keep the hull's axis in the air flow past the moving reference point (the
+    wind less the reference velocity) instead of turning the nose along the ground track, which in a
+    cross wind turns the hull broadside to it. False: the track first (the behaviour before)."""
     max_heading_error_deg: float = 180.0
     """Heading error the heading loop (and the sliding surface) acts on is limited to this, degrees:
     a large turn (into a wind from behind) then goes at a bounded rate instead of a saturated tail
@@ -586,6 +596,7 @@ class SteeringConfig:
         v[S_WIND_P] = self.wind_heading_share
         v[S_WIND_D] = self.wind_heading_damping_share
         v[S_TAIL_FIRST] = 1.0 if self.tail_into_wind else 0.0
+        v[S_WIND_FIRST] = 1.0 if self.wind_before_track else 0.0
         return v
 
 

@@ -196,6 +196,9 @@ def add_parser(subparsers: Any) -> None:
     p.add_argument("--sim-seconds", type=float, default=None,
                    help="simulated run length for 'soak', s (default 3600; --quick 120)")
     p.add_argument("--wall-limit-s", type=float, default=None, help="'soak': stop after this much wall time, s")
+    p.add_argument("--mpc250", type=int, default=None, metavar="N",
+                   help="'campaign': fly N five-target MPC flights on 2 workers and give the wall time of a "
+                        "200-flight campaign of 250 s MPC flights from their simulated s per wall s")
 
 
 def run(args: argparse.Namespace) -> int:

@@ -69,6 +69,42 @@ def run_campaign_bench(spec_path: Path = DEFAULT_SPEC, flights: int = 6, control
     return out
 
 
+MPC250_FLIGHTS = 200
+"""The issue's figure: a campaign of this many 250 s MPC flights on this machine."""
+MPC250_SIM_S = 250.0
+
+
+def run_mpc250_bench(flights: int = 20, workers: int = 2, spec_path: Path = DEFAULT_SPEC) -> dict[str, Any]:
+    """``flights`` MPC flights of five targets each (up to 255 s simulated: a flight ends when its last target is
+    held) on the local pool; the simulated seconds per wall second measured give the wall time of
+    :data:`MPC250_FLIGHTS` flights of 250 s, the issue's campaign, without flying all of it."""
+    base = load_spec(spec_path)
+    spec = replace(base, name="mpc250", controllers=("mpc",), flights_per_controller=flights,
+                   mission=replace(base.mission, targets=(5, 5)))
+    load_before = list(os.getloadavg())
+    r, records = _measure("local", spec, workers, False)
+    sim_rate = r["sim_s"] / r["wall_s"]  # simulated s per wall s, all workers together
+    cpu = [rec["figures"]["wall_s"] for rec in records if rec.get("figures")]
+    return {"machine": {"cpu_count": os.cpu_count(), "load_before": load_before, "load_after": list(os.getloadavg())},
+            "run": r, "mean_flight_sim_s": r["sim_s"] / max(1, r["flights"]),
+            "flight_wall_s_per_250_sim_s": float(sum(cpu) / max(1e-9, r["sim_s"]) * MPC250_SIM_S),
+            "campaign_flights": MPC250_FLIGHTS,
+            "campaign_wall_min": MPC250_FLIGHTS * MPC250_SIM_S / sim_rate / 60.0}
+
+
+def format_mpc250(r: dict[str, Any]) -> str:
+    x, m = r["run"], r["machine"]
+    return "\n".join([
+        f"machine: {m['cpu_count']} cores, load average before {m['load_before'][0]:.2f}, "
+        f"after {m['load_after'][0]:.2f}",
+        f"{x['flights']} MPC flights of 5 targets on {x['workers']} worker(s): {x['sim_s']:.0f} simulated s in "
+        f"{x['wall_s']:.1f} s wall ({x['sim_s'] / x['wall_s']:.1f} simulated s per wall s; mean flight "
+        f"{r['mean_flight_sim_s']:.0f} s simulated, {r['flight_wall_s_per_250_sim_s']:.2f} s wall per 250 s "
+        f"in a worker)",
+        f"so a campaign of {r['campaign_flights']} flights of 250 s takes {r['campaign_wall_min']:.1f} min "
+        f"(target <= 10 min)"])
+
+
 def format_report(r: dict[str, Any]) -> str:
     """The figures as lines."""
     m = r["machine"]
@@ -92,7 +128,14 @@ def format_report(r: dict[str, Any]) -> str:
 
 
 def run(args: Any) -> int:
-    """``blimp bench campaign``."""
+    """``blimp bench campaign`` (``--mpc250 N``: the 200-flight MPC figure from N flights)."""
+    if getattr(args, "mpc250", None):
+        m = run_mpc250_bench(flights=args.mpc250)
+        print(format_mpc250(m))  # noqa: T201 - a command's output
+        args.out.parent.mkdir(parents=True, exist_ok=True)
+        args.out.write_text(json.dumps(m, indent=2))
+        print(f"wrote {args.out}")  # noqa: T201
+        return 0
     flights = 2 if args.quick else 6
     r = run_campaign_bench(flights=flights, ray=not getattr(args, "no_ray", False))
     print(format_report(r))  # noqa: T201 - a command's output
