@@ -231,10 +231,9 @@ def steer(mode, ref, x, wind_ned, st, state, out):  # pragma: no cover - compile
             # the air past the (moving) reference point: the wind less the reference's own velocity
             fn = wind_ned[0] - (vrn if st[S_WIND_FIRST] != 0.0 else 0.0)
             fe = wind_ned[1] - (vre if st[S_WIND_FIRST] != 0.0 else 0.0)
-            if st[S_TAIL_FIRST] != 0.0:  # tail into the wind: the nose points downwind
-                yaw_w = math.atan2(fe, fn) - crab
-            else:
-                yaw_w = math.atan2(-fe, -fn) + crab
+            # tail into the wind: the nose points downwind (along the flow); else the nose into it
+            tail = st[S_TAIL_FIRST] != 0.0
+            yaw_w = math.atan2(fe, fn) - crab if tail else math.atan2(-fe, -fn) + crab
             if int(state[0]) != H_WIND and int(state[0]) != H_HOLD:
                 state[1] = yaw
             # a weak wind (whose estimated direction is also the least sure) moves the set-point only
@@ -548,7 +547,9 @@ class SteeringConfig:
     """Position mode with a moving reference (guidance's transit between targets) in a wind above
     ``into_wind_min_m_s``: keep the hull's axis in the air flow past the moving reference point (the
     wind less the reference velocity) instead of turning the nose along the ground track, which in a
-    cross wind turns the hull broadside to it. False: the track first (the behaviour before)."""
+    cross wind turns the hull broadside to it. False: the track first. The tuned SMC says True (indoor
+    campaign, first 20 flights: 19/20 against 14/20); the PID's default stays False (13/20 against 12/20,
+    within the noise of 20 flights)."""
     max_heading_error_deg: float = 180.0
     """Heading error the heading loop (and the sliding surface) acts on is limited to this, degrees:
     a large turn (into a wind from behind) then goes at a bounded rate instead of a saturated tail

@@ -202,12 +202,16 @@ class SmcConfig:
         heading surface (ζ_ψ = 1, λ_ψ = 0.4: stiffer ones make the tail force chatter on the estimate's
         yaw-rate noise), the PID's roll and pitch dampers (the attitude is zero dynamics of these
         surfaces), a 0.1 s low-pass on the estimated velocities and rates, a 3 s one on the wind estimate
-        and a 0.6 m/s into-wind threshold (the VICON estimate is noisy, and its wind observer more so).
+        and a 0.6 m/s into-wind threshold (the VICON estimate is noisy, and its wind observer more so),
+        and in a wind the hull's axis kept in the air flow past guidance's moving reference rather than along
+        its ground track (``SteeringConfig.wind_before_track``; the indoor campaign's first 20 flights:
+        19 of 20 flights and 55 of 56 targets against 14 and 48 with the track first).
         """
         return replace(SmcConfig.thesis(), lambda_position_1_s=0.3, zeta_position_1_s=3.0, zeta_speed_1_s=2.0,
                        zeta_heading_1_s=1.0, lambda_heading_1_s=0.4,
                        roll_damping_n_s_rad=10.0, pitch_damping_n_s_rad=5.0, wind_filter_s=3.0,
-                       rate_filter_s=0.1, steering=replace(_PID_STEERING_NOSE_FIRST, into_wind_min_m_s=0.6))
+                       rate_filter_s=0.1, steering=replace(_PID_STEERING_NOSE_FIRST, into_wind_min_m_s=0.6,
+                                                           wind_before_track=True))
 
     @staticmethod
     def thesis_wind() -> SmcConfig:

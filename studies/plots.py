@@ -4,7 +4,7 @@
   against its reference, over time (thesis Figs. 8, 10, 12, 14, 16, 18, 19);
 * ``forces.png``: the commanded and applied forces Fx, Fy, Fz with the ±limit lines (Figs. 9, 11,
   15, 17);
-* ``wind.png``: the wind components and speed;
+* ``wind.png``: the wind components and speed (not drawn in still air);
 * ``track.png``: the path in the horizontal plane (north up, east right) with the reference;
 * families (station keeping in wind): ``station_wind.png``, the highest wind speed held per
   direction against the hull-drag limits, the RMS position error per direction and speed, and the
@@ -185,8 +185,10 @@ def plot_result(result: ScenarioResult | FamilyResult, out_dir: Path) -> list[Pa
     out_dir.mkdir(parents=True, exist_ok=True)
     if isinstance(result, FamilyResult):
         return [plot_family(result, out_dir / f"{result.family.name}.png")]
-    return [plot_outputs(result, out_dir / "outputs.png"), plot_forces(result, out_dir / "forces.png"),
-            plot_wind(result, out_dir / "wind.png"), plot_track(result, out_dir / "track.png")]
+    paths = [plot_outputs(result, out_dir / "outputs.png"), plot_forces(result, out_dir / "forces.png")]
+    if float(np.abs(result.wind_ned_m_s).max(initial=0.0)) > 0.0:  # still air: no empty wind panel
+        paths.append(plot_wind(result, out_dir / "wind.png"))
+    return [*paths, plot_track(result, out_dir / "track.png")]
 
 
 # ----------------------------------------------------------------------------------------------

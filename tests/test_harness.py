@@ -207,7 +207,7 @@ def test_closed_loop_hover_writes_metrics_json_and_png_figures(hover_run: Scenar
     assert data["position_error_m"]["rms"] < 0.05
     assert data["estimator"]["position_rms_error_m"] < 0.005
     assert data["solver"]["median_s"] == pytest.approx(1e-4) and data["solver"]["deadline_misses"] == 0
-    assert set(m["figures"]) == {"outputs.png", "forces.png", "wind.png", "track.png"}
+    assert set(m["figures"]) == {"outputs.png", "forces.png", "track.png"}  # still air: no wind panel
     for name in m["figures"]:
         blob = (tmp_path / name).read_bytes()
         assert blob.startswith(PNG_MAGIC) and len(blob) > 10_000
@@ -323,6 +323,16 @@ def test_mismatch_perturbs_the_controllers_params_not_the_plants() -> None:
         Mismatch.parse("weight=2")
     with pytest.raises(ValueError, match="factory"):
         run_scenario(short_hover(1.0), FixedForce(), mismatch=mm)
+
+
+def test_a_run_in_wind_gets_its_wind_panel(hover_run: ScenarioResult, tmp_path: Path) -> None:
+    import dataclasses
+
+    from studies.plots import plot_result
+
+    windy = dataclasses.replace(hover_run, wind_ned_m_s=hover_run.wind_ned_m_s + np.array([0.5, -0.2, 0.0]))
+    assert [p.name for p in plot_result(windy, tmp_path)] == ["outputs.png", "forces.png", "wind.png", "track.png"]
+    assert (tmp_path / "wind.png").read_bytes().startswith(PNG_MAGIC)
 
 
 def test_station_wind_reports_each_direction_and_the_highest_speed_held(tmp_path: Path) -> None:
