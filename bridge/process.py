@@ -25,6 +25,7 @@ import socket
 import sys
 import threading
 import time
+import typing
 from collections import deque
 from types import FrameType
 from typing import Any
@@ -39,8 +40,9 @@ log = logging.getLogger(__name__)
 LOOP_PERIOD_S = 0.02
 INBOX_LIMIT = 1024
 """Zenoh samples waiting for the loop; a flood beyond this drops the oldest (stale commands)."""
-TELEMETRY_TOPICS = (wire.ImuSample.TOPIC, wire.GpsFix.TOPIC, wire.AltimeterSample.TOPIC, wire.VehicleAttitude.TOPIC,
-                    wire.VehicleStatus.TOPIC, wire.ViconMarkers.TOPIC)
+TELEMETRY_TOPICS = (*(t.TOPIC for t in typing.get_args(wire.SensorMessage)), wire.VehicleAttitude.TOPIC,
+                    wire.VehicleStatus.TOPIC)
+"""What the bridge publishes: every sensor of the wire contract (VICON markers too: ``--vicon``), attitude, status."""
 COMMAND_TOPICS = (wire.ForceCommand.TOPIC, wire.VehicleCommand.TOPIC)
 
 

@@ -611,3 +611,14 @@ def test_the_magnetometer_rides_in_highres_imu_and_is_published_only_when_its_bi
     assert [m.stamp_ns for m in mags] == [1_000_000_000, 1_020_000_000]  # the IMU's stamp; not the one without
     assert mags[0].field_frd_gauss == pytest.approx((0.21, -0.03, 0.43), abs=1e-6)  # gauss, float32
     assert len(rig.of(wire.ImuSample)) == 3 and rig.bridge.counters["mag"] == 2
+
+
+def test_the_process_has_a_publisher_for_every_message_the_core_publishes() -> None:
+    """Every sensor of the wire contract (a new one once went unpublished: 4,000 'zenoh publish failed')."""
+    import typing
+
+    from bridge.process import TELEMETRY_TOPICS
+
+    for cls in (*typing.get_args(wire.SensorMessage), wire.VehicleAttitude, wire.VehicleStatus):
+        assert cls.TOPIC in TELEMETRY_TOPICS, cls.__name__
+    assert wire.MagnetometerSample.TOPIC in TELEMETRY_TOPICS
