@@ -28,6 +28,8 @@ SUBCOMMANDS = {
     "bench": "studies.bench",
     "link-check": "bridge.link_check",
     "conformance": "bridge.conformance",
+    "health": "blimp.health_cli",
+    "warm": "stack.warm",
     "hover": "bridge.link_check",  # deprecated name of link-check, registered (hidden) by the same module
 }
 
@@ -36,7 +38,7 @@ GROUPS: tuple[tuple[str, tuple[str, ...]], ...] = (
     ("vehicle links", ("emulator", "bridge", "router")),
     ("logs", ("log", "replay", "foxglove")),
     ("lab", ("scenario", "campaign", "tune", "bench")),
-    ("checks", ("link-check", "conformance")),
+    ("checks", ("link-check", "conformance", "health", "warm")),
 )
 """How ``blimp --help`` lists the subcommands; a subcommand in no group is not listed (``hover``)."""
 

@@ -1,6 +1,6 @@
 """``blimp log``: record a vehicle's key space to MCAP, summarise a log, salvage a truncated one.
 
-* ``blimp log record [--vehicle-id ID] --out FILE [--connect ENDPOINT] [--duration S]``: the recorder
+* ``blimp log record [--vehicle-id ID] (--out FILE | --out-dir DIR) [--connect ENDPOINT] [--duration S]``: the recorder
   process (``gcs.recorder.run_recorder``); Foxglove's channels beside the wire channels unless
   ``--no-foxglove`` (``--vehicle``, ``--gcs-config``: what its scene draws).
 * ``blimp log info FILE``: duration, start/end, per-topic message count and rate, schema name and
@@ -103,13 +103,16 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
     actions = p.add_subparsers(dest="log_action", metavar="ACTION", required=True)
     r = actions.add_parser("record", help="record blimp/<vehicle-id>/** until Ctrl-C, SIGTERM or --duration")
     add_zenoh_arguments(r, vehicle_id_help="key space blimp/ID/** to record (default blimp1)")
-    r.add_argument("--out", required=True, metavar="FILE", help="MCAP file to write (must not exist unless --force)")
+    where = r.add_mutually_exclusive_group(required=True)
+    where.add_argument("--out", metavar="FILE", help="MCAP file to write (must not exist unless --force)")
+    where.add_argument("--out-dir", metavar="DIR", help="write a new DIR/flight-YYYYmmdd-HHMMSS.mcap (UTC start "
+                       "time) at every start, never over an existing file (a restarted service keeps the last flight)")
     add_duration_argument(r)
     r.add_argument("--flush-interval", type=float, default=1.0, metavar="S",
                    help="close the chunk and flush (fsync) the file every S seconds (default 1)")
     r.add_argument("--replayed", choices=("mark", "skip"), default="mark",
                    help="samples marked as replay: record them on replay=1 channels (mark) or drop them")
-    r.add_argument("--force", action="store_true", help="overwrite --out if it exists")
+    r.add_argument("--force", action="store_true", help="overwrite --out if it exists (not with --out-dir)")
     r.add_argument("--no-foxglove", dest="foxglove", action="store_false",
                    help="do not write Foxglove's channels beside the wire channels (docs/foxglove.md)")
     add_view_arguments(r)
@@ -163,8 +166,11 @@ def run(args: argparse.Namespace, out: IO[str] | None = None) -> int:
             return _add_foxglove(args, out)
         if args.log_action == "record":
             from blimp.config import ConfigError
-            from gcs.recorder import run_recorder
+            from gcs.recorder import run_recorder, timestamped_path
 
+            if args.out_dir is not None and args.force:
+                sys.stderr.write("blimp log record: --force cannot be used with --out-dir (it never overwrites)\n")
+                return EXIT_BAD_INPUT
             try:
                 view = None
                 if args.foxglove:
@@ -174,7 +180,8 @@ def run(args: argparse.Namespace, out: IO[str] | None = None) -> int:
             except ConfigError as exc:
                 sys.stderr.write(f"blimp log record: {exc}\n")
                 return EXIT_BAD_INPUT
-            result = run_recorder(args.vehicle_id, args.out, mode=args.mode, connect=args.connect, listen=args.listen,
+            out_path = args.out if args.out_dir is None else timestamped_path(args.out_dir)
+            result = run_recorder(args.vehicle_id, out_path, mode=args.mode, connect=args.connect, listen=args.listen,
                                   duration_s=args.duration, flush_interval_s=args.flush_interval,
                                   replayed=args.replayed, overwrite=args.force,
                                   zenoh_config=args.zenoh_config, view=view)

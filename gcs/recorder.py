@@ -21,6 +21,7 @@ the payload.
 from __future__ import annotations
 
 import collections
+import datetime as dt
 import logging
 import os
 import signal
@@ -44,7 +45,25 @@ log = logging.getLogger(__name__)
 RecorderStats = WriterStats
 """What the recorder has written so far (:class:`blimp.flightlog.WriterStats`)."""
 
-__all__ = ["McapRecorder", "RecordResult", "RecorderStats", "envelope", "foxglove_schemas", "run_recorder"]
+__all__ = ["McapRecorder", "RecordResult", "RecorderStats", "envelope", "foxglove_schemas", "run_recorder",
+           "timestamped_path"]
+
+
+def timestamped_path(directory: str | os.PathLike[str], now: dt.datetime | None = None) -> Path:
+    """``DIR/flight-YYYYmmdd-HHMMSS.mcap`` (UTC start time; ``-2``, ``-3``... when that name is taken).
+
+    ``blimp log record --out-dir DIR``: every recorder start gets a new file, so a restarted recorder
+    (a compose service, a crash) never writes over the last flight. ``DIR`` is created if missing.
+    The name is only the first free one: :func:`run_recorder` still creates the file exclusively.
+    """
+    d = Path(directory)
+    d.mkdir(parents=True, exist_ok=True)
+    stem = f"flight-{(now or dt.datetime.now(dt.UTC)).strftime('%Y%m%d-%H%M%S')}"
+    path, n = d / f"{stem}.mcap", 1
+    while path.exists():
+        n += 1
+        path = d / f"{stem}-{n}.mcap"
+    return path
 
 
 def foxglove_schemas() -> WellKnown:
@@ -142,7 +161,11 @@ def run_recorder(vehicle_id: str, out_path: str | os.PathLike[str], *, mode: str
         old_handlers = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
     session = None
     t_start = time.monotonic()
-    with path.open("wb") as f:
+    try:  # "xb": not even a file made since the check above is overwritten
+        stream = path.open("wb" if overwrite else "xb")
+    except FileExistsError:
+        raise FileExistsError(f"{path} exists; choose another --out or pass --force") from None
+    with stream as f:
         rec = McapRecorder(f, flush_interval_s=flush_interval_s, replayed=replayed, view=view)
         try:
             session = open_session(mode, connect, listen, zenoh_config)

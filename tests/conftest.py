@@ -120,22 +120,9 @@ def warm_compiled_kernels() -> None:
     ground station (every controller, its design review, the estimators) much longer on a loaded machine,
     compiling inside some test's readiness deadline (seen in a fresh-clone CI run: "gcs not ready after 60 s").
     """
-    from blimp.linearize import hover_trim
-    from blimp.model import AirshipModel
-    from controllers.base import estimate_from_state, position_reference
-    from gcs.station import GcsConfig, make_station
-    from plant_emulator.sim import PlantConfig, PlantSimulator
+    from stack.warm import warm_compiled_kernels as warm  # the same warm-up as the image build (blimp warm)
 
-    model = AirshipModel()
-    h = hover_trim(model)
-    sim = PlantSimulator(PlantConfig(initial_altitude_m=1.0))
-    sim.advance(h.u, 1)
-    sim.advance(h.u, 10)
-    station = make_station(GcsConfig())
-    est = estimate_from_state(sim.state)
-    for ctrl in station.runner.controllers.values():
-        ctrl.reset(None)
-        ctrl.step(est, position_reference(0.0, 0.0, 1.0), 0.1)
+    warm()
 
 
 # ------------------------------------------------------------------------------------------------

@@ -132,3 +132,48 @@ def test_foxglove_topics_get_their_well_known_schema_names() -> None:
     for s in summary.schemas.values():
         assert s.encoding == "jsonschema" and json.loads(s.data)["type"] == "object"
     assert rec.stats.unknown_type_messages == 0 and len(msgs) == 3
+
+
+# ------------------------------------------------------------------------------------------------
+# --out-dir: a new timestamped file at every start (docker-compose's recorder service)
+
+
+def test_timestamped_path_takes_the_first_free_name(tmp_path: Path) -> None:
+    import datetime as dt
+
+    from gcs.recorder import timestamped_path
+
+    when = dt.datetime(2026, 12, 21, 22, 5, 9, tzinfo=dt.UTC)
+    d = tmp_path / "logs" / "new"  # made when missing
+    first = timestamped_path(d, when)
+    assert first == d / "flight-20261221-220509.mcap" and d.is_dir()
+    first.write_bytes(b"the last flight")
+    second = timestamped_path(d, when)
+    assert second.name == "flight-20261221-220509-2.mcap"
+    second.touch()
+    assert timestamped_path(d, when).name == "flight-20261221-220509-3.mcap"
+    assert first.read_bytes() == b"the last flight"
+
+
+def test_record_out_dir_never_overwrites_and_refuses_force(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    from conftest import free_tcp_port
+
+    from gcs.recorder import run_recorder
+
+    logs = tmp_path / "logs"
+    argv = ["log", "record", "--out-dir", str(logs), "--duration", "0.2", "--no-foxglove",
+            "--listen", f"tcp/127.0.0.1:{free_tcp_port()}"]
+    assert blimp_main(argv) == 0
+    assert blimp_main(argv) == 0  # a restart (within the same second, most likely)
+    files = sorted(logs.glob("flight-*.mcap"))
+    assert len(files) == 2 and all(f.stat().st_size > 0 for f in files), files
+    assert all(f.name.startswith("flight-20") for f in files)
+    sizes = [f.stat().st_size for f in files]
+    assert blimp_main([*argv, "--force"]) == 2
+    assert "--force cannot be used with --out-dir" in capsys.readouterr().err
+    assert [f.stat().st_size for f in sorted(logs.glob("flight-*.mcap"))] == sizes
+    with pytest.raises(SystemExit):  # --out and --out-dir are exclusive, one is required
+        blimp_main(["log", "record", "--out", str(tmp_path / "a.mcap"), "--out-dir", str(logs)])
+    with pytest.raises(FileExistsError, match="exists; choose another --out or pass --force"):
+        run_recorder("blimp1", files[0], listen=[f"tcp/127.0.0.1:{free_tcp_port()}"], duration_s=0.1)
+    assert [f.stat().st_size for f in sorted(logs.glob("flight-*.mcap"))] == sizes

@@ -1,7 +1,10 @@
 """Who gets in: the secure router of config/zenoh/ (TLS, user/password, access control), real processes.
 
 Certificates are made at test time by config/zenoh/make-certs.sh in a temp copy of config/zenoh/ (the
-processes run there, so the files' relative paths hold). In-test sessions use the same credentials
+processes run there, so the files' relative paths hold). The copy also gets what the shipped files must
+not hold: the intruder (a user in users.txt with no rights) and a second vehicle, blimp2, whose users
+(``gcs-blimp2``...) have the rights of blimp1's on blimp2's keys only (:func:`add_vehicle`, the way
+docs/security.md tells a lab to add one). In-test sessions use the same credentials
 with absolute paths. The access-control test checks every (user, key) pair against the policy of
 docs/security.md; the stack test shows an authenticated user without rights cannot command the
 vehicle while the legitimate operator can take the lock, arm and fly it (the real ``blimp web``, run as
@@ -27,14 +30,39 @@ import pytest
 from conftest import REPO_ROOT, Processes, blimp_command, free_tcp_port, free_udp_port, wait_for
 
 from blimp import wire
-from blimp.zenoh_session import session_config
+from blimp.zenoh_session import load_config_file, session_config
 
 pytestmark = pytest.mark.e2e
-VEHICLE = "sec"
+VEHICLE = "blimp1"  # the vehicle of the shipped access-control rules
+OTHER = "blimp2"  # a second vehicle, added by the tests (add_vehicle)
+OTHER_USERS = ("gcs", "bridge", "emulator", "web", "recorder")
 READY_S = 60.0
 PASSWORD = "{}-example-password"  # config/zenoh/users.txt
 INTRUDER_MARK = b"intruder-test"
 log = logging.getLogger(__name__)
+
+
+def add_vehicle(access_control: dict[str, Any], template: str, vehicle: str) -> dict[str, Any]:
+    """``access_control`` plus a copy of every ``<template>-`` rule, subject and policy for ``vehicle``: its
+    key space in place of the template's, user ``U-<vehicle>`` in place of ``U``."""
+    def retarget(item: dict[str, Any]) -> dict[str, Any]:
+        out = {k: v for k, v in item.items() if v is not None}
+        out["id"] = vehicle + out["id"].removeprefix(template)
+        if "key_exprs" in out:
+            out["key_exprs"] = [k.replace(f"blimp/{template}/", f"blimp/{vehicle}/") for k in out["key_exprs"]]
+        for ref in ("rules", "subjects"):
+            if ref in out:
+                out[ref] = [vehicle + r.removeprefix(template) for r in out[ref]]
+        if "usernames" in out:
+            out["usernames"] = [f"{u}-{vehicle}" for u in out["usernames"]]
+        return out
+
+    acl = {k: v for k, v in access_control.items() if v is not None}
+    for part in ("rules", "subjects", "policies"):
+        mine = [item for item in acl[part] if item["id"].startswith(f"{template}-")]
+        assert mine, f"no {template}- {part} to copy"
+        acl[part] = [*acl[part], *(retarget(item) for item in mine)]
+    return acl
 
 
 class SecureSite:
@@ -44,6 +72,19 @@ class SecureSite:
         self.root = root
         self.dir = root / "config" / "zenoh"
         shutil.copytree(REPO_ROOT / "config" / "zenoh", self.dir, ignore=shutil.ignore_patterns("certs"))
+        # the test accounts live here, not in the shipped list: the intruder (no rights) and blimp2's users
+        shipped_users = (self.dir / "users.txt").read_text()
+        assert "intruder" not in shipped_users
+        extra = ["intruder", *(f"{u}-{OTHER}" for u in OTHER_USERS)]
+        (self.dir / "users.txt").write_text(shipped_users + "".join(f"{u}:{PASSWORD.format(u)}\n" for u in extra))
+        shipped = load_config_file(self.dir / "router.json5")
+        acl = add_vehicle(json.loads(shipped.get_json("access_control")), VEHICLE, OTHER)
+        head, found, _ = (self.dir / "router.json5").read_text().partition("\n  access_control: {")
+        assert found, "router.json5: no top-level access_control"
+        (self.dir / "router.json5").write_text(f"{head}\n  access_control: {json.dumps(acl)},\n}}\n")
+        derived = load_config_file(self.dir / "router.json5")
+        for part in ("mode", "listen", "transport"):  # access_control ends the file: nothing else was cut
+            assert derived.get_json(part) == shipped.get_json(part), part
         for where in ("config/zenoh/certs", "wrong-ca"):
             subprocess.run(["sh", str(self.dir / "make-certs.sh"), where], cwd=root, check=True,
                            capture_output=True, timeout=30)
@@ -130,6 +171,8 @@ ALLOWED = {
     "emulator": {"sensor/vicon"},
     "recorder": set(),
     "intruder": set(),
+    # the second vehicle's users may do on blimp1's keys what the intruder may: nothing
+    **{f"{u}-{OTHER}": set() for u in ("gcs", "bridge", "web", "recorder")},
 }
 
 
@@ -177,15 +220,31 @@ def test_access_control_matrix(site: SecureSite) -> None:
         # the dashboard reads gcs/* and vehicle/* (what someone may write there), not sensors or operator/*
         assert {k.removeprefix(f"blimp/{VEHICLE}/") for k in web_got} == {
             "gcs/force_cmd", "gcs/vehicle_cmd", "gcs/status", "vehicle/status"}, web_got
-        # an intruder's subscriber receives nothing even though data flows
-        intruder_got: list[str] = []
-        isub = sessions["intruder"].declare_subscriber(wire.key(VEHICLE, "**"), lambda s: intruder_got.append("x"))
+        # the intruder's and blimp2's readers receive nothing of blimp1 even though data flows; blimp2's
+        # recorder does get blimp2's gcs, and blimp1's recorder does not (rights per vehicle, both ways)
+        other_rec = f"recorder-{OTHER}"
+        foreign: dict[str, list[str]] = {u: [] for u in ("intruder", other_rec, f"web-{OTHER}")}
+        subs = [sessions[u].declare_subscriber(wire.key(VEHICLE, "**"),
+                                               lambda s, into=into: into.append(str(s.key_expr)))
+                for u, into in foreign.items()]
+        other_got: list[str] = []
+        monitor_other: list[str] = []
+        subs.append(sessions[other_rec].declare_subscriber(wire.key(OTHER, "**"),
+                                                           lambda s: other_got.append(str(s.key_expr))))
+        subs.append(monitor.declare_subscriber(wire.key(OTHER, "**"), lambda s: monitor_other.append("x")))
+        other_pub = sessions[f"gcs-{OTHER}"].declare_publisher(wire.key(OTHER, "gcs/status"))
+        wait_for(lambda: other_pub.put(b"gcs-blimp2") or other_got, 10.0, "blimp2's gcs status at blimp2's recorder")
         for _ in range(20):
             pubs[("gcs", "gcs/status")].put(b"gcs")
+            other_pub.put(b"gcs-blimp2")
             time.sleep(0.01)
         time.sleep(0.3)
-        assert intruder_got == []
-        for s in [sub, isub, *web_subs]:
+        log.info(f"blimp2's recorder got {len(other_got)} of its own vehicle's samples; foreign readers of blimp1: "
+                 f"{ {u: len(v) for u, v in foreign.items()} }; blimp1's recorder of blimp2: {len(monitor_other)}")
+        assert foreign == {u: [] for u in foreign}, foreign
+        assert monitor_other == []
+        assert len(other_got) >= 20 and set(other_got) == {f"blimp/{OTHER}/gcs/status"}
+        for s in [sub, *subs, *web_subs]:
             s.undeclare()
     finally:
         for s in [monitor, *sessions.values()]:

@@ -2,11 +2,12 @@
 # A test CA and the router's TLS certificate (ECDSA P-256), for config/zenoh/router.json5.
 #   config/zenoh/make-certs.sh [DIR] [SAN]
 # DIR defaults to config/zenoh/certs (git-ignored: private keys are never committed);
-# SAN defaults to "IP:127.0.0.1,DNS:localhost" -- give the router's real address in a lab,
+# SAN defaults to "IP:127.0.0.1,DNS:localhost,DNS:zenoh" (zenoh: the router service of docker-compose.yml)
+# -- give the router's real address in a lab,
 # e.g. "IP:192.168.1.20,DNS:groundstation". Clients verify it (verify_name_on_connect).
 set -eu
 dir=${1:-config/zenoh/certs}
-san=${2:-IP:127.0.0.1,DNS:localhost}
+san=${2:-IP:127.0.0.1,DNS:localhost,DNS:zenoh}
 mkdir -p "$dir"
 umask 077
 openssl req -x509 -newkey ec -pkeyopt ec_paramgen_curve:prime256v1 -nodes -days 365 \
