@@ -26,7 +26,9 @@ COPY web ./web
 COPY stack ./stack
 COPY studies ./studies
 COPY commands ./commands
-RUN pip install --no-deps . && rm -rf /app/build
+# the project without its dependencies (layer 1 has them); then one copy of the code: the installed one
+RUN pip install --no-deps . && cd / && rm -rf /app
+WORKDIR /
 
 # 3. the user the processes run as (compose may pick another uid: BLIMP_USER), and the compiled kernels:
 # 'blimp warm' compiles what the emulator and the ground station compile on their first run into
@@ -34,7 +36,6 @@ RUN pip install --no-deps . && rm -rf /app/build
 # it compiles once more and adds to the cache, which is therefore writable by any uid.
 RUN useradd --system --uid 10001 --user-group --home-dir /nonexistent --shell /usr/sbin/nologin blimp \
     && usermod -a -G dialout blimp \
-    && mkdir -p "$NUMBA_CACHE_DIR" && cd /tmp && blimp warm && chmod -R a+rwX "$NUMBA_CACHE_DIR"
+    && mkdir -p "$NUMBA_CACHE_DIR" && blimp warm && chmod -R a+rwX "$NUMBA_CACHE_DIR"
 USER 10001:10001
-WORKDIR /
 ENTRYPOINT ["blimp"]

@@ -47,6 +47,8 @@ x-ca: &ca
 x-vehicle: &vehicle-file ./config/vehicle.toml:/config/vehicle.toml:ro
 
 services:
+  # the embedded router (blimp router), the program tests/test_zenoh_security_e2e.py runs with this
+  # router.json5; zenohd (the eclipse/zenoh image) takes the same file with -c
   zenoh:
     <<: *image
     command: ["router", "--zenoh-config", "/config/zenoh/router.json5", "--listen", "tls/0.0.0.0:7447"]

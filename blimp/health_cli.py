@@ -83,7 +83,7 @@ def check_zenoh(connect: list[str], config_file: str | None, vehicle_id: str, ex
 
 def check_http(url: str, timeout_s: float) -> tuple[bool, str]:
     try:
-        with urllib.request.urlopen(url, timeout=timeout_s) as resp:  # noqa: S310 - the operator's own URL
+        with urllib.request.urlopen(url, timeout=timeout_s) as resp:
             status = int(resp.status)
     except (urllib.error.URLError, OSError, ValueError) as exc:
         return False, f"http: {url}: {exc}"

@@ -44,10 +44,10 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    import numba
+    import os
 
     t0 = time.monotonic()
     warm_compiled_kernels()
     print(f"numba kernels compiled or loaded from the cache in {time.monotonic() - t0:.1f} s "  # noqa: T201
-          f"(cache: {numba.config.CACHE_DIR or 'beside each module'})")
+          f"(cache: {os.environ.get('NUMBA_CACHE_DIR') or 'beside each module'})")
     return 0
