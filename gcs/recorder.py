@@ -57,6 +57,8 @@ def timestamped_path(directory: str | os.PathLike[str], now: dt.datetime | None 
     The name is only the first free one: :func:`run_recorder` still creates the file exclusively.
     """
     d = Path(directory)
+    if d.exists() and not d.is_dir():
+        raise FileExistsError(f"{d} is not a directory (--out-dir)")
     d.mkdir(parents=True, exist_ok=True)
     stem = f"flight-{(now or dt.datetime.now(dt.UTC)).strftime('%Y%m%d-%H%M%S')}"
     path, n = d / f"{stem}.mcap", 1

@@ -153,6 +153,8 @@ def test_timestamped_path_takes_the_first_free_name(tmp_path: Path) -> None:
     second.touch()
     assert timestamped_path(d, when).name == "flight-20261221-220509-3.mcap"
     assert first.read_bytes() == b"the last flight"
+    with pytest.raises(FileExistsError, match="is not a directory"):
+        timestamped_path(first, when)
 
 
 def test_record_out_dir_never_overwrites_and_refuses_force(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
