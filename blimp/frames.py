@@ -9,6 +9,8 @@ Conventions used everywhere in this project (as MAVLink uses them):
 * ``R_body_world`` maps world vectors into the body frame (the thesis's ``R_BAI``, eq. (1)), and
   ``R_world_body = R_body_world.T``, so that ``p_world = R_world_body @ p_body + t_world``.
 * Quaternions are scalar first, ``q = (w, x, y, z)``, and rotate body vectors into the world.
+* Geodetic ⇄ NED about home: :mod:`blimp.geodesy` (WGS-84, ``pymap3d``); :func:`geodetic_to_ned` and
+  :func:`ned_to_geodetic` are re-exported here for their callers.
 
 The thesis mixes z-up and z-down values: its model (rotation matrix, gravity vector ``G=[0 0 g]``,
 centre-of-mass offset ``rhocm``) is z-down, its propeller arms ``L_fp``/``L_bp`` and its plots are
@@ -22,6 +24,12 @@ import math
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
+
+from blimp.geodesy import geodetic_to_ned, ned_to_geodetic
+
+__all__ = ["FloatArray", "R_body_world", "R_world_body", "R_world_body_from_quat", "euler_from_R_world_body",
+           "euler_from_quat", "flu_to_frd", "geodetic_to_ned", "ned_to_geodetic", "quat_from_euler", "skew",
+           "wrap_pi"]
 
 FloatArray = NDArray[np.float64]
 
@@ -107,26 +115,3 @@ def skew(v: ArrayLike) -> FloatArray:
 def wrap_pi(angle_rad: float) -> float:
     """Wrap an angle to [-pi, pi)."""
     return (angle_rad + math.pi) % (2 * math.pi) - math.pi
-
-
-def ned_to_geodetic(
-    north_m: float, east_m: float, down_m: float, home_lat_deg: float, home_lon_deg: float, home_alt_m: float
-) -> tuple[float, float, float]:
-    """Flat-earth (local tangent plane) conversion from NED about home to latitude, longitude, altitude.
-
-    Good to centimetres within a few kilometres of home, which covers a blimp's flight.
-    """
-    r_earth_m = 6378137.0
-    lat_deg = home_lat_deg + math.degrees(north_m / r_earth_m)
-    lon_deg = home_lon_deg + math.degrees(east_m / (r_earth_m * math.cos(math.radians(home_lat_deg))))
-    return lat_deg, lon_deg, home_alt_m - down_m
-
-
-def geodetic_to_ned(
-    lat_deg: float, lon_deg: float, alt_m: float, home_lat_deg: float, home_lon_deg: float, home_alt_m: float
-) -> tuple[float, float, float]:
-    """Inverse of :func:`ned_to_geodetic`."""
-    r_earth_m = 6378137.0
-    north_m = math.radians(lat_deg - home_lat_deg) * r_earth_m
-    east_m = math.radians(lon_deg - home_lon_deg) * r_earth_m * math.cos(math.radians(home_lat_deg))
-    return north_m, east_m, home_alt_m - alt_m
