@@ -60,7 +60,15 @@ def _convert(value: Any, tp: Any, path: str) -> Any:
         members = [a for a in typing.get_args(tp) if a is not type(None)]
         if value is None:
             return None
-        return _convert(value, members[0], path)
+        if len(members) == 1:
+            return _convert(value, members[0], path)
+        for member in members:  # the first kind that takes the value (e.g. ``str | tuple[float, float, float]``)
+            try:
+                return _convert(value, member, path)
+            except ConfigError:
+                continue
+        kinds = " or ".join(getattr(m, "__name__", str(m)) for m in members)
+        raise ConfigError(f"{path}: expected {kinds}, got {value!r}")
     raise ConfigError(f"{path}: unsupported field type {tp!r}")
 
 

@@ -184,6 +184,44 @@ class MagnetometerSample:
 
 
 @dataclass(frozen=True)
+class HomePosition:
+    """The vehicle's home (MAVLink HOME_POSITION), as the bridge hears it: where the vehicle says its NED origin is."""
+
+    TOPIC: ClassVar[str] = "vehicle/home"
+    VERSION: ClassVar[int] = 1
+    stamp_ns: int
+    """Vehicle time of the report, ns (HOME_POSITION ``time_usec``, else the vehicle's clock on arrival)."""
+    lat_deg: float
+    """Latitude, degrees (WGS-84)."""
+    lon_deg: float
+    """Longitude, degrees (WGS-84)."""
+    alt_m: float
+    """Altitude above mean sea level, m (HOME_POSITION ``altitude``; see ``blimp.geodesy`` on heights)."""
+
+
+@dataclass(frozen=True)
+class NedOrigin:
+    """The geodetic point the ground station's world NED frame is anchored at (its home), and where it came from;
+    published when it is set or changes and at 1 Hz."""
+
+    TOPIC: ClassVar[str] = "gcs/home"
+    VERSION: ClassVar[int] = 1
+    stamp_ns: int
+    """Time of this report (sensor time base), ns."""
+    lat_deg: float
+    """Latitude of the NED origin, degrees (WGS-84)."""
+    lon_deg: float
+    """Longitude of the NED origin, degrees (WGS-84)."""
+    alt_m: float
+    """Altitude of the NED origin (the ground at home) above mean sea level, m."""
+    source: str
+    """"vehicle" (its HOME_POSITION), "first_fix" (the first good 3-D GPS fix) or "config" (pinned in the gcs
+    config)."""
+    locked: bool
+    """The vehicle is armed: a new home is refused until it is disarmed."""
+
+
+@dataclass(frozen=True)
 class StateEstimate:
     """The ground station's estimate of the vehicle state (what controllers and the UI see)."""
 
@@ -423,7 +461,7 @@ MESSAGE_TYPES: dict[str, type] = {
     cls.__name__: cls
     for cls in (ViconMarkers, ImuSample, GpsFix, AltimeterSample, MagnetometerSample, StateEstimate, Reference,
                 ForceCommand, VehicleAttitude, VehicleStatus, OperatorTargets, OperatorCommand, VehicleCommand,
-                SupervisorStatus, SimClock, Advisory)
+                SupervisorStatus, SimClock, Advisory, HomePosition, NedOrigin)
 }
 
 

@@ -17,7 +17,10 @@ I/O loop, :mod:`bridge.process`, passes ``time.monotonic_ns()`` minus its start)
   (``valid_at_ns`` = ``time_usec``, the measurement instant; ``stamp_ns`` = the vehicle's clock when the
   fix arrived, see :meth:`MavlinkBridge.vehicle_clock_ns`), DISTANCE_SENSOR (downward) →
   :class:`~blimp.wire.AltimeterSample` (``time_boot_ms``), ATTITUDE → :class:`~blimp.wire.VehicleAttitude`
-  (``time_boot_ms``), HEARTBEAT / SYS_STATUS / BATTERY_STATUS / STATUSTEXT → :class:`~blimp.wire.VehicleStatus`
+  (``time_boot_ms``), HOME_POSITION → :class:`~blimp.wire.HomePosition` (asked for with
+  MAV_CMD_REQUEST_MESSAGE whenever the link comes up, and again every ``home_request_s`` until one came; every
+  one the vehicle sends later, e.g. a new home at arming, is published too),
+  HEARTBEAT / SYS_STATUS / BATTERY_STATUS / STATUSTEXT → :class:`~blimp.wire.VehicleStatus`
   every ``status_period_s`` and at once when link, armed, failsafe or the status text change.
   Frames are the vehicle's: body FRD, world NED, SI after the unit conversions of each message.
 * **Commands**: :class:`~blimp.wire.ForceCommand` → the force setpoint of :mod:`blimp.vehicle_link`,
@@ -108,6 +111,8 @@ class BridgeSettings:
     """Signing timestamp (10 µs units since 2015) at ``now_ns = 0``; the I/O loop gives the wall clock."""
     forward_peers: int = 0
     """Number of forward endpoints (other ground stations beside the bridge, :mod:`bridge.forwarding`)."""
+    home_request_s: float = 5.0
+    """Ask for HOME_POSITION again this often while the link is up and none has come, s."""
 
     def validate(self) -> None:
         """Raise ValueError naming the first bad setting."""
@@ -120,7 +125,7 @@ class BridgeSettings:
         if not 0 <= self.target_system <= 255:
             raise ValueError(f"target_system must be in [0, 255] (0: first heard), got {self.target_system}")
         for name in ("link_timeout_s", "heartbeat_period_s", "status_period_s", "max_abs_force_n",
-                     "command_retry_s"):
+                     "command_retry_s", "home_request_s"):
             v = getattr(self, name)
             if not (math.isfinite(v) and v > 0):
                 raise ValueError(f"{name} must be a finite number > 0, got {v}")
@@ -212,6 +217,9 @@ class MavlinkBridge:
         self._vehicle_time_at_ns = 0
         self._next_heartbeat_ns = 0
         self._next_status_ns = 0
+        self.home: wire.HomePosition | None = None
+        """The vehicle's last HOME_POSITION (None: none heard yet)."""
+        self._next_home_request_ns: int | None = None
         self._pending: dict[int, _PendingCommand] = {}
         self._queued: deque[_PendingCommand] = deque()
 
@@ -299,6 +307,9 @@ class MavlinkBridge:
         if now_ns >= self._next_heartbeat_ns:
             self._send(self.mav.heartbeat_encode(M.MAV_TYPE_GCS, M.MAV_AUTOPILOT_INVALID, 0, 0, M.MAV_STATE_ACTIVE))
             self._next_heartbeat_ns = now_ns + round(self.settings.heartbeat_period_s * 1e9)
+        if (self.link_ok and self.home is None and self._next_home_request_ns is not None
+                and now_ns >= self._next_home_request_ns):
+            self._request_home(now_ns)
         self._service_commands(now_ns)
         if now_ns >= self._next_status_ns:
             self._publish_status(now_ns)
@@ -434,6 +445,7 @@ class MavlinkBridge:
                 self._submit(_PendingCommand(M.MAV_CMD_SET_MESSAGE_INTERVAL,
                                              (float(msg_id), 1e6 / hz, 0, 0, 0, 0, 0), f"{name} at {hz:g} Hz"),
                              now_ns)
+            self._request_home(now_ns)
         else:
             self.counters["link_losses"] += 1
             log.warning("vehicle link lost: no heartbeat for %.2f s (timeout %.2f s)",
@@ -443,6 +455,11 @@ class MavlinkBridge:
             self._pending.clear()
             self._queued.clear()
         self._publish_status(now_ns)
+
+    def _request_home(self, now_ns: int) -> None:
+        params = (float(M.MAVLINK_MSG_ID_HOME_POSITION), 0, 0, 0, 0, 0, 0)
+        self._submit(_PendingCommand(M.MAV_CMD_REQUEST_MESSAGE, params, "HOME_POSITION request"), now_ns, replace=True)
+        self._next_home_request_ns = now_ns + round(self.settings.home_request_s * 1e9)
 
     def _publish_status(self, now_ns: int) -> None:
         self._published.append(self.status(now_ns))
@@ -584,6 +601,18 @@ class MavlinkBridge:
         self.counters["gps"] += 1
         self._published.append(gps_fix_from_mavlink(msg, stamp))
 
+    def _on_home_position(self, msg: Any, now_ns: int) -> None:
+        home = home_from_mavlink(msg, self.vehicle_clock_ns(now_ns) or 0)
+        if home is None:
+            self.counters["home_invalid"] += 1
+            return
+        self.counters["home"] += 1
+        if self.home is None or (home.lat_deg, home.lon_deg, home.alt_m) != (self.home.lat_deg, self.home.lon_deg,
+                                                                          self.home.alt_m):
+            log.info("vehicle home: lat %.7f lon %.7f alt %.2f m MSL", home.lat_deg, home.lon_deg, home.alt_m)
+        self.home = home
+        self._published.append(home)
+
     def _on_distance_sensor(self, msg: Any, now_ns: int) -> None:
         if msg.orientation != M.MAV_SENSOR_ROTATION_PITCH_270:
             self.counters["distance_not_downward"] += 1
@@ -650,6 +679,7 @@ _HANDLERS: dict[str, Any] = {
     "HIGHRES_IMU": MavlinkBridge._on_highres_imu,
     "GPS_RAW_INT": MavlinkBridge._on_gps_raw_int,
     "DISTANCE_SENSOR": MavlinkBridge._on_distance_sensor,
+    "HOME_POSITION": MavlinkBridge._on_home_position,
     "ATTITUDE": MavlinkBridge._on_attitude,
     "LOCAL_POSITION_NED": MavlinkBridge._on_time_boot_ms,
     "SYSTEM_TIME": MavlinkBridge._on_time_boot_ms,
@@ -690,6 +720,16 @@ def gps_fix_from_mavlink(msg: Any, stamp_ns: int) -> wire.GpsFix:
     return wire.GpsFix(stamp_ns=stamp_ns, valid_at_ns=int(msg.time_usec) * 1000, fix_type=fix, lat_deg=lat,
                        lon_deg=lon, alt_m=alt, vel_ned_m_s=vel, eph_m=eph, epv_m=epv,
                        satellites=0 if sats == 255 else sats)
+
+
+def home_from_mavlink(msg: Any, vehicle_clock_ns: int) -> wire.HomePosition | None:
+    """HOME_POSITION → HomePosition: degE7 → deg, mm (MSL) → m; None for a home outside the globe (a vehicle
+    without one sends zeros or nonsense); stamped with ``time_usec`` when set, else ``vehicle_clock_ns``."""
+    lat, lon, alt = msg.latitude * 1e-7, msg.longitude * 1e-7, msg.altitude * 1e-3
+    if not (-90.0 <= lat <= 90.0 and -180.0 <= lon <= 180.0) or (msg.latitude == 0 and msg.longitude == 0):
+        return None
+    t_us = int(getattr(msg, "time_usec", 0) or 0)
+    return wire.HomePosition(stamp_ns=t_us * 1000 if t_us else vehicle_clock_ns, lat_deg=lat, lon_deg=lon, alt_m=alt)
 
 
 def altimeter_from_mavlink(msg: Any, stamp_ns: int) -> wire.AltimeterSample:

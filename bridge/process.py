@@ -40,7 +40,9 @@ LOOP_PERIOD_S = 0.02
 INBOX_LIMIT = 1024
 """Zenoh samples waiting for the loop; a flood beyond this drops the oldest (stale commands)."""
 TELEMETRY_TOPICS = (wire.ImuSample.TOPIC, wire.GpsFix.TOPIC, wire.AltimeterSample.TOPIC, wire.VehicleAttitude.TOPIC,
-                    wire.VehicleStatus.TOPIC, wire.ViconMarkers.TOPIC)
+                    wire.VehicleStatus.TOPIC, wire.ViconMarkers.TOPIC, wire.MagnetometerSample.TOPIC,
+                    wire.HomePosition.TOPIC)
+"""Every topic the core publishes (a message on another topic would fail in :meth:`BridgeProcess.publish`)."""
 COMMAND_TOPICS = (wire.ForceCommand.TOPIC, wire.VehicleCommand.TOPIC)
 
 

@@ -17,6 +17,11 @@
   corrected by GPS position (``eph``/``epv`` as σ; the fix is moved from its ``valid_at_ns`` to the
   filter time with the estimated velocity: receiver latency), GPS velocity, and the altimeter
   (down = −range · cos roll · cos pitch over flat ground at home height).
+* **Home** (the NED origin, :attr:`GpsImuConfig.home`): pinned in the config (``[lat, lon, alt]``), or the
+  first good 3-D fix (``"first_fix"``), or the vehicle's HOME_POSITION given to :meth:`GpsImuEstimator.set_home`
+  by the station (``"vehicle"``; when none has come ``home_wait_s`` after the first good fix, that fix's
+  position instead). Fixes are refused until there is a home; a new home resets the position filter (the
+  attitude and the gyro bias stay). Geodetic → NED is :mod:`blimp.geodesy` (WGS-84; heights MSL).
 * **Health**: initialised by the first 3-D fix; unhealthy when no 3-D fix for ``gps_timeout_s``,
   when the IMU is silent for ``imu_timeout_s``, or when a position σ exceeds ``max_position_std_m``.
 
@@ -32,10 +37,14 @@ from dataclasses import dataclass
 import numpy as np
 
 from blimp.config import require
-from blimp.frames import R_world_body, geodetic_to_ned, wrap_pi
+from blimp.frames import R_world_body, wrap_pi
+from blimp.geodesy import geodetic_to_ned
 from blimp.wire import AltimeterSample, GpsFix, ImuSample, MagnetometerSample, StateEstimate
 
 G_M_S2 = 9.80665
+HOME_MODES = ("vehicle", "first_fix")
+HOME_SAME_M = 0.01
+"""A home within this of the current one is the same home (no reset), m."""
 _NAN3 = (math.nan, math.nan, math.nan)
 
 
@@ -43,12 +52,11 @@ _NAN3 = (math.nan, math.nan, math.nan)
 class GpsImuConfig:
     """Home, noise levels and timeouts of :class:`GpsImuEstimator`."""
 
-    home_lat_deg: float = 47.397742
-    """Latitude of the NED origin, degrees (the emulator's default home)."""
-    home_lon_deg: float = 8.545594
-    """Longitude of the NED origin, degrees."""
-    home_alt_m: float = 488.0
-    """Altitude of the NED origin (the ground), m above mean sea level."""
+    home: str | tuple[float, float, float] = "vehicle"
+    """The NED origin (the ground at home): "vehicle" (its HOME_POSITION, else the first good fix after
+    ``home_wait_s``), "first_fix", or pinned ``(lat_deg, lon_deg, alt_m)``, alt above mean sea level."""
+    home_wait_s: float = 5.0
+    """With home "vehicle": wait this long after the first good fix for the vehicle's home, s."""
     accel_noise_m_s2_sqrt_hz: float = 0.3
     """Process noise: acceleration not explained by the accelerometer, m/s²/√Hz."""
     gps_velocity_std_m_s: float = 0.15
@@ -98,7 +106,17 @@ class GpsImuConfig:
             require(math.isfinite(v) and v > 0, f"{name} must be finite and > 0, got {v}")
         require(math.isfinite(self.bias_calibration_s) and self.bias_calibration_s >= 0,
                 f"bias_calibration_s must be >= 0, got {self.bias_calibration_s}")
-        require(-90 <= self.home_lat_deg <= 90, f"home_lat_deg must be in [-90, 90], got {self.home_lat_deg}")
+        require(math.isfinite(self.home_wait_s) and self.home_wait_s >= 0,
+                f"home_wait_s must be >= 0, got {self.home_wait_s}")
+        if isinstance(self.home, str):
+            require(self.home in HOME_MODES,
+                    f"home must be one of {', '.join(HOME_MODES)} or [lat_deg, lon_deg, alt_m], got {self.home!r}")
+        else:
+            require(len(self.home) == 3, f"home must be [lat_deg, lon_deg, alt_m], got {self.home}")
+            lat, lon, alt = self.home
+            require(math.isfinite(lat) and -90 <= lat <= 90, f"home latitude must be in [-90, 90], got {lat}")
+            require(math.isfinite(lon) and -180 <= lon <= 180, f"home longitude must be in [-180, 180], got {lon}")
+            require(math.isfinite(alt), f"home altitude must be finite, got {alt}")
         for name in ("mag_strength_gauss", "mag_strength_tolerance", "mag_heading_std_rad", "gyro_noise_rad_s_sqrt_hz",
                      "gyro_bias_walk_rad_s_sqrt_s", "mag_gate_nis"):
             v = getattr(self, name)
@@ -138,6 +156,14 @@ class GpsImuEstimator:
         self._mag_first_ns: int | None = None
         self.mag_used = 0
         self.mag_refused = 0
+        self.home: tuple[float, float, float] | None = None
+        """The NED origin (lat_deg, lon_deg, alt_m MSL); None: none yet (fixes are refused)."""
+        self.home_source = ""
+        """"config", "vehicle" or "first_fix" ("" before there is a home)."""
+        self.home_changes = 0
+        self._first_good_fix_ns: int | None = None
+        if not isinstance(self.config.home, str):
+            self.set_home(*self.config.home, source="config")
 
     @property
     def initialised(self) -> bool:
@@ -226,14 +252,38 @@ class GpsImuEstimator:
         self.P = I_KH @ self.P @ I_KH.T + K @ R @ K.T
         return True
 
+    def set_home(self, lat_deg: float, lon_deg: float, alt_m: float, source: str) -> bool:
+        """Anchor the NED frame at this point (alt above MSL). A home that moves the origin by more than
+        :data:`HOME_SAME_M` resets the position filter (the next fix starts it again); True when it did."""
+        if not (math.isfinite(lat_deg) and math.isfinite(lon_deg) and math.isfinite(alt_m)
+                and -90 <= lat_deg <= 90 and -180 <= lon_deg <= 180):
+            raise ValueError(f"home ({lat_deg}, {lon_deg}, {alt_m}) is not a point on the globe")
+        if self.home is not None and math.hypot(*geodetic_to_ned(lat_deg, lon_deg, alt_m, *self.home)) <= HOME_SAME_M:
+            return False
+        if self.home is not None:
+            self.home_changes += 1
+        self.home, self.home_source = (float(lat_deg), float(lon_deg), float(alt_m)), source
+        self.x, self.P, self.t_ns, self._fix_ns = None, np.zeros((6, 6)), None, None
+        return True
+
     def update_gps(self, fix: GpsFix) -> bool:
         c = self.config
         vals = (fix.lat_deg, fix.lon_deg, fix.alt_m, fix.eph_m, fix.epv_m)
         if fix.fix_type < 3 or not all(math.isfinite(v) for v in vals) or not self._calibrated:
             self.rejected += 1
             return False
-        p = np.asarray(geodetic_to_ned(fix.lat_deg, fix.lon_deg, fix.alt_m, c.home_lat_deg, c.home_lon_deg,
-                                       c.home_alt_m))
+        if self.home is None:
+            good = fix.eph_m <= c.max_position_std_m and fix.epv_m <= c.max_position_std_m
+            if good and self._first_good_fix_ns is None:
+                self._first_good_fix_ns = fix.stamp_ns
+            waited = self._first_good_fix_ns is not None and (fix.stamp_ns - self._first_good_fix_ns) * 1e-9 >= (
+                0.0 if c.home == "first_fix" else c.home_wait_s)
+            if not (good and waited):
+                self.rejected += 1
+                return False
+            self.set_home(fix.lat_deg, fix.lon_deg, fix.alt_m, "first_fix")
+        assert self.home is not None
+        p = np.asarray(geodetic_to_ned(fix.lat_deg, fix.lon_deg, fix.alt_m, *self.home))
         v = np.asarray(fix.vel_ned_m_s, dtype=float)
         t = fix.stamp_ns
         if self.x is None or self.t_ns is None:

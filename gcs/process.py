@@ -39,6 +39,7 @@ from blimp import wire
 from blimp.wire import (
     AltimeterSample,
     GpsFix,
+    HomePosition,
     ImuSample,
     MagnetometerSample,
     OperatorCommand,
@@ -58,6 +59,7 @@ INPUTS: dict[str, type] = {
     AltimeterSample.TOPIC: AltimeterSample,
     MagnetometerSample.TOPIC: MagnetometerSample,
     VehicleStatus.TOPIC: VehicleStatus,
+    HomePosition.TOPIC: HomePosition,
     OperatorTargets.TOPIC: OperatorTargets,
     OperatorCommand.TOPIC: OperatorCommand,
 }
@@ -195,6 +197,8 @@ class GcsProcess:
         if isinstance(msg, VehicleStatus):
             self._status, self._status_wall = msg, time.monotonic()
             st.on_vehicle_status(msg, now, replay)
+        elif isinstance(msg, HomePosition):
+            st.on_home(msg, now, replay)
         elif isinstance(msg, OperatorTargets):
             self.publish(st.on_targets(msg, now, replay))
         elif isinstance(msg, OperatorCommand):

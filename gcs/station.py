@@ -14,6 +14,12 @@ the sensor time base (``now + offset``), so estimates line up with the VICON fra
 The estimate's age is the station-clock time since the last VICON frame that gave a healthy
 estimate, so a VICON outage is seen whichever clock drives the ticks.
 
+Home (outdoors, ``estimator_source = "gps_imu"``): the NED origin is ``[gcs.gps] home`` (``gcs.gps_estimator``):
+the vehicle's HOME_POSITION (:meth:`Station.on_home`, from the bridge's ``vehicle/home``), the first good fix,
+or pinned. Where it came from is noted in the events and published as :class:`~blimp.wire.NedOrigin` on
+``gcs/home`` (on change and at 1 Hz); a new home resets the position filter while disarmed and is refused, and
+noted, while the vehicle is armed, arming or in a hold or failsafe.
+
 Replay: once any input sample carries the replay attachment, the station publishes no
 ``ForceCommand`` and no ``VehicleCommand`` and reports ``SupervisorStatus.replay``.
 """
@@ -31,6 +37,7 @@ import numpy as np
 from blimp import wire
 from blimp.config import require
 from blimp.frames import FloatArray
+from blimp.geodesy import geodetic_to_ned
 from blimp.params import THESIS_BLIMP, AirshipParams
 from blimp.vehicle import THESIS_VEHICLE, VehicleDescription
 from blimp.wire import (
@@ -38,8 +45,10 @@ from blimp.wire import (
     AltimeterSample,
     ForceCommand,
     GpsFix,
+    HomePosition,
     ImuSample,
     MagnetometerSample,
+    NedOrigin,
     OperatorCommand,
     OperatorTargets,
     StateEstimate,
@@ -56,7 +65,7 @@ from gcs.estimator import ViconEstimator, ViconEstimatorConfig
 from gcs.gps_estimator import GpsImuConfig, GpsImuEstimator
 from gcs.guidance import NAN3, Guidance, GuidanceConfig
 from gcs.runner import ControllerRunner, RunnerConfig, RunnerStep, review_verdict
-from gcs.supervisor import ARMED, FLYING, HOLD, Decision, Inputs, Supervisor, SupervisorConfig
+from gcs.supervisor import ARMED, FAILSAFE, FLYING, HOLD, Decision, Inputs, Supervisor, SupervisorConfig
 from gcs.wind_estimator import WindEstimator, WindEstimatorConfig
 
 log = logging.getLogger(__name__)
@@ -350,6 +359,9 @@ class Station:
         self._started_while_arming = False
         self.last_step: RunnerStep | None = None
         """The controller step of the last tick (None when the controller did not run in it)."""
+        self._origin_sent: tuple[float, float, float, str, bool] | None = None
+        self._next_origin_ns: int | None = None
+        self._home_said: set[str] = set()
 
     # -- inputs -----------------------------------------------------------------------------------
 
@@ -427,6 +439,57 @@ class Station:
             self.on_magnetometer(msg, rx_ns, replay)
         else:
             self.on_altimeter(msg, rx_ns, replay)
+
+    def home_locked(self) -> bool:
+        """A new home is refused now: the vehicle is armed, or the supervisor arms it or flies (hold, failsafe)."""
+        return (self.supervisor.state in (ARMED, HOLD, FAILSAFE) or self.supervisor.arming
+                or bool(self._status is not None and self._status.armed))
+
+    def _note_once(self, key: str, stamp_ns: int, text: str) -> None:
+        if key not in self._home_said:
+            self._home_said.add(key)
+            self._note(stamp_ns, text)
+
+    def on_home(self, msg: HomePosition, rx_ns: int, replay: bool = False) -> None:
+        """The vehicle's home: the NED origin with ``[gcs.gps] home = "vehicle"`` unless the vehicle is armed."""
+        self._mark(replay, rx_ns)
+        g = self.gps
+        if g is None:
+            return
+        where = f"lat {msg.lat_deg:.7f} lon {msg.lon_deg:.7f} alt {msg.alt_m:.2f} m MSL"
+        if g.config.home != "vehicle":
+            pinned = "pinned in the config" if g.home_source == "config" else "the first good fix"
+            self._note_once("ignored", rx_ns, f"vehicle home ({where}) ignored: [gcs.gps] home is {pinned}")
+            return
+        if g.home is not None and g.home_source == "vehicle" and g.home == (msg.lat_deg, msg.lon_deg, msg.alt_m):
+            return
+        if self.home_locked():
+            if g.home is None or math.hypot(*geodetic_to_ned(msg.lat_deg, msg.lon_deg, msg.alt_m, *g.home)) > 0.01:
+                self._note_once(f"locked {where}", rx_ns, f"vehicle home changed to {where}: refused while armed, "
+                                "the NED origin stays")
+            return
+        before = g.home_source
+        if g.set_home(msg.lat_deg, msg.lon_deg, msg.alt_m, "vehicle"):
+            self._healthy = False
+            moved = f" (was {before}: position filter reset)" if before else ""
+            self._note(rx_ns, f"home from the vehicle's HOME_POSITION: {where}{moved}")
+
+    def _origin(self, now_ns: int, stamp: int, out: list[Output]) -> None:
+        """NedOrigin when the home is set or changes, its lock flips, and at 1 Hz; where it came from in the events."""
+        g = self.gps
+        if g is None or g.home is None:
+            return
+        lat, lon, alt = g.home
+        state = (lat, lon, alt, g.home_source, self.home_locked())
+        sent = self._origin_sent
+        if sent == state and self._next_origin_ns is not None and now_ns < self._next_origin_ns:
+            return
+        if (sent is None or sent[:4] != state[:4]) and g.home_source != "vehicle":  # the vehicle's: in on_home
+            how = "pinned in the config" if g.home_source == "config" else "from the first good 3-D fix"
+            self._note(now_ns, f"home {how}: lat {lat:.7f} lon {lon:.7f} alt {alt:.2f} m MSL")
+        self._origin_sent = state
+        self._next_origin_ns = now_ns + 1_000_000_000
+        out.append((NedOrigin.TOPIC, NedOrigin(stamp, lat, lon, alt, g.home_source, state[4])))
 
     def on_vehicle_status(self, msg: VehicleStatus, rx_ns: int, replay: bool = False) -> None:
         self._mark(replay, rx_ns)
@@ -553,6 +616,7 @@ class Station:
             self._predicted = ()
         out.extend((VehicleCommand.TOPIC, VehicleCommand(stamp, a, r)) for a, r in d.vehicle_cmds)
         self._advise(stamp, est, d.state in FLYING, out)
+        self._origin(now_ns, stamp, out)
         self._report(now_ns, stamp, out)
         self._last_tick_ns = now_ns
         return self._filter(out)
@@ -751,6 +815,9 @@ class Station:
                           "activated_ns": a.activated_ns, "reached_ns": a.reached_ns, "done_ns": a.done_ns,
                           "error_m": a.error_m} for a in self.guidance.arrivals],
             "events": [{"stamp_ns": s, "text": t} for s, t in self.events[-200:]],
+            "home": (None if self.gps is None or self.gps.home is None else
+                     {"lat_deg": self.gps.home[0], "lon_deg": self.gps.home[1], "alt_m": self.gps.home[2],
+                      "source": self.gps.home_source, "changes": self.gps.home_changes}),
             "advisories_raised": self.envelope.raised, "holdable_wind_m_s": self.envelope.holdable_wind_m_s,
             "stats": self.stats.__dict__.copy(),
         }

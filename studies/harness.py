@@ -42,6 +42,7 @@ from blimp.model import AirshipModel
 from blimp.params import K_DLIN, K_KAX, K_KCR, THESIS_BLIMP, AirshipParams, ModelConstants
 from blimp.wire import (
     ForceCommand,
+    HomePosition,
     ImuSample,
     OperatorCommand,
     OperatorTargets,
@@ -503,6 +504,12 @@ def _run_one(scenario: Scenario, controller: Controller | ControllerFactory, *, 
             station.on_vicon(ViconMarkers(stamp, k, (), ()), stamp)  # "a frame came": the truth is the estimate
         if ideal_wind is not None:
             ideal_wind.wind_ned_m_s = wind_now
+        if k == 0 and outdoors:  # the vehicle's HOME_POSITION, as the bridge hands it on (vehicle/home)
+            h = sim.config.home
+            home = HomePosition(stamp, h.lat_deg, h.lon_deg, h.alt_m)
+            if tap is not None:
+                tap(HomePosition.TOPIC, home, stamp)
+            station.on_home(home, stamp)
         status = VehicleStatus(stamp, True, 0.0, vehicle_armed, 4, False, math.nan, math.nan, "", k, 0, False)
         if tap is not None:
             tap(VehicleStatus.TOPIC, status, stamp)

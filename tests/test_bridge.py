@@ -137,7 +137,7 @@ def test_link_comes_up_on_the_vehicle_heartbeat_and_requests_streams(rig: Rig) -
     # the stream requests were acknowledged and applied by the vehicle
     assert rig.vehicle.interval_ns(M.MAVLINK_MSG_ID_HIGHRES_IMU) == 10 * MS
     assert rig.vehicle.interval_ns(M.MAVLINK_MSG_ID_ATTITUDE) == 20 * MS
-    assert b.counters["ack_accepted"] == 4
+    assert b.counters["ack_accepted"] == 5  # four stream rates and the HOME_POSITION request
     status = rig.of(wire.VehicleStatus)[0]  # published at once when the link came up
     assert status.link_ok and not status.armed and not status.failsafe
     assert status.system_status == M.MAV_STATE_STANDBY and not status.signing
@@ -170,7 +170,7 @@ def test_link_loss_is_detected_at_the_timeout_and_recovers_on_the_next_heartbeat
     assert b.counters["link_recoveries"] == 1 and b.counters["link_losses"] == 1
     assert rig.of(wire.VehicleStatus)[0].link_ok
     rig.run(100 * MS)
-    assert b.counters["ack_accepted"] == 8
+    assert b.counters["ack_accepted"] == 10  # streams and home, asked again when the link came back
     rig.sample(force())
     assert b.commands_sent == 1
 
@@ -611,3 +611,37 @@ def test_the_magnetometer_rides_in_highres_imu_and_is_published_only_when_its_bi
     assert [m.stamp_ns for m in mags] == [1_000_000_000, 1_020_000_000]  # the IMU's stamp; not the one without
     assert mags[0].field_frd_gauss == pytest.approx((0.21, -0.03, 0.43), abs=1e-6)  # gauss, float32
     assert len(rig.of(wire.ImuSample)) == 3 and rig.bridge.counters["mag"] == 2
+
+
+def test_the_vehicle_home_is_asked_for_at_link_up_and_published() -> None:
+    r = Rig(vehicle=Vehicle(VehicleSettings(home_lat_deg=-33.8567844, home_lon_deg=151.2152967, home_alt_m=12.5)))
+    r.run(200 * MS)
+    asked = [m for m in vehicle_msgs(r.to_vehicle) if m.get_type() == "COMMAND_LONG"
+             and m.command == M.MAV_CMD_REQUEST_MESSAGE and int(m.param1) == M.MAVLINK_MSG_ID_HOME_POSITION]
+    assert len(asked) == 1
+    (home,) = r.of(wire.HomePosition)
+    assert (home.lat_deg, home.lon_deg, home.alt_m) == pytest.approx((-33.8567844, 151.2152967, 12.5), abs=1e-7)
+    assert home.stamp_ns > 0 and r.bridge.home == home
+    r.run(6 * S)  # it came: not asked again
+    assert len(r.of(wire.HomePosition)) == 1 and r.bridge.counters["home"] == 1
+
+
+def test_a_lost_home_position_is_asked_for_again() -> None:
+    bridge = MavlinkBridge(BridgeSettings(home_request_s=1.0))
+    r2 = Rig(bridge=bridge)
+    r2.run(200 * MS)
+    bridge.home = None  # as if the HOME_POSITION had been lost on the way
+    before = len(r2.of(wire.HomePosition))
+    r2.run(1200 * MS)
+    assert len(r2.of(wire.HomePosition)) == before + 1
+
+
+def test_home_from_mavlink_refuses_a_vehicle_without_one() -> None:
+    from bridge.mavlink_bridge import home_from_mavlink
+
+    mav = M.MAVLink(None, 1, 1)
+    empty = mav.home_position_encode(0, 0, 0, 0.0, 0.0, 0.0, [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0, 0)
+    assert home_from_mavlink(empty, 5) is None
+    ok = mav.home_position_encode(473977420, 85455940, 488000, 0.0, 0.0, 0.0, [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0, 0)
+    home = home_from_mavlink(ok, 5)
+    assert home is not None and home.stamp_ns == 5 and home.alt_m == pytest.approx(488.0)

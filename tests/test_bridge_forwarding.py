@@ -85,7 +85,7 @@ def test_the_vehicles_frames_reach_the_peer_byte_for_byte_but_not_those_addresse
     assert len(types(rig.to_peer, "HIGHRES_IMU")) > 150  # the bridge's 100 Hz request applies to the peer too
     # the vehicle's answers to the bridge's own stream requests (COMMAND_ACK to 255/190) stay with the bridge
     assert types(rig.to_peer, "COMMAND_ACK") == []
-    assert rig.bridge.counters["ack_accepted"] == 4
+    assert rig.bridge.counters["ack_accepted"] == 5  # the four stream rates and the HOME_POSITION request
     # frames are the vehicle's bytes: a re-encode would change nothing here, but a signature must survive
     frame = rig.vehicle.poll(rig.now_ns + 1 * S)
     out = rig.bridge.receive(frame[0], rig.now_ns + 1 * S)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import logging
 import math
 
 import numpy as np
@@ -103,8 +104,8 @@ def test_the_old_spherical_approximation_was_metres_off() -> None:
             true = geodetic_to_ned(*_spherical_ned_to_geodetic(n, e, 0.0), *HOME)
             worst = max(worst, math.hypot(true[0] - n, true[1] - e))
         errors[dist] = worst
-    print(f"old spherical approximation, horizontal error: {errors[1000.0]:.2f} m at 1 km, "
-          f"{errors[10_000.0]:.1f} m at 10 km")
+    logging.getLogger(__name__).info("old spherical approximation, horizontal error: %.2f m at 1 km, %.1f m at "
+                                     "10 km", errors[1000.0], errors[10_000.0])
     assert 1.5 < errors[1000.0] < 2.5 and 15.0 < errors[10_000.0] < 25.0
 
 

@@ -15,12 +15,14 @@ from gcs.gps_estimator import GpsImuConfig, GpsImuEstimator
 from plant_emulator.sim import PlantConfig, PlantSimulator
 
 log = logging.getLogger(__name__)
+HOME = (47.397742, 8.545594, 488.0)
+"""The emulator's home (plant_emulator.sensors.HomeConfig), pinned as the NED origin."""
 
 
 def test_tracks_a_flight_from_gps_imu_and_altimeter() -> None:
     sim = PlantSimulator(PlantConfig(seed=5))
     pid = build_controller("pid")
-    est = GpsImuEstimator()
+    est = GpsImuEstimator(GpsImuConfig(home=HOME))
     force = np.zeros(3)
     errs: list[tuple[float, float, float, float]] = []
     for k in range(600):  # 60 s: 2 s on the ground, then up to 2 m and 4 m north
@@ -56,7 +58,7 @@ def test_tracks_a_flight_from_gps_imu_and_altimeter() -> None:
 
 
 def test_health_and_rejection() -> None:
-    est = GpsImuEstimator(GpsImuConfig(bias_calibration_s=0.0, gps_timeout_s=1.0))
+    est = GpsImuEstimator(GpsImuConfig(bias_calibration_s=0.0, gps_timeout_s=1.0, home=HOME))
     assert est.estimate_at(0) is None
     assert not est.update_gps(GpsFix(0, 0, 2, 47.4, 8.5, 488.0, (0.0, 0.0, 0.0), 1.0, 2.0, 8))  # 2-D fix
     for k in range(1, 20):
@@ -78,7 +80,7 @@ def test_a_gps_jump_is_refused_and_a_gap_is_flagged_then_recovered() -> None:
 
     sim = PlantSimulator(PlantConfig(seed=6))
     pid = build_controller("pid")
-    est = GpsImuEstimator()
+    est = GpsImuEstimator(GpsImuConfig(home=HOME))
     force = np.zeros(3)
     rows: list[tuple[float, float, bool, float]] = []  # t, north error, healthy, north sigma
     for k in range(450):
@@ -144,19 +146,19 @@ def test_the_magnetometer_gives_the_yaw_from_any_start_heading() -> None:
     the calibrated hard-iron offset taken off) sets the yaw and keeps it through a 90° turn; without it the
     yaw starts at 0 and stays wrong by the start heading."""
     for yaw_deg in (122.6, -75.0):
-        err = _fly_heading(yaw_deg, GpsImuConfig())
+        err = _fly_heading(yaw_deg, GpsImuConfig(home=HOME))
         assert len(err) > 300
         assert np.degrees(err.max()) < 3.0, (yaw_deg, np.degrees(err.max()))  # measured 0.6-0.7°
         assert np.degrees(np.percentile(err, 50)) < 1.0  # measured 0.3-0.4°
-    blind = _fly_heading(122.6, GpsImuConfig(use_magnetometer=False), seconds=10.0)
+    blind = _fly_heading(122.6, GpsImuConfig(use_magnetometer=False, home=HOME), seconds=10.0)
     assert np.degrees(np.median(blind)) > 100.0  # the gyro alone: wrong by the start heading
     # the hard-iron offset left in (no compass calibration): off by about 10°, and so the calibration matters
-    raw = _fly_heading(122.6, GpsImuConfig(mag_hard_iron_frd_gauss=(0.0, 0.0, 0.0)), seconds=15.0)
+    raw = _fly_heading(122.6, GpsImuConfig(mag_hard_iron_frd_gauss=(0.0, 0.0, 0.0), home=HOME), seconds=15.0)
     assert 4.0 < np.degrees(np.median(raw)) < 20.0
 
 
 def test_a_disturbed_or_vertical_field_is_refused_and_a_level_reading_gives_declination() -> None:
-    est = GpsImuEstimator(GpsImuConfig(bias_calibration_s=0.0))
+    est = GpsImuEstimator(GpsImuConfig(bias_calibration_s=0.0, home=HOME))
     est.rpy[:] = 0.0
     strength = 0.48
     level = (strength * math.cos(math.radians(63.5)), 0.0, strength * math.sin(math.radians(63.5)))

@@ -14,8 +14,11 @@ import numpy as np
 import pytest
 
 from blimp.config import ConfigError
+from blimp.geodesy import ned_to_geodetic
 from blimp.wire import (
     ForceCommand,
+    HomePosition,
+    NedOrigin,
     OperatorCommand,
     OperatorTargets,
     Reference,
@@ -27,6 +30,7 @@ from blimp.wire import (
 )
 from controllers.registry import build_controller
 from gcs import foxglove
+from gcs.gps_estimator import GpsImuConfig
 from gcs.station import GcsConfig, Station, load_config, make_station
 from plant_emulator.sim import PlantConfig, PlantSimulator
 
@@ -70,6 +74,9 @@ class Flight:
                                        self.now()))
 
     def run(self, seconds: float) -> None:
+        if self.k == 0:  # the vehicle's home, as the bridge hands it on (vehicle/home)
+            h = self.sim.config.home
+            self.st.on_home(HomePosition(0, h.lat_deg, h.lon_deg, h.alt_m), 0)
         for _ in range(round(seconds * 10)):
             chunk = self.sim.advance(self.force if self.armed else np.zeros(3), 10)
             self.k += 1
@@ -385,3 +392,48 @@ def test_pid_takes_off_in_still_air_and_holds_without_turning_into_a_phantom_win
     assert min(i for i, e in enumerate(err) if e < 0.4) < 200  # within 0.4 m in 20 s
     assert max(err[200:]) < 0.5 and math.sqrt(np.mean(np.square(err[-200:]))) < 0.15
     assert max(wind) < 0.45
+
+
+# -- home outdoors (tests/test_home.py has the estimator's side) ------------------------------------------------
+
+HOME = (47.397742, 8.545594, 488.0)
+MS = 1_000_000
+
+
+def test_the_station_takes_the_vehicles_home_publishes_it_and_refuses_a_new_one_while_armed() -> None:
+    f = Flight(estimator_source="gps_imu")
+    f.run(1.5)  # the Flight hands the plant's home to the station first, as the bridge does
+    origins = f.of(NedOrigin)
+    assert origins and origins[-1].source == "vehicle" and not origins[-1].locked
+    assert (origins[-1].lat_deg, origins[-1].lon_deg, origins[-1].alt_m) == pytest.approx(HOME)
+    assert [o.stamp_ns for o in origins] == [100 * MS, 1100 * MS]  # when set, then at 1 Hz
+    assert any("home from the vehicle's HOME_POSITION" in t for _, t in f.st.events)
+    # a new home before arming: taken, the filter restarts on the next fix
+    moved = ned_to_geodetic(-3.0, 4.0, 0.0, *HOME)
+    f.st.on_home(HomePosition(f.now(), *moved), f.now())
+    assert f.st.gps is not None and f.st.gps.home == pytest.approx(moved) and f.st.gps.home_changes == 1
+    f.run(1.0)
+    est = f.st.last_estimate
+    assert est is not None and est.healthy
+    assert est.position_ned_m[:2] == pytest.approx((3.0, -4.0), abs=2.5)  # GPS-grade, about the new origin
+    f.st.on_home(HomePosition(f.now(), *HOME), f.now())  # back to the true home before arming
+    f.run(1.0)
+    f.arm([(0.0, 0.0, -1.0)], [0.0])
+    f.run(1.0)
+    assert f.of(NedOrigin)[-1].locked
+    # armed: a vehicle that resets its home at arming (as PX4 does) is refused, and that is said once
+    f.st.on_home(HomePosition(f.now(), *moved), f.now())
+    f.st.on_home(HomePosition(f.now(), *moved), f.now())
+    assert f.st.gps.home == pytest.approx(HOME) and f.st.gps.home_changes == 2
+    refused = [t for _, t in f.st.events if "refused while armed" in t]
+    assert len(refused) == 1
+    assert f.st.summary()["home"]["source"] == "vehicle"
+
+
+def test_a_pinned_station_ignores_the_vehicles_home() -> None:
+    f = Flight(estimator_source="gps_imu", gps=GpsImuConfig(home=(47.3977, 8.5456, 490.0)))
+    f.run(0.5)
+    assert f.st.gps is not None and f.st.gps.home_source == "config"
+    assert any("ignored: [gcs.gps] home is pinned in the config" in t for _, t in f.st.events)
+    assert any("home pinned in the config: lat 47.3977000" in t for _, t in f.st.events)
+    assert f.of(NedOrigin)[-1].source == "config"
