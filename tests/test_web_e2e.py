@@ -31,6 +31,7 @@ from web_browser import (
 )
 
 from blimp import wire
+from blimp.geodesy import ned_to_geodetic
 from blimp.zenoh_session import open_session
 from gcs.recorder import McapRecorder
 
@@ -136,6 +137,27 @@ def test_click_in_the_scene_sets_the_target(stack: dict[str, Any]) -> None:
     n, e, d = m.points_ned_m[0]
     assert (n, e) == pytest.approx((2.0, -1.0), abs=0.3)
     assert d == pytest.approx(-2.5)
+
+
+def test_outdoors_a_target_in_latitude_longitude_goes_out_in_ned_about_the_stations_home(stack: dict[str, Any]
+                                                                                          ) -> None:
+    page, gcs = stack["page"], stack["gcs"]
+    home = (47.397742, 8.545594, 488.0)
+    gcs.session.put(wire.key(VID, wire.NedOrigin.TOPIC),
+                    wire.encode(wire.NedOrigin(time.time_ns(), *home, "vehicle", False)))
+    wait_for(lambda: "47.397742, 8.545594, 488.0 m MSL (vehicle)" in panel_text(page), 10, "the home in the status")
+    lat, lon, _ = ned_to_geodetic(3.0, -4.0, 0.0, *home)
+    fields = page.locator('xpath=//label[normalize-space(text())="Target lat, lon (deg), alt (m)"]'
+                          '/ancestor::div[contains(@class, "mantine-Flex-root")][1]//input[not(@type="hidden")]')
+    for i, v in enumerate((f"{lat:.7f}", f"{lon:.7f}", "2")):
+        fields.nth(i).fill(v)
+        fields.nth(i).press("Enter")
+    time.sleep(0.3)  # the typed values reach the server (no event to wait for)
+    before = len(gcs.operator_msgs(wire.OperatorTargets))
+    click_button(page, "Go to lat/lon")
+    msgs = wait_for(lambda: gcs.operator_msgs(wire.OperatorTargets)[before:], 10, "operator/targets from lat/lon")
+    n, e, d = msgs[-1].points_ned_m[0]
+    assert (n, e, d) == pytest.approx((3.0, -4.0, -2.0), abs=0.02)  # 1e-7 degree typed: 1 cm
 
 
 def test_estop_publishes_at_once(stack: dict[str, Any]) -> None:

@@ -258,3 +258,21 @@ def test_web_refuses_a_remote_bind_without_the_flag() -> None:
                          capture_output=True, text=True, timeout=60)
     assert out.returncode == 2
     assert "--allow-remote" in out.stderr
+
+
+def test_a_latitude_longitude_target_goes_through_the_stations_home() -> None:
+    from blimp.geodesy import ned_to_geodetic
+
+    home = wire.NedOrigin(0, 47.397742, 8.545594, 488.0, "vehicle", False)
+    lat, lon, _ = ned_to_geodetic(12.0, -7.5, 0.0, home.lat_deg, home.lon_deg, home.alt_m)
+    assert sc.latlon_to_ned(lat, lon, 2.5, home) == pytest.approx((12.0, -7.5, -2.5), abs=1e-3)
+    with pytest.raises(ValueError, match="no home yet"):
+        sc.latlon_to_ned(lat, lon, 2.5, None)
+    with pytest.raises(ValueError, match="latitude must be in"):
+        sc.latlon_to_ned(91.0, lon, 2.5, home)
+    with pytest.raises(ValueError, match="km from home"):
+        sc.latlon_to_ned(48.0, 8.5, 2.5, home)  # a typing mistake, 67 km north
+    assert sc.home_label(home) == "home 47.397742, 8.545594, 488.0 m MSL (vehicle)"
+    state = sc.DashboardState()
+    state.on_message(home, 0.0)
+    assert ("home", "47.397742, 8.545594, 488.0 m MSL (vehicle)", "ok") in sc.status_lines(state, 0.0)

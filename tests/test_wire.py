@@ -32,6 +32,8 @@ SAMPLES = [
                           ((0.1, 0.0, -2.0), (0.2, 0.0, -2.0)), False),
     wire.SimClock(9, 60.0),
     wire.Advisory(10, ("wind_beyond_envelope", "off_reference"), "wind 2.1 m/s ...", 2.1, 2.2, math.nan),
+    wire.HomePosition(11, 47.397742, 8.545594, 488.0),
+    wire.NedOrigin(12, 47.397742, 8.545594, 488.0, "vehicle", True),
 ]
 
 

@@ -38,7 +38,7 @@ if TYPE_CHECKING:  # viser itself is imported by the caller that makes the serve
 log = logging.getLogger(__name__)
 
 SUBSCRIBED = (wire.StateEstimate, wire.SupervisorStatus, wire.Reference, wire.ForceCommand, wire.VehicleStatus,
-              wire.Advisory)
+              wire.Advisory, wire.NedOrigin)
 PLOT_WINDOWS_S = ("10", "30", "60", "120", "300")
 SPEEDS = ("0.25", "0.5", "1", "2", "4", "8")
 
@@ -100,6 +100,9 @@ class PanelHandles:
     index: viser.GuiNumberHandle[int]
     point: viser.GuiVector3Handle
     set_item: viser.GuiButtonHandle
+    latlon: viser.GuiVector3Handle
+    """Outdoors: a target as latitude, longitude (degrees) and height above home (m)."""
+    go_latlon: viser.GuiButtonHandle
     up: viser.GuiButtonHandle
     delete: viser.GuiButtonHandle
     clear: viser.GuiButtonHandle
@@ -119,7 +122,7 @@ class PanelHandles:
     def commanding(self) -> tuple[viser.GuiButtonHandle | viser.GuiDropdownHandle[str] | viser.GuiCheckboxHandle, ...]:
         """The widgets that send commands or targets: enabled only for the control holder, live, with a link."""
         return (self.arm, self.disarm, self.land, self.reset, self.controller, self.set_item, self.up,
-                self.delete, self.clear, self.append)
+                self.delete, self.clear, self.append, self.go_latlon)
 
 
 @dataclass
@@ -236,6 +239,9 @@ class Dashboard:
                                              visible=False)
         self.forces = s.add_arrows("/forces", np.zeros((1, 2, 3)), colors=(220, 30, 30), shaft_radius=0.025,
                                    head_radius=0.06, head_length=0.12, visible=False)
+        # outdoors: home (the NED origin) with its coordinates, once the station publishes it (gcs/home)
+        self.home = s.add_icosphere("/home", radius=0.25, color=(40, 90, 220), visible=False)
+        self.home_label = s.add_label("/home/label", "home", position=(0.0, 0.0, 0.6), visible=False)
         self.wind = s.add_arrows("/wind", np.zeros((1, 2, 3)), colors=(30, 120, 220), shaft_radius=0.03,
                                  head_radius=0.08, head_length=0.15, visible=False)
         self._last: dict[str, Any] = {}
@@ -332,6 +338,10 @@ class Dashboard:
         self._set("pred_vis", len(pred) > 0, lambda v: setattr(self.predicted, "visible", v))
         if len(pred):
             self._set("pred", pred, lambda v: setattr(self.predicted, "points", v.astype(np.float32)))
+        home = state.get(wire.NedOrigin)
+        self._set("home_vis", isinstance(home, wire.NedOrigin), self._show_home)
+        if isinstance(home, wire.NedOrigin):
+            self._set("home_text", sc.home_label(home), lambda v: setattr(self.home_label, "text", v))
         cmd = state.get(wire.ForceCommand)
         arrows = np.zeros((0, 2, 3))
         if isinstance(est, wire.StateEstimate) and isinstance(cmd, wire.ForceCommand) and not stale and (
@@ -340,6 +350,10 @@ class Dashboard:
         self._set("forces_vis", len(arrows) > 0, lambda v: setattr(self.forces, "visible", v))
         if len(arrows):
             self._set("forces", arrows, lambda v: self._set_arrows(v))
+
+    def _show_home(self, visible: bool) -> None:
+        self.home.visible = visible
+        self.home_label.visible = visible
 
     def _set_segments(self, handle: Any, segs: np.ndarray, cols: np.ndarray) -> None:
         handle.points = segs.astype(np.float32)
@@ -418,6 +432,10 @@ class Dashboard:
             up.on_click(lambda e: self._edit_queue(p, "up"))
             delete.on_click(lambda e: self._edit_queue(p, "delete"))
             clear.on_click(lambda e: self._edit_queue(p, "clear"))
+            latlon = gui.add_vector3("Target lat, lon (deg), alt (m)", initial_value=(0.0, 0.0, 1.5), step=1e-6,
+                                     hint="outdoors: latitude and longitude (WGS-84), height above home")
+            go_latlon = gui.add_button("Go to lat/lon")
+            go_latlon.on_click(lambda e: self._latlon_target(p))
             top = gui.add_button("Top view")
             top.on_click(lambda e: self.top_view(p.client))
             chase = gui.add_button("Perspective view")
@@ -449,7 +467,7 @@ class Dashboard:
             name=name, lock_text=lock_text, take=take, release=release, arm=arm, disarm=disarm, land=land,
             reset=reset, controller=controller, review=review, message=message,
             altitude=altitude, append=append, queue_md=queue_md, index=index, point=point, set_item=set_item,
-            up=up, delete=delete, clear=clear, top=top, chase=chase,
+            up=up, delete=delete, clear=clear, latlon=latlon, go_latlon=go_latlon, top=top, chase=chase,
             window=window,
             log_path=log_path, log_list=log_list, open=open_, play=play, speed=speed, timeline=timeline,
             replay_md=replay_md)
@@ -715,6 +733,29 @@ class Dashboard:
         if self.publish(msg):
             self._say(p, f"target N {point[0]:+.2f} E {point[1]:+.2f} alt {alt:.2f} m "
                          f"({'appended' if append else 'replaces the queue'})")
+
+    def _latlon_target(self, p: _Panel) -> None:
+        """A target typed as latitude, longitude and height above home, converted with the station's home."""
+        lat, lon, alt = (float(v) for v in p.ui.latlon.value)
+        with self.lock:
+            home = self.live.get(wire.NedOrigin)
+        try:
+            point = sc.latlon_to_ned(lat, lon, alt, home if isinstance(home, wire.NedOrigin) else None)
+        except ValueError as exc:
+            self._say(p, f"target refused: {exc}")
+            return
+        if not self.config.geofence.contains(point):
+            self._say(p, f"target lat {lat:.7f} lon {lon:.7f} (N {point[0]:.1f} E {point[1]:.1f}) is outside the "
+                         "geofence")
+            return
+        with self.lock:
+            if not self._may_command(p):
+                return
+            append = bool(p.ui.append.value)
+            self.draft_queue = [*self.draft_queue, point] if append else [point]
+        msg = wire.OperatorTargets(time.time_ns(), p.name, "append" if append else "replace", (point,), (math.nan,))
+        if self.publish(msg):
+            self._say(p, f"target lat {lat:.7f} lon {lon:.7f} alt {alt:.2f} m: N {point[0]:+.2f} E {point[1]:+.2f}")
 
     def _edit_queue(self, p: _Panel, what: str) -> None:
         with self.lock:

@@ -19,7 +19,7 @@ LogReadError = FlightLogError
 """The log cannot be opened for replay; the text says why."""
 
 SHOWN_TYPES = (wire.StateEstimate, wire.SupervisorStatus, wire.Reference, wire.ForceCommand, wire.VehicleStatus,
-               wire.Advisory)
+               wire.Advisory, wire.NedOrigin)
 SHOWN_TOPICS = {cls.TOPIC: cls for cls in SHOWN_TYPES}
 
 __all__ = ["LogReadError", "ReplaySession", "list_logs"]

@@ -24,6 +24,7 @@ from numpy.typing import NDArray
 
 from blimp import wire
 from blimp.frames import R_world_body, quat_from_euler
+from blimp.geodesy import geodetic_to_ned
 from blimp.params import AirshipParams
 from blimp.vehicle import THESIS_VEHICLE, VehicleDescription
 
@@ -73,6 +74,31 @@ def ground_click_to_ned(ray_origin: Sequence[float], ray_direction: Sequence[flo
         return None
     hit = o + t * d
     return (float(hit[0]), float(-hit[1]), float(-altitude_m))
+
+
+def latlon_to_ned(lat_deg: float, lon_deg: float, altitude_m: float, home: wire.NedOrigin | None) -> Vec3:
+    """A target given as latitude, longitude (degrees, WGS-84) and height above home (m) in the station's NED
+    frame, through the station's home (``gcs/home``). Raises ValueError saying what is wrong: no home yet (the
+    station is not outdoors or has no fix), a coordinate off the globe, or a point further than 50 km away (a
+    typing mistake, not a blimp's flight)."""
+    if home is None:
+        raise ValueError("no home yet: the ground station publishes it outdoors (gcs/home) once it has one")
+    if not (math.isfinite(lat_deg) and -90.0 <= lat_deg <= 90.0):
+        raise ValueError(f"latitude must be in [-90, 90] degrees, got {lat_deg!r}")
+    if not (math.isfinite(lon_deg) and -180.0 <= lon_deg <= 180.0):
+        raise ValueError(f"longitude must be in [-180, 180] degrees, got {lon_deg!r}")
+    if not math.isfinite(altitude_m):
+        raise ValueError(f"target altitude_m must be finite, got {altitude_m!r}")
+    n, e, d = geodetic_to_ned(lat_deg, lon_deg, home.alt_m + altitude_m, home.lat_deg, home.lon_deg, home.alt_m)
+    if math.hypot(n, e) > 50_000.0:
+        raise ValueError(f"lat {lat_deg} lon {lon_deg} is {math.hypot(n, e) / 1000:.0f} km from home")
+    return (n, e, d)
+
+
+def home_label(home: wire.NedOrigin) -> str:
+    """The home marker's text: where the station's NED origin is and where it came from."""
+    lock = ", locked (armed)" if home.locked else ""
+    return f"home {home.lat_deg:.6f}, {home.lon_deg:.6f}, {home.alt_m:.1f} m MSL ({home.source}{lock})"
 
 
 @dataclass(frozen=True)
@@ -449,6 +475,9 @@ def status_lines(state: DashboardState, now_s: float, replay: bool = False) -> l
         rows.append(("position", f"N {n:+.2f} E {e:+.2f} alt {-d:.2f} m", "ok"))
     else:
         rows.append(("estimator", "no estimate yet", "bad"))
+    home = state.get(wire.NedOrigin)
+    if isinstance(home, wire.NedOrigin):  # outdoors: where the NED origin (and so every target) is
+        rows.append(("home", home_label(home).removeprefix("home "), "ok"))
     if replay:
         rows.insert(0, ("mode", "REPLAY (commands disabled)", "warn"))
     return rows
