@@ -41,8 +41,9 @@ LOOP_PERIOD_S = 0.02
 INBOX_LIMIT = 1024
 """Zenoh samples waiting for the loop; a flood beyond this drops the oldest (stale commands)."""
 TELEMETRY_TOPICS = (*(t.TOPIC for t in typing.get_args(wire.SensorMessage)), wire.VehicleAttitude.TOPIC,
-                    wire.VehicleStatus.TOPIC)
-"""What the bridge publishes: every sensor of the wire contract (VICON markers too: ``--vicon``), attitude, status."""
+                    wire.VehicleStatus.TOPIC, wire.HomePosition.TOPIC)
+"""Every topic the core publishes (a message on another topic would fail in :meth:`BridgeProcess.publish`):
+every sensor of the wire contract (VICON markers too: ``--vicon``), attitude, status, home."""
 COMMAND_TOPICS = (wire.ForceCommand.TOPIC, wire.VehicleCommand.TOPIC)
 
 
