@@ -1,7 +1,9 @@
 """The ``blimp`` command: one subcommand per process or tool, on top of every room and imported by none.
 
 Each room registers its own subcommand (``add_parser(subparsers)`` plus ``run(args) -> int``), so
-this module only wires them together and imports nothing heavy until a subcommand runs.
+this module only wires them together and imports nothing heavy until a subcommand runs. A command line
+that names its subcommand loads only that room's module: ``blimp router`` must not pay for the lab's
+numba, scipy and friends (every process used to import every room to build the parser: 250 MB each).
 """
 
 from __future__ import annotations
@@ -72,14 +74,27 @@ def _grouped(helps: dict[str, str]) -> str:
     return "\n".join(lines)
 
 
-def build_parser() -> argparse.ArgumentParser:
+def _named_command(argv: list[str]) -> str | None:
+    """The subcommand ``argv`` names (the first word that is not an option: the global options take no
+    value), or None (``blimp``, ``blimp --help``, a misspelt name: the full parser answers those)."""
+    for word in argv:
+        if word == "--":
+            return None
+        if not word.startswith("-"):
+            return word if word in SUBCOMMANDS else None
+    return None
+
+
+def build_parser(only: str | None = None) -> argparse.ArgumentParser:
+    """The ``blimp`` parser; with ``only`` (a subcommand name) it loads only that subcommand's module."""
     parser = argparse.ArgumentParser(prog="blimp", description=DESCRIPTION,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("-v", "--verbose", action="count", default=0, help="more log output (-vv: debug)")
     parser.add_argument("--version", action="version", version=_version())
     subparsers = parser.add_subparsers(dest="command", metavar="SUBCOMMAND", title="subcommand")
     loaded: set[str] = set()
-    for name, module_name in SUBCOMMANDS.items():
+    table = SUBCOMMANDS if only is None else {only: SUBCOMMANDS[only]}
+    for name, module_name in table.items():
         if module_name in loaded:
             continue
         try:
@@ -99,7 +114,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = build_parser()
+    parser = build_parser(only=_named_command(sys.argv[1:] if argv is None else argv))
     args = parser.parse_args(argv)
     if not getattr(args, "command", None):
         parser.print_help()

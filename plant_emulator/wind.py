@@ -53,7 +53,6 @@ from dataclasses import dataclass
 import numba as nb
 import numpy as np
 from numpy.typing import ArrayLike
-from scipy import linalg, signal
 
 from blimp.config import require
 from blimp.frames import FloatArray
@@ -132,6 +131,8 @@ def _stationary_std(b: ArrayLike, a: ArrayLike) -> float:
     n = max(len(a_arr), len(b_arr))
     b_arr = np.concatenate([b_arr, np.zeros(n - len(b_arr))])
     a_arr = np.concatenate([a_arr, np.zeros(n - len(a_arr))])
+    from scipy import linalg, signal  # a turbulent wind's design only (scipy.signal costs ~50 MB of RSS)
+
     A, B, C, D = signal.tf2ss(b_arr, a_arr)
     if A.size == 0:
         return float(abs(D[0, 0]))
@@ -250,10 +251,18 @@ class WindModel:
         self._b_long = np.array([sigma * math.sqrt(-math.expm1(-2.0 * dt / T))])
         self._a_long = np.array([1.0, -a_long])
         # lateral / vertical: Tustin of (1 + √3 T s) / (1 + T s)², scaled to std σ
-        b_lat, a_lat = signal.bilinear([math.sqrt(3.0) * T, 1.0], [T * T, 2.0 * T, 1.0], fs=1.0 / dt)
-        b_lat = np.asarray(b_lat, dtype=float)
-        a_lat = np.asarray(a_lat, dtype=float)
-        self._b_lat = b_lat * (sigma / _stationary_std(b_lat, a_lat)) if self._turbulent else b_lat * 0.0
+        if self._turbulent:
+            from scipy import signal  # only a turbulent wind designs the filter (scipy.signal: ~50 MB of RSS)
+
+            b_lat, a_lat = signal.bilinear([math.sqrt(3.0) * T, 1.0], [T * T, 2.0 * T, 1.0], fs=1.0 / dt)
+            b_lat = np.asarray(b_lat, dtype=float)
+            a_lat = np.asarray(a_lat, dtype=float)
+            self._b_lat = b_lat * (sigma / _stationary_std(b_lat, a_lat))
+        else:  # still air: zero input forever, so zero output through the same (Tustin) denominator, by hand
+            k = 2.0 / dt
+            tk2, tk = (T * k) ** 2, 2.0 * T * k
+            a_lat = np.array([tk2 + tk + 1.0, 2.0 - 2.0 * tk2, tk2 - tk + 1.0]) / (tk2 + tk + 1.0)
+            self._b_lat = np.zeros(3)
         self._a_lat = a_lat
         # hull averaging: τ ẏ = z − y, exact for z linear between samples (first-order hold)
         a_h = math.exp(-dt / tau)

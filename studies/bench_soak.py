@@ -109,9 +109,11 @@ class _Operator(OperatorClient):
 
 
 def run_soak(sim_seconds: float, workdir: Path, wall_limit_s: float | None = None,
-             progress: Callable[[str], None] | None = None, progress_period_s: float = 60.0) -> dict[str, Any]:
+             progress: Callable[[str], None] | None = None, progress_period_s: float = 60.0,
+             with_web: bool = False) -> dict[str, Any]:
     """Run the soak; return the figures (see the module docstring). ``progress`` gets one line every
-    ``progress_period_s`` wall seconds: simulated seconds flown, speed, supervisor state, total RSS."""
+    ``progress_period_s`` wall seconds: simulated seconds flown, speed, supervisor state, total RSS.
+    ``with_web``: also run ``blimp web`` (the operator's dashboard, a zenoh client) and report its memory."""
     endpoint = f"tcp/127.0.0.1:{free_port('tcp')}"
     udp = free_port("udp")
     zc = ["--connect", endpoint, "--mode", "client", "--vehicle-id", VEHICLE]
@@ -134,10 +136,12 @@ def run_soak(sim_seconds: float, workdir: Path, wall_limit_s: float | None = Non
         start("bridge", [*blimp, "bridge", "--mavlink", f"udpin:127.0.0.1:{udp}", *zc], "bridge ready")
         start("gcs", [*blimp, "gcs", "--clock", "sim", "--rate-hz", "50", "--controller", "pid",
                       "--controllers", "pid", "--stats-out", str(workdir / "gcs_stats.json"), *zc], "gcs ready")
+        if with_web:
+            start("web", [*blimp, "web", "--port", str(free_port("tcp")), *zc], "web ready")
         op = _Operator(endpoint)
         start("emulator", [*blimp, "emulator", "--config", str(emu_cfg), "--clock", "lockstep", "--link",
                            f"udpout:127.0.0.1:{udp}", "--vehicle-id", VEHICLE, "--zenoh-connect", endpoint,
-                           "--zenoh-mode", "client", "--seed", "5", "--duration", str(sim_seconds + 30.0)], None)
+                           "--zenoh-mode", "client", "--seed", "5", "--duration", str(sim_seconds + 600.0)], None)
         t_start_sim: float | None = None
         k = 0
         target_since = 0.0
@@ -254,7 +258,7 @@ def run(args: argparse.Namespace) -> int:
     with tempfile.TemporaryDirectory(prefix="blimp-soak-") as tmp:
         r = run_soak(sim_s, Path(tmp), wall_limit_s=getattr(args, "wall_limit_s", None),
                      progress=lambda line: print(line, file=sys.stderr, flush=True),  # noqa: T201
-                     progress_period_s=min(60.0, max(5.0, sim_s / 12.0)))
+                     progress_period_s=min(60.0, max(5.0, sim_s / 12.0)), with_web=getattr(args, "web", False))
     print(format_report(r))  # noqa: T201 - the benchmark's output
     out = Path(args.out) if args.out else Path("out/bench_soak.json")
     out.parent.mkdir(parents=True, exist_ok=True)
