@@ -19,11 +19,15 @@ import dataclasses
 import itertools
 import json
 import math
+import re
 import types
 import typing
 from dataclasses import dataclass
 from enum import StrEnum
 from typing import Any, ClassVar
+
+from orjson import dumps as _fast_dumps  # the codec's fast writer and parser (same bytes: encode)
+from orjson import loads as _fast_loads
 
 Vec3 = tuple[float, float, float]
 
@@ -431,14 +435,84 @@ def _inf_error(value: float) -> None:
     raise WireError(f"cannot encode infinite float {value!r}")
 
 
-def encode(msg: Any) -> bytes:
-    """Serialise a message of this module to its wire bytes."""
+def encode_reference(msg: Any) -> bytes:
+    """The codec's definition (the bytes every log so far holds): each field through ``_to_json``, then
+    the standard library's compact JSON. :func:`encode` must give the same bytes (``blimp bench wire``,
+    tests/test_wire_codec.py); kept as the peer they are checked and measured against."""
     if type(msg).__name__ not in MESSAGE_TYPES:
         raise WireError(f"not a wire message: {type(msg).__name__}")
     body: dict[str, Any] = {"_type": type(msg).__name__, "_v": msg.VERSION}
     for f in dataclasses.fields(msg):
         body[f.name] = _to_json(getattr(msg, f.name))
     return json.dumps(body, separators=(",", ":"), allow_nan=False).encode()
+
+
+
+_INF, _NINF = math.inf, -math.inf
+_ENCODERS: dict[type, tuple[dict[str, Any], int, tuple[str, ...], tuple[str, ...], tuple[str, ...]]] = {}
+
+
+def _encode_plan(cls: type) -> tuple[dict[str, Any], int, tuple[str, ...], tuple[str, ...], tuple[str, ...]]:
+    """The envelope and the fields that may hold an infinity (which orjson would write as null): floats,
+    tuples of floats, tuples of tuples of floats."""
+    if cls.__name__ not in MESSAGE_TYPES:
+        raise WireError(f"not a wire message: {cls.__name__}")
+    hints = typing.get_type_hints(cls)
+    fields = dataclasses.fields(cls)
+    kinds: dict[str, list[str]] = {"float": [], "floats": [], "nested": []}
+    for f in fields:
+        tp = hints[f.name]
+        args = typing.get_args(tp)
+        if tp is float:
+            kinds["float"].append(f.name)
+        elif float in args:
+            kinds["floats"].append(f.name)
+        elif any(float in typing.get_args(a) for a in args):
+            kinds["nested"].append(f.name)
+    plan = ({"_type": cls.__name__, "_v": cls.VERSION}, len(fields),  # type: ignore[attr-defined]
+            tuple(kinds["float"]), tuple(kinds["floats"]), tuple(kinds["nested"]))
+    _ENCODERS[cls] = plan
+    return plan
+
+
+def encode(msg: Any) -> bytes:
+    """Serialise a message of this module to its wire bytes.
+
+    The bytes are :func:`encode_reference`'s, the stdlib JSON writer's (the bytes of every log so far).
+    orjson writes the fields as they are (NaN as null, as the reference does) when no field holds an
+    infinity (refused) and :func:`_same_as_stdlib` is sure it wrote the same bytes; anything else is
+    written by :func:`encode_reference` (docs/architecture.md, "Wire codec")."""
+    header, n, floats, vectors, nested = _ENCODERS.get(type(msg)) or _encode_plan(type(msg))
+    try:
+        d = msg.__dict__
+        finite = len(d) == n
+        for k in floats:
+            v = d[k]
+            finite = finite and v != _INF and v != _NINF
+        for k in vectors:
+            v = d[k]
+            finite = finite and _INF not in v and _NINF not in v
+        for k in nested:
+            for v in d[k]:
+                finite = finite and _INF not in v and _NINF not in v
+        if finite:
+            out: bytes = _fast_dumps({**header, **d})
+            if _same_as_stdlib(out):
+                return out
+    except Exception:  # integers beyond 64 bits, lone surrogates, odd values: the reference writes them
+        pass
+    return encode_reference(msg)
+
+
+def _same_as_stdlib(out: bytes) -> bool:
+    """Whether orjson's bytes ``out`` are certainly the stdlib writer's. orjson differs only in floats below
+    1e-4 (``0.00001``, ``1.5e-7`` for ``1e-05``, ``1.5e-07``) and non-ASCII or DEL characters (raw, not
+    ``\\uXXXX``); each leaves a trace, ``e-``, ``0.0000`` or a byte above 0x7e, and such bytes are written
+    again by the stdlib (a string that merely contains ``e-`` is written twice, never wrong)."""
+    return _NOT_STDLIB.search(out) is None
+
+
+_NOT_STDLIB = re.compile(rb"e-|0\.0000|[\x7f-\xff]")
 
 
 def _from_json(value: Any, tp: Any, where: str) -> Any:
@@ -502,8 +576,102 @@ class _JsonConstant:
         self.text = text
 
 
+class _NeedsReferenceError(Exception):
+    """The fast decoder met something it does not handle alone: the reference decoder decides."""
+
+
+def _fast_float(v: Any) -> float:
+    t = type(v)
+    if t is float:
+        if v - v == 0.0:
+            return v
+        raise _NeedsReferenceError
+    if v is None:
+        return math.nan
+    if t is int and -(2**63) <= v < 2**64:
+        return float(v)
+    raise _NeedsReferenceError
+
+
+def _fast_int(v: Any) -> int:
+    if type(v) is int and -(2**63) <= v < 2**63:
+        return v
+    raise _NeedsReferenceError
+
+
+def _fast_str(v: Any) -> str:
+    if type(v) is str and v.isascii():
+        return v
+    raise _NeedsReferenceError
+
+
+def _fast_bool(v: Any) -> bool:
+    if type(v) is bool:
+        return v
+    raise _NeedsReferenceError
+
+
+def _field_decoder(tp: Any) -> Any:
+    """``JSON value -> field value`` that accepts only what :func:`_from_json` accepts, with its result,
+    and raises :class:`_NeedsReferenceError` for everything else (errors are the reference decoder's to word)."""
+    simple = {float: _fast_float, int: _fast_int, str: _fast_str, bool: _fast_bool}
+    if tp in simple:
+        return simple[tp]
+    if typing.get_origin(tp) is tuple:
+        args = typing.get_args(tp)
+        if len(args) == 2 and args[1] is Ellipsis:
+            item = _field_decoder(args[0])
+
+            def many(v: Any) -> tuple[Any, ...]:
+                if type(v) is not list or len(v) > 10_000:
+                    raise _NeedsReferenceError
+                return tuple([item(x) for x in v])
+            return many
+        items = tuple(_field_decoder(a) for a in args)
+        n = len(items)
+
+        def fixed(v: Any) -> tuple[Any, ...]:
+            if type(v) is not list or len(v) != n:
+                raise _NeedsReferenceError
+            return tuple([f(x) for f, x in zip(items, v, strict=True)])
+        return fixed
+
+    def unsupported(v: Any) -> Any:
+        raise _NeedsReferenceError
+    return unsupported
+
+
+_DECODERS: dict[type, tuple[int, frozenset[str], tuple[tuple[str, Any], ...]]] = {}
+
+
 def decode(payload: bytes | bytearray | memoryview, expected: type | None = None) -> Any:
-    """Parse wire bytes into a message; raise :class:`WireError` saying what was wrong."""
+    """Parse wire bytes into a message; raise :class:`WireError` saying what was wrong.
+
+    orjson parses and a per-type compiled walk checks the fields; anything that walk does not accept as
+    it is (any error, NaN literals, huge numbers, non-ASCII text, ...) goes to :func:`decode_reference`,
+    so messages and errors are the reference decoder's, only faster."""
+    if type(payload) is bytes and len(payload) <= 1_000_000:
+        try:
+            body = _fast_loads(payload)
+            cls = MESSAGE_TYPES[body["_type"]]
+            plan = _DECODERS.get(cls)
+            if plan is None:
+                hints = typing.get_type_hints(cls)
+                fields = tuple((f.name, _field_decoder(hints[f.name])) for f in dataclasses.fields(cls))
+                plan = _DECODERS[cls] = (cls.VERSION, frozenset(n for n, _ in fields) | {"_type", "_v"},  # type: ignore[attr-defined]
+                                         fields)
+            version, names, fields = plan
+            if (expected is None or cls is expected) and type(body["_v"]) is int and body["_v"] == version \
+                    and len(body) == len(names) and all(k in names for k in body):
+                return cls(**{n: conv(body[n]) for n, conv in fields})
+        except Exception:  # _NeedsReferenceError, orjson's JSONDecodeError, KeyError, TypeError: the reference decides
+            pass
+    return decode_reference(payload, expected)
+
+
+def decode_reference(payload: bytes | bytearray | memoryview, expected: type | None = None) -> Any:
+    """The decoder's definition: the standard library's JSON and :func:`_from_json` per field, with the
+    errors that name what was wrong. :func:`decode` gives the same messages, faster."""
     if not isinstance(payload, bytes | bytearray | memoryview):
         raise WireError(f"payload must be bytes, got {type(payload).__name__}")
     if len(payload) > 1_000_000:

@@ -183,12 +183,13 @@ def add_parser(subparsers: Any) -> None:
         "interpreted peer. 'blimp bench controllers' measures every controller's step time on the thesis "
         "MPC size over a closed-loop run, against the same MPC through cvxpy.",
     )
-    p.add_argument("target", choices=["emulator", "controllers", "faults", "soak", "campaign"],
+    p.add_argument("target", choices=["emulator", "controllers", "faults", "soak", "campaign", "wire"],
                    help="what to benchmark "
                    "('campaign': flights per second and simulated s per wall s per core, local pool with 1 and 2 "
                    "workers and Ray; "
                    "('faults': fuzzed inputs and rejections, failsafe and recovery times through a UDP fault proxy; "
-                   "'soak': the whole stack in lockstep for --sim-seconds, memory growth and latency drift)")
+                   "'soak': the whole stack in lockstep for --sim-seconds, memory growth and latency drift; "
+                   "'wire': the wire codec against stdlib json, orjson and msgspec per message type)")
     p.add_argument("--out", type=Path, default=None, help="JSON file to write (default out/bench_TARGET.json)")
     p.add_argument("--quick", action="store_true", help="short run (CI smoke test)")
     p.add_argument("--duration-s", type=float, default=60.0, help="closed-loop run length for 'controllers', s")
@@ -214,6 +215,10 @@ def run(args: argparse.Namespace) -> int:
         from studies.campaign import bench as campaign_bench
 
         return campaign_bench.run(args)
+    if args.target == "wire":
+        from studies import bench_wire
+
+        return bench_wire.run(args)
     if args.target == "soak":
         from studies import bench_soak
 
