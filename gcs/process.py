@@ -16,13 +16,24 @@ Clocks:
   sensor sample arrives for ``sim_watchdog_s`` of wall time, the clock follows the wall clock, so the
   stale-estimate failsafe still fires. The vehicle status is re-fed every tick while it is younger
   than ``link_timeout_s`` of wall time (the bridge reports at about 2 Hz of wall time, which is many
-  simulated seconds when lockstep runs fast).
+  simulated seconds when lockstep runs fast). An operator message stamped in simulated time ahead of the
+  clock (a stamp below :data:`SIM_STAMP_LIMIT_NS`; an operator's UNIX stamps are far above it) waits
+  until the clock gets there and applies just before that tick, so a scripted mission acts at the same
+  simulated instant run after run (``studies.lockstep_check``).
+  Two more things make a lockstep run repeat exactly. The tick of period k waits (up to
+  :data:`SIM_GATE_WALL_S` of wall time) for the bridge's IMU sample that ends the period, when IMU samples
+  flow: everything the bridge forwarded of the period (the vehicle's armed report, ...) came before it on
+  the same session, and VICON, which comes straight from the emulator, would otherwise win or lose that
+  race by chance. And a station that commands no force this tick (disarmed) sends a zero
+  ``ForceCommand`` with controller "" (a pacing setpoint; a disarmed vehicle ignores it), so the lockstep
+  emulator keeps in step with it instead of pacing itself on its wall-clock timeout.
 """
 
 from __future__ import annotations
 
 import collections
 import contextlib
+import heapq
 import json
 import logging
 import math
@@ -38,6 +49,7 @@ from typing import Any
 from blimp import wire
 from blimp.wire import (
     AltimeterSample,
+    ForceCommand,
     GpsFix,
     ImuSample,
     OperatorCommand,
@@ -59,6 +71,12 @@ INPUTS: dict[str, type] = {
     OperatorTargets.TOPIC: OperatorTargets,
     OperatorCommand.TOPIC: OperatorCommand,
 }
+
+
+SIM_GATE_WALL_S = 0.5
+"""Clock "sim": longest wall wait of a tick for the bridge's IMU sample that ends the period, s."""
+SIM_STAMP_LIMIT_NS = 365 * 86_400 * 10**9
+"""Clock "sim": operator stamps below this (a year) are simulated time, above it UNIX time (now)."""
 
 
 @dataclass(frozen=True)
@@ -121,6 +139,13 @@ class GcsProcess:
         self._status: VehicleStatus | None = None
         self._status_wall = -math.inf
         self.late_ticks = 0
+        self._imu_stamp_ns = -1
+        self._imu_interval_ns = 0
+        self._imu_wall = -math.inf
+        self._gate_since: float | None = None
+        self._held: collections.deque[tuple[str, bytes, bool, int]] = collections.deque()
+        self._scheduled: list[tuple[int, int, OperatorTargets | OperatorCommand]] = []
+        """Clock "sim": operator messages stamped ahead of the clock (stamp, arrival order, message)."""
 
     def stop(self) -> None:
         self._stop.set()
@@ -178,6 +203,11 @@ class GcsProcess:
                     shift = self._vicon_lead_ns
                 else:  # IMU: the clock outdoors; one period behind when VICON drives it
                     shift = 0 if self.config.estimator_source == "gps_imu" else -self.period_ns
+                    if msg.stamp_ns > self._imu_stamp_ns:
+                        if self._imu_stamp_ns >= 0:
+                            self._imu_interval_ns = msg.stamp_ns - self._imu_stamp_ns
+                        self._imu_stamp_ns = msg.stamp_ns
+                    self._imu_wall = time.monotonic()
                 self._advance_clock(msg.stamp_ns + shift)
                 self._last_sensor_wall = time.monotonic()
             rx = msg.stamp_ns if sim else rx_mono_ns
@@ -197,9 +227,17 @@ class GcsProcess:
         if isinstance(msg, VehicleStatus):
             self._status, self._status_wall = msg, time.monotonic()
             st.on_vehicle_status(msg, now, replay)
-        elif isinstance(msg, OperatorTargets):
+        elif isinstance(msg, OperatorTargets | OperatorCommand):
+            if sim and now < msg.stamp_ns < SIM_STAMP_LIMIT_NS:  # for a simulated instant still to come
+                heapq.heappush(self._scheduled, (msg.stamp_ns, len(self._scheduled), msg))
+                return
+            self._operate(msg, now, replay)
+
+    def _operate(self, msg: OperatorTargets | OperatorCommand, now: int, replay: bool = False) -> None:
+        st = self.station
+        if isinstance(msg, OperatorTargets):
             self.publish(st.on_targets(msg, now, replay))
-        elif isinstance(msg, OperatorCommand):
+        else:
             log.info("operator command %s %r from %r", msg.action, msg.argument, msg.operator)
             self.publish(st.on_command(msg, now, replay))
 
@@ -220,21 +258,52 @@ class GcsProcess:
         if self._clock_ns is None or t_ns > self._clock_ns:
             self._clock_ns = t_ns
             self._last_sensor_clock_ns = t_ns
-        if self._next_tick_ns is None:
-            self._next_tick_ns = -(-t_ns // self.period_ns) * self.period_ns
+        if self._next_tick_ns is None:  # the first tick after simulated time 0, whichever sensor came first
+            self._next_tick_ns = max(-(-t_ns // self.period_ns) * self.period_ns, self.period_ns)
 
     def _drain(self) -> None:
         items = self.inbox.items
-        sim = self.config.clock == "sim"
-        while items:
-            self._dispatch(*items.popleft())
-            if sim:
-                self._sim_step()  # tick as soon as a sample crosses the period, before later samples
+        if self.config.clock != "sim":
+            while items:
+                self._dispatch(*items.popleft())
+            return
+        held = self._held
+        while items or (held and not self._tick_due()):
+            if held and not self._tick_due():  # the tick ran: the VICON frames it waited behind, in order
+                self._dispatch(*held.popleft())
+            else:
+                item = items.popleft()
+                if item[0] == ViconMarkers.TOPIC and self._tick_due():
+                    held.append(item)  # a tick waits for the bridge: later frames must not reach it first
+                    continue
+                self._dispatch(*item)
+            self._sim_step()  # tick as soon as a sample crosses the period, before later samples
+
+    def _tick_due(self) -> bool:
+        """Clock "sim": a tick is due but waits (for the bridge's IMU sample ending its period)."""
+        return self._next_tick_ns is not None and self._clock_ns is not None and self._clock_ns >= self._next_tick_ns
 
     # -- the loop ---------------------------------------------------------------------------------
 
     def _tick(self, now_ns: int) -> None:
-        self.publish(self.station.tick(now_ns))
+        out = self.station.tick(now_ns)
+        if (self.config.clock == "sim" and not self.station.replay  # (a replayed stream commands nothing)
+                and not any(topic == ForceCommand.TOPIC for topic, _ in out)):
+            out.append((ForceCommand.TOPIC, ForceCommand(now_ns, (0.0, 0.0, 0.0), "", True)))  # pacing (docstring)
+        self.publish(out)
+
+    def _bridge_behind(self, t_ns: int, wall: float) -> bool:
+        """Clock "sim": whether tick ``t_ns`` should still wait for the bridge's IMU sample ending its period."""
+        live = wall - self._imu_wall <= self.config.sim_watchdog_s and self._imu_interval_ns > 0
+        if not live or self._imu_stamp_ns > t_ns - self._imu_interval_ns:
+            self._gate_since = None
+            return False
+        if self._gate_since is None:
+            self._gate_since = wall
+        if wall - self._gate_since > SIM_GATE_WALL_S:
+            self._gate_since = None
+            return False
+        return True
 
     def run(self) -> int:
         start = time.monotonic()
@@ -265,7 +334,7 @@ class GcsProcess:
                 self.inbox.wake.clear()
                 self._drain()
                 self._sim_step()
-                if not self.inbox.items:
+                if not self.inbox.items and not (self._held and not self._tick_due()):
                     self.inbox.wake.wait(0.02)
         self._status_line()
         return 0
@@ -280,6 +349,11 @@ class GcsProcess:
             return
         while self._clock_ns >= self._next_tick_ns:
             t = self._next_tick_ns
+            if self._bridge_behind(t, wall):
+                return
+            while self._scheduled and self._scheduled[0][0] <= t:
+                stamp, _, msg = heapq.heappop(self._scheduled)
+                self._operate(msg, stamp)
             if self._status is not None and wall - self._status_wall <= self.config.supervisor.link_timeout_s:
                 self.station.on_vehicle_status(self._status, t)
             self._tick(t)
