@@ -11,7 +11,9 @@ from __future__ import annotations
 import argparse
 import importlib
 import logging
+import os
 import sys
+from pathlib import Path
 
 # subcommand name -> module providing add_parser(subparsers) and run(args)
 SUBCOMMANDS = {
@@ -130,6 +132,16 @@ def main(argv: list[str] | None = None) -> int:
     from blimp.zenoh_session import ZenohConnectError
 
     try:
+        profile_dir = os.environ.get("BLIMP_PROFILE_DIR")
+        if profile_dir:  # a cProfile of this process, written when run returns (bench soak --profile)
+            import cProfile
+
+            with cProfile.Profile() as prof:
+                try:
+                    return int(module.run(args) or 0)
+                finally:
+                    Path(profile_dir).mkdir(parents=True, exist_ok=True)
+                    prof.dump_stats(Path(profile_dir) / f"{args.command}-{os.getpid()}.prof")
         return int(module.run(args) or 0)
     except KeyboardInterrupt:
         return 130

@@ -38,6 +38,9 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
     p.add_argument("--controllers", metavar="A,B", help="controllers to build (comma separated)")
     p.add_argument("--rate-hz", type=float, metavar="HZ", help="control rate, 1..50 Hz (default 10)")
     p.add_argument("--clock", choices=("realtime", "sim"), help="loop clock (default realtime)")
+    p.add_argument("--repeatable", action="store_true",
+                   help="clock sim: a lockstep run that repeats exactly (each tick waits for the bridge's IMU sample "
+                   "ending its period; zero pacing setpoints while disarmed)")
     add_zenoh_arguments(p, unset_defaults=True)
     add_duration_argument(p)
     p.add_argument("--stats-out", metavar="FILE", help="write step times, transitions and arrivals (JSON) at exit")
@@ -86,5 +89,6 @@ def run(args: argparse.Namespace) -> int:
         sys.stderr.write(f"blimp gcs: {exc}\n")
         return 2
     opts = ProcessOptions(mode=args.mode, connect=tuple(args.connect or ()), listen=tuple(args.listen or ()),
-                          duration_s=args.duration, stats_out=args.stats_out, zenoh_config=args.zenoh_config)
+                          duration_s=args.duration, stats_out=args.stats_out, zenoh_config=args.zenoh_config,
+                          repeatable=bool(getattr(args, "repeatable", False)))
     return run_gcs(cfg, opts)

@@ -20,7 +20,9 @@ Clocks:
   clock (a stamp below :data:`SIM_STAMP_LIMIT_NS`; an operator's UNIX stamps are far above it) waits
   until the clock gets there and applies just before that tick, so a scripted mission acts at the same
   simulated instant run after run (``studies.lockstep_check``).
-  Two more things make a lockstep run repeat exactly. The tick of period k waits (up to
+  With ``--repeatable`` (``ProcessOptions.repeatable``) two more things make a lockstep run repeat
+  exactly (off by default: the start of tests/test_gcs_e2e.py's flight got slower with them, so that its
+  link timed out once before arming; see docs/architecture.md). The tick of period k waits (up to
   :data:`SIM_GATE_WALL_S` of wall time) for the bridge's IMU sample that ends the period, when IMU samples
   flow: everything the bridge forwarded of the period (the vehicle's armed report, ...) came before it on
   the same session, and VICON, which comes straight from the emulator, would otherwise win or lose that
@@ -95,6 +97,9 @@ class ProcessOptions:
     status_period_s: float = 1.0
     zenoh_config: str | None = None
     """Zenoh JSON5 config file under the session (TLS, credentials; blimp.zenoh_session.session_config)."""
+    repeatable: bool = False
+    """Clock "sim": tick in an order that repeats run after run (``--repeatable``: the IMU gate and the
+    pacing setpoints of the module docstring)."""
 
 
 class _Inbox:
@@ -287,14 +292,16 @@ class GcsProcess:
 
     def _tick(self, now_ns: int) -> None:
         out = self.station.tick(now_ns)
-        if (self.config.clock == "sim" and not self.station.replay  # (a replayed stream commands nothing)
+        if (self.config.clock == "sim" and self.options.repeatable
+                and not self.station.replay  # (a replayed stream commands nothing)
                 and not any(topic == ForceCommand.TOPIC for topic, _ in out)):
             out.append((ForceCommand.TOPIC, ForceCommand(now_ns, (0.0, 0.0, 0.0), "", True)))  # pacing (docstring)
         self.publish(out)
 
     def _bridge_behind(self, t_ns: int, wall: float) -> bool:
         """Clock "sim": whether tick ``t_ns`` should still wait for the bridge's IMU sample ending its period."""
-        live = wall - self._imu_wall <= self.config.sim_watchdog_s and self._imu_interval_ns > 0
+        live = (self.options.repeatable and wall - self._imu_wall <= self.config.sim_watchdog_s
+                and self._imu_interval_ns > 0)
         if not live or self._imu_stamp_ns > t_ns - self._imu_interval_ns:
             self._gate_since = None
             return False

@@ -198,6 +198,7 @@ def add_parser(subparsers: Any) -> None:
                    help="simulated run length for 'soak', s (default 3600; --quick 120)")
     p.add_argument("--wall-limit-s", type=float, default=None, help="'soak': stop after this much wall time, s")
     p.add_argument("--web", action="store_true", help="'soak': also run the web UI and report its memory")
+    p.add_argument("--profile", metavar="DIR", help="'soak': cProfile every process into DIR and print the top")
 
 
 def run(args: argparse.Namespace) -> int:

@@ -110,16 +110,18 @@ class _Operator(OperatorClient):
 
 def run_soak(sim_seconds: float, workdir: Path, wall_limit_s: float | None = None,
              progress: Callable[[str], None] | None = None, progress_period_s: float = 60.0,
-             with_web: bool = False) -> dict[str, Any]:
+             with_web: bool = False, profile_dir: Path | None = None) -> dict[str, Any]:
     """Run the soak; return the figures (see the module docstring). ``progress`` gets one line every
     ``progress_period_s`` wall seconds: simulated seconds flown, speed, supervisor state, total RSS.
-    ``with_web``: also run ``blimp web`` (the operator's dashboard, a zenoh client) and report its memory."""
+    ``with_web``: also run ``blimp web`` (the operator's dashboard, a zenoh client) and report its memory.
+    ``profile_dir``: every process writes a cProfile of its main thread there (``BLIMP_PROFILE_DIR``)."""
     endpoint = f"tcp/127.0.0.1:{free_port('tcp')}"
     udp = free_port("udp")
     zc = ["--connect", endpoint, "--mode", "client", "--vehicle-id", VEHICLE]
     emu_cfg = workdir / "emulator.toml"
     emu_cfg.write_text("[emulator]\ncontrol_period_s = 0.02\n")
-    launcher = Launcher(workdir, stop_grace_s=10.0)
+    launcher = Launcher(workdir, stop_grace_s=10.0,
+                        env={"BLIMP_PROFILE_DIR": str(profile_dir)} if profile_dir is not None else None)
     procs: dict[str, Child] = {}
 
     def start(name: str, argv: list[str], ready: str | None) -> None:
@@ -246,6 +248,23 @@ def format_report(r: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
+def profile_report(profile_dir: Path, top: int = 12) -> str:
+    """The functions with the most own time in each process's profile (``--profile DIR``)."""
+    import io
+    import pstats
+
+    lines = []
+    for path in sorted(profile_dir.glob("*.prof")):
+        buf = io.StringIO()
+        stats = pstats.Stats(str(path), stream=buf)
+        lines.append(f"== {path.name}: {stats.total_tt:.1f} s in the main thread")  # type: ignore[attr-defined]
+        stats.sort_stats("tottime").print_stats(top)
+        text = buf.getvalue().splitlines()
+        head = next((i for i, ln in enumerate(text) if "ncalls" in ln), len(text))
+        lines += [ln for ln in text[head:] if ln.strip()][:top + 1]
+    return "\n".join(lines)
+
+
 def _interrupt(signum: int, frame: Any) -> None:
     raise KeyboardInterrupt(f"signal {signum}")
 
@@ -258,8 +277,11 @@ def run(args: argparse.Namespace) -> int:
     with tempfile.TemporaryDirectory(prefix="blimp-soak-") as tmp:
         r = run_soak(sim_s, Path(tmp), wall_limit_s=getattr(args, "wall_limit_s", None),
                      progress=lambda line: print(line, file=sys.stderr, flush=True),  # noqa: T201
-                     progress_period_s=min(60.0, max(5.0, sim_s / 12.0)), with_web=getattr(args, "web", False))
+                     progress_period_s=min(60.0, max(5.0, sim_s / 12.0)), with_web=getattr(args, "web", False),
+                     profile_dir=Path(args.profile) if getattr(args, "profile", None) else None)
     print(format_report(r))  # noqa: T201 - the benchmark's output
+    if getattr(args, "profile", None):
+        print(profile_report(Path(args.profile)))  # noqa: T201
     out = Path(args.out) if args.out else Path("out/bench_soak.json")
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps(r, indent=1))

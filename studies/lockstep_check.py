@@ -1,6 +1,6 @@
 """Is a lockstep run of the whole stack deterministic? Fly the same short mission twice and compare.
 
-:func:`fly` starts ``blimp router``, ``blimp log record``, ``blimp bridge``, ``blimp gcs --clock sim`` and
+:func:`fly` starts ``blimp router``, ``blimp log record``, ``blimp bridge``, ``blimp gcs --clock sim --repeatable`` and
 ``blimp emulator --clock lockstep --seed S --duration D`` (real processes through :mod:`stack.launcher`)
 and is the operator: before the emulator starts it takes the control lock, sends the targets and an
 ``arm`` stamped at simulated time ``arm_at_s`` (the station applies an operator message stamped ahead of
@@ -52,8 +52,8 @@ def fly(workdir: Path, sim_seconds: float = 8.0, seed: int = 5, rate_hz: float =
                                     "--connect", endpoint, "--mode", "client"], ready="recording", timeout_s=90)
         launcher.start("bridge", [*blimp, "bridge", "--mavlink", f"udpin:127.0.0.1:{udp}", *zc],
                        ready="bridge ready", timeout_s=90)
-        launcher.start("gcs", [*blimp, "gcs", "--clock", "sim", "--rate-hz", f"{rate_hz:g}", "--controller", "pid",
-                               "--controllers", "pid", *zc], ready="gcs ready", timeout_s=120)
+        launcher.start("gcs", [*blimp, "gcs", "--clock", "sim", "--repeatable", "--rate-hz", f"{rate_hz:g}",
+                               "--controller", "pid", "--controllers", "pid", *zc], ready="gcs ready", timeout_s=120)
         with OperatorClient(endpoint, VEHICLE, OPERATOR) as op:
             deadline = time.monotonic() + 30.0
             while True:  # the lock, then the targets and the stamped arm, all before simulated time starts

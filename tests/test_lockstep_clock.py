@@ -2,9 +2,9 @@
 lockstep run repeat (issue 15, determinism; the end-to-end check is test_lockstep_determinism_e2e.py).
 
 * an operator message stamped in simulated time ahead of the clock applies just before that tick;
-* a station that commands no force sends a zero pacing ``ForceCommand`` (controller "") every tick;
-* while IMU samples flow, a tick waits for the IMU sample that ends its period, and VICON frames that
-  arrive meanwhile wait behind it (they must not reach the estimator before the tick).
+* with ``repeatable``: a station that commands no force sends a zero pacing ``ForceCommand`` (controller
+  "") every tick; while IMU samples flow, a tick waits for the IMU sample that ends its period, and VICON
+  frames that arrive meanwhile wait behind it (they must not reach the estimator before the tick).
 """
 
 from __future__ import annotations
@@ -24,9 +24,10 @@ from plant_emulator.sim import PlantConfig, PlantSimulator
 T = 100_000_000  # control period at the default 10 Hz, ns
 
 
-def _process() -> tuple[GcsProcess, PlantSimulator]:
+def _process(repeatable: bool = True) -> tuple[GcsProcess, PlantSimulator]:
     cfg = GcsConfig(controllers=("pid",), clock="sim")
-    proc = GcsProcess(cfg, ProcessOptions(), make_station(cfg, controllers={"pid": build_controller("pid")}))
+    proc = GcsProcess(cfg, ProcessOptions(repeatable=repeatable),
+                      make_station(cfg, controllers={"pid": build_controller("pid")}))
     return proc, PlantSimulator(PlantConfig(seed=4, initial_altitude_m=1.0))
 
 
@@ -96,4 +97,11 @@ def test_a_replayed_stream_gets_no_pacing_setpoints() -> None:
         if isinstance(m, ViconMarkers):
             proc.inbox.items.append((m.TOPIC, wire.encode(m), True, 0))
     proc._drain()
+    assert proc.station.stats.ticks == 3 and not [m for t, m in proc.unpublished if t == ForceCommand.TOPIC]
+
+
+def test_without_repeatable_the_clock_neither_waits_nor_paces() -> None:
+    proc, sim = _process(repeatable=False)
+    msgs = _messages(sim, 3)
+    _put(proc, [m for m in msgs if isinstance(m, ViconMarkers)])  # no IMU at all: nothing to wait for
     assert proc.station.stats.ticks == 3 and not [m for t, m in proc.unpublished if t == ForceCommand.TOPIC]

@@ -1,15 +1,15 @@
 """Two lockstep runs of the whole stack, same mission and seed: the same force commands, the same payloads.
 
-Real processes over real sockets (router, recorder, bridge, gcs ``--clock sim``, emulator ``--clock
-lockstep``; ``studies.lockstep_check.fly``): 6 simulated seconds at 50 Hz, armed at 2 s (an operator
-``arm`` stamped in simulated time), a climb to 1.5 m. Compared from the recorded MCAP logs:
+Real processes over real sockets (router, recorder, bridge, gcs ``--clock sim --repeatable``, emulator
+``--clock lockstep``; ``studies.lockstep_check.fly``): 6 simulated seconds at 50 Hz, armed at 2 s (an
+operator ``arm`` stamped in simulated time), a climb to 1.5 m. Compared from the recorded MCAP logs:
 
 * every force command (300 each: zero pacing setpoints while disarmed, then the PID's) identical;
 * every VICON frame identical;
 * from the arming on, every payload of the station's topics and of the vehicle's sensors identical
-  (wall-clock fields masked: ``solve_time_ms``, ``deadline_misses``). Before it, the start-up second still differs by chance
-  (docs/architecture.md, "Lockstep determinism"); the GPS stamps (the bridge extrapolates the vehicle's
-  clock with its wall clock) and the bridge's ``vehicle/status`` (ages, counts) are left out.
+  (wall-clock fields masked: ``solve_time_ms``, ``deadline_misses``). Before it, the start-up second
+  still differs by chance (docs/architecture.md, "Lockstep determinism"); the GPS stamps (the bridge
+  extrapolates the vehicle's clock with its wall clock) and ``vehicle/status`` (ages, counts) are left out.
 """
 
 from __future__ import annotations
