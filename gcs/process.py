@@ -56,6 +56,7 @@ from blimp.wire import (
     ImuSample,
     OperatorCommand,
     OperatorTargets,
+    VehicleCommand,
     VehicleStatus,
     ViconMarkers,
 )
@@ -74,6 +75,8 @@ INPUTS: dict[str, type] = {
     OperatorCommand.TOPIC: OperatorCommand,
 }
 
+
+_COMMAND_TOPICS = (ForceCommand.TOPIC, VehicleCommand.TOPIC)
 
 SIM_GATE_WALL_S = 0.5
 """Clock "sim": longest wall wait of a tick for the bridge's IMU sample that ends the period, s."""
@@ -291,7 +294,9 @@ class GcsProcess:
     # -- the loop ---------------------------------------------------------------------------------
 
     def _tick(self, now_ns: int) -> None:
-        out = self.station.tick(now_ns)
+        # the vehicle's commands first (their order kept): a lockstep emulator computes its next period
+        # while the estimate, the Foxglove views and the status go out (about 0.3 ms per put on a busy machine)
+        out = sorted(self.station.tick(now_ns), key=lambda o: o[0] not in _COMMAND_TOPICS)
         if (self.config.clock == "sim" and self.options.repeatable
                 and not self.station.replay  # (a replayed stream commands nothing)
                 and not any(topic == ForceCommand.TOPIC for topic, _ in out)):

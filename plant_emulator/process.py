@@ -73,6 +73,27 @@ def _arrival(ancdata: list[tuple[int, int, bytes]], now: float) -> float:
     return now
 
 
+LOCKSTEP_DATAGRAM_BYTES = 1400
+"""Lockstep: a period's telemetry goes out as MAVLink packets back to back in datagrams of at most this
+size (every receiver here parses several packets per datagram), not one datagram per packet: each
+datagram is a wake-up of the bridge, about 0.1 ms on a busy 2-core machine, 5 per period at 50 Hz."""
+
+
+def coalesce(packets: Iterable[bytes], limit: int = LOCKSTEP_DATAGRAM_BYTES) -> list[bytes]:
+    """The packets in order, joined into as few datagrams of at most ``limit`` bytes as fit (a longer packet
+    travels alone)."""
+    out: list[bytes] = []
+    cur = bytearray()
+    for p in packets:
+        if cur and len(cur) + len(p) > limit:
+            out.append(bytes(cur))
+            cur.clear()
+        cur += p
+    if cur:
+        out.append(bytes(cur))
+    return out
+
+
 SILENT_TIMEOUTS_BEFORE_REALTIME = 4
 """Lockstep: after this many wall timeouts in a row without a setpoint the GCS counts as silent and
 time moves at about real-time pace (about 1 s at the default 0.25 s timeout)."""
@@ -367,7 +388,7 @@ class Emulator:
             else:
                 out.extend(self.vehicle.poll(t_ns))
             self._publish(step_msgs)
-        self.link.send(out)
+        self.link.send(coalesce(out) if self.config.clock == "lockstep" else out)
 
     def _publish(self, msgs: Iterable[Any]) -> None:
         if self.publisher is None:

@@ -199,6 +199,8 @@ def add_parser(subparsers: Any) -> None:
     p.add_argument("--wall-limit-s", type=float, default=None, help="'soak': stop after this much wall time, s")
     p.add_argument("--web", action="store_true", help="'soak': also run the web UI and report its memory")
     p.add_argument("--profile", metavar="DIR", help="'soak': cProfile every process into DIR and print the top")
+    p.add_argument("--rate-hz", type=float, default=None, help="'soak': control rate of the gcs and period of the "
+                   "lockstep emulator (default 50 Hz)")
 
 
 def run(args: argparse.Namespace) -> int:

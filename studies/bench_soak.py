@@ -110,7 +110,7 @@ class _Operator(OperatorClient):
 
 def run_soak(sim_seconds: float, workdir: Path, wall_limit_s: float | None = None,
              progress: Callable[[str], None] | None = None, progress_period_s: float = 60.0,
-             with_web: bool = False, profile_dir: Path | None = None) -> dict[str, Any]:
+             with_web: bool = False, profile_dir: Path | None = None, rate_hz: float = 50.0) -> dict[str, Any]:
     """Run the soak; return the figures (see the module docstring). ``progress`` gets one line every
     ``progress_period_s`` wall seconds: simulated seconds flown, speed, supervisor state, total RSS.
     ``with_web``: also run ``blimp web`` (the operator's dashboard, a zenoh client) and report its memory.
@@ -119,7 +119,7 @@ def run_soak(sim_seconds: float, workdir: Path, wall_limit_s: float | None = Non
     udp = free_port("udp")
     zc = ["--connect", endpoint, "--mode", "client", "--vehicle-id", VEHICLE]
     emu_cfg = workdir / "emulator.toml"
-    emu_cfg.write_text("[emulator]\ncontrol_period_s = 0.02\n")
+    emu_cfg.write_text(f"[emulator]\ncontrol_period_s = {1.0 / rate_hz!r}\n")
     launcher = Launcher(workdir, stop_grace_s=10.0,
                         env={"BLIMP_PROFILE_DIR": str(profile_dir)} if profile_dir is not None else None)
     procs: dict[str, Child] = {}
@@ -136,7 +136,7 @@ def run_soak(sim_seconds: float, workdir: Path, wall_limit_s: float | None = Non
         start("recorder", [*blimp, "log", "record", "--vehicle-id", VEHICLE, "--out", str(workdir / "soak.mcap"),
                            "--connect", endpoint, "--mode", "client"], "recording")
         start("bridge", [*blimp, "bridge", "--mavlink", f"udpin:127.0.0.1:{udp}", *zc], "bridge ready")
-        start("gcs", [*blimp, "gcs", "--clock", "sim", "--rate-hz", "50", "--controller", "pid",
+        start("gcs", [*blimp, "gcs", "--clock", "sim", "--rate-hz", f"{rate_hz:g}", "--controller", "pid",
                       "--controllers", "pid", "--stats-out", str(workdir / "gcs_stats.json"), *zc], "gcs ready")
         if with_web:
             start("web", [*blimp, "web", "--port", str(free_port("tcp")), *zc], "web ready")
@@ -145,6 +145,7 @@ def run_soak(sim_seconds: float, workdir: Path, wall_limit_s: float | None = Non
                            f"udpout:127.0.0.1:{udp}", "--vehicle-id", VEHICLE, "--zenoh-connect", endpoint,
                            "--zenoh-mode", "client", "--seed", "5", "--duration", str(sim_seconds + 600.0)], None)
         t_start_sim: float | None = None
+        wall_armed = math.nan
         k = 0
         target_since = 0.0
         next_sample = time.monotonic()
@@ -170,6 +171,7 @@ def run_soak(sim_seconds: float, workdir: Path, wall_limit_s: float | None = Non
             if st is not None and st.state == "armed":
                 if t_start_sim is None:
                     t_start_sim, target_since = sim, sim
+                    wall_armed = now
                     op.target(LOOP_NED_M[k])
                 at = est is not None and math.dist(est.position_ned_m, LOOP_NED_M[k]) < 0.4
                 if (at and sim - target_since > 10.0) or sim - target_since > TARGET_DWELL_SIM_S:
@@ -190,7 +192,9 @@ def run_soak(sim_seconds: float, workdir: Path, wall_limit_s: float | None = Non
             if t_start_sim is not None and sim - t_start_sim >= sim_seconds:
                 break
             time.sleep(0.02)
-        wall = time.monotonic() - t_wall0
+        t_end = time.monotonic()
+        wall = t_end - t_wall0
+        wall_flying = t_end - wall_armed
         sim_flown = 0.0 if t_start_sim is None else op.sim_s() - t_start_sim
     finally:
         if op is not None:
@@ -216,8 +220,10 @@ def run_soak(sim_seconds: float, workdir: Path, wall_limit_s: float | None = Non
     stats_path = workdir / "gcs_stats.json"
     gcs_stats = json.loads(stats_path.read_text()) if stats_path.exists() else {}
     return {
-        "sim_seconds_requested": sim_seconds, "sim_seconds_flown": sim_flown, "wall_s": wall,
+        "sim_seconds_requested": sim_seconds, "rate_hz": rate_hz, "sim_seconds_flown": sim_flown, "wall_s": wall,
         "speed_x_realtime": sim_flown / wall if wall > 0 else math.nan,
+        "speed_flying_x_realtime": sim_flown / wall_flying if wall_flying > 0 else math.nan,
+        "wall_flying_s": wall_flying,
         "samples": len(samples), "memory": memory,
         "command_latency_ms": {"n": len(lat), "first_10pct_median": lat_first, "last_10pct_median": lat_last,
                                "drift": lat_last - lat_first,
@@ -233,7 +239,8 @@ def run_soak(sim_seconds: float, workdir: Path, wall_limit_s: float | None = Non
 
 def format_report(r: dict[str, Any]) -> str:
     lines = [f"soak: {r['sim_seconds_flown']:.0f} simulated s in {r['wall_s']:.0f} wall s "
-             f"({r['speed_x_realtime']:.1f}x real time), {r['samples']} RSS samples"]
+             f"({r['speed_x_realtime']:.1f}x real time; {r['speed_flying_x_realtime']:.1f}x from the first arming, "
+             f"start-up excluded), {r['samples']} RSS samples"]
     for name, m in r["memory"].items():
         lines.append(f"  {name:9s} RSS {m['rss_first_mb']:7.1f} -> {m['rss_last_mb']:7.1f} MB "
                      f"(max {m['rss_max_mb']:.1f})"
@@ -278,7 +285,8 @@ def run(args: argparse.Namespace) -> int:
         r = run_soak(sim_s, Path(tmp), wall_limit_s=getattr(args, "wall_limit_s", None),
                      progress=lambda line: print(line, file=sys.stderr, flush=True),  # noqa: T201
                      progress_period_s=min(60.0, max(5.0, sim_s / 12.0)), with_web=getattr(args, "web", False),
-                     profile_dir=Path(args.profile) if getattr(args, "profile", None) else None)
+                     profile_dir=Path(args.profile) if getattr(args, "profile", None) else None,
+                     rate_hz=getattr(args, "rate_hz", None) or 50.0)
     print(format_report(r))  # noqa: T201 - the benchmark's output
     if getattr(args, "profile", None):
         print(profile_report(Path(args.profile)))  # noqa: T201
