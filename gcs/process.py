@@ -78,8 +78,9 @@ INPUTS: dict[str, type] = {
 
 _COMMAND_TOPICS = (ForceCommand.TOPIC, VehicleCommand.TOPIC)
 
-SIM_GATE_WALL_S = 0.5
-"""Clock "sim": longest wall wait of a tick for the bridge's IMU sample that ends the period, s."""
+SIM_GATE_WALL_S = 1.0
+"""Clock "sim": longest wall wait of a tick for the bridge's IMU sample that ends the period, s (as long as the
+IMU counts as flowing: ``sim_watchdog_s``, 1 s by default; a loaded machine delayed it past 0.5 s)."""
 SIM_STAMP_LIMIT_NS = 365 * 86_400 * 10**9
 """Clock "sim": operator stamps below this (a year) are simulated time, above it UNIX time (now)."""
 
