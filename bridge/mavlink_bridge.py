@@ -12,7 +12,8 @@ I/O loop, :mod:`bridge.process`, passes ``time.monotonic_ns()`` minus its start)
   a loss brings the link back (counted in ``link_recoveries``), and the stream requests are sent again.
 * **Telemetry** → wire messages, stamped with the *vehicle's* time fields (the emulator sends simulated
   time since its start, so VICON markers and the IMU share one time base):
-  HIGHRES_IMU → :class:`~blimp.wire.ImuSample` (``time_usec``), GPS_RAW_INT → :class:`~blimp.wire.GpsFix`
+  HIGHRES_IMU → :class:`~blimp.wire.ImuSample` (``time_usec``) and, when its ``fields_updated`` bits 6-8
+  say so, :class:`~blimp.wire.MagnetometerSample` (same stamp), GPS_RAW_INT → :class:`~blimp.wire.GpsFix`
   (``valid_at_ns`` = ``time_usec``, the measurement instant; ``stamp_ns`` = the vehicle's clock when the
   fix arrived, see :meth:`MavlinkBridge.vehicle_clock_ns`), DISTANCE_SENSOR (downward) →
   :class:`~blimp.wire.AltimeterSample` (``time_boot_ms``), ATTITUDE → :class:`~blimp.wire.VehicleAttitude`
@@ -26,6 +27,11 @@ I/O loop, :mod:`bridge.process`, passes ``time.monotonic_ns()`` minus its start)
   too), resent every ``command_retry_s`` until a COMMAND_ACK or ``command_attempts`` tries.
 * **Signing**: with a key, everything sent is signed and unsigned or wrongly signed frames are rejected
   (counted as ``unsigned`` / ``bad_signature``). Malformed datagrams are counted, never raised.
+* **Ground stations beside it** (``forward_peers``, :mod:`bridge.forwarding`): every frame accepted from the
+  vehicle is also given out for the forward endpoints (:attr:`Output.forward`, byte for byte), except those
+  addressed to the bridge; a peer's datagrams (:meth:`MavlinkBridge.receive_peer`) reach the vehicle only
+  signed as the link requires and only if they change nothing that flies; refusals are answered to that
+  peer (:attr:`Output.to_peers`) and counted in :attr:`MavlinkBridge.refusals` as ``peer:REASON``.
 """
 
 from __future__ import annotations
@@ -42,6 +48,7 @@ from pymavlink.dialects.v20 import common as mavlink2
 from blimp import vehicle_link as vl
 from blimp import wire
 from blimp.zenoh_session import is_replay
+from bridge import forwarding
 
 log = logging.getLogger(__name__)
 
@@ -49,6 +56,8 @@ M = mavlink2
 FORCE_DISARM_MAGIC = 21196
 """param2 of MAV_CMD_COMPONENT_ARM_DISARM that disarms even in the air."""
 UINT16_MAX = 65535
+HIGHRES_IMU_MAG_BITS = 0b111000000
+"""HIGHRES_IMU ``fields_updated`` bits of xmag, ymag, zmag: the message carries a new magnetometer reading."""
 DEFAULT_STREAM_RATES_HZ: dict[str, float] = {
     "HIGHRES_IMU": 100.0,
     "ATTITUDE": 50.0,
@@ -97,6 +106,8 @@ class BridgeSettings:
     signing_link_id: int = 1
     signing_timestamp0: int = 0
     """Signing timestamp (10 µs units since 2015) at ``now_ns = 0``; the I/O loop gives the wall clock."""
+    forward_peers: int = 0
+    """Number of forward endpoints (other ground stations beside the bridge, :mod:`bridge.forwarding`)."""
 
     def validate(self) -> None:
         """Raise ValueError naming the first bad setting."""
@@ -124,6 +135,8 @@ class BridgeSettings:
             raise ValueError(f"signing key must be 32 bytes, got {len(self.signing_key)}")
         if not 0 <= self.signing_link_id <= 255:
             raise ValueError(f"signing_link_id must be in [0, 255], got {self.signing_link_id}")
+        if self.forward_peers < 0:
+            raise ValueError(f"forward_peers must be >= 0, got {self.forward_peers}")
 
 
 @dataclass
@@ -132,10 +145,16 @@ class Output:
 
     datagrams: list[bytes] = field(default_factory=list)
     messages: list[Any] = field(default_factory=list)
+    forward: list[bytes] = field(default_factory=list)
+    """The vehicle's frames for every forward endpoint (empty without ``forward_peers``)."""
+    to_peers: list[tuple[int, bytes]] = field(default_factory=list)
+    """``(peer index, datagram)``: the bridge's answers to one forward endpoint (refusals)."""
 
     def extend(self, other: Output) -> None:
         self.datagrams.extend(other.datagrams)
         self.messages.extend(other.messages)
+        self.forward.extend(other.forward)
+        self.to_peers.extend(other.to_peers)
 
 
 @dataclass
@@ -164,6 +183,16 @@ class MavlinkBridge:
         self._last_logged: dict[str, int] = {}
         self._outbox: list[bytes] = []
         self._published: list[Any] = []
+        self._forward: list[bytes] = []
+        self._to_peers: list[tuple[int, bytes]] = []
+        self._peer_decoders = []
+        self._proxies: dict[tuple[int, int], Any] = {}
+        for _ in range(settings.forward_peers):  # one parser (and signature check) per endpoint
+            peer_mav = M.MAVLink(None, srcSystem=settings.system_id, srcComponent=settings.component_id)
+            if settings.signing_key is not None:
+                vl.setup_signing(peer_mav, settings.signing_key, settings.signing_link_id, settings.signing_timestamp0)
+            self._peer_decoders.append(vl.DatagramDecoder(peer_mav))
+        self._protected_streams = frozenset(getattr(M, f"MAVLINK_MSG_ID_{name}") for name in settings.stream_rates_hz)
 
         self.vehicle_system: int | None = settings.target_system or None
         self.link_ok = False
@@ -217,6 +246,51 @@ class MavlinkBridge:
                 self._count_reject("handler_error", f"{msg.get_type()}: {type(exc).__name__}: {exc}", now_ns)
         self._update_link(now_ns)
         return self._drain()
+
+    def receive_peer(self, peer: int, datagram: bytes, now_ns: int) -> Output:
+        """Handle one datagram from forward endpoint ``peer``: what may reach the vehicle goes in
+        :attr:`Output.datagrams` (the peer's frames unchanged), refusals are answered in :attr:`Output.to_peers`."""
+        self._tick(now_ns)
+        decoder = self._peer_decoders[peer]
+        if decoder.mav.signing.secret_key is not None:
+            decoder.mav.signing.timestamp = max(decoder.mav.signing.timestamp, self.mav.signing.timestamp)
+        self.counters["peer_rx_datagrams"] += 1
+        result = decoder.decode(datagram)
+        for kind, detail in result.errors:
+            self._refuse("peer", kind, f"{detail} (forward endpoint {peer})", now_ns)
+        for msg in result.messages:
+            try:
+                reason = forwarding.peer_refusal(msg, self._protected_streams, self.vehicle_system)
+            except Exception as exc:  # a malformed field refuses the message, never takes the bridge down
+                self._refuse("peer", "handler_error", f"{msg.get_type()}: {type(exc).__name__}: {exc}", now_ns)
+                continue
+            if reason is None:
+                self._outbox.append(bytes(msg.get_msgbuf()))
+                self.counters["peer_forwarded"] += 1
+                continue
+            self._refuse("peer", reason, f"{msg.get_type()} from {msg.get_srcSystem()}/{msg.get_srcComponent()} "
+                         f"on forward endpoint {peer}", now_ns,
+                         logging.INFO if reason in forwarding.QUIET_REASONS else logging.WARNING)
+            proxy = self._proxy_mav()
+            for reply in forwarding.refusal_replies(proxy, msg, reason):
+                self._to_peers.append((peer, vl.pack(proxy, reply)))
+        return self._drain()
+
+    def _proxy_mav(self) -> Any:
+        """The encoder of answers to peers: in the vehicle's name (system, autopilot component) once it is known,
+        so a ground station that matches a COMMAND_ACK to its target (MAVSDK, QGroundControl) gets the refusal at
+        once instead of timing out; signed with the bridge's key and link id. Its STATUSTEXT says "bridge:"."""
+        system = self.vehicle_system or self.settings.system_id
+        component = self.settings.target_component if self.vehicle_system else self.settings.component_id
+        mav = self._proxies.get((system, component))
+        if mav is None:
+            mav = self._proxies[(system, component)] = M.MAVLink(None, srcSystem=system, srcComponent=component)
+            if self.settings.signing_key is not None:
+                vl.setup_signing(mav, self.settings.signing_key, self.settings.signing_link_id,
+                                 self.mav.signing.timestamp)
+        if mav.signing.secret_key is not None:
+            mav.signing.timestamp = max(mav.signing.timestamp, self.mav.signing.timestamp)
+        return mav
 
     def poll(self, now_ns: int) -> Output:
         """Timers: own heartbeat, link timeout, command retries, periodic status."""
@@ -379,8 +453,8 @@ class MavlinkBridge:
         self._outbox.append(vl.pack(self.mav, msg))
 
     def _drain(self) -> Output:
-        out = Output(self._outbox, self._published)
-        self._outbox, self._published = [], []
+        out = Output(self._outbox, self._published, self._forward, self._to_peers)
+        self._outbox, self._published, self._forward, self._to_peers = [], [], [], []
         self.counters["tx_messages"] += len(out.datagrams)
         return out
 
@@ -395,10 +469,10 @@ class MavlinkBridge:
         self._log_limited(f"rx:{kind}", logging.WARNING,
                           f"rejected datagram ({kind}): {detail} [{self.counters[kind]} so far]", now_ns)
 
-    def _refuse(self, what: str, reason: str, detail: str, now_ns: int) -> None:
+    def _refuse(self, what: str, reason: str, detail: str, now_ns: int, level: int = logging.WARNING) -> None:
         key = f"{what}:{reason}"
         self.refusals[key] += 1
-        self._log_limited(key, logging.WARNING, f"refused {what} ({reason}): {detail} [{self.refusals[key]} so far]",
+        self._log_limited(key, level, f"refused {what} ({reason}): {detail} [{self.refusals[key]} so far]",
                           now_ns)
 
     # ------------------------------------------------------------------------------------------
@@ -464,6 +538,9 @@ class MavlinkBridge:
         if src != self.vehicle_system:
             self.counters["other_system"] += 1
             return
+        if self._peer_decoders and not forwarding.addressed_to(msg, self.settings.system_id,
+                                                               self.settings.component_id):
+            self._forward.append(bytes(msg.get_msgbuf()))
         handler = _HANDLERS.get(kind)
         if handler is None:
             self.counters["ignored"] += 1
@@ -494,6 +571,11 @@ class MavlinkBridge:
         self._published.append(wire.ImuSample(
             stamp_ns=stamp, gyro_frd_rad_s=(float(msg.xgyro), float(msg.ygyro), float(msg.zgyro)),
             accel_frd_m_s2=(float(msg.xacc), float(msg.yacc), float(msg.zacc))))
+        if int(msg.fields_updated) & HIGHRES_IMU_MAG_BITS == HIGHRES_IMU_MAG_BITS:  # a new magnetometer reading
+            field = (float(msg.xmag), float(msg.ymag), float(msg.zmag))
+            if all(math.isfinite(v) for v in field):
+                self.counters["mag"] += 1
+                self._published.append(wire.MagnetometerSample(stamp_ns=stamp, field_frd_gauss=field))
 
     def _on_gps_raw_int(self, msg: Any, now_ns: int) -> None:
         valid_at = int(msg.time_usec) * 1000
@@ -544,8 +626,9 @@ class MavlinkBridge:
             self._publish_status(now_ns)
 
     def _on_command_ack(self, msg: Any, now_ns: int) -> None:
-        if msg.target_system not in (0, self.settings.system_id):
-            return
+        if msg.target_system not in (0, self.settings.system_id) \
+                or msg.target_component not in (0, self.settings.component_id):
+            return  # another ground station's (a forward endpoint's, which may share our system id)
         p = self._pending.get(msg.command)
         result_name = _RESULT_NAMES.get(int(msg.result), str(msg.result))
         if p is None:

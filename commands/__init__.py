@@ -25,20 +25,22 @@ SUBCOMMANDS = {
     "router": "blimp.router_cli",
     "log": "gcs.log_cli",
     "replay": "bridge.replay_cli",
+    "foxglove": "gcs.foxglove_cli",
     "scenario": "studies.scenario_cli",
     "tune": "studies.tune_cli",
     "campaign": "studies.campaign.cli",
     "bench": "studies.bench",
     "link-check": "bridge.link_check",
+    "conformance": "bridge.conformance",
     "hover": "bridge.link_check",  # deprecated name of link-check, registered (hidden) by the same module
 }
 
 GROUPS: tuple[tuple[str, tuple[str, ...]], ...] = (
     ("fly", ("demo", "web", "gcs")),
     ("vehicle links", ("emulator", "bridge", "router")),
-    ("logs", ("log", "replay")),
+    ("logs", ("log", "replay", "foxglove")),
     ("lab", ("scenario", "campaign", "tune", "bench")),
-    ("checks", ("link-check",)),
+    ("checks", ("link-check", "conformance")),
 )
 """How ``blimp --help`` lists the subcommands; a subcommand in no group is not listed (``hover``)."""
 

@@ -39,6 +39,7 @@ from blimp.wire import (
     ForceCommand,
     GpsFix,
     ImuSample,
+    MagnetometerSample,
     OperatorCommand,
     OperatorTargets,
     StateEstimate,
@@ -86,8 +87,9 @@ class GcsConfig:
     """SupervisorStatus rate, Hz (and on every transition)."""
     scene_rate_hz: float = 2.0
     """Foxglove SceneUpdate rate, Hz (pose and transforms go with every estimate)."""
-    foxglove: bool = True
-    """Publish the Foxglove topics."""
+    foxglove: bool = False
+    """Also publish the old Foxglove JSON topics ``foxglove/*`` (vehicle-time stamps, skeleton schemas). Off:
+    Foxglove's own channels come from the wire, in the recorder and in ``blimp foxglove`` (docs/foxglove.md)."""
     use_imu: bool = False
     """Feed the gyro (sensor/imu) to the VICON filter (holds attitude through occlusions). Off by default:
     IMU (through the bridge) and VICON (direct) can arrive out of stamp order, and the filter takes samples
@@ -376,12 +378,12 @@ class Station:
         self.stats.vicon_frames += 1
         if self.gps is not None:
             return
-        est = self.estimator.update(msg)
-        if est is None:
+        healthy = self.estimator.ingest_healthy(msg)
+        if healthy is None:
             return
         self._offset_ns = msg.stamp_ns - rx_ns
-        self._healthy = est.healthy
-        if est.healthy:
+        self._healthy = healthy
+        if healthy:
             self._good_rx_ns = rx_ns
 
     def on_imu(self, msg: ImuSample, rx_ns: int, replay: bool = False) -> None:
@@ -408,14 +410,21 @@ class Station:
         if self.gps is not None:
             self.gps.update_altimeter(msg)
 
+    def on_magnetometer(self, msg: MagnetometerSample, rx_ns: int, replay: bool = False) -> None:
+        self._mark(replay, rx_ns)
+        if self.gps is not None:
+            self.gps.update_magnetometer(msg)
+
     def on_sensor(self, msg: wire.SensorMessage, rx_ns: int, replay: bool = False) -> None:
-        """Any sensor sample, to its ``on_*`` by type (VICON, IMU, GPS, altimeter)."""
+        """Any sensor sample, to its ``on_*`` by type (VICON, IMU, GPS, altimeter, magnetometer)."""
         if isinstance(msg, ViconMarkers):
             self.on_vicon(msg, rx_ns, replay)
         elif isinstance(msg, ImuSample):
             self.on_imu(msg, rx_ns, replay)
         elif isinstance(msg, GpsFix):
             self.on_gps(msg, rx_ns, replay)
+        elif isinstance(msg, MagnetometerSample):
+            self.on_magnetometer(msg, rx_ns, replay)
         else:
             self.on_altimeter(msg, rx_ns, replay)
 

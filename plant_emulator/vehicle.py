@@ -12,17 +12,25 @@ It behaves like vehicle firmware:
   ``base_mode`` (``CUSTOM_MODE_ENABLED | GUIDED_ENABLED``, ``SAFETY_ARMED`` when armed),
   ``custom_mode`` = :data:`blimp.vehicle_link.CUSTOM_MODE_FORCE` and ``system_status`` STANDBY
   (disarmed), ACTIVE (armed) or CRITICAL (command-loss failsafe).
-* Telemetry streams (:data:`DEFAULT_RATES_HZ`, changeable with ``MAV_CMD_SET_MESSAGE_INTERVAL``).
+* Telemetry streams (:data:`DEFAULT_RATES_HZ`, changeable with ``MAV_CMD_SET_MESSAGE_INTERVAL``);
+  POSITION_TARGET_LOCAL_NED echoes the force the motors are commanded (the applied setpoint).
   The vehicle's "estimate" in ATTITUDE*, LOCAL_POSITION_NED and GLOBAL_POSITION_INT is the plant's
   truth (the ground station estimates from the raw sensors); HIGHRES_IMU, GPS_RAW_INT and
   DISTANCE_SENSOR carry the simulated sensors' samples: each new sample is sent once, at most at
   the stream's rate (so a 5 Hz GPS needs a stream rate of at least 5 Hz to send every fix).
-* SYS_STATUS: sensors present / enabled / healthy (gyro, accel, GPS, laser/ultrasonic position,
-  motor outputs, XY/Z control = the GCS's command stream, battery, PREARM_CHECK when armable) and a
-  simulated 3S battery. ``errors_count1`` = failsafe entries, ``errors_count2`` = rejected setpoints,
-  ``errors_comm`` = rejected datagrams.
+* SYS_STATUS: sensors present (those the emulator has, ``VehicleSettings.sensors``) / enabled / healthy
+  (gyro, accel, GPS, laser/ultrasonic position, motor outputs, XY/Z control = the GCS's command stream,
+  battery, PREARM_CHECK when armable; the geofence health bit set, not present: no fence onboard, none
+  breached) and a simulated 3S battery.
+  ``errors_count1`` = failsafe entries, ``errors_count2`` = rejected setpoints, ``errors_comm`` = rejected
+  datagrams.
 * The parameter protocol (float parameters, :data:`PARAMS`) and COMMAND_ACK for every
   COMMAND_LONG / COMMAND_INT addressed to it.
+* What stock ground stations ask on connect (:mod:`plant_emulator.ground_protocols`): the mission
+  protocol (an empty mission; uploads refused with MISSION_ACK UNSUPPORTED and a STATUSTEXT), MAVLink FTP
+  declined at once with a NAK (no file system, so MAVProxy and QGroundControl fetch parameters with
+  PARAM_REQUEST_LIST without waiting), ``MAV_CMD_GET_HOME_POSITION``, and AUTOPILOT_VERSION capabilities
+  that claim only what the vehicle does (:data:`CAPABILITIES`).
 * Force setpoints (:mod:`blimp.vehicle_link`) are applied only while armed; when they stop for
   longer than ``FS_CMD_TMO`` the vehicle enters failsafe (zero thrust, CRITICAL, a STATUSTEXT) and
   leaves it only after ``FS_RECOVER_N`` consecutive valid setpoints, each within the timeout of the
@@ -50,7 +58,8 @@ from pymavlink.dialects.v20 import common as mavlink2
 from blimp import vehicle_link as vl
 from blimp.frames import R_world_body, ned_to_geodetic, quat_from_euler
 from blimp.params import THESIS_BLIMP, AirshipParams
-from blimp.wire import AltimeterSample, GpsFix, ImuSample
+from blimp.wire import AltimeterSample, GpsFix, ImuSample, MagnetometerSample
+from plant_emulator import ground_protocols as gp
 
 log = logging.getLogger(__name__)
 
@@ -71,18 +80,38 @@ DEFAULT_RATES_HZ: dict[str, float] = {
     "HIGHRES_IMU": 50.0,
     "GPS_RAW_INT": 10.0,
     "DISTANCE_SENSOR": 20.0,
+    "POSITION_TARGET_LOCAL_NED": 10.0,
 }
-"""Default stream rates, Hz (0: off). Sensor streams send each new sample at most at this rate."""
+"""Default stream rates, Hz (0: off). Sensor streams send each new sample at most at this rate.
+POSITION_TARGET_LOCAL_NED reports the force the motors are commanded now (the setpoint, zero when
+disarmed or in failsafe) in the force-setpoint encoding (docs/vehicle-contract.md)."""
 
 STREAM_IDS: dict[str, int] = {name: getattr(M, f"MAVLINK_MSG_ID_{name}") for name in DEFAULT_RATES_HZ}
 _SENSOR_STREAMS = {"HIGHRES_IMU", "GPS_RAW_INT", "DISTANCE_SENSOR"}
 
 SENSORS_PRESENT = (
     M.MAV_SYS_STATUS_SENSOR_3D_GYRO | M.MAV_SYS_STATUS_SENSOR_3D_ACCEL | M.MAV_SYS_STATUS_SENSOR_GPS
-    | M.MAV_SYS_STATUS_SENSOR_LASER_POSITION | M.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS
+    | M.MAV_SYS_STATUS_SENSOR_LASER_POSITION | M.MAV_SYS_STATUS_SENSOR_3D_MAG | M.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS
     | M.MAV_SYS_STATUS_SENSOR_Z_ALTITUDE_CONTROL | M.MAV_SYS_STATUS_SENSOR_XY_POSITION_CONTROL
     | M.MAV_SYS_STATUS_SENSOR_BATTERY | M.MAV_SYS_STATUS_PREARM_CHECK
 )
+NO_FAULT_BITS = M.MAV_SYS_STATUS_GEOFENCE
+"""Health bits set although the subsystem is not present: the vehicle has no fence (the ground station keeps
+the geofence), so none is breached. A clear geofence health bit means "breached" to ground stations: MAVProxy
+announced "fence breach" at the first SYS_STATUS (ArduPilot reports it healthy while no fence is breached)."""
+CAPABILITIES = (M.MAV_PROTOCOL_CAPABILITY_MAVLINK2 | M.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT
+                | M.MAV_PROTOCOL_CAPABILITY_COMMAND_INT | M.MAV_PROTOCOL_CAPABILITY_MISSION_INT)
+"""AUTOPILOT_VERSION capabilities: MAVLink 2 (and signing), float parameters, COMMAND_INT, and the mission
+protocol in its MISSION_*_INT form (MAVSDK downloads a mission only from a vehicle that says so; the
+mission is always empty and uploads are refused with a reason). Not claimed: FTP (declined), the float
+mission items, and SET_POSITION_TARGET_LOCAL_NED, which carries only the force-setpoint contract here
+(position and velocity targets are rejected)."""
+_SENSOR_BITS = {
+    "imu": M.MAV_SYS_STATUS_SENSOR_3D_GYRO | M.MAV_SYS_STATUS_SENSOR_3D_ACCEL,
+    "gps": M.MAV_SYS_STATUS_SENSOR_GPS,
+    "altimeter": M.MAV_SYS_STATUS_SENSOR_LASER_POSITION,
+    "mag": M.MAV_SYS_STATUS_SENSOR_3D_MAG,
+}
 _CONTROL_BITS = M.MAV_SYS_STATUS_SENSOR_Z_ALTITUDE_CONTROL | M.MAV_SYS_STATUS_SENSOR_XY_POSITION_CONTROL
 _SENSOR_STALE_NS = 1_000_000_000
 """A sensor with no sample for this long is reported unhealthy."""
@@ -177,6 +206,9 @@ class VehicleSettings:
     unix_time_offset_ns: int = 0
     """UNIX time at ``now_ns = 0`` for SYSTEM_TIME (0: unknown, sent as 0)."""
     battery_capacity_mah: float = 2200.0
+    sensors: frozenset[str] = frozenset({"imu", "gps", "altimeter", "mag"})
+    """The emulated sensors that exist (``imu``, ``gps``, ``altimeter``, ``mag``): only these are reported present in
+    SYS_STATUS (a VICON-only vehicle with its GPS turned off does not claim an unhealthy GPS)."""
 
 
 @dataclass
@@ -222,6 +254,13 @@ class Vehicle:
         self._decoder = vl.DatagramDecoder(self.mav)
         if settings.signing_key is not None:
             vl.setup_signing(self.mav, settings.signing_key, settings.signing_link_id, settings.signing_timestamp0)
+        unknown_sensors = set(settings.sensors) - set(_SENSOR_BITS)
+        if unknown_sensors:
+            raise ValueError(f"unknown sensors {sorted(unknown_sensors)}; known: {sorted(_SENSOR_BITS)}")
+        self._absent_bits = 0
+        for name, bits in _SENSOR_BITS.items():
+            if name not in settings.sensors:
+                self._absent_bits |= bits
         self.counters: Counter[str] = Counter()
         self._logged_kinds: set[str] = set()
         self._outbox: list[bytes] = []
@@ -274,6 +313,8 @@ class Vehicle:
         self._imu: ImuSample | None = None
         self._gps: GpsFix | None = None
         self._alt: AltimeterSample | None = None
+        self._mag: MagnetometerSample | None = None
+        self._mag_rx_ns: int | None = None
         self._imu_rx_ns: int | None = None
         self._gps_rx_ns: int | None = None
         self._alt_rx_ns: int | None = None
@@ -289,6 +330,12 @@ class Vehicle:
             "PARAM_SET": self._on_param_set,
             "TIMESYNC": self._on_timesync,
             "PING": self._on_ping,
+            "FILE_TRANSFER_PROTOCOL": self._on_ftp,
+            "MISSION_REQUEST_LIST": self._on_mission_request_list,
+            "MISSION_REQUEST_INT": self._on_mission_request,
+            "MISSION_REQUEST": self._on_mission_request,
+            "MISSION_COUNT": self._on_mission_count,
+            "MISSION_CLEAR_ALL": self._on_mission_clear_all,
         }
         self._commands: dict[int, Callable[[Any, int], tuple[int, list[Any]]]] = {
             M.MAV_CMD_COMPONENT_ARM_DISARM: self._cmd_arm_disarm,
@@ -296,6 +343,7 @@ class Vehicle:
             M.MAV_CMD_GET_MESSAGE_INTERVAL: self._cmd_get_message_interval,
             M.MAV_CMD_REQUEST_MESSAGE: self._cmd_request_message,
             M.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES: self._cmd_request_capabilities,
+            M.MAV_CMD_GET_HOME_POSITION: self._cmd_get_home_position,
         }
 
     # ------------------------------------------------------------------------------------------
@@ -364,6 +412,8 @@ class Vehicle:
                 self._gps, self._gps_rx_ns = m, now_ns
             elif isinstance(m, AltimeterSample):
                 self._alt, self._alt_rx_ns = m, now_ns
+            elif isinstance(m, MagnetometerSample):
+                self._mag, self._mag_rx_ns = m, now_ns
 
     def poll(self, now_ns: int, exclude: Collection[int] = ()) -> list[bytes]:
         """Failsafe check and due telemetry; return what to send.
@@ -489,6 +539,41 @@ class Vehicle:
     def _on_ping(self, msg: Any, now_ns: int) -> None:
         if msg.target_system == 0 and msg.target_component == 0:  # a request: echo it back to the sender
             self._send(self.mav.ping_encode(msg.time_usec, msg.seq, msg.get_srcSystem(), msg.get_srcComponent()))
+
+    # -- what ground stations ask on connect (plant_emulator.ground_protocols)
+
+    def _on_ftp(self, msg: Any, now_ns: int) -> None:
+        if msg.target_network != 0 or not self._for_us(msg.target_system, msg.target_component):
+            return
+        reply = gp.ftp_reply(msg.payload)
+        if reply is not None:
+            self.counters["ftp_declined"] += 1
+            self._send(self.mav.file_transfer_protocol_encode(0, msg.get_srcSystem(), msg.get_srcComponent(), reply))
+
+    def _on_mission_request_list(self, msg: Any, now_ns: int) -> None:
+        if self._for_us(msg.target_system, msg.target_component):
+            self._send(self.mav.mission_count_encode(msg.get_srcSystem(), msg.get_srcComponent(), 0,
+                                                     msg.mission_type))
+
+    def _on_mission_request(self, msg: Any, now_ns: int) -> None:
+        if self._for_us(msg.target_system, msg.target_component):  # no item exists: any sequence number is wrong
+            self._send(self.mav.mission_ack_encode(msg.get_srcSystem(), msg.get_srcComponent(),
+                                                   M.MAV_MISSION_INVALID_SEQUENCE, msg.mission_type))
+
+    def _on_mission_count(self, msg: Any, now_ns: int) -> None:
+        if not self._for_us(msg.target_system, msg.target_component):
+            return
+        result = gp.mission_upload_result(int(msg.count))
+        if result != M.MAV_MISSION_ACCEPTED:
+            self._count_once("mission_upload_refused", f"refusing a mission upload of {msg.count} items "
+                             f"(type {msg.mission_type}): no mission storage", logging.INFO)
+            self._statustext(M.MAV_SEVERITY_WARNING, gp.MISSION_REFUSED_TEXT)
+        self._send(self.mav.mission_ack_encode(msg.get_srcSystem(), msg.get_srcComponent(), result, msg.mission_type))
+
+    def _on_mission_clear_all(self, msg: Any, now_ns: int) -> None:
+        if self._for_us(msg.target_system, msg.target_component):  # nothing stored: cleared already
+            self._send(self.mav.mission_ack_encode(msg.get_srcSystem(), msg.get_srcComponent(),
+                                                   M.MAV_MISSION_ACCEPTED, msg.mission_type))
 
     # -- parameters
 
@@ -679,12 +764,14 @@ class Vehicle:
     def _cmd_request_capabilities(self, p: tuple[float, ...], now_ns: int) -> tuple[int, list[Any]]:
         return M.MAV_RESULT_ACCEPTED, [self._autopilot_version()]
 
+    def _cmd_get_home_position(self, p: tuple[float, ...], now_ns: int) -> tuple[int, list[Any]]:
+        return M.MAV_RESULT_ACCEPTED, [self._home_position(now_ns)]  # deprecated, still sent by MAVProxy
+
     # ------------------------------------------------------------------------------------------
     # Message builders
 
     def _autopilot_version(self) -> Any:
-        caps = (M.MAV_PROTOCOL_CAPABILITY_MAVLINK2 | M.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT
-                | M.MAV_PROTOCOL_CAPABILITY_COMMAND_INT | M.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED)
+        caps = CAPABILITIES
         major, minor, patch = FIRMWARE_VERSION
         version = (major << 24) | (minor << 16) | (patch << 8) | M.FIRMWARE_VERSION_TYPE_DEV
         uid = 0xB11F_0000_0000_0000 | self.system_id
@@ -714,6 +801,11 @@ class Vehicle:
         if msg_id == M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE:
             landed = M.MAV_LANDED_STATE_ON_GROUND if self._ground_contact else M.MAV_LANDED_STATE_IN_AIR
             return self.mav.extended_sys_state_encode(M.MAV_VTOL_STATE_UNDEFINED, landed)
+        if msg_id == M.MAVLINK_MSG_ID_POSITION_TARGET_LOCAL_NED:
+            fx, fy, fz = self.force_command_body_n(now_ns)
+            return self.mav.position_target_local_ned_encode(boot_ms, vl.FORCE_SETPOINT_FRAME,
+                                                             vl.FORCE_SETPOINT_TYPE_MASK, 0.0, 0.0, 0.0, 0.0, 0.0,
+                                                             0.0, fx, fy, fz, 0.0, 0.0)
         if msg_id == M.MAVLINK_MSG_ID_SYSTEM_TIME:
             offset = self.settings.unix_time_offset_ns
             unix_us = 0 if offset == 0 else (offset + now_ns) // 1000
@@ -742,8 +834,13 @@ class Vehicle:
                 return None
             self._sent_stamp["imu"] = imu.stamp_ns
             a, g = imu.accel_frd_m_s2, imu.gyro_frd_rad_s
+            # the magnetometer rides along (fields_updated bits 6-8) when it has a reading not yet sent
+            mag, updated, m = self._mag, 0b111111, (0.0, 0.0, 0.0)
+            if mag is not None and self._sent_stamp.get("mag") != mag.stamp_ns:
+                self._sent_stamp["mag"] = mag.stamp_ns
+                m, updated = mag.field_frd_gauss, 0b111111111
             return self.mav.highres_imu_encode(imu.stamp_ns // 1000, a[0], a[1], a[2], g[0], g[1], g[2],
-                                               0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 20.0, 0b111111, 0)
+                                               m[0], m[1], m[2], 0.0, 0.0, 0.0, 20.0, updated, 0)
         if msg_id == M.MAVLINK_MSG_ID_GPS_RAW_INT:
             gps = self._gps
             if gps is None or (only_new and self._sent_stamp.get("gps") == gps.stamp_ns):
@@ -786,11 +883,11 @@ class Vehicle:
                                            eph, epv, vel, cog, sats, 0, h_acc, v_acc, 0, 0, 0)
 
     def _sys_status(self, now_ns: int) -> Any:
-        present = SENSORS_PRESENT
+        present = SENSORS_PRESENT & ~self._absent_bits
         enabled = present & ~(M.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS | _CONTROL_BITS)
         if self.armed:
             enabled |= M.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS | _CONTROL_BITS
-        health = M.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS
+        health = M.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS | NO_FAULT_BITS
         if self._sensor_healthy(self._imu_rx_ns, now_ns):
             health |= M.MAV_SYS_STATUS_SENSOR_3D_GYRO | M.MAV_SYS_STATUS_SENSOR_3D_ACCEL
         gps_ok = self._sensor_healthy(self._gps_rx_ns, now_ns, _GPS_STALE_NS) and self._gps is not None \
@@ -799,6 +896,8 @@ class Vehicle:
             health |= M.MAV_SYS_STATUS_SENSOR_GPS
         if self._sensor_healthy(self._alt_rx_ns, now_ns):
             health |= M.MAV_SYS_STATUS_SENSOR_LASER_POSITION
+        if self._sensor_healthy(self._mag_rx_ns, now_ns):
+            health |= M.MAV_SYS_STATUS_SENSOR_3D_MAG
         if not self.failsafe:
             health |= _CONTROL_BITS
         if self.battery.remaining >= 0.15:

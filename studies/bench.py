@@ -201,6 +201,9 @@ def add_parser(subparsers: Any) -> None:
     p.add_argument("--profile", metavar="DIR", help="'soak': cProfile every process into DIR and print the top")
     p.add_argument("--rate-hz", type=float, default=None, help="'soak': control rate of the gcs and period of the "
                    "lockstep emulator (default 50 Hz)")
+    p.add_argument("--mpc250", type=int, default=None, metavar="N",
+                   help="'campaign': fly N five-target MPC flights on 2 workers and give the wall time of a "
+                        "200-flight campaign of 250 s MPC flights from their simulated s per wall s")
 
 
 def run(args: argparse.Namespace) -> int:

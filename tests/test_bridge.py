@@ -448,9 +448,13 @@ def test_link_urls() -> None:
 
     assert str(parse_link_url("udpin:127.0.0.1:14540")) == "udpin:127.0.0.1:14540"
     assert parse_link_url("udpout://10.0.0.5:14550").host == "10.0.0.5"
-    for bad in ("tcp:127.0.0.1:5760", "udpin:127.0.0.1", "udpin::14540", "udpout:host:99999"):
+    assert str(parse_link_url("tcp:127.0.0.1:5760")) == "tcp:127.0.0.1:5760"
+    assert parse_link_url("serial:/dev/ttyUSB0:57600").baud == 57600
+    for bad in ("ftp:127.0.0.1:5760", "udpin:127.0.0.1", "udpin::14540", "udpout:host:99999"):
         with pytest.raises(ValueError, match="udpin:HOST:PORT"):
             parse_link_url(bad)
+    with pytest.raises(ValueError, match="baud rate 1234 is not one of"):
+        parse_link_url("serial:/dev/ttyUSB0:1234")
 
 
 def test_bridge_command_without_the_vicon_package_exits_2_and_says_what_to_install(
@@ -593,3 +597,17 @@ def test_vicon_source_publishes_frames_in_ned_metres_with_occlusion_as_nan() -> 
     assert a.positions_ned_m[1] == pytest.approx((0.0, -0.4, -0.9))
     assert all(math.isnan(c) for c in b.positions_ned_m[1])
     wire.decode(wire.encode(b), wire.ViconMarkers)  # NaN travels as null
+
+
+def test_the_magnetometer_rides_in_highres_imu_and_is_published_only_when_its_bits_say_new(rig: Rig) -> None:
+    vehicle = M.MAVLink(None, rig.bridge.vehicle_system, 1)
+    rig.published.clear()
+    mag_bits = 0b111111111  # accel, gyro, mag
+    for k, bits in enumerate((mag_bits, 0b111111, mag_bits)):
+        msg = vehicle.highres_imu_encode(1_000_000 + 10_000 * k, 0, 0, -9.8, 0, 0, 0, 0.21, -0.03, 0.43, 0, 0, 0, 20,
+                                         bits)
+        rig.published += rig.bridge.receive(vl.pack(vehicle, msg), rig.now_ns).messages
+    mags = rig.of(wire.MagnetometerSample)
+    assert [m.stamp_ns for m in mags] == [1_000_000_000, 1_020_000_000]  # the IMU's stamp; not the one without
+    assert mags[0].field_frd_gauss == pytest.approx((0.21, -0.03, 0.43), abs=1e-6)  # gauss, float32
+    assert len(rig.of(wire.ImuSample)) == 3 and rig.bridge.counters["mag"] == 2

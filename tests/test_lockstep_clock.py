@@ -25,7 +25,7 @@ T = 100_000_000  # control period at the default 10 Hz, ns
 
 
 def _process(repeatable: bool = True) -> tuple[GcsProcess, PlantSimulator]:
-    cfg = GcsConfig(controllers=("pid",), clock="sim")
+    cfg = GcsConfig(controllers=("pid",), clock="sim", sim_watchdog_s=60.0)  # no wall takeover
     proc = GcsProcess(cfg, ProcessOptions(repeatable=repeatable),
                       make_station(cfg, controllers={"pid": build_controller("pid")}))
     return proc, PlantSimulator(PlantConfig(seed=4, initial_altitude_m=1.0))

@@ -58,7 +58,7 @@ def test_an_old_log_decodes_and_re_encodes_to_its_recorded_bytes() -> None:
         assert key.endswith("/" + msg.TOPIC)
         assert same_message(msg, wire.decode_reference(payload)), payload
         assert wire.encode(msg) == payload, payload
-    assert kinds == set(TYPES)
+    assert len(kinds) == 15 and kinds <= set(TYPES)  # the 15 types of the contract of 9c2ed05, every one
     # the log holds the cases a fast JSON library writes differently: exponents and non-ASCII text
     raw = b"".join(log.payloads)
     assert b"e-05" in raw or b"e-06" in raw or b"e-07" in raw
