@@ -1,7 +1,9 @@
 """The ``blimp`` command: one subcommand per process or tool, on top of every room and imported by none.
 
 Each room registers its own subcommand (``add_parser(subparsers)`` plus ``run(args) -> int``), so
-this module only wires them together and imports nothing heavy until a subcommand runs.
+this module only wires them together and imports nothing heavy until a subcommand runs. A command line
+that names its subcommand loads only that room's module: ``blimp router`` must not pay for the lab's
+numba, scipy and friends (every process used to import every room to build the parser: 250 MB each).
 """
 
 from __future__ import annotations
@@ -9,7 +11,9 @@ from __future__ import annotations
 import argparse
 import importlib
 import logging
+import os
 import sys
+from pathlib import Path
 
 # subcommand name -> module providing add_parser(subparsers) and run(args)
 SUBCOMMANDS = {
@@ -76,14 +80,27 @@ def _grouped(helps: dict[str, str]) -> str:
     return "\n".join(lines)
 
 
-def build_parser() -> argparse.ArgumentParser:
+def _named_command(argv: list[str]) -> str | None:
+    """The subcommand ``argv`` names (the first word that is not an option: the global options take no
+    value), or None (``blimp``, ``blimp --help``, a misspelt name: the full parser answers those)."""
+    for word in argv:
+        if word == "--":
+            return None
+        if not word.startswith("-"):
+            return word if word in SUBCOMMANDS else None
+    return None
+
+
+def build_parser(only: str | None = None) -> argparse.ArgumentParser:
+    """The ``blimp`` parser; with ``only`` (a subcommand name) it loads only that subcommand's module."""
     parser = argparse.ArgumentParser(prog="blimp", description=DESCRIPTION,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("-v", "--verbose", action="count", default=0, help="more log output (-vv: debug)")
     parser.add_argument("--version", action="version", version=_version())
     subparsers = parser.add_subparsers(dest="command", metavar="SUBCOMMAND", title="subcommand")
     loaded: set[str] = set()
-    for name, module_name in SUBCOMMANDS.items():
+    table = SUBCOMMANDS if only is None else {only: SUBCOMMANDS[only]}
+    for name, module_name in table.items():
         if module_name in loaded:
             continue
         try:
@@ -103,7 +120,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = build_parser()
+    parser = build_parser(only=_named_command(sys.argv[1:] if argv is None else argv))
     args = parser.parse_args(argv)
     if not getattr(args, "command", None):
         parser.print_help()
@@ -119,6 +136,16 @@ def main(argv: list[str] | None = None) -> int:
     from blimp.zenoh_session import ZenohConnectError
 
     try:
+        profile_dir = os.environ.get("BLIMP_PROFILE_DIR")
+        if profile_dir:  # a cProfile of this process, written when run returns (bench soak --profile)
+            import cProfile
+
+            with cProfile.Profile() as prof:
+                try:
+                    return int(module.run(args) or 0)
+                finally:
+                    Path(profile_dir).mkdir(parents=True, exist_ok=True)
+                    prof.dump_stats(Path(profile_dir) / f"{args.command}-{os.getpid()}.prof")
         return int(module.run(args) or 0)
     except KeyboardInterrupt:
         return 130

@@ -110,15 +110,19 @@ class _Operator(OperatorClient):
 
 
 def run_soak(sim_seconds: float, workdir: Path, wall_limit_s: float | None = None,
-             progress: Callable[[str], None] | None = None, progress_period_s: float = 60.0) -> dict[str, Any]:
+             progress: Callable[[str], None] | None = None, progress_period_s: float = 60.0,
+             with_web: bool = False, profile_dir: Path | None = None, rate_hz: float = 50.0) -> dict[str, Any]:
     """Run the soak; return the figures (see the module docstring). ``progress`` gets one line every
-    ``progress_period_s`` wall seconds: simulated seconds flown, speed, supervisor state, total RSS."""
+    ``progress_period_s`` wall seconds: simulated seconds flown, speed, supervisor state, total RSS.
+    ``with_web``: also run ``blimp web`` (the operator's dashboard, a zenoh client) and report its memory.
+    ``profile_dir``: every process writes a cProfile of its main thread there (``BLIMP_PROFILE_DIR``)."""
     endpoint = f"tcp/127.0.0.1:{free_port('tcp')}"
     udp = free_port("udp")
     zc = ["--connect", endpoint, "--mode", "client", "--vehicle-id", VEHICLE]
     emu_cfg = workdir / "emulator.toml"
-    emu_cfg.write_text("[emulator]\ncontrol_period_s = 0.02\n")
-    launcher = Launcher(workdir, stop_grace_s=10.0)
+    emu_cfg.write_text(f"[emulator]\ncontrol_period_s = {1.0 / rate_hz!r}\n")
+    launcher = Launcher(workdir, stop_grace_s=10.0,
+                        env={"BLIMP_PROFILE_DIR": str(profile_dir)} if profile_dir is not None else None)
     procs: dict[str, Child] = {}
 
     def start(name: str, argv: list[str], ready: str | None) -> None:
@@ -133,13 +137,16 @@ def run_soak(sim_seconds: float, workdir: Path, wall_limit_s: float | None = Non
         start("recorder", [*blimp, "log", "record", "--vehicle-id", VEHICLE, "--out", str(workdir / "soak.mcap"),
                            "--connect", endpoint, "--mode", "client"], "recording")
         start("bridge", [*blimp, "bridge", "--mavlink", f"udpin:127.0.0.1:{udp}", *zc], "bridge ready")
-        start("gcs", [*blimp, "gcs", "--clock", "sim", "--rate-hz", "50", "--controller", "pid",
+        start("gcs", [*blimp, "gcs", "--clock", "sim", "--rate-hz", f"{rate_hz:g}", "--controller", "pid",
                       "--controllers", "pid", "--stats-out", str(workdir / "gcs_stats.json"), *zc], "gcs ready")
+        if with_web:
+            start("web", [*blimp, "web", "--port", str(free_port("tcp")), *zc], "web ready")
         op = _Operator(endpoint)
         start("emulator", [*blimp, "emulator", "--config", str(emu_cfg), "--clock", "lockstep", "--link",
                            f"udpout:127.0.0.1:{udp}", "--vehicle-id", VEHICLE, "--zenoh-connect", endpoint,
-                           "--zenoh-mode", "client", "--seed", "5", "--duration", str(sim_seconds + 30.0)], None)
+                           "--zenoh-mode", "client", "--seed", "5", "--duration", str(sim_seconds + 600.0)], None)
         t_start_sim: float | None = None
+        wall_armed = math.nan
         eta = ProgressLine(sim_seconds)  # its clock starts with the flight
         k = 0
         target_since = 0.0
@@ -166,6 +173,7 @@ def run_soak(sim_seconds: float, workdir: Path, wall_limit_s: float | None = Non
             if st is not None and st.state == "armed":
                 if t_start_sim is None:
                     t_start_sim, target_since = sim, sim
+                    wall_armed = now
                     eta.t0 = now
                     op.target(LOOP_NED_M[k])
                 at = est is not None and math.dist(est.position_ned_m, LOOP_NED_M[k]) < 0.4
@@ -187,7 +195,9 @@ def run_soak(sim_seconds: float, workdir: Path, wall_limit_s: float | None = Non
             if t_start_sim is not None and sim - t_start_sim >= sim_seconds:
                 break
             time.sleep(0.02)
-        wall = time.monotonic() - t_wall0
+        t_end = time.monotonic()
+        wall = t_end - t_wall0
+        wall_flying = t_end - wall_armed
         sim_flown = 0.0 if t_start_sim is None else op.sim_s() - t_start_sim
     finally:
         if op is not None:
@@ -213,8 +223,10 @@ def run_soak(sim_seconds: float, workdir: Path, wall_limit_s: float | None = Non
     stats_path = workdir / "gcs_stats.json"
     gcs_stats = json.loads(stats_path.read_text()) if stats_path.exists() else {}
     return {
-        "sim_seconds_requested": sim_seconds, "sim_seconds_flown": sim_flown, "wall_s": wall,
+        "sim_seconds_requested": sim_seconds, "rate_hz": rate_hz, "sim_seconds_flown": sim_flown, "wall_s": wall,
         "speed_x_realtime": sim_flown / wall if wall > 0 else math.nan,
+        "speed_flying_x_realtime": sim_flown / wall_flying if wall_flying > 0 else math.nan,
+        "wall_flying_s": wall_flying,
         "samples": len(samples), "memory": memory,
         "command_latency_ms": {"n": len(lat), "first_10pct_median": lat_first, "last_10pct_median": lat_last,
                                "drift": lat_last - lat_first,
@@ -230,7 +242,8 @@ def run_soak(sim_seconds: float, workdir: Path, wall_limit_s: float | None = Non
 
 def format_report(r: dict[str, Any]) -> str:
     lines = [f"soak: {r['sim_seconds_flown']:.0f} simulated s in {r['wall_s']:.0f} wall s "
-             f"({r['speed_x_realtime']:.1f}x real time), {r['samples']} RSS samples"]
+             f"({r['speed_x_realtime']:.1f}x real time; {r['speed_flying_x_realtime']:.1f}x from the first arming, "
+             f"start-up excluded), {r['samples']} RSS samples"]
     for name, m in r["memory"].items():
         lines.append(f"  {name:9s} RSS {m['rss_first_mb']:7.1f} -> {m['rss_last_mb']:7.1f} MB "
                      f"(max {m['rss_max_mb']:.1f})"
@@ -242,6 +255,23 @@ def format_report(r: dict[str, Any]) -> str:
     lines.append(f"  controller solve time ({s['n']} ticks): median first 10 % {s['first_10pct_median']:.3f} ms, "
                  f"last 10 % {s['last_10pct_median']:.3f} ms (drift {s['drift']:+.3f} ms)")
     lines.append(f"  gcs step time: {json.dumps(r['gcs_step_time_ms'])}; exit codes {r['exit_codes']}")
+    return "\n".join(lines)
+
+
+def profile_report(profile_dir: Path, top: int = 12) -> str:
+    """The functions with the most own time in each process's profile (``--profile DIR``)."""
+    import io
+    import pstats
+
+    lines = []
+    for path in sorted(profile_dir.glob("*.prof")):
+        buf = io.StringIO()
+        stats = pstats.Stats(str(path), stream=buf)
+        lines.append(f"== {path.name}: {stats.total_tt:.1f} s in the main thread")  # type: ignore[attr-defined]
+        stats.sort_stats("tottime").print_stats(top)
+        text = buf.getvalue().splitlines()
+        head = next((i for i, ln in enumerate(text) if "ncalls" in ln), len(text))
+        lines += [ln for ln in text[head:] if ln.strip()][:top + 1]
     return "\n".join(lines)
 
 
@@ -257,8 +287,12 @@ def run(args: argparse.Namespace) -> int:
     with tempfile.TemporaryDirectory(prefix="blimp-soak-") as tmp:
         r = run_soak(sim_s, Path(tmp), wall_limit_s=getattr(args, "wall_limit_s", None),
                      progress=lambda line: print(line, file=sys.stderr, flush=True),  # noqa: T201
-                     progress_period_s=min(60.0, max(5.0, sim_s / 12.0)))
+                     progress_period_s=min(60.0, max(5.0, sim_s / 12.0)), with_web=getattr(args, "web", False),
+                     profile_dir=Path(args.profile) if getattr(args, "profile", None) else None,
+                     rate_hz=getattr(args, "rate_hz", None) or 50.0)
     print(format_report(r))  # noqa: T201 - the benchmark's output
+    if getattr(args, "profile", None):
+        print(profile_report(Path(args.profile)))  # noqa: T201
     out = Path(args.out) if args.out else Path("out/bench_soak.json")
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps(r, indent=1))
