@@ -1,18 +1,23 @@
-"""Operator scripts for unattended runs (``blimp demo --headless --scenario NAME``).
+"""Operator scripts for unattended runs (``blimp demo --headless --scenario NAME``, ``--mission FILE``).
 
 A mission is what an operator would do at the dashboard, written down: take the control lock, arm,
 queue targets, wait for arrival, switch controller, land. It is pure data plus a pure stepper
 (:class:`MissionRunner`) that is fed the ground station's status and returns the operator messages
-to publish; the demo process does the I/O. Nothing here commands the vehicle directly: every step
-goes through the same ``operator/*`` topics the web UI uses, so a headless run tests the real path.
+to publish; the demo process does the I/O. Missions are files (``config/missions/*.toml``, the format in
+docs/missions.md, parsed by :mod:`blimp.mission_file`); :func:`compile_mission` turns one into these steps.
+Nothing here commands the vehicle directly: every step goes through the same ``operator/*`` topics the web UI
+uses, so a headless run tests the real path.
 """
 
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from pathlib import Path
 
-from blimp import wire
+from blimp import mission_file, wire
+from blimp.geofence import GeofenceConfig
+from blimp.mission_file import LAND_TIMEOUT_S, Mission, shipped_missions
 
 Vec3 = tuple[float, float, float]
 
@@ -42,38 +47,56 @@ def _cmd(action: str, argument: str = "", timeout_s: float = 10.0) -> Step:
 
 TAKEOFF_NED_M: Vec3 = (0.0, 0.0, -2.0)
 LEGS_NED_M: tuple[Vec3, Vec3] = ((3.0, 0.0, -2.0), (0.0, 0.0, -1.5))
-"""The two targets of ``two_targets``: 3 m north, then back over home and 0.5 m lower, both at heading 0.
-Both legs run along the hull's axis (the second tail first: propeller and hull are symmetric), which is
-how an airship is flown. A sideways leg at a fixed heading is the hard case for every controller here:
-at hover the tail force moves and yaws the hull in a fixed ratio (docs/controllers.md), and the PID
-took 30-60 s or never settled on a 3 m sideways leg with a 90° heading change (in-process, 8 seeds)."""
+"""The two targets of ``two_targets`` (``config/missions/two_targets.toml``, which flies them): 3 m north, then
+back over home and 0.5 m lower, both at heading 0. Both legs run along the hull's axis (the second tail first:
+propeller and hull are symmetric), which is how an airship is flown. A sideways leg at a fixed heading is the hard
+case for every controller here: at hover the tail force moves and yaws the hull in a fixed ratio
+(docs/controllers.md), and the PID took 30-60 s or never settled on a 3 m sideways leg with a 90° heading change
+(in-process, 8 seeds)."""
 LEG_YAWS_RAD: tuple[float, float] = (0.0, 0.0)
 
-MISSIONS: dict[str, tuple[Step, ...]] = {
-    # take off to 2 m and hold; the interactive demo then leaves the vehicle to the web operator
-    "hover": (
-        _cmd("take_lock"), Step("ready", timeout_s=60.0), _cmd("arm"),
-        Step("state", "arm", argument="armed", timeout_s=20.0),
-        Step("targets", points=(TAKEOFF_NED_M,)), Step("arrive", points=(TAKEOFF_NED_M,), radius_m=0.3,
-                                                       timeout_s=60.0),
-        Step("wait", timeout_s=10.0),
-    ),
-    # the issue's HIL flight: hover, two targets, a controller switch in flight, land
-    "two_targets": (
-        _cmd("take_lock"), Step("ready", timeout_s=60.0), _cmd("arm"),
-        Step("state", "arm", argument="armed", timeout_s=20.0),
-        Step("targets", points=(TAKEOFF_NED_M,)), Step("arrive", points=(TAKEOFF_NED_M,), radius_m=0.3),
-        Step("targets", points=LEGS_NED_M, yaws_rad=LEG_YAWS_RAD),
-        Step("arrive", points=LEGS_NED_M[:1], radius_m=0.5, timeout_s=60.0),
-        _cmd("select_controller", "pid"),
-        Step("arrive", points=LEGS_NED_M[1:], radius_m=0.5, timeout_s=60.0),
-        _cmd("land"), Step("state", argument="landed", timeout_s=90.0),
-    ),
-}
+
+def compile_mission(mission: Mission) -> tuple[Step, ...]:
+    """A mission file's steps as the operator steps :class:`MissionRunner` walks (docs/missions.md)."""
+    out: list[Step] = []
+    if mission.arm:
+        out += [_cmd("take_lock"), Step("ready", timeout_s=60.0), _cmd("arm"),
+                Step("state", "arm", argument="armed", timeout_s=20.0)]
+    for s in mission.steps:
+        radius = mission.radius_m if s.radius_m is None else s.radius_m
+        timeout = mission.timeout_s if s.timeout_s is None else s.timeout_s
+        points = tuple(t.ned_m for t in s.targets)
+        yaws = tuple(t.yaw_rad for t in s.targets) if any(t.heading_deg is not None for t in s.targets) else ()
+        if s.kind in ("goto", "queue"):
+            out.append(Step("targets", points=points, yaws_rad=yaws))
+        if s.kind in ("goto", "arrive"):
+            out.append(Step("arrive", points=points, radius_m=radius, timeout_s=timeout))
+        if s.kind == "goto" and s.hold_s > 0:
+            out.append(Step("wait", timeout_s=s.hold_s))
+        elif s.kind == "controller":
+            out.append(_cmd("select_controller", s.controller))
+        elif s.kind == "land":
+            out += [_cmd("land"), Step("state", argument="landed",
+                                       timeout_s=LAND_TIMEOUT_S if s.timeout_s is None else s.timeout_s)]
+        elif s.kind == "wait":
+            out.append(Step("wait", timeout_s=s.wait_s))
+    return tuple(out)
+
+
+def load_mission(source: str | Path, geofence: GeofenceConfig | None = None) -> Mission:
+    """A shipped mission by name (``config/missions/NAME.toml``) or a mission file, checked against ``geofence``
+    (default: the ground station's default fence) and the registry's controllers; raises
+    :class:`blimp.config.ConfigError` (one line naming the file and the key)."""
+    from controllers.registry import REGISTRY
+
+    shipped = shipped_missions()
+    path = shipped[str(source)] if str(source) in shipped else Path(source)
+    return mission_file.load_mission(path, fence=geofence or GeofenceConfig(), controllers=tuple(REGISTRY))
 
 
 def mission_names() -> tuple[str, ...]:
-    return tuple(MISSIONS)
+    """The shipped missions (``config/missions/*.toml``)."""
+    return tuple(shipped_missions())
 
 
 @dataclass
@@ -91,9 +114,15 @@ class MissionRunner:
 
     def __post_init__(self) -> None:
         if not self.steps:
-            if self.name not in MISSIONS:
-                raise ValueError(f"unknown mission {self.name!r}; choose from {', '.join(MISSIONS)}")
-            self.steps = MISSIONS[self.name]
+            if self.name not in shipped_missions():
+                raise ValueError(f"unknown mission {self.name!r}; choose from {', '.join(mission_names())} "
+                                 "(config/missions/) or give a mission file")
+            self.steps = compile_mission(load_mission(self.name))
+
+    @staticmethod
+    def of(mission: Mission, operator: str = "demo") -> MissionRunner:
+        """The runner of a parsed mission (a file's)."""
+        return MissionRunner(mission.name, operator, compile_mission(mission))
 
     @property
     def done(self) -> bool:

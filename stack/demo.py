@@ -33,8 +33,9 @@ from typing import Any
 
 from blimp import wire
 from blimp.cli_grammar import DEFAULT_VEHICLE_ID, add_duration_argument, add_forward_argument
+from blimp.config import ConfigError
 from bridge.cli import check_forward
-from gcs.missions import MissionRunner, mission_names
+from gcs.missions import MissionRunner, load_mission, mission_names
 from stack.launcher import READY_TIMEOUT_S, Child, ChildNotReadyError, Launcher, blimp_argv, free_port
 from stack.operator import OperatorClient
 
@@ -48,7 +49,10 @@ def add_parser(subparsers: Any) -> None:
     )
     p.add_argument("--headless", action="store_true", help="no web UI; run --scenario unattended and exit")
     p.add_argument("--scenario", default=None, choices=mission_names(),
-                   help="operator mission (default: hover; headless default: two_targets)")
+                   help="shipped operator mission, config/missions/NAME.toml (default: hover; headless default: "
+                   "two_targets)")
+    p.add_argument("--mission", default=None, metavar="FILE",
+                   help="fly this mission file instead (docs/missions.md; e.g. one the dashboard saved)")
     add_duration_argument(p, default=math.inf,
                           until="interactive: until Ctrl-C; headless: when the mission ends")
     p.add_argument("--controller", default="mpc", help="controller to fly with (default mpc)")
@@ -110,7 +114,8 @@ def stack(args: argparse.Namespace, endpoint: str, log_dir: Path, blimp: list[st
         children.append(child("foxglove", [*blimp, "foxglove", "--port", str(args.foxglove), *vid, *zc,
                                            *secured("recorder")], "foxglove endpoint ready"))
     if not args.headless:
-        children.append(child("web", [*blimp, "web", "--port", str(args.web_port), "--log-dir", str(log_dir), *vid,
+        children.append(child("web", [*blimp, "web", "--port", str(args.web_port), "--log-dir", str(log_dir),
+                                      "--mission-dir", str(log_dir / "missions"), *vid,
                                       *zc, *secured("web")], "web ready"))
     return children
 
@@ -173,7 +178,15 @@ def run(args: argparse.Namespace) -> int:
     if args.foxglove is not None and not 1 <= args.foxglove <= 65535:
         print(f"blimp demo: --foxglove {args.foxglove} is not a TCP port (1-65535)", file=sys.stderr)  # noqa: T201
         return 2
-    scenario = args.scenario or ("two_targets" if args.headless else "hover")
+    if args.mission is not None and args.scenario is not None:
+        print("blimp demo: give --scenario NAME or --mission FILE, not both", file=sys.stderr)  # noqa: T201
+        return 2
+    scenario = args.mission or args.scenario or ("two_targets" if args.headless else "hover")
+    try:  # a bad file fails here, before anything starts, with one line naming the key
+        mission = MissionRunner.of(load_mission(scenario))
+    except ConfigError as exc:
+        print(f"blimp demo: {exc}", file=sys.stderr)  # noqa: T201
+        return 2
     log_dir = Path(args.log_dir)
     log_dir.mkdir(parents=True, exist_ok=True)
     scheme = "tls" if args.zenoh_config_dir else "tcp"  # the secured router accepts TLS only
@@ -214,7 +227,6 @@ def run(args: argparse.Namespace) -> int:
             print(f"Foxglove: ws://127.0.0.1:{args.foxglove} (layout config/foxglove/blimp_layout.json)",  # noqa: T201
                   flush=True)
         print(f"flying mission {scenario!r} with {args.controller}; Ctrl-C stops everything", flush=True)  # noqa: T201
-        mission = MissionRunner(scenario)
         printed = 0
         next_line = time.monotonic() + 1.0
         released = False

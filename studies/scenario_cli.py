@@ -3,6 +3,7 @@
 ::
 
     blimp scenario list
+    blimp scenario FILE.toml [--controller C] [--out DIR] [--seed N]      (a scenario file: docs/missions.md)
     blimp scenario NAME --controller C --out DIR [--seed N] [--truth] [--mismatch [SPEC]] [--imu] [--wind-sensor]
                         [--gcs-config FILE]
     blimp scenario compare --out DIR [--controllers pid,smc,mpc,tvmpc] [--scenarios ...] [--seed N]
@@ -52,12 +53,13 @@ def add_parser(subparsers: Any) -> None:
     p = subparsers.add_parser(
         "scenario", help="closed-loop scenario on the emulated blimp (metrics.json + PNG figures)",
         description="Fly a scenario in closed loop on the nonlinear model with wind, sensor noise and the "
-        "VICON estimator in the loop. NAME is one of: " + ", ".join(scenario_names()) +
+        "VICON estimator in the loop. NAME is a scenario file (config/scenarios/*.toml: a mission, wind, start, "
+        "airframe and estimator; docs/missions.md) or one of: " + ", ".join(scenario_names()) +
         "; 'compare' runs every controller on every scenario; 'energy' sweeps designs of the MPC and the "
         "sliding-mode controller and compares their energy at equal tracking error; 'list' lists the scenarios.")
-    p.add_argument("name", metavar="NAME", help="scenario name, 'compare', 'energy' or 'list'")
-    p.add_argument("--controller", "-c", default="pid",
-                   help=f"controller ({', '.join(REGISTRY)})")
+    p.add_argument("name", metavar="NAME", help="scenario file, scenario name, 'compare', 'energy' or 'list'")
+    p.add_argument("--controller", "-c", default=None,
+                   help=f"controller ({', '.join(REGISTRY)}; default pid, or a scenario file's own)")
     p.add_argument("--out", "-o", type=Path, default=None, help="output directory (default: scenario_out/NAME)")
     p.add_argument("--seed", type=int, default=1, help="seed of wind and sensor noise (default 1)")
     p.add_argument("--truth", action="store_true", help="feed the controller the true state instead of the estimate")
@@ -92,6 +94,10 @@ def run(args: argparse.Namespace, print_fn: Callable[[str], None] = print) -> in
         for name in scenario_names():
             sc = get_scenario(name)
             print_fn(f"{name:13s} {sc.description}")
+        from studies.scenario_file import load_scenario_file, shipped_scenarios
+
+        for path in shipped_scenarios().values():
+            print_fn(f"{path}  {load_scenario_file(path).description}")
         return 0
     try:
         mismatch = Mismatch.parse(args.mismatch) if args.mismatch is not None else None
@@ -125,10 +131,15 @@ def run(args: argparse.Namespace, print_fn: Callable[[str], None] = print) -> in
                        out, seed=args.seed, truth=args.truth, mismatch=mismatch, use_imu=args.imu,
                        wind_sensor=args.wind_sensor, plots=not args.no_plots, print_fn=print_fn,
                        airframe=args.airframe, settings=settings)
+    if args.name.endswith(".toml") or Path(args.name).is_file():
+        return run_file(Path(args.name), args.controller, args.out, seed=args.seed, settings=settings,
+                        plots=not args.no_plots, print_fn=print_fn)
     if args.name not in scenario_names():
-        print_fn(f"error: unknown scenario {args.name!r}; choose from {', '.join(scenario_names())}, compare, list")
+        print_fn(f"error: unknown scenario {args.name!r}; choose from {', '.join(scenario_names())}, compare, list, "
+                 "or give a scenario file")
         return 2
     out = args.out or Path("scenario_out") / args.name
+    args.controller = args.controller or "pid"
     try:
         m = run_one(args.name, args.controller, out, seed=args.seed, truth=args.truth, mismatch=mismatch,
                     use_imu=args.imu, wind_sensor=args.wind_sensor, plots=not args.no_plots, print_fn=print_fn,
@@ -139,6 +150,42 @@ def run(args: argparse.Namespace, print_fn: Callable[[str], None] = print) -> in
     print_fn(summary_line(m))
     print_fn(f"wrote {out / 'metrics.json'}" + (f" and {', '.join(m['figures'])}" if m.get("figures") else ""))
     return 0
+
+
+def run_file(path: Path, controller: str | None, out: Path | None, *, seed: int = 1,
+             settings: Mapping[str, Mapping[str, Any]] | None = None, plots: bool = True,
+             print_fn: Callable[[str], None] = print) -> int:
+    """``blimp scenario FILE``: fly a scenario file; write ``metrics.json`` (the harness's figures plus the
+    mission's verdict and steps) and the figures. 0 if the mission completed, 1 if not, 2 on a bad file."""
+    from blimp.config import ConfigError
+    from studies.scenario_file import fly_scenario_file, load_scenario_file
+
+    try:
+        sf = load_scenario_file(path)
+    except ConfigError as exc:
+        print_fn(f"error: {exc}")
+        return 2
+    name = controller or sf.controller
+    out = out or Path("scenario_out") / sf.name
+    print_fn(f"{sf.name} ({path}) with {name}: mission {sf.mission.name!r} ({len(sf.mission.steps)} steps), "
+             f"seed {seed}, {sf.estimator} estimate, {sf.airframe} airframe, start {sf.start.mode}, "
+             f"at most {sf.duration_s:g} s")
+    t0 = time.perf_counter()
+    try:
+        flown = fly_scenario_file(sf, name, seed=seed, settings=(settings or {}).get(name))
+    except (UnknownControllerError, ValueError) as exc:
+        print_fn(f"error: {exc}")
+        return 2
+    for line in flown.runner.log:
+        print_fn(f"    mission: {line}")
+    m = write_outputs(flown.result, out, plots=plots)
+    m.update(scenario_file=str(path), mission=sf.mission.name, mission_verdict=flown.verdict,
+             mission_steps=list(flown.runner.log), flight_s=float(len(flown.result.t_s) * flown.result.control_dt_s),
+             wall_time_total_s=time.perf_counter() - t0)
+    write_json(out / "metrics.json", m)
+    print_fn(f"{sf.name} / {name}: mission {flown.verdict} after {m['flight_s']:.1f} s of flight; "
+             f"energy {_fmt(m['forces']['energy_total_n_s'], '.1f')} N s; wrote {out / 'metrics.json'}")
+    return 0 if flown.ok else 1
 
 
 def run_one(scenario: str, controller: str, out: Path, *, seed: int = 1, truth: bool = False,

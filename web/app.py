@@ -25,7 +25,8 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from blimp import wire
+from blimp import mission_file, wire
+from blimp.config import ConfigError
 from blimp.vehicle import THESIS_VEHICLE, VehicleDescription
 from web import scene as sc
 from web.lock import ControlLock, check_operator_name
@@ -56,6 +57,8 @@ class DashboardConfig:
     geofence: sc.Box = sc.DEFAULT_GEOFENCE
     vicon_volume: sc.Box = sc.DEFAULT_VICON_VOLUME
     log_dir: Path | None = None
+    mission_dir: Path | None = None
+    """Where the Targets tab saves the queue as a mission file and loads one from (docs/missions.md)."""
     scene_rate_hz: float = 30.0
     panel_rate_hz: float = 4.0
     vehicle: VehicleDescription = THESIS_VEHICLE
@@ -105,6 +108,10 @@ class PanelHandles:
     clear: viser.GuiButtonHandle
     top: viser.GuiButtonHandle
     chase: viser.GuiButtonHandle
+    mission_name: viser.GuiTextHandle
+    """The mission file (NAME or NAME.toml in ``DashboardConfig.mission_dir``) saved or loaded."""
+    save_mission: viser.GuiButtonHandle
+    load_mission: viser.GuiButtonHandle
     # Plots tab
     window: viser.GuiDropdownHandle[str]
     # Replay tab
@@ -119,7 +126,7 @@ class PanelHandles:
     def commanding(self) -> tuple[viser.GuiButtonHandle | viser.GuiDropdownHandle[str] | viser.GuiCheckboxHandle, ...]:
         """The widgets that send commands or targets: enabled only for the control holder, live, with a link."""
         return (self.arm, self.disarm, self.land, self.reset, self.controller, self.set_item, self.up,
-                self.delete, self.clear, self.append)
+                self.delete, self.clear, self.append, self.load_mission)
 
 
 @dataclass
@@ -165,6 +172,8 @@ class Dashboard:
         self.inbox: deque[tuple[Any, float]] = deque(maxlen=10_000)
         self.geometry = sc.BlimpGeometry.from_vehicle(config.vehicle)
         self.draft_queue: list[sc.Vec3] = []
+        self.headings: dict[sc.Vec3, float] = {}
+        """Heading (rad) of each target point this dashboard sent with one (a loaded mission's), for saving."""
         self.frames = 0
         self.changed_frames = 0
         self.frame_time_s = 0.0
@@ -422,6 +431,12 @@ class Dashboard:
             top.on_click(lambda e: self.top_view(p.client))
             chase = gui.add_button("Perspective view")
             chase.on_click(lambda e: self.perspective_view(p.client))
+            where = str(self.config.mission_dir) if self.config.mission_dir else "no --mission-dir"
+            mission_name = gui.add_text("Mission file", initial_value="queue", hint=f"NAME in {where}")
+            save_mission = gui.add_button("Save queue as mission", disabled=self.config.mission_dir is None)
+            load_mission = gui.add_button("Load mission", disabled=self.config.mission_dir is None)
+            save_mission.on_click(lambda e: self._save_mission(p))
+            load_mission.on_click(lambda e: self._load_mission(p))
         with tabs.add_tab("Plots"):
             window = gui.add_dropdown("Window (s)", PLOT_WINDOWS_S, initial_value="30")
             self._build_plots(p)
@@ -449,7 +464,8 @@ class Dashboard:
             name=name, lock_text=lock_text, take=take, release=release, arm=arm, disarm=disarm, land=land,
             reset=reset, controller=controller, review=review, message=message,
             altitude=altitude, append=append, queue_md=queue_md, index=index, point=point, set_item=set_item,
-            up=up, delete=delete, clear=clear, top=top, chase=chase,
+            up=up, delete=delete, clear=clear, top=top, chase=chase, mission_name=mission_name,
+            save_mission=save_mission, load_mission=load_mission,
             window=window,
             log_path=log_path, log_list=log_list, open=open_, play=play, speed=speed, timeline=timeline,
             replay_md=replay_md)
@@ -747,6 +763,67 @@ class Dashboard:
             msg = wire.OperatorTargets(time.time_ns(), p.name, "clear", (), ())
         if self.publish(msg):
             self._say(p, f"queue: {len(q)} targets")
+
+    def mission_path(self, name: str) -> Path:
+        """``mission_dir/NAME.toml``; ValueError without a mission folder or for a name that is no plain file name."""
+        if self.config.mission_dir is None:
+            raise ValueError("no mission folder: start the dashboard with --mission-dir DIR")
+        return self.config.mission_dir / mission_file.check_file_name(name.strip())
+
+    def save_queue(self, name: str, operator: str = "") -> Path:
+        """Write the target queue (active target first) as a mission of goto steps; returns the file."""
+        path = self.mission_path(name)
+        with self.lock:
+            queue = list(self.draft_queue)
+            yaws = [self.headings.get(q, math.nan) for q in queue]
+        if not queue:
+            raise ValueError("the queue is empty: nothing to save")
+        mission = mission_file.queue_mission(path.stem, queue, yaws, description=f"target queue saved from the "
+                                             f"dashboard{' by ' + operator if operator else ''}")
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_suffix(".toml.part")
+        tmp.write_text(mission_file.dumps(mission))
+        tmp.replace(path)
+        return path
+
+    def mission_targets(self, name: str) -> tuple[wire.OperatorTargets, str]:
+        """The targets of a mission file (checked against the geofence drawn) as the queue to send, and what
+        the dashboard leaves out (its controller, land and wait steps: the queue carries targets only)."""
+        path = self.mission_path(name)
+        mission = mission_file.load_mission(path, fence=self.config.geofence)  # ConfigError: one line
+        targets = mission.targets()
+        if not targets:
+            raise ValueError(f"mission file {path} has no targets (goto or queue steps)")
+        skipped = sorted({s.kind for s in mission.steps if s.kind not in ("goto", "queue", "arrive")})
+        msg = wire.OperatorTargets(time.time_ns(), "", "replace", tuple(t.ned_m for t in targets),
+                                   tuple(t.yaw_rad for t in targets))
+        return msg, ", ".join(skipped)
+
+    def _save_mission(self, p: _Panel) -> None:
+        try:
+            path = self.save_queue(str(p.ui.mission_name.value), p.name)
+        except (ValueError, OSError) as exc:
+            self._say(p, f"not saved: {exc}")
+            return
+        log.info("%s saved the queue as %s", p.name, path)
+        self._say(p, f"queue saved as {path}")
+
+    def _load_mission(self, p: _Panel) -> None:
+        with self.lock:
+            if not self._may_command(p):
+                return
+        try:
+            msg, skipped = self.mission_targets(str(p.ui.mission_name.value))
+        except (ValueError, OSError) as exc:  # ConfigError is a ValueError
+            self._say(p, f"not loaded: {exc}" if not isinstance(exc, ConfigError) else str(exc))
+            return
+        msg = wire.OperatorTargets(msg.stamp_ns, p.name, msg.action, msg.points_ned_m, msg.yaw_rad)
+        with self.lock:
+            self.draft_queue = list(msg.points_ned_m)
+            self.headings = {q: y for q, y in zip(msg.points_ned_m, msg.yaw_rad, strict=True) if math.isfinite(y)}
+        if self.publish(msg):
+            self._say(p, f"queue: {len(msg.points_ned_m)} targets from {p.ui.mission_name.value}"
+                         + (f" (left out: {skipped} steps; the queue carries targets only)" if skipped else ""))
 
     def top_view(self, client: viser.ClientHandle, height_m: float = 22.0) -> None:
         """Look straight down on the blimp (or the origin) from ``height_m``."""

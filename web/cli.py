@@ -59,6 +59,8 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
     p.add_argument("--allow-remote", action="store_true",
                    help="allow a bind address other than loopback (viser has no authentication: use a proxy)")
     p.add_argument("--log-dir", metavar="DIR", help="folder of MCAP logs offered in the Replay tab")
+    p.add_argument("--mission-dir", metavar="DIR", help="folder the Targets tab saves the queue to as a mission "
+                   "file and loads mission files from (docs/missions.md)")
     p.add_argument("--replay", metavar="FILE", help="start in replay of this MCAP log")
     p.add_argument("--no-zenoh", action="store_true", help="open no zenoh session (replay only)")
     p.add_argument("--gcs-config", metavar="FILE", help="draw the geofence of this gcs TOML file "
@@ -143,7 +145,8 @@ def run(args: argparse.Namespace) -> int:
         return 2
     config = DashboardConfig(vehicle_id=args.vehicle_id, geofence=geofence, vehicle=vehicle,
                              vicon_volume=args.vicon_volume or DEFAULT_VICON_VOLUME,
-                             log_dir=Path(args.log_dir) if args.log_dir else None, scene_rate_hz=args.scene_rate)
+                             log_dir=Path(args.log_dir) if args.log_dir else None, scene_rate_hz=args.scene_rate,
+                             mission_dir=Path(args.mission_dir) if args.mission_dir else None)
     session = None
     if not args.no_zenoh:
         session = open_session(args.mode, args.connect, args.listen, args.zenoh_config)

@@ -54,6 +54,8 @@ class MissionSpec:
     points: tuple[tuple[float, float, float], ...] = ()
     """Fixed targets (north, east, altitude m) instead of drawn ones (``targets``, the volume and
     ``leg_max_m`` are then not used)."""
+    file: str = ""
+    """A mission file (docs/missions.md) whose targets are the fixed ``points`` (relative to the spec file)."""
 
 
 @dataclass(frozen=True)
@@ -212,7 +214,12 @@ class _Table:
         return _Table(self.data.get(key, {}), self.name(key))
 
 
-def _mission(t: _Table) -> MissionSpec:
+def _mission(t: _Table, source: str = "") -> MissionSpec:
+    points, file = _points(t), t.text("file", "")
+    if file:
+        if points:
+            raise SpecError(f"{t.name('file')}: give fixed targets as points or as a mission file, not both")
+        points = _mission_file_points(file, source, t.name("file"))
     m = MissionSpec(
         targets=t.int_range("targets", MissionSpec.targets, low=1, high=100),
         north_m=t.range("north_m", MissionSpec.north_m), east_m=t.range("east_m", MissionSpec.east_m),
@@ -220,9 +227,31 @@ def _mission(t: _Table) -> MissionSpec:
         leg_max_m=t.number("leg_max_m", MissionSpec.leg_max_m, positive=True),
         hold_s=t.number("hold_s", MissionSpec.hold_s, low=0.0, high=3600.0),
         deadline_s=t.number("deadline_s", MissionSpec.deadline_s, positive=True, high=3600.0),
-        radius_m=t.number("radius_m", MissionSpec.radius_m, positive=True, high=100.0), points=_points(t))
-    t.done(("targets", "north_m", "east_m", "altitude_m", "leg_max_m", "hold_s", "deadline_s", "radius_m", "points"))
+        radius_m=t.number("radius_m", MissionSpec.radius_m, positive=True, high=100.0), points=points, file=file)
+    t.done(("targets", "north_m", "east_m", "altitude_m", "leg_max_m", "hold_s", "deadline_s", "radius_m", "points",
+            "file"))
     return m
+
+
+def _mission_file_points(file: str, source: str, key: str) -> tuple[tuple[float, float, float], ...]:
+    """The target positions of a mission file, in order (its headings and other steps are not flown: the campaign's
+    operator flies targets with the spec's radius, hold and deadline)."""
+    from blimp.mission_file import load_mission
+    from studies.harness import LAB_GEOFENCE
+
+    path = Path(file)
+    if not path.is_absolute() and source:
+        path = Path(source).parent / path
+    try:
+        mission = load_mission(path, fence=LAB_GEOFENCE)
+    except ConfigError as exc:
+        raise SpecError(f"{key}: {exc}") from None
+    points = tuple((t.north_m, t.east_m, t.altitude_m) for t in mission.targets())
+    if not points:
+        raise SpecError(f"{key}: mission file {path} has no targets (goto or queue steps)")
+    if any(p[2] < 0.3 for p in points):
+        raise SpecError(f"{key}: mission file {path}: an altitude is below 0.3 m: {points!r}")
+    return points
 
 
 def _points(t: _Table) -> tuple[tuple[float, float, float], ...]:
@@ -308,7 +337,7 @@ def spec_from_mapping(data: Mapping[str, Any], source: str = "") -> CampaignSpec
         flights_per_controller=t.integer("flights_per_controller", 10, low=1, high=1_000_000),
         seed=t.integer("seed", 1, low=0, high=2**63 - 1), sensor_seeds=_seeds(t),
         control_rate_hz=t.number("control_rate_hz", 10.0, low=1.0, high=100.0),
-        mission=_mission(t.sub("mission")), start=_start(t.sub("start")), wind=_wind(t.sub("wind")),
+        mission=_mission(t.sub("mission"), source), start=_start(t.sub("start")), wind=_wind(t.sub("wind")),
         mismatch=_mismatch(t.sub("mismatch")), source=source)
     t.done(("name", "description", "airframe", "estimator", "controllers", "flights_per_controller", "seed",
             "sensor_seeds", "control_rate_hz", "mission", "start", "wind", "mismatch"))
