@@ -67,11 +67,12 @@ class FakeGcs:
                 time.time_ns(), (n + 0.1 * math.cos(a), e + 0.1 * math.sin(a), d), (0.0, 0.0, 0.0),
                 (0.0, 0.02, 0.4), (0.0, 0.0, 0.0), (0.4, 0.2, 0.0), (0.01,) * 3, True, "vicon")))
 
-    def status(self, lock_holder: str = "", controller: str = "mpc") -> None:
+    def status(self, lock_holder: str = "", controller: str = "mpc",
+               queue: tuple[tuple[float, float, float], ...] = ()) -> None:
         self.pub_ss.put(wire.encode(wire.SupervisorStatus(
             time.time_ns(), "disarmed", "waiting for arm", controller, ("mpc", "pid", "smc"),
             ("pass", "warn", "fail: unstable at 2 m/s"), True, 1.5, 0, 0.05, True, True, lock_holder,
-            (math.nan,) * 3, (), ((2.0, -1.0, -1.5), (2.5, -0.5, -1.6)), False)))
+            (math.nan,) * 3, queue, ((2.0, -1.0, -1.5), (2.5, -0.5, -1.6)), False)))
 
     def operator_msgs(self, cls: type, action: str | None = None) -> list[Any]:
         return [m for m in list(self.received)
@@ -87,7 +88,8 @@ def stack(tmp_path_factory: pytest.TempPathFactory) -> Iterator[dict[str, Any]]:
     procs = Processes(tmp)
     try:
         web = procs.start([*blimp_command(), "web", "--vehicle-id", VID, "--port", str(hport), "--connect",
-                           f"tcp/127.0.0.1:{zport}", "--mode", "client", "--log-dir", str(tmp)], name="web")
+                           f"tcp/127.0.0.1:{zport}", "--mode", "client", "--log-dir", str(tmp),
+                           "--mission-dir", str(tmp / "missions")], name="web")
         wait_for(lambda: "web ready" in procs.log_text(web) or web.poll() is not None, 30, "web ready")
         assert web.poll() is None, procs.log_text(web)
         with browser_context(tmp / "profile-a") as (pw, ctx):
@@ -164,6 +166,27 @@ def test_controller_switch_publishes_select_controller(stack: dict[str, Any]) ->
     page.get_by_role("option", name="pid", exact=True).click()
     m = wait_for(lambda: gcs.operator_msgs(wire.OperatorCommand, "select_controller"), 10, "select_controller")[-1]
     assert m.argument == "pid" and m.operator == "operator-0"
+
+
+def test_the_queue_is_saved_as_a_mission_file_and_loaded_back(stack: dict[str, Any]) -> None:
+    from blimp.mission_file import load_mission
+
+    page, gcs, tmp = stack["page"], stack["gcs"], stack["tmp"]
+    gcs.status(lock_holder="operator-0", queue=((2.0, -1.0, -1.5), (2.5, -0.5, -1.6)))
+    open_tab(page, "Targets")
+    wait_for(lambda: "N +2.50 E -0.50 alt 1.60" in panel_text(page), 30, "the station's queue in the panel")
+    name = gui_input(page, "Mission file")
+    name.fill("evening")
+    name.press("Enter")
+    click_button(page, "Save queue as mission")
+    path = tmp / "missions" / "evening.toml"
+    wait_for(path.is_file, 30, "the mission file written")
+    assert [t.ned_m for t in load_mission(path).targets()] == [(2.0, -1.0, -1.5), (2.5, -0.5, -1.6)]
+    path.write_text(path.read_text().replace("[2.5, -0.5, 1.6]", "[1.0, 1.0, 2.0]"))  # edited by hand
+    before = len(gcs.operator_msgs(wire.OperatorTargets))
+    click_button(page, "Load mission")
+    m = wait_for(lambda: gcs.operator_msgs(wire.OperatorTargets)[before:], 30, "the loaded queue sent")[-1]
+    assert (m.operator, m.action, m.points_ned_m) == ("operator-0", "replace", ((2.0, -1.0, -1.5), (1.0, 1.0, -2.0)))
 
 
 def test_a_second_browser_sees_the_lock_and_cannot_command(stack: dict[str, Any]) -> None:
