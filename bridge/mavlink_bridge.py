@@ -4,7 +4,7 @@ No sockets, no zenoh, no clock: every method takes ``now_ns``, the bridge's own 
 I/O loop, :mod:`bridge.process`, passes ``time.monotonic_ns()`` minus its start). What the core does:
 
 * **Ground station heartbeat**: HEARTBEAT as ``MAV_TYPE_GCS`` / ``MAV_AUTOPILOT_INVALID`` (system 255,
-  component 190 by default) once per ``heartbeat_period_s``, link up or not (so a vehicle that listens,
+  component 240, MAV_COMP_ID_UDP_BRIDGE, by default) once per ``heartbeat_period_s``, link up or not (so a vehicle that listens,
   the ``udpout`` layout, finds the bridge again after a restart).
 * **Link state machine**: the vehicle is the system heard with a HEARTBEAT from ``target_component``
   (1, the autopilot) that is not a GCS (``target_system`` 0: the first one heard; a fixed id otherwise).
@@ -84,8 +84,11 @@ class BridgeSettings:
 
     system_id: int = 255
     """MAVLink system id of the ground station."""
-    component_id: int = vl.GCS_COMPONENT_ID
-    """MAVLink component id of the ground station (190)."""
+    component_id: int = M.MAV_COMP_ID_UDP_BRIDGE
+    """MAVLink component id of the bridge (240, MAV_COMP_ID_UDP_BRIDGE). Not QGroundControl's 190
+    (MAV_COMP_ID_MISSIONPLANNER, with system 255 its default): a QGroundControl beside the station
+    (``--forward``) then has its own address, so the vehicle's acks reach the one that asked and the two
+    never share a signing stream (link id, system, component), whose timestamps would collide."""
     target_system: int = 0
     """Vehicle system id; 0: the first vehicle whose heartbeat is heard."""
     target_component: int = vl.VEHICLE_COMPONENT_ID

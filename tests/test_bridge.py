@@ -126,7 +126,8 @@ def test_gcs_heartbeat_at_1hz_before_and_after_the_vehicle_appears() -> None:
     hbs = [m for m in vehicle_msgs(sent) if m.get_type() == "HEARTBEAT"]
     assert len(hbs) == 4  # t = 0, 1, 2, 3 s
     assert all(m.type == M.MAV_TYPE_GCS and m.autopilot == M.MAV_AUTOPILOT_INVALID for m in hbs)
-    assert {(m.get_srcSystem(), m.get_srcComponent()) for m in hbs} == {(255, vl.GCS_COMPONENT_ID)}
+    # its own address, not QGroundControl's default 255/190 (a QGroundControl beside it must not share it)
+    assert {(m.get_srcSystem(), m.get_srcComponent()) for m in hbs} == {(255, M.MAV_COMP_ID_UDP_BRIDGE)}
     assert not bridge.link_ok and math.isnan(bridge.status(0).heartbeat_age_s)
 
 

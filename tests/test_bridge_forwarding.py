@@ -26,12 +26,12 @@ PEER = (255, 230)
 class Rig:
     """Vehicle <-> bridge (one forward endpoint) <-> peer, wired back to back on one simulated clock."""
 
-    def __init__(self, key: bytes | None = None, peer_key: bytes | None = None) -> None:
+    def __init__(self, key: bytes | None = None, peer_key: bytes | None = None, peer: tuple[int, int] = PEER) -> None:
         sign = {"signing_key": key, "signing_timestamp0": T0_SIGN} if key else {}
         self.bridge = MavlinkBridge(BridgeSettings(forward_peers=1, **sign))  # type: ignore[arg-type]
         self.vehicle = Vehicle(VehicleSettings(signing_key=key, signing_timestamp0=T0_SIGN))
-        self.peer_mav = M.MAVLink(None, *PEER)
-        self.peer_decoder = vl.DatagramDecoder(M.MAVLink(None, *PEER))
+        self.peer_mav = M.MAVLink(None, *peer)
+        self.peer_decoder = vl.DatagramDecoder(M.MAVLink(None, *peer))
         if peer_key is not None:
             vl.setup_signing(self.peer_mav, peer_key, 3, T0_SIGN + 100)
         self.now_ns = 0
@@ -83,7 +83,7 @@ def test_the_vehicles_frames_reach_the_peer_byte_for_byte_but_not_those_addresse
     hb = types(rig.to_peer, "HEARTBEAT")
     assert len(hb) == 3 and all(m.get_srcSystem() == 1 and m.type == M.MAV_TYPE_AIRSHIP for m in hb)
     assert len(types(rig.to_peer, "HIGHRES_IMU")) > 150  # the bridge's 100 Hz request applies to the peer too
-    # the vehicle's answers to the bridge's own stream requests (COMMAND_ACK to 255/190) stay with the bridge
+    # the vehicle's answers to the bridge's own stream requests (COMMAND_ACK to 255/240) stay with the bridge
     assert types(rig.to_peer, "COMMAND_ACK") == []
     assert rig.bridge.counters["ack_accepted"] == 5  # the four stream rates and the HOME_POSITION request
     # frames are the vehicle's bytes: a re-encode would change nothing here, but a signature must survive
@@ -256,3 +256,20 @@ def test_the_demo_hands_its_forward_urls_to_the_bridge(tmp_path: Any) -> None:
     assert argv[argv.index("--forward") + 1] == "udpout:127.0.0.1:14550"
     assert argv.count("--forward") == 2 and argv[-1] == "udpout:127.0.0.1:14560"
     assert all("--forward" not in c.argv for c in children if c.name != "bridge")
+
+
+def test_qgroundcontrol_with_its_default_ids_gets_its_own_acks() -> None:
+    """QGroundControl is system 255, component 190 unless told otherwise: the bridge is 255/240, so the
+    vehicle's answer to QGroundControl's request reaches QGroundControl and is not taken as the bridge's."""
+    r = Rig(peer=(255, M.MAV_COMP_ID_MISSIONPLANNER))
+    r.run(2 * S)
+    assert r.bridge.link_ok and r.bridge.settings.component_id == M.MAV_COMP_ID_UDP_BRIDGE
+    accepted = r.bridge.counters["ack_accepted"]
+    r.peer_send(r.peer_mav.command_long_encode(1, 1, M.MAV_CMD_REQUEST_MESSAGE, 0,
+                                               M.MAVLINK_MSG_ID_AUTOPILOT_VERSION, 0, 0, 0, 0, 0, 0))
+    r.run(200 * MS)
+    acks = [m for m in r.to_peer if m.get_type() == "COMMAND_ACK" and m.command == M.MAV_CMD_REQUEST_MESSAGE
+            and m.target_component == M.MAV_COMP_ID_MISSIONPLANNER]
+    assert len(acks) == 1 and acks[0].result == M.MAV_RESULT_ACCEPTED
+    assert types(r.to_peer, "AUTOPILOT_VERSION")
+    assert r.bridge.counters["ack_accepted"] == accepted  # not the bridge's
