@@ -4,8 +4,8 @@ No sockets, no zenoh, no clock: every method takes ``now_ns``, the bridge's own 
 I/O loop, :mod:`bridge.process`, passes ``time.monotonic_ns()`` minus its start). What the core does:
 
 * **Ground station heartbeat**: HEARTBEAT as ``MAV_TYPE_GCS`` / ``MAV_AUTOPILOT_INVALID`` (system 255,
-  component 240, MAV_COMP_ID_UDP_BRIDGE, by default) once per ``heartbeat_period_s``, link up or not (so a vehicle that listens,
-  the ``udpout`` layout, finds the bridge again after a restart).
+  component 240, MAV_COMP_ID_UDP_BRIDGE, by default) once per ``heartbeat_period_s``, link up or not (so a
+  vehicle that listens, the ``udpout`` layout, finds the bridge again after a restart).
 * **Link state machine**: the vehicle is the system heard with a HEARTBEAT from ``target_component``
   (1, the autopilot) that is not a GCS (``target_system`` 0: the first one heard; a fixed id otherwise).
   ``link_ok`` is true while its heartbeats arrive within ``link_timeout_s``; the first heartbeat after

@@ -400,14 +400,15 @@ def test_finned_mpc_turns_into_a_wind_rising_from_behind_and_comes_back_to_its_p
 
 
 def test_a_second_controller_of_the_same_design_copies_the_cached_designs_and_flies_identically() -> None:
-    from controllers.mpc.linear import clear_design_cache
+    from controllers.mpc.linear import enable_design_cache
 
     cfg = replace(MpcConfig.thesis(), operating_airspeeds_m_s=(0.0, 0.5, 1.0))
 
     def ref(t: float) -> Reference:
         return position_reference(1.0, -1.0, 1.5)
 
-    clear_design_cache()
+    enable_design_cache(0)  # empties it
+    enable_design_cache()
     fresh = LinearMpc(cfg)
     cached = LinearMpc(cfg)
     # its own designs and its own OSQP instances: nothing shared with the first controller
@@ -421,3 +422,8 @@ def test_a_second_controller_of_the_same_design_copies_the_cached_designs_and_fl
     # a third, built after both flew, starts from the untouched designs: the same flight again
     c = closed_loop(LinearMpc(cfg), ref, 8.0, wind=np.array([0.4, -0.3, 0.0]))
     assert np.array_equal(a["f"], c["f"])
+    assert all(d.cfg is cached.config for d in cached.designs.values())  # its own config, not the first's
+    enable_design_cache(0)  # off again (the ground station's default): nothing kept
+    from controllers.mpc import linear
+
+    assert not linear._DESIGN_CACHE and not linear._POINT_CACHE

@@ -75,15 +75,25 @@ from controllers.mpc.qp import Design
 
 _OK_STATUSES = ("solved", "solved inaccurate")
 
-DESIGN_CACHE_SIZE = 256
-"""Operating points and designs kept per process (least recently used dropped), so that the second
-controller of the same design and model (every flight of a campaign after a worker's first, a
-scenario compare, a switch back) copies its designs instead of trimming, linearising and condensing
-again; about 1 s of a thesis-preset build. Keyed on the frozen config, the frozen model parameters and
-the operating point; a copy is handed out (the designs carry per-controller state), the OSQP
-instance is always the controller's own."""
+DESIGN_CACHE_ENTRIES = 128
+"""Operating points and designs :func:`enable_design_cache` keeps by default (least recently used dropped)."""
+_cache_entries = 0
+"""Entries kept per process now; 0 (the default: the ground station builds its controllers once) keeps none."""
 _POINT_CACHE: OrderedDict[tuple[Any, ...], tuple[OperatingPoint, Observer, FloatArray]] = OrderedDict()
 _DESIGN_CACHE: OrderedDict[tuple[Any, ...], Design] = OrderedDict()
+
+
+def enable_design_cache(entries: int = DESIGN_CACHE_ENTRIES) -> None:
+    """Keep operating points and designs in this process so that the next controller of the same design and
+    model (every campaign flight after a worker's first) copies them instead of trimming, linearising and
+    condensing again: a thesis-preset build (44 designs, 27 MB of arrays) in about a tenth of its time.
+    Keyed on the frozen config, the frozen model parameters and the operating point; a copy is handed out
+    (the designs carry per-controller state), the OSQP instance is always the controller's own. Costs
+    the memory of one more set of designs per distinct design; 0 turns it off and empties it."""
+    global _cache_entries
+    _cache_entries = max(0, int(entries))
+    if _cache_entries == 0:
+        clear_design_cache()
 
 
 def _cached(cache: OrderedDict[tuple[Any, ...], Any], key: tuple[Any, ...]) -> Any:
@@ -95,7 +105,7 @@ def _cached(cache: OrderedDict[tuple[Any, ...], Any], key: tuple[Any, ...]) -> A
 
 def _remember(cache: OrderedDict[tuple[Any, ...], Any], key: tuple[Any, ...], value: Any) -> None:
     cache[key] = value
-    while len(cache) > DESIGN_CACHE_SIZE:
+    while len(cache) > _cache_entries:
         cache.popitem(last=False)
 
 
@@ -229,7 +239,8 @@ class LinearMpc:
                                                 cfg.kf_disturbance_noise, cfg.kf_measurement_noise)
             self.Bdist[i] = Bdist
             self.ops[i] = op
-            _remember(_POINT_CACHE, key, copy.deepcopy((op, self.observers[i], Bdist)))
+            if _cache_entries:
+                _remember(_POINT_CACHE, key, copy.deepcopy((op, self.observers[i], Bdist)))
         return self.ops[i]
 
     def _design(self, i: int, mode: str) -> Design:
@@ -241,9 +252,10 @@ class LinearMpc:
             template = _cached(_DESIGN_CACHE, key)
             if template is None:
                 d = Design(self.config, op, mode, self.Bdist[i])
-                _remember(_DESIGN_CACHE, key, copy.deepcopy(d, {id(self.config): self.config}))
+                if _cache_entries:
+                    _remember(_DESIGN_CACHE, key, copy.deepcopy(d, {id(self.config): self.config}))
             else:  # this controller's own copy, on its own operating point
-                d = copy.deepcopy(template, {id(self.config): self.config, id(template.op): op})
+                d = copy.deepcopy(template, {id(template.cfg): self.config, id(template.op): op})
             d.setup_solver()
             prev = getattr(self, "_previous_designs", {}).get((i, mode))
             if prev is not None and prev.last_solution is not None:  # continue from the superseded model's plan

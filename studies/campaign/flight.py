@@ -30,6 +30,7 @@ from blimp import wire
 from blimp.frames import FloatArray
 from blimp.wire import OperatorTargets, StateEstimate
 from controllers.base import Controller
+from controllers.mpc.linear import enable_design_cache
 from controllers.registry import build_controller
 from gcs.recorder import McapRecorder
 from gcs.station import GcsConfig, Station
@@ -171,6 +172,7 @@ class FlownFlight:
 def fly(plan: FlightPlan) -> FlownFlight:
     """Fly ``plan`` (deterministic: the same plan flies the same flight)."""
     _maybe_crash(plan.key)
+    enable_design_cache()  # a worker's flights after its first copy the MPC's designs (identical forces)
     vehicle = resolve_airframe(plan.airframe, plan.airframe_source)
     mismatch = Mismatch(**plan.mismatch)
     op = TargetOperator(plan)
