@@ -144,13 +144,13 @@ def run_endpoint(view: FoxgloveView, *, host: str = "127.0.0.1", port: int = DEF
             queue.append((key, sample.payload.to_bytes(), time.time_ns()))
         stats.samples += 1
 
+    endpoint = start_endpoint(view.channels.values(), host, port)  # a taken port raises before any handler
     old: dict[int, Any] = {}
     if threading.current_thread() is threading.main_thread():
         def on_signal(signum: int, frame: FrameType | None) -> None:
             stop.set()
 
         old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
-    endpoint = start_endpoint(view.channels.values(), host, port)
     session = None
     try:
         session = open_session(mode, connect, listen, zenoh_config)

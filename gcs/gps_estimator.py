@@ -200,10 +200,14 @@ class GpsImuEstimator:
             self.rpy = self.rpy + rpy_dot * dt
             self._level_from(f, min(1.0, dt / c.tilt_time_constant_s))
             self.rpy[2] = wrap_pi(float(self.rpy[2]))
-            if self.yaw_P is not None:  # the yaw's uncertainty grows with the gyro's noise and bias
-                F = np.array([[1.0, -dt * cr / max(cp, 1e-3)], [0.0, 1.0]])
-                Q = np.diag([c.gyro_noise_rad_s_sqrt_hz**2 * dt, c.gyro_bias_walk_rad_s_sqrt_s**2 * dt])
-                self.yaw_P = F @ self.yaw_P @ F.T + Q
+            if self.yaw_P is not None:  # the yaw's uncertainty grows with the gyro's noise and bias:
+                # P ← F P Fᵀ + Q with F = [[1, a], [0, 1]], a = −dt·cos roll / cos pitch, written out (every sample)
+                a = -dt * cr / max(cp, 1e-3)
+                P = self.yaw_P
+                p00, p01, p11 = float(P[0, 0]), float(P[0, 1]), float(P[1, 1])
+                n00 = p00 + 2.0 * a * p01 + a * a * p11 + c.gyro_noise_rad_s_sqrt_hz**2 * dt
+                n01 = p01 + a * p11
+                P[0, 0], P[0, 1], P[1, 0], P[1, 1] = n00, n01, n01, p11 + c.gyro_bias_walk_rad_s_sqrt_s**2 * dt
         self._accel_ned = R_world_body(*self.rpy) @ f + np.array([0.0, 0.0, G_M_S2])
         if self.x is not None and self.t_ns is not None and s.stamp_ns > self.t_ns:
             self._predict(s.stamp_ns)
