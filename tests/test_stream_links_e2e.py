@@ -147,8 +147,10 @@ def test_signed_serial_link_through_a_noisy_radio(processes: Processes, zenoh_ro
         mav = M.MAVLink(None, 255, vl.GCS_COMPONENT_ID)
         forged = vl.pack(mav, mav.command_long_encode(1, 1, M.MAV_CMD_COMPONENT_ARM_DISARM, 0, 0, 21196,
                                                        0, 0, 0, 0, 0))
+        t_forged = time.monotonic()
         relay.inject_up(forged * 3)
-        time.sleep(0.6)
+        wait_for(lambda: "rejected unsigned" in processes.log_text(emulator), 5.0, "the vehicle refusing it")
+        z.wait(wire.VehicleStatus, lambda s: True, 3.0, "a status after the refusal", since=t_forged)
         assert z.timed(wire.VehicleStatus)[-1][1].armed
 
         forces.on.clear()
