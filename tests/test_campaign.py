@@ -190,12 +190,15 @@ def test_a_failed_flight_leaves_an_mcap_with_the_live_schemas(tmp_path: Path) ->
     assert info.complete and info.messages > 100
     topics = {c.topic.removeprefix("blimp/harness/"): c for c in info.channels}
     assert {"sensor/vicon", "vehicle/status", "operator/command", "operator/targets", "gcs/estimate",
-            "gcs/reference", "gcs/force_cmd", "gcs/status", "gcs/vehicle_cmd", "foxglove/pose",
-            "foxglove/transforms", "foxglove/scene"} <= set(topics)
-    assert all(c.schema_name and c.schema_encoding == "jsonschema" and c.messages > 0 for c in info.channels)
-    assert topics["foxglove/pose"].schema_name == "foxglove.PoseInFrame"
+            "gcs/reference", "gcs/force_cmd", "gcs/status", "gcs/vehicle_cmd", "/harness/pose",
+            "/harness/tf", "/harness/scene/vehicle"} <= set(topics)
+    wire_channels = [c for c in info.channels if not c.topic.startswith("/")]
+    assert all(c.schema_name and c.schema_encoding == "jsonschema" and c.messages > 0 for c in wire_channels)
+    # Foxglove's own schemas beside them, as the live recorder writes them
+    assert topics["/harness/pose"].schema_name == "foxglove.PoseInFrame"
+    assert topics["/harness/pose"].schema_encoding == "protobuf" and topics["/harness/pose"].messages > 10
     log = load_log(path)
-    assert len(log) == info.messages
+    assert len(log) == sum(c.messages for c in wire_channels)  # what replay reads: the wire, not the views
     assert log.log_times_ns == sorted(log.log_times_ns)
 
 

@@ -32,6 +32,7 @@ from blimp.wire import OperatorTargets, StateEstimate
 from controllers.base import Controller
 from controllers.mpc.linear import enable_design_cache
 from controllers.registry import build_controller
+from gcs.foxglove_view import FoxgloveView
 from gcs.recorder import McapRecorder
 from gcs.station import GcsConfig, Station
 from plant_emulator.wind import WindConfig
@@ -183,7 +184,7 @@ def fly(plan: FlightPlan) -> FlownFlight:
 
     def configure(cfg: GcsConfig) -> GcsConfig:
         g = replace(cfg.guidance, arrival_radius_m=plan.radius_m, dwell_s=plan.hold_s)
-        return replace(cfg, guidance=g, foxglove=True, vehicle=vehicle)
+        return replace(cfg, guidance=g, foxglove=False, vehicle=vehicle)  # the log's Foxglove view: write_mcap
 
     def factory(params: Any) -> Controller:
         return build_controller(plan.controller, params, plan.settings)
@@ -292,13 +293,15 @@ def _track(res: ScenarioResult, every_s: float = 1.0) -> list[list[float]]:
 def write_mcap(flown: FlownFlight, path: Path, vehicle_id: str = "harness") -> int:
     """Write every message into and out of the flying station as the live recorder would; returns the count.
 
-    Keys ``blimp/<vehicle_id>/<topic>``, payloads as on the wire (``blimp.wire.encode``; the Foxglove topics'
-    bytes as the station made them), log time = the message's simulated stamp.
+    Keys ``blimp/<vehicle_id>/<topic>``, payloads as on the wire (``blimp.wire.encode``), log time = the message's
+    simulated stamp; beside them the recorder's Foxglove view channels (``gcs.foxglove_view``), made here
+    from the recorded messages rather than by the station on every tick of every flight.
     """
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_suffix(".mcap.part")
     n = 0
-    with tmp.open("wb") as f, McapRecorder(f) as rec:
+    view = FoxgloveView(vehicle_id, resolve_airframe(flown.plan.airframe, flown.plan.airframe_source))
+    with tmp.open("wb") as f, McapRecorder(f, view=view) as rec:
         last = 0
         for topic, msg, stamp in flown.messages:
             payload = msg if isinstance(msg, bytes) else wire.encode(msg)
