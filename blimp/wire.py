@@ -52,6 +52,8 @@ class OperatorAction(StrEnum):
     SELECT_CONTROLLER = "select_controller"
     TAKE_LOCK = "take_lock"
     RELEASE_LOCK = "release_lock"
+    OVERRIDE = "override"
+    """Override the failed preflight item named in the argument for the next arm (``gcs.preflight``)."""
 
 
 class TargetsAction(StrEnum):
@@ -83,6 +85,28 @@ class AdvisoryCode(StrEnum):
     OFF_REFERENCE = "off_reference"
     OFF_TARGET = "off_target"
 
+
+class PreflightCheck(StrEnum):
+    """``PreflightReport.names``: the items of the preflight check the supervisor runs before it arms
+    (``gcs.preflight`` evaluates them; the dashboard shows one row and, when it fails, one override button each)."""
+
+    LINK = "link"
+    SIGNING = "signing"
+    ESTIMATOR = "estimator"
+    POSITION_FIX = "position_fix"
+    BATTERY = "battery"
+    GEOFENCE = "geofence"
+    WIND = "wind"
+    CONTROLLER_REVIEW = "controller_review"
+    COMMAND_PATH = "command_path"
+
+
+class PreflightResult(StrEnum):
+    """``PreflightReport.results``."""
+
+    PASS = "pass"
+    FAIL = "fail"
+    SKIP = "skip"
 
 
 class WireError(ValueError):
@@ -324,9 +348,10 @@ class OperatorCommand:
     operator: str
     """Who sent it (e-stop is obeyed from anyone; everything else only from the control-lock holder)."""
     action: str
-    """"arm", "disarm", "estop", "reset_estop", "land", "select_controller", "take_lock", "release_lock"."""
+    """"arm", "disarm", "estop", "reset_estop", "land", "select_controller", "take_lock", "release_lock",
+    "override"."""
     argument: str
-    """The controller name for "select_controller"; "" otherwise."""
+    """The controller name for "select_controller", the preflight item for "override"; "" otherwise."""
 
 
 @dataclass(frozen=True)
@@ -418,12 +443,43 @@ class Advisory:
     """Distance from guidance's reference point, m (NaN: not flying)."""
 
 
+@dataclass(frozen=True)
+class PreflightReport:
+    """The preflight check the supervisor runs before it arms, item by item (parallel tuples, one entry per
+    item, in :class:`PreflightCheck` order); published at 1 Hz, on every change and on every arm or override
+    request. A message of its own (not fields of ``SupervisorStatus``) so that logs written before it decode."""
+
+    TOPIC: ClassVar[str] = "gcs/preflight"
+    VERSION: ClassVar[int] = 1
+    stamp_ns: int
+    """Time of the evaluation, ns."""
+    names: tuple[str, ...]
+    """Item names (:class:`PreflightCheck` values)."""
+    results: tuple[str, ...]
+    """"pass", "fail" or "skip" (not applicable or not measurable) per item."""
+    measured: tuple[str, ...]
+    """What was measured, with its unit (e.g. "12.41 V, 96 %"), per item."""
+    limits: tuple[str, ...]
+    """The limit it is held to, with its unit (e.g. ">= 40 %"), per item."""
+    reasons: tuple[str, ...]
+    """One line per item: why it passes, fails or was skipped."""
+    overridable: tuple[bool, ...]
+    """The operator may override this item when it fails (link, estimator, geofence and the controller
+    review may not: the supervisor cannot fly without them)."""
+    overridden_by: tuple[str, ...]
+    """The operator whose override of this item stands for the next arm ("" if none)."""
+    armable: bool
+    """No item fails without a standing override."""
+    summary: str
+    """One sentence: "all items pass" or which fail."""
+
+
 SensorMessage = ViconMarkers | ImuSample | GpsFix | AltimeterSample | MagnetometerSample
 MESSAGE_TYPES: dict[str, type] = {
     cls.__name__: cls
     for cls in (ViconMarkers, ImuSample, GpsFix, AltimeterSample, MagnetometerSample, StateEstimate, Reference,
                 ForceCommand, VehicleAttitude, VehicleStatus, OperatorTargets, OperatorCommand, VehicleCommand,
-                SupervisorStatus, SimClock, Advisory)
+                SupervisorStatus, SimClock, Advisory, PreflightReport)
 }
 
 

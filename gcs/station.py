@@ -42,6 +42,7 @@ from blimp.wire import (
     MagnetometerSample,
     OperatorCommand,
     OperatorTargets,
+    PreflightReport,
     StateEstimate,
     SupervisorStatus,
     VehicleCommand,
@@ -55,6 +56,9 @@ from gcs.envelope import Envelope, EnvelopeConfig
 from gcs.estimator import ViconEstimator, ViconEstimatorConfig
 from gcs.gps_estimator import GpsImuConfig, GpsImuEstimator
 from gcs.guidance import NAN3, Guidance, GuidanceConfig
+from gcs.preflight import PreflightInputs, PreflightItem
+from gcs.preflight import evaluate as evaluate_preflight
+from gcs.preflight import report as preflight_report
 from gcs.runner import ControllerRunner, RunnerConfig, RunnerStep, review_verdict
 from gcs.supervisor import ARMED, FLYING, HOLD, Decision, Inputs, Supervisor, SupervisorConfig
 from gcs.wind_estimator import WindEstimator, WindEstimatorConfig
@@ -67,6 +71,8 @@ WIND_FLOOR_MARGIN_M = 0.1
 reaction, and the lift-off law's force, are not in its model), m."""
 WIND_LIFT_OFF_SETTLE_S = 2.0
 """... and for this long after it left that height (the lift-off transient made up 0.5-1 m/s of wind), s."""
+PREFLIGHT_PERIOD_S = 1.0
+"""The preflight report (``gcs/preflight``) is published this often, and on every change, s."""
 Output = tuple[str, Any]
 """(topic, message): a blimp.wire message, or bytes for a Foxglove topic."""
 
@@ -348,6 +354,14 @@ class Station:
         self._prev_state = self.supervisor.state
         self._last_tick_ns: int | None = None
         self._started_while_arming = False
+        self._marker_seen_ns: dict[str, int] = {}
+        self._gps_fix: GpsFix | None = None
+        self._gps_rx_ns: int | None = None
+        self._arm_sent_ns: int | None = None
+        self.arm_round_trip_s = math.nan
+        """The last arm's command round trip: arm order out to the vehicle reporting armed, station clock, s."""
+        self._next_preflight_ns: int | None = None
+        self._last_preflight: PreflightReport | None = None
         self.last_step: RunnerStep | None = None
         """The controller step of the last tick (None when the controller did not run in it)."""
 
@@ -364,10 +378,10 @@ class Station:
                 self.replay = True
                 self._note(rx_ns, "replay input seen: commanding nothing")
 
-    def _note(self, stamp_ns: int, text: str) -> None:
+    def _note(self, stamp_ns: int, text: str, level: int = logging.INFO) -> None:
         self.reason = text
         self.events.append((stamp_ns, text))
-        log.info("%s", text)
+        log.log(level, "%s", text)
 
     def sensor_time_ns(self, now_ns: int) -> int:
         """The station-clock time ``now_ns`` in the sensors' time base."""
@@ -378,6 +392,10 @@ class Station:
         self.stats.vicon_frames += 1
         if self.gps is not None:
             return
+        seen = self._marker_seen_ns
+        for name, p in zip(msg.marker_names, msg.positions_ned_m, strict=False):
+            if p[0] == p[0] and p[1] == p[1] and p[2] == p[2]:  # not NaN: visible this frame
+                seen[name] = rx_ns
         healthy = self.estimator.ingest_healthy(msg)
         if healthy is None:
             return
@@ -402,6 +420,7 @@ class Station:
 
     def on_gps(self, msg: GpsFix, rx_ns: int, replay: bool = False) -> None:
         self._mark(replay, rx_ns)
+        self._gps_fix, self._gps_rx_ns = msg, rx_ns
         if self.gps is not None:
             self.gps.update_gps(msg)
 
@@ -430,6 +449,12 @@ class Station:
 
     def on_vehicle_status(self, msg: VehicleStatus, rx_ns: int, replay: bool = False) -> None:
         self._mark(replay, rx_ns)
+        was_armed = self._status is not None and self._status.armed
+        if self._arm_sent_ns is not None and msg.armed and not was_armed and self.supervisor.arming:
+            self.arm_round_trip_s = (rx_ns - self._arm_sent_ns) * 1e-9
+            self._note(rx_ns, f"arm round trip {self.arm_round_trip_s * 1e3:.0f} ms (arm order out, armed "
+                              "vehicle status in)")
+            self._arm_sent_ns = None
         self._status = msg
         self._status_rx_ns = rx_ns
 
@@ -452,6 +477,8 @@ class Station:
         """Apply an operator command at once; e-stop and disarm produce their orders immediately."""
         self._mark(replay, rx_ns)
         self.supervisor.note_link(self.link_ok(rx_ns))
+        if msg.action in ("arm", "override"):
+            self.supervisor.set_preflight(self.preflight(rx_ns))
         reply = self.supervisor.command(msg, rx_ns)
         text = reply.reason
         if reply.accepted and self.supervisor.may_edit(msg.operator):
@@ -469,11 +496,19 @@ class Station:
                     text = f"land ignored: {self.supervisor.state}"
         if not reply.accepted:
             self.stats.refused += 1
-        if msg.action not in ("estop", "disarm", "reset_estop", "arm") or not reply.accepted:
+        if msg.action == "override" and reply.accepted:
+            self._note(rx_ns, text, logging.WARNING)
+        elif msg.action not in ("estop", "disarm", "reset_estop", "arm") or not reply.accepted:
             self._note(rx_ns, text)  # (a transition's reason is noted below)
         out: list[Output] = []
         stamp = self.sensor_time_ns(rx_ns)
         cmds = self.supervisor.take_commands()
+        if any(a == "arm" for a, _ in cmds):
+            self._arm_sent_ns = rx_ns
+            for o in self.supervisor.used_overrides:
+                log.warning("arming with the preflight item %s overridden by %s: %s", o.item, o.operator, o.reason)
+        if msg.action in ("arm", "override"):
+            out.append(self._preflight_msg(rx_ns))
         if msg.action in ("estop", "disarm") and reply.accepted:
             zero = np.zeros(3)
             self.runner.set_applied(zero)
@@ -687,6 +722,14 @@ class Station:
         if new or due:
             out.append(self._status_msg(now_ns))
             self._next_status_ns = now_ns + round(1e9 / self.config.status_rate_hz)
+            # the preflight: at its period, and at the status rate whenever an item's result changed
+            last = self._last_preflight
+            pf = self.preflight_report(now_ns)
+            if (self._next_preflight_ns is None or now_ns >= self._next_preflight_ns or last is None
+                    or (last.results, last.overridden_by) != (pf.results, pf.overridden_by)):
+                self._next_preflight_ns = now_ns + round(PREFLIGHT_PERIOD_S * 1e9)
+                self._last_preflight = pf
+                out.append((PreflightReport.TOPIC, pf))
         if self.config.foxglove and (self._next_scene_ns is None or now_ns >= self._next_scene_ns):
             self._next_scene_ns = now_ns + round(1e9 / self.config.scene_rate_hz)
             out.append((foxglove.SCENE_TOPIC, self._scene(stamp)))
@@ -713,6 +756,39 @@ class Station:
         return [(t, m) for t, m in out if t not in (ForceCommand.TOPIC, VehicleCommand.TOPIC)]
 
     # -- reports ----------------------------------------------------------------------------------
+
+    def preflight(self, now_ns: int) -> tuple[PreflightItem, ...]:
+        """The preflight items (``gcs.preflight``) on the station's state at ``now_ns``."""
+        sup = self.config.supervisor
+        est = self._last_estimate
+        source = self.config.estimator_source
+        if est is not None and est.source not in ("vicon", "gps_imu"):
+            source = est.source  # e.g. "truth" in the harness
+        names = self.config.estimator.marker_names
+        seen = self._marker_seen_ns
+        status_age = math.nan if self._status_rx_ns is None else max(0.0, (now_ns - self._status_rx_ns) * 1e-9)
+        gps_age = math.nan if self._gps_rx_ns is None else max(0.0, (now_ns - self._gps_rx_ns) * 1e-9)
+        wind = math.hypot(est.wind_ned_m_s[0], est.wind_ned_m_s[1]) if est is not None else math.nan
+        inputs = PreflightInputs(
+            status=self._status, status_age_s=status_age, estimate=est, estimate_age_s=self.estimate_age_s(now_ns),
+            estimator_source=source, marker_names=names,
+            marker_seen_age_s=tuple(max(0.0, (now_ns - seen[n]) * 1e-9) if n in seen else math.nan for n in names),
+            gps=self._gps_fix, gps_age_s=gps_age, geofence=sup.geofence, link_timeout_s=sup.link_timeout_s,
+            stale_hold_s=sup.stale_hold_s, wind_m_s=wind,
+            wind_limit_m_s=self.envelope.config.wind_margin * self.envelope.holdable_wind_m_s,
+            wind_held=now_ns < self._wind_hold_until_ns, controller=self.runner.active,
+            review=self.runner.reviews.get(self.runner.active, "pass"), arm_round_trip_s=self.arm_round_trip_s)
+        return evaluate_preflight(inputs, sup.preflight)
+
+    def preflight_report(self, now_ns: int) -> PreflightReport:
+        """The preflight as published: items, standing overrides, armable."""
+        overrides = {k: o.operator for k, o in self.supervisor.standing_overrides(now_ns).items()}
+        return preflight_report(self.sensor_time_ns(now_ns), self.preflight(now_ns), overrides)
+
+    def _preflight_msg(self, now_ns: int) -> Output:
+        self._next_preflight_ns = now_ns + round(PREFLIGHT_PERIOD_S * 1e9)
+        self._last_preflight = msg = self.preflight_report(now_ns)
+        return (PreflightReport.TOPIC, msg)
 
     def status(self, now_ns: int) -> SupervisorStatus:
         g = self.guidance

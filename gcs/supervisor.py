@@ -2,7 +2,8 @@
 
 States (``SupervisorStatus.state``)::
 
-    disarmed --arm (lock holder; estimate fresh + healthy, link up, review not failed)--> [arming]
+    disarmed --arm (lock holder; estimate fresh + healthy, link up, review not failed, inside the geofence,
+                    every preflight item passing or overridden)--> [arming]
     [arming] --vehicle reports armed--> armed          (no confirmation in arm_timeout_s -> disarmed)
     (a vehicle that already reports armed when this station has not ordered a disarm, e.g. after the
     station was restarted while the vehicle sat in its own failsafe, is taken over by the same "arm")
@@ -16,7 +17,11 @@ States (``SupervisorStatus.state``)::
 
 While arming is pending the state stays "disarmed" (reason "arming: ...") but the controller's force
 already flows, so the vehicle does not enter its own command-loss failsafe right after it arms.
-Every transition has a reason, kept in :attr:`Supervisor.transitions` (the process logs and
+The preflight (``gcs.preflight``): the station hands the supervisor the items evaluated at the moment of
+an arm or override command (:meth:`Supervisor.set_preflight`); an arm is refused while an item fails,
+unless the lock holder sent ``override`` naming it (a standing override is used up by the next arm and
+lapses after ``preflight.override_valid_s``; link, estimator, geofence and the controller review cannot
+be overridden). Every transition has a reason, kept in :attr:`Supervisor.transitions` (the process logs and
 publishes them). Pure: the caller passes the time and every input; nothing is read from a clock.
 """
 
@@ -28,13 +33,14 @@ from dataclasses import dataclass, field, replace
 from blimp.config import require
 from blimp.geofence import GeofenceConfig
 from blimp.wire import OperatorAction, OperatorCommand, SupervisorState, Vec3
+from gcs.preflight import PreflightConfig, PreflightItem
 
 S = SupervisorState
 DISARMED, ARMED, HOLD, FAILSAFE, ESTOP, LANDED = S.DISARMED, S.ARMED, S.HOLD, S.FAILSAFE, S.ESTOP, S.LANDED
 STATES = tuple(SupervisorState)
 FLYING = (ARMED, HOLD)
 A = OperatorAction
-LOCKED_ACTIONS = (A.ARM, A.DISARM, A.LAND, A.SELECT_CONTROLLER, A.RESET_ESTOP)
+LOCKED_ACTIONS = (A.ARM, A.DISARM, A.LAND, A.SELECT_CONTROLLER, A.RESET_ESTOP, A.OVERRIDE)
 ACTIONS = tuple(OperatorAction)
 
 
@@ -53,6 +59,8 @@ class SupervisorConfig:
     disarm_repeat_s: float = 1.0
     """Repeat the disarm order this often while the vehicle still reports armed, s."""
     geofence: GeofenceConfig = field(default_factory=GeofenceConfig)
+    preflight: PreflightConfig = field(default_factory=PreflightConfig)
+    """The preflight check's limits (``[gcs.supervisor.preflight]``, ``gcs.preflight``)."""
 
     def validate(self) -> None:
         for name in ("stale_hold_s", "stale_failsafe_s", "link_timeout_s", "arm_timeout_s", "disarm_repeat_s"):
@@ -61,6 +69,7 @@ class SupervisorConfig:
         require(self.stale_failsafe_s > self.stale_hold_s,
                 f"stale_failsafe_s ({self.stale_failsafe_s}) must exceed stale_hold_s ({self.stale_hold_s})")
         self.geofence.validate()
+        self.preflight.validate()
 
 
 @dataclass(frozen=True)
@@ -113,6 +122,17 @@ class CommandReply:
     reason: str
 
 
+@dataclass(frozen=True)
+class Override:
+    """An operator's override of a failed preflight item, standing for the next arm."""
+
+    item: str
+    operator: str
+    stamp_ns: int
+    reason: str
+    """The item's reason when it was overridden (what the operator accepted)."""
+
+
 class Supervisor:
     """The state machine of the module docstring."""
 
@@ -130,6 +150,12 @@ class Supervisor:
         self._pending_cmds: list[tuple[str, str]] = []
         self._last_disarm_ns: int | None = None
         self._disarm_wanted = False
+        self.preflight: tuple[PreflightItem, ...] = ()
+        """The preflight items last handed over (empty: none evaluated; nothing then blocks)."""
+        self.overrides: dict[str, Override] = {}
+        """Standing overrides by item name (used up by the next arm)."""
+        self.used_overrides: tuple[Override, ...] = ()
+        """The overrides the last accepted arm went ahead with."""
 
     @property
     def arming(self) -> bool:
@@ -138,6 +164,21 @@ class Supervisor:
     def set_review_failure(self, why: str | None) -> None:
         """The selected controller's design-review failure (None: it did not fail); blocks arming."""
         self._review_failed = why
+
+    def set_preflight(self, items: tuple[PreflightItem, ...]) -> None:
+        """The preflight as evaluated now (the station calls this before passing on an arm or override)."""
+        self.preflight = tuple(items)
+
+    def standing_overrides(self, now_ns: int) -> dict[str, Override]:
+        """The overrides that still stand at ``now_ns`` (lapsed ones are dropped)."""
+        valid_ns = round(self.config.preflight.override_valid_s * 1e9)
+        self.overrides = {k: o for k, o in self.overrides.items() if now_ns - o.stamp_ns <= valid_ns}
+        return self.overrides
+
+    def preflight_blocking(self, now_ns: int) -> list[PreflightItem]:
+        """The failed items without a standing override."""
+        standing = self.standing_overrides(now_ns)
+        return [it for it in self.preflight if it.failed and it.name not in standing]
 
     def _go(self, state: SupervisorState, reason: str, now_ns: int, same_state: bool = False) -> None:
         """Enter ``state`` for ``reason``; staying in a state is a transition only with ``same_state``."""
@@ -195,6 +236,8 @@ class Supervisor:
             return CommandReply(True, "disarm")
         if a == "arm":
             return self._arm(who, now_ns)
+        if a == "override":
+            return self._override(cmd.argument, who, now_ns)
         return CommandReply(True, a)  # land / select_controller: the station carries them out
 
     def _arm(self, who: str, now_ns: int) -> CommandReply:
@@ -208,6 +251,17 @@ class Supervisor:
         why = self._not_armable()
         if why:
             return CommandReply(False, f"arm refused: {why}")
+        blocking = self.preflight_blocking(now_ns)
+        if blocking:
+            hint = [it.name for it in blocking if it.overridable]
+            return CommandReply(False, "arm refused: preflight failed: " + "; ".join(it.line() for it in blocking)
+                                + (f" (override: {', '.join(hint)})" if hint else ""))
+        used = tuple(o for name, o in self.overrides.items() if any(it.name == name and it.failed
+                                                                     for it in self.preflight))
+        self.used_overrides = used
+        self.overrides = {}
+        if used:
+            who = f"{who}, preflight overridden: " + ", ".join(f"{o.item} by {o.operator}" for o in used)
         self._arm_pending_ns = now_ns
         self._disarm_wanted = False
         self._pending_cmds.append(("arm", f"arm by {who}"))
@@ -219,6 +273,23 @@ class Supervisor:
             return CommandReply(True, "arming (take over)")
         self._go(DISARMED, f"arming: requested by {who}, waiting for the vehicle", now_ns, same_state=True)
         return CommandReply(True, "arming")
+
+    def _override(self, name: str, who: str, now_ns: int) -> CommandReply:
+        """Let the next arm go ahead despite the failed preflight item ``name``."""
+        if self.state in FLYING or self.arming:
+            return CommandReply(False, f"override refused: already {'arming' if self.arming else self.state}")
+        item = next((it for it in self.preflight if it.name == name), None)
+        if item is None:
+            names = ", ".join(it.name for it in self.preflight) or "none evaluated yet"
+            return CommandReply(False, f"override refused: no preflight item {name!r} (items: {names})")
+        if not item.overridable:
+            return CommandReply(False, f"override refused: {name} cannot be overridden (the supervisor does not "
+                                f"fly without it): {item.reason}")
+        if not item.failed:
+            return CommandReply(False, f"override refused: {name} does not fail ({item.result}: {item.reason})")
+        self.overrides[name] = Override(name, who, now_ns, item.reason)
+        return CommandReply(True, f"preflight override of {name} by {who} for the next arm: {item.reason} "
+                            f"(measured {item.measured}, limit {item.limit})")
 
     def note_link(self, link_ok: bool) -> None:
         """The link state as of now (an operator command between ticks sees the latest bridge report)."""

@@ -32,6 +32,9 @@ SAMPLES = [
                           ((0.1, 0.0, -2.0), (0.2, 0.0, -2.0)), False),
     wire.SimClock(9, 60.0),
     wire.Advisory(10, ("wind_beyond_envelope", "off_reference"), "wind 2.1 m/s ...", 2.1, 2.2, math.nan),
+    wire.PreflightReport(11, ("link", "battery"), ("pass", "fail"), ("up, report 0.10 s old", "10.80 V, 32 %"),
+                         ("report <= 2 s old, link up", ">= 40 %"), ("link up", "battery low: 32 % < 40 %"),
+                         (False, True), ("", "op-1"), True, "failed, overridden: battery"),
 ]
 
 
