@@ -115,7 +115,7 @@ def test_limits_at_the_boundary_and_the_skips() -> None:
     assert items(good(review="warn"))["controller_review"].result == "pass"
     rt = items(good(arm_round_trip_s=0.12))["command_path"]
     assert rt.result == "pass" and rt.measured == "heard 0.60 s ago, arm round trip 120 ms"
-    with pytest.raises(ValueError, match="preflight.min_battery_pct must be in"):
+    with pytest.raises(ValueError, match=r"preflight\.min_battery_pct must be in"):
         replace(CFG, min_battery_pct=140.0).validate()
 
 
