@@ -51,6 +51,7 @@ class FakeGcs:
     def __post_init__(self) -> None:
         self.pub_est = self.session.declare_publisher(wire.key(VID, wire.StateEstimate.TOPIC))
         self.pub_ss = self.session.declare_publisher(wire.key(VID, wire.SupervisorStatus.TOPIC))
+        self.pub_pf = self.session.declare_publisher(wire.key(VID, wire.PreflightReport.TOPIC))
         self.session.declare_subscriber(wire.key(VID, "operator/**"),
                                         lambda s: self.received.append(wire.decode(s.payload.to_bytes())))
         self.thread = threading.Thread(target=self._run, daemon=True)
@@ -72,6 +73,18 @@ class FakeGcs:
             time.time_ns(), "disarmed", "waiting for arm", controller, ("mpc", "pid", "smc"),
             ("pass", "warn", "fail: unstable at 2 m/s"), True, 1.5, 0, 0.05, True, True, lock_holder,
             (math.nan,) * 3, (), ((2.0, -1.0, -1.5), (2.5, -0.5, -1.6)), False)))
+
+    def preflight(self, battery_pct: float, overridden_by: str = "") -> None:
+        """A preflight report with the battery item failing at ``battery_pct``, the rest passing."""
+        names = tuple(wire.PreflightCheck)
+        results = tuple("fail" if n == "battery" else "pass" for n in names)
+        measured = tuple(f"12.10 V, {battery_pct:.0f} %" if n == "battery" else "ok" for n in names)
+        reasons = tuple(f"battery low: {battery_pct:.0f} % < 40 %" if n == "battery" else "fine" for n in names)
+        self.pub_pf.put(wire.encode(wire.PreflightReport(
+            time.time_ns(), tuple(map(str, names)), results, measured, ("-",) * len(names), reasons,
+            tuple(n not in ("link", "estimator", "geofence", "controller_review") for n in names),
+            tuple(overridden_by if n == "battery" else "" for n in names), bool(overridden_by),
+            "failed, overridden: battery" if overridden_by else "failed: battery")))
 
     def operator_msgs(self, cls: type, action: str | None = None) -> list[Any]:
         return [m for m in list(self.received)
@@ -184,6 +197,29 @@ def test_a_second_browser_sees_the_lock_and_cannot_command(stack: dict[str, Any]
         assert [m for m in gcs.received[before:] if getattr(m, "operator", "") != "operator-0"] == []
     finally:
         ctx.close()
+
+
+def test_preflight_table_and_the_override_button_of_a_failed_item(stack: dict[str, Any]) -> None:
+    page, gcs = stack["page"], stack["gcs"]
+    open_tab(page, "Control")
+    gcs.status(lock_holder="operator-0")
+    gcs.preflight(32.0)
+    wait_for(lambda: "preflight: failed: battery" in panel_text(page), 10, "the preflight table")
+    text = panel_text(page)
+    assert "battery: battery low: 32 % < 40 %" in text and "12.10 V, 32 %" in text
+    assert page.get_by_role("button", name="Override wind", exact=True).count() == 0 or \
+        not page.get_by_role("button", name="Override wind", exact=True).is_visible()
+    yes = page.get_by_role("button", name="Yes, override battery", exact=True)
+    click_button(page, "Override battery")
+    yes.last.wait_for(state="visible", timeout=20_000)
+    assert "override it for the next arm" in panel_text(page).lower()
+    yes.last.dispatch_event("click")
+    m = wait_for(lambda: gcs.operator_msgs(wire.OperatorCommand, "override"), 10, "override on operator/command")[-1]
+    assert (m.operator, m.argument) == ("operator-0", "battery")
+    gcs.preflight(32.0, overridden_by="operator-0")
+    wait_for(lambda: "(overridden by operator-0)" in panel_text(page), 10, "the override shown")
+    btn = page.get_by_role("button", name="Override battery", exact=True)
+    wait_for(lambda: btn.count() == 0 or not btn.first.is_visible(), 10, "the button gone once overridden")
 
 
 def test_replay_moves_the_blimp_through_the_recorded_poses(stack: dict[str, Any]) -> None:

@@ -258,3 +258,19 @@ def test_web_refuses_a_remote_bind_without_the_flag() -> None:
                          capture_output=True, text=True, timeout=60)
     assert out.returncode == 2
     assert "--allow-remote" in out.stderr
+
+
+def test_preflight_table_rows_and_override_offers() -> None:
+    names = ("link", "battery", "wind")
+    r = wire.PreflightReport(1, names, ("pass", "fail", "fail"), ("up", "11.80 V, 32 %", "2.10 m/s"),
+                             ("-", ">= 40 %", "< 1.98 m/s"), ("link up", "battery low: 32 % < 40 %", "wind 2.10 m/s"),
+                             (False, True, True), ("", "ann", ""), False, "failed: wind (overridden: battery)")
+    rows = sc.preflight_rows(r)
+    assert rows[1] == ("battery", "overridden", "11.80 V, 32 %", ">= 40 %",
+                       "battery low: 32 % < 40 % (overridden by ann)")
+    assert sc.preflight_overridable(r) == ("wind",) and sc.preflight_overridable(None) == ()
+    page = sc.preflight_html(r, 0.5)
+    assert "preflight: failed: wind (overridden: battery)" in page and "#c62828" in page
+    assert "wind: wind 2.10 m/s" in page and "OVERRIDDEN" in page and "&lt; 1.98 m/s" in page
+    assert "(report 5.0 s old)" in sc.preflight_html(r, 5.0)
+    assert "no report" in sc.preflight_html(None, math.inf)

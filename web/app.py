@@ -38,7 +38,7 @@ if TYPE_CHECKING:  # viser itself is imported by the caller that makes the serve
 log = logging.getLogger(__name__)
 
 SUBSCRIBED = (wire.StateEstimate, wire.SupervisorStatus, wire.Reference, wire.ForceCommand, wire.VehicleStatus,
-              wire.Advisory)
+              wire.Advisory, wire.PreflightReport)
 PLOT_WINDOWS_S = ("10", "30", "60", "120", "300")
 SPEEDS = ("0.25", "0.5", "1", "2", "4", "8")
 
@@ -89,6 +89,10 @@ class PanelHandles:
     disarm: viser.GuiButtonHandle
     land: viser.GuiButtonHandle
     reset: viser.GuiButtonHandle
+    preflight: viser.GuiHtmlHandle
+    """The preflight table (``gcs/preflight``), item by item."""
+    overrides: dict[str, viser.GuiButtonHandle]
+    """One "Override ITEM" button per preflight item, shown while that item fails and may be overridden."""
     controller: viser.GuiDropdownHandle[str]
     review: viser.GuiMarkdownHandle
     message: viser.GuiMarkdownHandle
@@ -119,7 +123,7 @@ class PanelHandles:
     def commanding(self) -> tuple[viser.GuiButtonHandle | viser.GuiDropdownHandle[str] | viser.GuiCheckboxHandle, ...]:
         """The widgets that send commands or targets: enabled only for the control holder, live, with a link."""
         return (self.arm, self.disarm, self.land, self.reset, self.controller, self.set_item, self.up,
-                self.delete, self.clear, self.append)
+                self.delete, self.clear, self.append, *self.overrides.values())
 
 
 @dataclass
@@ -400,6 +404,17 @@ class Dashboard:
             land.on_click(on_land)
             reset = gui.add_button("Reset e-stop")
             reset.on_click(lambda e: self._confirm(p, "reset_estop"))
+            preflight = gui.add_html(sc.preflight_html(None, math.inf))
+            overrides = {}
+            for item in map(str, wire.PreflightCheck):
+                b = gui.add_button(f"Override {item}", color="yellow", visible=False,
+                                   hint=f"arm despite the failed preflight item {item} (logged)")
+
+                def on_override(_: Any, item: str = item) -> None:
+                    self._confirm_override(p, item)
+
+                b.on_click(on_override)
+                overrides[item] = b
             controller = gui.add_dropdown("Controller", ("(none)",), initial_value="(none)")
             controller.on_update(lambda e: self._select_controller(p))
             review = gui.add_markdown("review: (no ground station)")
@@ -447,7 +462,8 @@ class Dashboard:
         p.handles = PanelHandles(
             banner=banner, live=live, estop=estop, status=status,
             name=name, lock_text=lock_text, take=take, release=release, arm=arm, disarm=disarm, land=land,
-            reset=reset, controller=controller, review=review, message=message,
+            reset=reset, preflight=preflight, overrides=overrides, controller=controller, review=review,
+            message=message,
             altitude=altitude, append=append, queue_md=queue_md, index=index, point=point, set_item=set_item,
             up=up, delete=delete, clear=clear, top=top, chase=chase,
             window=window,
@@ -503,6 +519,8 @@ class Dashboard:
             holds = self.control.holds(p.client.client_id)
             ss = state.get(wire.SupervisorStatus)
             advisory = state.get(wire.Advisory)
+            pf = state.get(wire.PreflightReport)
+            pf_age = state.age_s(wire.PreflightReport, now)
             queue = list(self.draft_queue)
         cells = "".join(
             f'<tr><td style="padding:1px 6px;color:#555">{html.escape(k)}</td>'
@@ -537,6 +555,14 @@ class Dashboard:
             txt = f"in use: **{ss.controller}**; review: {reviews}"
             if h.review.content != txt:
                 h.review.content = txt
+        report = pf if isinstance(pf, wire.PreflightReport) else None
+        pf_html = sc.preflight_html(report, pf_age)
+        if h.preflight.content != pf_html:
+            h.preflight.content = pf_html
+        offer = sc.preflight_overridable(report) if not replay else ()
+        for item, button in h.overrides.items():
+            if button.visible != (item in offer):
+                button.visible = item in offer
         qtxt = "queue: empty" if not queue else "queue (1 = active):  \n" + "  \n".join(
             f"{i + 1}. N {q[0]:+.2f} E {q[1]:+.2f} alt {-q[2]:.2f}" for i, q in enumerate(queue))
         if h.queue_md.content != qtxt:
@@ -638,6 +664,34 @@ class Dashboard:
                 modal.close()
                 if self._command(p, action):
                     self._say(p, f"{action} sent")
+
+            yes.on_click(do)
+            no.on_click(lambda _: modal.close())
+
+    def _confirm_override(self, p: _Panel, item: str) -> None:
+        """Ask, then send ``override ITEM``: the next arm goes ahead despite that failed preflight item."""
+        with self.lock:
+            if not self._may_command(p):
+                return
+            pf = self.live.get(wire.PreflightReport)
+        why = ""
+        if isinstance(pf, wire.PreflightReport) and item in pf.names:
+            i = pf.names.index(item)
+            why = f" ({pf.reasons[i]}; measured {pf.measured[i]}, limit {pf.limits[i]})"
+        previous, p.modal = p.modal, None
+        if previous is not None and not previous.closed:
+            previous.close()
+        with p.client.gui.add_modal(f"Override {item}") as modal:
+            p.modal = modal
+            p.client.gui.add_markdown(f"The preflight item **{item}** fails{html.escape(why)}. Override it for the "
+                                      "next arm? The override is logged under your name.")
+            yes = p.client.gui.add_button(f"Yes, override {item}", color="red")
+            no = p.client.gui.add_button("Cancel")
+
+            def do(_: Any) -> None:
+                modal.close()
+                if self._command(p, "override", item):
+                    self._say(p, f"override of {item} sent")
 
             yes.on_click(do)
             no.on_click(lambda _: modal.close())

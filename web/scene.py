@@ -15,6 +15,7 @@ with the same ``C`` (its own inverse).
 from __future__ import annotations
 
 import collections
+import html
 import math
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field, replace
@@ -452,3 +453,47 @@ def status_lines(state: DashboardState, now_s: float, replay: bool = False) -> l
     if replay:
         rows.insert(0, ("mode", "REPLAY (commands disabled)", "warn"))
     return rows
+
+
+PREFLIGHT_COLOURS = {"pass": "#1b7f3b", "fail": "#c62828", "skip": "#777777", "overridden": "#b36b00"}
+PREFLIGHT_STALE_S = 3.0
+"""A preflight report older than this is shown as stale (the station publishes one every second)."""
+
+
+def preflight_rows(report: wire.PreflightReport) -> list[tuple[str, str, str, str, str]]:
+    """The preflight as (item, result, measured, limit, reason) rows; a failed item with a standing override
+    reads "overridden" with the operator in the reason."""
+    rows = []
+    for i, name in enumerate(report.names):
+        result, reason = report.results[i], report.reasons[i]
+        by = report.overridden_by[i] if i < len(report.overridden_by) else ""
+        if result == "fail" and by:
+            result, reason = "overridden", f"{reason} (overridden by {by})"
+        rows.append((name, result, report.measured[i], report.limits[i], reason))
+    return rows
+
+
+def preflight_overridable(report: wire.PreflightReport | None) -> tuple[str, ...]:
+    """The items an override button is offered for: failed, overridable, not overridden yet."""
+    if report is None:
+        return ()
+    return tuple(n for i, n in enumerate(report.names) if report.results[i] == "fail" and report.overridable[i]
+                 and not report.overridden_by[i])
+
+
+def preflight_html(report: wire.PreflightReport | None, age_s: float) -> str:
+    """The preflight table of the Control tab (one row per item, coloured by result)."""
+    if report is None:
+        return '<div id="blimp-preflight" style="font-size:0.8em">preflight: no report from the ground station</div>'
+    head = html.escape(report.summary) + ("" if age_s <= PREFLIGHT_STALE_S else f" (report {fmt_age(age_s)} old)")
+    colour = "#1b7f3b" if report.armable and age_s <= PREFLIGHT_STALE_S else "#c62828"
+    cells = "".join(
+        f'<tr title="{html.escape(reason)}"><td style="padding:1px 4px">{html.escape(name)}</td>'
+        f'<td style="padding:1px 4px;color:{PREFLIGHT_COLOURS.get(result, "#000")};font-weight:600">'
+        f'{html.escape(result.upper())}</td><td style="padding:1px 4px">{html.escape(measured)}</td>'
+        f'<td style="padding:1px 4px;color:#555">{html.escape(limit)}</td></tr>'
+        for name, result, measured, limit, reason in preflight_rows(report))
+    why = "".join(f'<div style="color:{PREFLIGHT_COLOURS[result]}">{html.escape(name)}: {html.escape(reason)}</div>'
+                  for name, result, _, _, reason in preflight_rows(report) if result in ("fail", "overridden"))
+    return (f'<div id="blimp-preflight" style="font-size:0.8em"><div style="color:{colour};font-weight:600">'
+            f'preflight: {head}</div><table style="width:100%">{cells}</table>{why}</div>')
