@@ -479,6 +479,9 @@ class Station:
         self.supervisor.note_link(self.link_ok(rx_ns))
         if msg.action in ("arm", "override"):
             self.supervisor.set_preflight(self.preflight(rx_ns))
+            if msg.action == "arm":
+                log.info("preflight at the arm request: %s", "; ".join(
+                    f"{it.name} {it.result} ({it.measured})" for it in self.supervisor.preflight))
         reply = self.supervisor.command(msg, rx_ns)
         text = reply.reason
         if reply.accepted and self.supervisor.may_edit(msg.operator):
