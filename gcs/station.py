@@ -725,14 +725,16 @@ class Station:
         if new or due:
             out.append(self._status_msg(now_ns))
             self._next_status_ns = now_ns + round(1e9 / self.config.status_rate_hz)
-            # the preflight: at its period, and at the status rate whenever an item's result changed
-            last = self._last_preflight
-            pf = self.preflight_report(now_ns)
-            if (self._next_preflight_ns is None or now_ns >= self._next_preflight_ns or last is None
-                    or (last.results, last.overridden_by) != (pf.results, pf.overridden_by)):
-                self._next_preflight_ns = now_ns + round(PREFLIGHT_PERIOD_S * 1e9)
-                self._last_preflight = pf
-                out.append((PreflightReport.TOPIC, pf))
+            # the preflight: at its period, and (not flying: evaluated at the status rate) whenever an item's
+            # result changed; in flight only at its period (an evaluation costs about 0.2-0.5 ms)
+            due = self._next_preflight_ns is None or now_ns >= self._next_preflight_ns
+            if due or self.supervisor.state not in FLYING:
+                last = self._last_preflight
+                pf = self.preflight_report(now_ns)
+                if due or last is None or (last.results, last.overridden_by) != (pf.results, pf.overridden_by):
+                    self._next_preflight_ns = now_ns + round(PREFLIGHT_PERIOD_S * 1e9)
+                    self._last_preflight = pf
+                    out.append((PreflightReport.TOPIC, pf))
         if self.config.foxglove and (self._next_scene_ns is None or now_ns >= self._next_scene_ns):
             self._next_scene_ns = now_ns + round(1e9 / self.config.scene_rate_hz)
             out.append((foxglove.SCENE_TOPIC, self._scene(stamp)))
