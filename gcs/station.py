@@ -726,7 +726,7 @@ class Station:
             out.append(self._status_msg(now_ns))
             self._next_status_ns = now_ns + round(1e9 / self.config.status_rate_hz)
             # the preflight: at its period, and (not flying: evaluated at the status rate) whenever an item's
-            # result changed; in flight only at its period (an evaluation costs about 0.2-0.5 ms)
+            # result changed; in flight only at its period (one evaluation: ~50 us, 6 % of a test lockstep period)
             due = self._next_preflight_ns is None or now_ns >= self._next_preflight_ns
             if due or self.supervisor.state not in FLYING:
                 last = self._last_preflight
