@@ -34,6 +34,9 @@ SAMPLES = [
     wire.Advisory(10, ("wind_beyond_envelope", "off_reference"), "wind 2.1 m/s ...", 2.1, 2.2, math.nan),
     wire.HomePosition(11, 47.397742, 8.545594, 488.0),
     wire.NedOrigin(12, 47.397742, 8.545594, 488.0, "vehicle", True),
+    wire.PreflightReport(13, ("link", "battery"), ("pass", "fail"), ("up, report 0.10 s old", "10.80 V, 32 %"),
+                         ("report <= 2 s old, link up", ">= 40 %"), ("link up", "battery low: 32 % < 40 %"),
+                         (False, True), ("", "op-1"), True, "failed, overridden: battery"),
 ]
 
 
