@@ -207,7 +207,8 @@ def test_hil_flight_two_targets_switch_link_cut_land_then_replay(processes: Proc
                 wire.SupervisorStatus, wire.OperatorCommand, wire.OperatorTargets):
         assert wire.key(VEHICLE, cls.TOPIC) in topics, cls.__name__
     schema_names = {s.name for s in summary.schemas.values()}
-    assert set(wire.MESSAGE_TYPES) - {"SimClock"} <= schema_names | {"SimClock"}
+    # every wire type but the lockstep clock and NedOrigin (the GPS/IMU estimate's geodetic home: outdoors only)
+    assert set(wire.MESSAGE_TYPES) - {"SimClock", "NedOrigin"} <= schema_names
     statuses = [wire.decode(d) for t, d in recorded if t == wire.key(VEHICLE, wire.SupervisorStatus.TOPIC)]
     assert any(s.state in ("failsafe", "hold") for s in statuses)
     vehicle = [wire.decode(d) for t, d in recorded if t == wire.key(VEHICLE, wire.VehicleStatus.TOPIC)]
