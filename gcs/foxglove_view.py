@@ -140,6 +140,9 @@ SUFFIXES: tuple[str, ...] = (*_PROTOBUF, *PLOT_FIELDS)
 """Every view channel's topic suffix (``/<vehicle_id>/<suffix>``)."""
 
 
+_VICON_KEY_SUFFIX = "/" + wire.ViconMarkers.TOPIC
+
+
 def view_topic(vehicle_id: str, suffix: str) -> str:
     """``/<vehicle_id>/<suffix>``: a Foxglove topic (never a zenoh key: zenoh keys have no leading slash)."""
     wire.key(vehicle_id, suffix)  # the same vehicle-id rules
@@ -275,11 +278,18 @@ class FoxgloveView:
         cannot decode (the wire channel keeps such a payload as it was)."""
         if not self.wants(key):
             return []
+        if key.endswith(_VICON_KEY_SUFFIX) and self._quiet_until(now_ns):
+            return []  # a VICON frame inside its throttle period makes nothing: not decoded (100 Hz)
         try:
             msg = wire.decode(payload)
         except wire.WireError:
             return []
         return self.feed(msg, now_ns)
+
+    def _quiet_until(self, now_ns: int) -> bool:
+        """Neither the VICON throttle nor the vehicle scene's period is due at ``now_ns``."""
+        return (self._next_vicon_ns is not None and now_ns < self._next_vicon_ns
+                and self._next_body_ns is not None and now_ns < self._next_body_ns)
 
     def feed(self, msg: Any, now_ns: int) -> list[ViewMessage]:
         """The Foxglove messages one wire message makes at ``now_ns`` (ns; every timestamp they carry)."""

@@ -87,11 +87,13 @@ class McapRecorder(FlightLogWriter):
         self.view_errors = 0
 
     def write(self, key: str, payload: bytes, log_time_ns: int, publish_time_ns: int | None = None, *,
-              replay: bool = False) -> None:
+              replay: bool = False, message: Any = None) -> None:
+        """Record ``payload`` on ``key``; ``message``: the payload already decoded (the view skips decoding it)."""
         super().write(key, payload, log_time_ns, publish_time_ns, replay=replay)
         if self.view is not None and not replay:
             try:
-                out = self.view.feed_payload(key, payload, log_time_ns)
+                out = (self.view.feed(message, log_time_ns) if message is not None and self.view.wants(key)
+                       else self.view.feed_payload(key, payload, log_time_ns))
             except Exception:
                 self.view_errors += 1
                 if self.view_errors == 1:

@@ -190,16 +190,20 @@ def test_a_failed_flight_leaves_an_mcap_with_the_live_schemas(tmp_path: Path) ->
     assert info.complete and info.messages > 100
     topics = {c.topic.removeprefix("blimp/harness/"): c for c in info.channels}
     assert {"sensor/vicon", "vehicle/status", "operator/command", "operator/targets", "gcs/estimate",
-            "gcs/reference", "gcs/force_cmd", "gcs/status", "gcs/vehicle_cmd", "/harness/pose",
-            "/harness/tf", "/harness/scene/vehicle"} <= set(topics)
-    wire_channels = [c for c in info.channels if not c.topic.startswith("/")]
-    assert all(c.schema_name and c.schema_encoding == "jsonschema" and c.messages > 0 for c in wire_channels)
-    # Foxglove's own schemas beside them, as the live recorder writes them
-    assert topics["/harness/pose"].schema_name == "foxglove.PoseInFrame"
-    assert topics["/harness/pose"].schema_encoding == "protobuf" and topics["/harness/pose"].messages > 10
+            "gcs/reference", "gcs/force_cmd", "gcs/status", "gcs/vehicle_cmd"} <= set(topics)
+    assert all(c.schema_name and c.schema_encoding == "jsonschema" and c.messages > 0 for c in info.channels)
     log = load_log(path)
-    assert len(log) == sum(c.messages for c in wire_channels)  # what replay reads: the wire, not the views
+    assert len(log) == info.messages
     assert log.log_times_ns == sorted(log.log_times_ns)
+    # Foxglove's own schemas added afterwards, as docs/campaigns.md says: blimp log foxglove IN OUT
+    from commands import main as blimp_main
+
+    viewed = tmp_path / "viewed.mcap"
+    assert blimp_main(["log", "foxglove", str(path), str(viewed)]) == 0
+    vtopics = {c.topic: c for c in read_info(viewed).channels}
+    assert vtopics["/harness/pose"].schema_name == "foxglove.PoseInFrame"
+    assert vtopics["/harness/pose"].schema_encoding == "protobuf" and vtopics["/harness/pose"].messages > 10
+    assert len(load_log(viewed)) == info.messages  # the wire channels as they were
 
 
 def test_the_cli_reports_and_reflies_one_flight_exactly(one_worker: tuple[Path, list[dict[str, Any]]],

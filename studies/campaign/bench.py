@@ -83,13 +83,17 @@ def run_mpc250_bench(flights: int = 20, workers: int = 2, spec_path: Path = DEFA
                    mission=replace(base.mission, targets=(5, 5)))
     load_before = list(os.getloadavg())
     r, records = _measure("local", spec, workers, False)
-    sim_rate = r["sim_s"] / r["wall_s"]  # simulated s per wall s, all workers together
-    cpu = [rec["figures"]["wall_s"] for rec in records if rec.get("figures")]
+    flown = [rec["figures"]["wall_s"] for rec in records if rec.get("figures")]
+    per_250 = float(sum(flown) / max(1e-9, r["sim_s"]) * MPC250_SIM_S)  # a worker's wall time per 250 s flown
+    # what the pool costs besides flying: starting the workers (numba's cache, the first MPC build of each) and
+    # the last flights' imbalance; paid once per campaign, not per flight
+    overhead = max(0.0, r["wall_s"] - sum(flown) / workers)
     return {"machine": {"cpu_count": os.cpu_count(), "load_before": load_before, "load_after": list(os.getloadavg())},
             "run": r, "mean_flight_sim_s": r["sim_s"] / max(1, r["flights"]),
-            "flight_wall_s_per_250_sim_s": float(sum(cpu) / max(1e-9, r["sim_s"]) * MPC250_SIM_S),
+            "flight_wall_s_per_250_sim_s": per_250, "pool_overhead_s": overhead,
             "campaign_flights": MPC250_FLIGHTS,
-            "campaign_wall_min": MPC250_FLIGHTS * MPC250_SIM_S / sim_rate / 60.0}
+            "campaign_wall_min": (overhead + MPC250_FLIGHTS * per_250 / workers) / 60.0,
+            "campaign_wall_min_at_this_runs_rate": MPC250_FLIGHTS * MPC250_SIM_S / (r["sim_s"] / r["wall_s"]) / 60.0}
 
 
 def format_mpc250(r: dict[str, Any]) -> str:
@@ -101,8 +105,9 @@ def format_mpc250(r: dict[str, Any]) -> str:
         f"{x['wall_s']:.1f} s wall ({x['sim_s'] / x['wall_s']:.1f} simulated s per wall s; mean flight "
         f"{r['mean_flight_sim_s']:.0f} s simulated, {r['flight_wall_s_per_250_sim_s']:.2f} s wall per 250 s "
         f"in a worker)",
+        f"pool overhead (worker start, first builds, the last flights' imbalance) {r['pool_overhead_s']:.1f} s, once",
         f"so a campaign of {r['campaign_flights']} flights of 250 s takes {r['campaign_wall_min']:.1f} min "
-        f"(target <= 10 min)"])
+        f"(target <= 10 min; {r['campaign_wall_min_at_this_runs_rate']:.1f} min at this short run's overall rate)"])
 
 
 def format_report(r: dict[str, Any]) -> str:

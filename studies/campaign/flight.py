@@ -290,23 +290,34 @@ def _track(res: ScenarioResult, every_s: float = 1.0) -> list[list[float]]:
 # the log
 
 
-def write_mcap(flown: FlownFlight, path: Path, vehicle_id: str = "harness") -> int:
+def write_mcap(flown: FlownFlight, path: Path, vehicle_id: str = "harness", *, foxglove_views: bool = False) -> int:
     """Write every message into and out of the flying station as the live recorder would; returns the count.
 
     Keys ``blimp/<vehicle_id>/<topic>``, payloads as on the wire (``blimp.wire.encode``), log time = the message's
-    simulated stamp; beside them the recorder's Foxglove view channels (``gcs.foxglove_view``), made here
-    from the recorded messages rather than by the station on every tick of every flight.
+    simulated stamp: the live stack's channels and JSON schemas, which ``blimp web`` replay reads and Foxglove
+    opens. ``foxglove_views``: also the recorder's Foxglove view channels (``gcs.foxglove_view``: Foxglove's
+    own schemas). Off by default, as they more than double the time to write a failed flight's log (a 250 s
+    MPC flight: 1.86 s against 0.79 s) and most flights of a hard campaign fail; ``blimp log foxglove IN
+    OUT`` adds them to a log afterwards, the same bytes.
     """
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_suffix(".mcap.part")
-    n = 0
-    view = FoxgloveView(vehicle_id, resolve_airframe(flown.plan.airframe, flown.plan.airframe_source))
-    with tmp.open("wb") as f, McapRecorder(f, view=view) as rec:
-        last = 0
-        for topic, msg, stamp in flown.messages:
-            payload = msg if isinstance(msg, bytes) else wire.encode(msg)
-            last = max(last, stamp)  # log time never goes back (samples are handed over in stamp order)
-            rec.write(wire.key(vehicle_id, topic), payload, last)
-            n += 1
+    view = (FoxgloveView(vehicle_id, resolve_airframe(flown.plan.airframe, flown.plan.airframe_source))
+            if foxglove_views else None)
+    with tmp.open("wb") as f:
+        rec = McapRecorder(f, view=view)
+        with rec:
+            n = _write_messages(rec, flown, vehicle_id)
     tmp.replace(path)
+    return n
+
+
+def _write_messages(rec: McapRecorder, flown: FlownFlight, vehicle_id: str) -> int:
+    n = last = 0
+    for topic, msg, stamp in flown.messages:
+        decoded = not isinstance(msg, bytes)
+        payload = wire.encode(msg) if decoded else msg
+        last = max(last, stamp)  # log time never goes back (samples are handed over in stamp order)
+        rec.write(wire.key(vehicle_id, topic), payload, last, message=msg if decoded else None)
+        n += 1
     return n
