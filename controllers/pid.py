@@ -547,9 +547,10 @@ class SteeringConfig:
     """Position mode with a moving reference (guidance's transit between targets) in a wind above
     ``into_wind_min_m_s``: keep the hull's axis in the air flow past the moving reference point (the
     wind less the reference velocity) instead of turning the nose along the ground track, which in a
-    cross wind turns the hull broadside to it. False: the track first. The tuned SMC says True (indoor
-    campaign, first 20 flights: 19/20 against 14/20); the PID's default stays False (13/20 against 12/20,
-    within the noise of 20 flights)."""
+    cross wind turns the hull broadside to it. False: the track first. The tuned SMC says True (``blimp
+    campaign config/campaigns/indoor.toml --flights 20``: 19/20 against 14/20); the PID's default stays False
+    (the same 20 flights with ``[gcs.pid.steering] wind_before_track = true``: 13/20 against 12/20, within the
+    noise of 20 flights)."""
     max_heading_error_deg: float = 180.0
     """Heading error the heading loop (and the sliding surface) acts on is limited to this, degrees:
     a large turn (into a wind from behind) then goes at a bounded rate instead of a saturated tail

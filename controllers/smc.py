@@ -204,8 +204,9 @@ class SmcConfig:
         surfaces), a 0.1 s low-pass on the estimated velocities and rates, a 3 s one on the wind estimate
         and a 0.6 m/s into-wind threshold (the VICON estimate is noisy, and its wind observer more so),
         and in a wind the hull's axis kept in the air flow past guidance's moving reference rather than along
-        its ground track (``SteeringConfig.wind_before_track``; the indoor campaign's first 20 flights:
-        19 of 20 flights and 55 of 56 targets against 14 and 48 with the track first).
+        its ground track (``SteeringConfig.wind_before_track``; ``blimp campaign
+        config/campaigns/indoor.toml --flights 20 --controllers smc``: 19 of 20 flights and 55 of 56 targets,
+        against 14 and 48 with the track first).
         """
         return replace(SmcConfig.thesis(), lambda_position_1_s=0.3, zeta_position_1_s=3.0, zeta_speed_1_s=2.0,
                        zeta_heading_1_s=1.0, lambda_heading_1_s=0.4,
