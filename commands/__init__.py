@@ -119,6 +119,25 @@ def build_parser(only: str | None = None) -> argparse.ArgumentParser:
     return parser
 
 
+KERNEL_COMMANDS = frozenset({"demo", "emulator", "gcs", "scenario", "campaign", "tune", "bench", "warm"})
+"""Subcommands whose processes run the numba-compiled kernels (``@njit(cache=True)``)."""
+_KERNEL_SOURCES = ("blimp/model.py", "plant_emulator/sensors.py", "gcs/estimator.py", "controllers/pid.py")
+
+
+def compiled_kernels_cached() -> bool:
+    """Whether numba's on-disk cache holds entries for the kernels' source files (a file check only: no numba
+    import). Its index files are ``<stem>.<function>-<line>.pyXY.nbi`` in the source's ``__pycache__``, or
+    under ``NUMBA_CACHE_DIR`` when that is set."""
+    root = Path(__file__).resolve().parents[1]
+    cache_dir = os.environ.get("NUMBA_CACHE_DIR")
+    for src in _KERNEL_SOURCES:
+        path = root / src
+        where = path.parent / "__pycache__" if not cache_dir else Path(cache_dir)
+        if not where.is_dir() or not any(where.rglob(f"{path.stem}.*.nbi")):
+            return False
+    return True
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser(only=_named_command(sys.argv[1:] if argv is None else argv))
     args = parser.parse_args(argv)
@@ -130,6 +149,9 @@ def main(argv: list[str] | None = None) -> int:
     level = logging.WARNING - 10 * (args.verbose + getattr(args, "sub_verbose", 0) + 1)
     logging.basicConfig(level=max(level, logging.DEBUG), format="%(asctime)s %(name)s %(levelname)s %(message)s")
     module_name = SUBCOMMANDS[args.command]
+    if args.command in KERNEL_COMMANDS and not compiled_kernels_cached():
+        sys.stderr.write(f"blimp {args.command}: compiling the numba kernels on this first run (a minute or two; "
+                         f"later runs load them from the cache; 'blimp warm' does it ahead)\n")
     if args.command == "replay" and getattr(args, "resim", False):
         module_name = "gcs.resim_cli"  # the replay grammar, flown by the ground station offline
     module = importlib.import_module(module_name)

@@ -103,3 +103,13 @@ def test_gcs_sim_clock_duration_counts_station_seconds_from_the_first_sample() -
     real = GcsConfig(controllers=("pid",))
     rt = GcsProcess(real, ProcessOptions(), make_station(real, controllers={"pid": build_controller("pid")}))
     assert rt._elapsed_s(3.25) == 3.25
+
+
+def test_a_first_run_says_it_compiles_the_kernels(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    import commands
+
+    assert commands.compiled_kernels_cached()  # this checkout: the session's warm-up compiled them
+    monkeypatch.setenv("NUMBA_CACHE_DIR", str(tmp_path))  # an empty cache: a fresh machine's first run
+    assert not commands.compiled_kernels_cached()
+    assert {"demo", "emulator", "gcs", "campaign"} <= commands.KERNEL_COMMANDS
+    assert "router" not in commands.KERNEL_COMMANDS  # the router runs none (and must not import numba)
