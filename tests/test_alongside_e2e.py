@@ -33,10 +33,12 @@ SPURIOUS = re.compile(r"fence|FTP|timed? ?out|fail|error|denied|unknown|exceptio
 """What MAVProxy must not say once it has found the vehicle (it said "fence breach" and "FTP: request timed out")."""
 EXPECTED = re.compile(r"^(Received 15 parameters|Saved 15 parameters to \S+|Requested parameter list"
                       r"|\d+: GLOBAL_POSITION_INT \{.*\}|MANUAL> Mode MANUAL|AP: Armed|ARMED|Arming checks disabled"
-                      r"|Clean shutdown impossible, forcing an exit)$")
+                      r"|Got COMMAND_ACK: SET_MESSAGE_INTERVAL: ACCEPTED|Clean shutdown impossible, forcing an exit)$")
 """Everything MAVProxy may print once it has found the vehicle: the parameter fetches, the telemetry lines asked
 for, the (only) mode, the vehicle's "Armed" STATUSTEXT, its own arming notices ("Arming checks disabled": the
-vehicle has no ArduPilot ARMING_CHECK parameter) and its exit; anything else fails the test."""
+vehicle has no ArduPilot ARMING_CHECK parameter), the vehicle's acceptance of a stream rate a ground station
+beside it asked for (MAVSDK's, or MAVProxy's own: acks reach every peer, and MAVProxy prints each) and its
+exit; anything else fails the test."""
 PARAM_FETCH_DEADLINE_S = 5.0
 """From MAVProxy's "online system 1" to "Received 15 parameters" (FTP tried first, declined, then the list)."""
 

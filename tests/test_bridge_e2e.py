@@ -263,7 +263,11 @@ def test_force_command_latency_and_hostile_datagrams_with_a_raw_vehicle(processe
         log.info(f"force command zenoh publish -> MAVLink datagram at the vehicle: median "
                  f"{statistics.median(latencies) * 1e3:.2f} ms, p90 {latencies[int(0.9 * len(latencies))] * 1e3:.2f} "
                  f"ms, max {latencies[-1] * 1e3:.2f} ms over {len(latencies)}")
-        hb = [m for _, m in receive(1.2) if m.get_type() == "HEARTBEAT"]
+        # the bridge's own 1 Hz heartbeat (among whatever else it sends: its HOME_POSITION request, setpoints)
+        hb: list[Any] = []
+        hb_deadline = time.monotonic() + 2.5
+        while not hb and time.monotonic() < hb_deadline:
+            hb = [m for _, m in receive(0.2) if m.get_type() == "HEARTBEAT"]
         assert hb and hb[0].type == M.MAV_TYPE_GCS and hb[0].get_srcSystem() == 255
     finally:
         sock.close()
