@@ -116,7 +116,8 @@ def test_record_info_and_replay_byte_for_byte(processes: Processes, tmp_path: Pa
         replay = processes.start([*blimp_command(), "replay", str(log_path), "--max", "--connect", endpoint],
                                  name="replay")
         assert replay.wait(timeout=30) == 0, processes.log_text(replay)
-        wait_for(lambda: len(received) >= len(recorded), 5.0, f"{len(recorded)} replayed samples")
+        # a deadline, not a sleep: 5 s timed out twice inside the full suite (alone it takes well under 1 s)
+        wait_for(lambda: len(received) >= len(recorded), 30.0, f"{len(recorded)} replayed samples")
         sub.undeclare()
         with lock:
             got = list(received)
