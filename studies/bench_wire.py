@@ -40,7 +40,7 @@ def representative() -> list[Any]:
         wire.ImuSample(2_000_000_000, (0.0123, -2.1e-05, 0.0311), (0.13, 0.21, -9.81)),
         wire.GpsFix(5_000, 4_800, 3, 47.397742, 8.545594, 490.0, (0.5, -0.25, 0.0), 1.2, 2.0, 11),
         wire.AltimeterSample(3_000, NAN, 0.2, 7.0),
-        *([wire.MagnetometerSample(4_000, (0.21, 0.013, 0.43))] if hasattr(wire, "MagnetometerSample") else []),
+        wire.MagnetometerSample(4_000, (0.21, 0.013, 0.43)),
         wire.StateEstimate(1, (1.0, 2.0, -3.0), (0.1, 0.0, 0.0), (0.0, -0.29, 1.0), (0.0, 0.0, 0.01),
                            (NAN, NAN, NAN), (0.001, 0.001, 0.002), True, "vicon"),
         wire.Reference(2, "speed", 1.0, NAN, 0.0, 1.0, NAN, (NAN, NAN, NAN)),
