@@ -192,7 +192,9 @@ class AltimeterSample:
     stamp_ns: int
     """Time of the reading, ns."""
     distance_m: float
-    """Measured range, m; NaN when out of range or no echo."""
+    """Measured range, m; NaN when beyond the maximum range, tilted or no echo. A value below
+    ``min_distance_m`` means "closer than the minimum range" (the vehicle on or just above the ground), not
+    a measured distance: ultrasonic sensors report that case as such."""
     min_distance_m: float
     """Shortest range the sensor reports, m."""
     max_distance_m: float

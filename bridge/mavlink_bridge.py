@@ -736,9 +736,10 @@ def home_from_mavlink(msg: Any, vehicle_clock_ns: int) -> wire.HomePosition | No
 
 
 def altimeter_from_mavlink(msg: Any, stamp_ns: int) -> wire.AltimeterSample:
-    """DISTANCE_SENSOR → AltimeterSample: cm → m; NaN when out of [min, max] or signal quality 1 (invalid)."""
+    """DISTANCE_SENSOR → AltimeterSample: cm → m; NaN above max or with signal quality 1 (invalid); below min
+    (and not invalid) is "too close" and kept as the value sent (below ``min_distance_m``)."""
     min_m, max_m = msg.min_distance * 0.01, msg.max_distance * 0.01
     cur_cm = int(msg.current_distance)
-    valid = msg.min_distance <= cur_cm <= msg.max_distance and getattr(msg, "signal_quality", 0) != 1
+    valid = cur_cm <= msg.max_distance and getattr(msg, "signal_quality", 0) != 1
     return wire.AltimeterSample(stamp_ns=stamp_ns, distance_m=cur_cm * 0.01 if valid else math.nan,
                                 min_distance_m=min_m, max_distance_m=max_m)

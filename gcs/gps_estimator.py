@@ -1,32 +1,48 @@
-"""Outdoor state estimate from GPS, IMU and the ultrasonic altimeter, pure and deliberately modest.
+"""Outdoor state estimate from GPS, IMU, magnetometer and the ultrasonic altimeter: one error-state EKF.
 
-* **Attitude**: the gyro (minus a bias averaged while the vehicle sits still before the first fix is
-  used, ``bias_calibration_s``) integrated as ZYX Euler rates; roll and pitch are pulled toward the
-  accelerometer's gravity direction with time constant ``tilt_time_constant_s`` when the specific
-  force is within ``gravity_tolerance`` of g (a complementary filter; a blimp accelerates gently).
-  Yaw comes from the magnetometer (:meth:`GpsImuEstimator.update_magnetometer`): the first reading
-  sets it, later ones correct it through a two-state Kalman filter of yaw and the gyro's z bias (the
-  gyro propagates it in between). A reading is the field less the calibrated hard-iron offset
-  (``mag_hard_iron_frd_gauss``), levelled with the estimated roll and pitch; its heading plus the
-  declination (``declination_deg``) is true yaw. Readings whose strength is off the expected field by
-  more than ``mag_strength_tolerance`` (a steel beam, a motor at full current) or whose heading
-  innovation fails the gate are refused and counted. Without a magnetometer (``use_magnetometer``
-  False, or no readings) the yaw is the gyro's alone, starting at 0, and drifts with the residual bias.
-* **Position and velocity** (world NED): a linear Kalman filter, state ``[p, v]``, driven by the
-  accelerometer rotated into NED plus gravity (white acceleration noise ``accel_noise_m_s2_sqrt_hz``),
-  corrected by GPS position (``eph``/``epv`` as σ; the fix is moved from its ``valid_at_ns`` to the
-  filter time with the estimated velocity: receiver latency), GPS velocity, and the altimeter
-  (down = −range · cos roll · cos pitch over flat ground at home height).
+* **The filter** (15 error states: position, velocity, attitude as a small world-frame rotation,
+  gyro bias, accelerometer bias). The nominal attitude is a rotation matrix propagated on the
+  bias-corrected gyro (Rodrigues; re-orthonormalised every 500 steps); the nominal position and
+  velocity follow the bias-corrected specific force rotated into NED plus gravity. The covariance is
+  propagated first order per IMU sample (white acceleration ``accel_noise_m_s2_sqrt_hz``, gyro noise
+  ``gyro_noise_rad_s_sqrt_hz``, bias random walks ``gyro_bias_walk_rad_s_sqrt_s`` and
+  ``accel_bias_walk_m_s2_sqrt_s``). Every correction is injected into the nominal state (the attitude
+  by left multiplication) and the error reset; Joseph form. What observes what: GPS position and
+  velocity observe p and v and, while the hull accelerates, the tilt and yaw (the rotated specific
+  force); the magnetometer every rotation but the one about the field's own direction (so, beside
+  the tilt, the yaw); the altimeter the height. At rest the accelerometer biases become observable
+  through the velocity and height fixes.
+* **Before the first fix**: the gyro bias is averaged while the vehicle sits still
+  (``bias_calibration_s``); the attitude is the gyro integrated as Euler rates with roll and pitch
+  levelled on the accelerometer (time constant ``tilt_time_constant_s``, only when |f| is within
+  ``gravity_tolerance`` of g). The filter starts at the first 3-D fix from that attitude
+  (``initial_tilt_std_rad``; yaw σ ``mag_heading_std_rad`` with a magnetometer heading, else
+  ``unknown_yaw_std_rad``).
+* **Magnetometer** (:meth:`GpsImuEstimator.update_magnetometer`): a reading less the calibrated
+  hard-iron offset (``mag_hard_iron_frd_gauss``). The first good one sets the yaw (its levelled heading
+  plus ``declination_deg``), before or after the filter started; in the filter the whole 3-axis field is
+  the measurement, against the Earth's field at home (``declination_deg``, ``mag_inclination_deg``,
+  ``mag_strength_gauss``; σ ``mag_field_std_gauss`` per axis). Readings whose strength is off by more
+  than ``mag_strength_tolerance`` (a steel beam, a motor at full current), or whose innovation fails
+  ``mag_gate_nis`` after the first 10 s, are refused and counted. Without a magnetometer
+  (``use_magnetometer`` False, or no readings) the yaw is observed only while the hull accelerates.
+* **GPS**: position with ``eph``/``epv`` as σ, moved from the fix's ``valid_at_ns`` to the filter time
+  with the estimated velocity (receiver latency), gated (``gate_nis``: a jump is refused and counted,
+  not followed); then velocity (``gps_velocity_std_m_s``).
+* **Altimeter**: in range, down = −range · cos roll · cos pitch over flat ground at home height
+  (``altimeter_std_m``); a reading below its minimum range ("too close", :class:`~blimp.wire.AltimeterSample`)
+  says the hull is on or just above the ground: down = −min/2 with σ min/2 (``ground_constraints``).
 * **Home** (the NED origin, :attr:`GpsImuConfig.home`): pinned in the config (``[lat, lon, alt]``), or the
   first good 3-D fix (``"first_fix"``), or the vehicle's HOME_POSITION given to :meth:`GpsImuEstimator.set_home`
   by the station (``"vehicle"``; when none has come ``home_wait_s`` after the first good fix, that fix's
-  position instead). Fixes are refused until there is a home; a new home resets the position filter (the
-  attitude and the gyro bias stay). Geodetic → NED is :mod:`blimp.geodesy` (WGS-84; heights MSL).
+  position instead). Fixes are refused until there is a home; a new home restarts the filter at the next
+  fix (the attitude and the gyro bias stay). Geodetic → NED is :mod:`blimp.geodesy` (WGS-84; heights MSL).
 * **Health**: initialised by the first 3-D fix; unhealthy when no 3-D fix for ``gps_timeout_s``,
   when the IMU is silent for ``imu_timeout_s``, or when a position σ exceeds ``max_position_std_m``.
 
 Pure: every time comes from the sample stamps. Wind is not estimated here (NaN; the station's wind
-observer fills it in).
+observer fills it in). Its errors against the emulator's truth are reported per campaign flight
+(docs/campaigns.md).
 """
 
 from __future__ import annotations
@@ -37,7 +53,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from blimp.config import require
-from blimp.frames import R_world_body, wrap_pi
+from blimp.frames import R_world_body, euler_from_R_world_body, wrap_pi
 from blimp.geodesy import geodetic_to_ned
 from blimp.wire import AltimeterSample, GpsFix, ImuSample, MagnetometerSample, StateEstimate
 
@@ -89,15 +105,30 @@ class GpsImuConfig:
     mag_strength_tolerance: float = 0.25
     """A reading whose strength (after the hard-iron offset) is off ``mag_strength_gauss`` by more than
     this fraction is a magnetic disturbance: refused."""
+    mag_inclination_deg: float = 63.5
+    """Dip of the Earth's field below the horizontal at home, degrees (PX4 SITL's home, Zurich: 63.5)."""
+    mag_field_std_gauss: float = 0.01
+    """σ of each axis of a reading in the filter (noise and residual calibration), gauss."""
     mag_heading_std_rad: float = 0.05
-    """σ of the magnetometer's heading, rad (about 3°: noise, residual calibration and tilt error)."""
+    """σ of the yaw the first magnetometer heading sets, rad (about 3°: noise, residual calibration, tilt)."""
     gyro_noise_rad_s_sqrt_hz: float = 0.0003
-    """Yaw process noise: the gyro's white noise density, rad/s/√Hz."""
+    """Attitude process noise: the gyro's white noise density, rad/s/√Hz."""
     gyro_bias_walk_rad_s_sqrt_s: float = 1e-4
-    """Process noise of the z gyro bias, rad/s/√s."""
+    """Process noise of each gyro bias, rad/s/√s."""
+    accel_bias_walk_m_s2_sqrt_s: float = 0.006
+    """Process noise of the accelerometer biases, m/s²/√s."""
+    initial_tilt_std_rad: float = 0.05
+    """σ of roll and pitch when the filter starts (levelled on the accelerometer at rest), rad."""
+    unknown_yaw_std_rad: float = 0.2
+    """σ of the yaw when the filter starts without a magnetometer heading, rad (the GPS velocity then
+    observes it only while the hull accelerates)."""
+    initial_gyro_bias_std_rad_s: float = 0.003
+    """σ of each gyro bias after the calibration at rest, rad/s."""
+    initial_accel_bias_std_m_s2: float = 0.1
+    """σ of each accelerometer bias when the filter starts, m/s²."""
     mag_gate_nis: float = 16.0
-    """A heading innovation beyond this normalised square (4σ) is refused (after the first 10 s of readings,
-    while the filter converges, it is always taken)."""
+    """A field innovation beyond this normalised square per axis (4σ) is refused (in the first 10 s of
+    readings, while the filter converges, it is always taken)."""
 
     def validate(self) -> None:
         for name in ("accel_noise_m_s2_sqrt_hz", "gps_velocity_std_m_s", "altimeter_std_m", "tilt_time_constant_s",
@@ -118,13 +149,37 @@ class GpsImuConfig:
             require(math.isfinite(lon) and -180 <= lon <= 180, f"home longitude must be in [-180, 180], got {lon}")
             require(math.isfinite(alt), f"home altitude must be finite, got {alt}")
         for name in ("mag_strength_gauss", "mag_strength_tolerance", "mag_heading_std_rad", "gyro_noise_rad_s_sqrt_hz",
-                     "gyro_bias_walk_rad_s_sqrt_s", "mag_gate_nis"):
+                     "gyro_bias_walk_rad_s_sqrt_s", "mag_gate_nis", "mag_field_std_gauss",
+                     "accel_bias_walk_m_s2_sqrt_s", "initial_tilt_std_rad", "unknown_yaw_std_rad",
+                     "initial_gyro_bias_std_rad_s", "initial_accel_bias_std_m_s2"):
             v = getattr(self, name)
             require(math.isfinite(v) and v > 0, f"{name} must be finite and > 0, got {v}")
+        require(math.isfinite(self.mag_inclination_deg) and -90 <= self.mag_inclination_deg <= 90,
+                f"mag_inclination_deg must be in [-90, 90], got {self.mag_inclination_deg}")
         require(math.isfinite(self.declination_deg) and -180 <= self.declination_deg <= 180,
                 f"declination_deg must be in [-180, 180], got {self.declination_deg}")
         require(len(self.mag_hard_iron_frd_gauss) == 3 and all(math.isfinite(v) for v in self.mag_hard_iron_frd_gauss),
                 f"mag_hard_iron_frd_gauss must be 3 finite values, got {self.mag_hard_iron_frd_gauss}")
+
+
+N_ERR = 15
+"""Error-state size: δp, δv, δθ (world-frame attitude error), δb_gyro, δb_accel."""
+_P, _V, _TH, _BG, _BA = slice(0, 3), slice(3, 6), slice(6, 9), slice(9, 12), slice(12, 15)
+_I3 = np.eye(3)
+_GRAVITY = np.array([0.0, 0.0, G_M_S2])
+
+
+def _skew(v: np.ndarray) -> np.ndarray:
+    return np.array([[0.0, -v[2], v[1]], [v[2], 0.0, -v[0]], [-v[1], v[0], 0.0]])
+
+
+def _rotation(theta: np.ndarray) -> np.ndarray:
+    """exp([θ]×): the rotation by the vector θ (Rodrigues)."""
+    angle = math.sqrt(float(theta @ theta))
+    K = _skew(theta)
+    if angle < 1e-9:
+        return _I3 + K
+    return _I3 + (math.sin(angle) / angle) * K + ((1.0 - math.cos(angle)) / (angle * angle)) * (K @ K)
 
 
 class GpsImuEstimator:
@@ -136,32 +191,46 @@ class GpsImuEstimator:
         self.config = config or GpsImuConfig()
         self.config.validate()
         self.rpy = np.zeros(3)
+        """Roll, pitch, yaw (rad): the output; before the filter starts, the attitude-only integration."""
         self.gyro_bias = np.zeros(3)
+        self.accel_bias = np.zeros(3)
         self.rates = np.zeros(3)
         self._bias_sum = np.zeros(3)
         self._bias_n = 0
         self._bias_t0: int | None = None
         self._calibrated = self.config.bias_calibration_s == 0
         self._imu_ns: int | None = None
-        self._accel_ned = np.zeros(3)
-        self.x: np.ndarray | None = None  # [p, v] NED
-        self.P = np.zeros((6, 6))
+        self._f_body = np.array([0.0, 0.0, -G_M_S2])
+        """The last specific force less the accelerometer bias, body FRD, m/s²."""
+        self.R = np.eye(3)
+        """Nominal attitude, body FRD → world NED (once the filter runs)."""
+        self.x: np.ndarray | None = None
+        """Nominal position and velocity [p, v] NED (None before the first fix)."""
+        self.P = np.zeros((N_ERR, N_ERR))
         self.t_ns: int | None = None
         self._fix_ns: int | None = None
+        self._yaw_set = False
+        """The magnetometer has set the yaw (before the filter starts: the first good reading)."""
         self.rejected = 0
         self.gps_refused = 0
         self.last_refusal = ""
-        self.yaw_P: np.ndarray | None = None
-        """Covariance of [yaw, z gyro bias] once the magnetometer has set the yaw (None before)."""
         self._mag_first_ns: int | None = None
         self.mag_used = 0
         self.mag_refused = 0
+        self.ground_constraints = 0
+        """Altimeter readings closer than its minimum range taken as "on (or just above) the ground"."""
         self.home: tuple[float, float, float] | None = None
         """The NED origin (lat_deg, lon_deg, alt_m MSL); None: none yet (fixes are refused)."""
         self.home_source = ""
         """"config", "vehicle" or "first_fix" ("" before there is a home)."""
         self.home_changes = 0
         self._first_good_fix_ns: int | None = None
+        self._steps_since_orthonormal = 0
+        c = self.config
+        dec, inc = math.radians(c.declination_deg), math.radians(c.mag_inclination_deg)
+        self._field_ned = c.mag_strength_gauss * np.array([math.cos(inc) * math.cos(dec),
+                                                           math.cos(inc) * math.sin(dec), math.sin(inc)])
+        """The Earth's field at home, NED, gauss (declination, inclination, strength)."""
         if not isinstance(self.config.home, str):
             self.set_home(*self.config.home, source="config")
 
@@ -169,7 +238,7 @@ class GpsImuEstimator:
     def initialised(self) -> bool:
         return self.x is not None
 
-    # -- IMU --------------------------------------------------------------------------------------
+    # -- IMU: attitude before the filter starts, the filter's prediction after -------------------
 
     def update_imu(self, s: ImuSample) -> bool:
         gyro = np.asarray(s.gyro_frd_rad_s, dtype=float)
@@ -192,24 +261,26 @@ class GpsImuEstimator:
         self._imu_ns = s.stamp_ns
         w = gyro - self.gyro_bias
         self.rates = w
+        self._f_body = f - self.accel_bias
+        if self.x is None:  # no filter yet: integrate the gyro, level on the accelerometer
+            if 0.0 < dt < 1.0:
+                roll, pitch, _ = self.rpy
+                cr, sr, cp, tp = math.cos(roll), math.sin(roll), math.cos(pitch), math.tan(pitch)
+                rpy_dot = np.array([w[0] + (sr * w[1] + cr * w[2]) * tp, cr * w[1] - sr * w[2],
+                                    (sr * w[1] + cr * w[2]) / max(cp, 1e-3)])
+                self.rpy = self.rpy + rpy_dot * dt
+                self._level_from(f, min(1.0, dt / c.tilt_time_constant_s))
+                self.rpy[2] = wrap_pi(float(self.rpy[2]))
+            return True
         if 0.0 < dt < 1.0:
-            roll, pitch, _ = self.rpy
-            cr, sr, cp, tp = math.cos(roll), math.sin(roll), math.cos(pitch), math.tan(pitch)
-            rpy_dot = np.array([w[0] + (sr * w[1] + cr * w[2]) * tp, cr * w[1] - sr * w[2],
-                                (sr * w[1] + cr * w[2]) / max(cp, 1e-3)])
-            self.rpy = self.rpy + rpy_dot * dt
-            self._level_from(f, min(1.0, dt / c.tilt_time_constant_s))
-            self.rpy[2] = wrap_pi(float(self.rpy[2]))
-            if self.yaw_P is not None:  # the yaw's uncertainty grows with the gyro's noise and bias:
-                # P ← F P Fᵀ + Q with F = [[1, a], [0, 1]], a = −dt·cos roll / cos pitch, written out (every sample)
-                a = -dt * cr / max(cp, 1e-3)
-                P = self.yaw_P
-                p00, p01, p11 = float(P[0, 0]), float(P[0, 1]), float(P[1, 1])
-                n00 = p00 + 2.0 * a * p01 + a * a * p11 + c.gyro_noise_rad_s_sqrt_hz**2 * dt
-                n01 = p01 + a * p11
-                P[0, 0], P[0, 1], P[1, 0], P[1, 1] = n00, n01, n01, p11 + c.gyro_bias_walk_rad_s_sqrt_s**2 * dt
-        self._accel_ned = R_world_body(*self.rpy) @ f + np.array([0.0, 0.0, G_M_S2])
-        if self.x is not None and self.t_ns is not None and s.stamp_ns > self.t_ns:
+            self.R = self.R @ _rotation(w * dt)
+            self._steps_since_orthonormal += 1
+            if self._steps_since_orthonormal >= 500:
+                u, _, vt = np.linalg.svd(self.R)
+                self.R = u @ vt
+                self._steps_since_orthonormal = 0
+            self._sync_rpy()
+        if self.t_ns is not None and s.stamp_ns > self.t_ns:
             self._predict(s.stamp_ns)
         return True
 
@@ -222,43 +293,80 @@ class GpsImuEstimator:
         self.rpy[0] += gain * wrap_pi(roll_acc - float(self.rpy[0]))
         self.rpy[1] += gain * wrap_pi(pitch_acc - float(self.rpy[1]))
 
-    # -- the Kalman filter ------------------------------------------------------------------------
+    def _sync_rpy(self) -> None:
+        roll, pitch, yaw = euler_from_R_world_body(self.R)
+        self.rpy[0], self.rpy[1], self.rpy[2] = roll, pitch, yaw
+
+    # -- the error-state Kalman filter ----------------------------------------------------------
+
+    def _start(self, p: np.ndarray, v: np.ndarray, fix: GpsFix, t_ns: int) -> None:
+        """Start the filter at a fix: the attitude from the integration so far, the biases as calibrated."""
+        c = self.config
+        self.R = R_world_body(*self.rpy)
+        self.x = np.concatenate([p, v])
+        yaw_std = c.mag_heading_std_rad if self._yaw_set else c.unknown_yaw_std_rad
+        self.P = np.diag([fix.eph_m**2, fix.eph_m**2, fix.epv_m**2, 1.0, 1.0, 1.0,
+                          c.initial_tilt_std_rad**2, c.initial_tilt_std_rad**2, yaw_std**2,
+                          *([c.initial_gyro_bias_std_rad_s**2] * 3), *([c.initial_accel_bias_std_m_s2**2] * 3)])
+        self.t_ns = t_ns
+        self._fix_ns = fix.stamp_ns
 
     def _predict(self, t_ns: int) -> None:
+        """Nominal position/velocity on the rotated specific force; P ← F P Fᵀ + Q (first order in dt)."""
         assert self.x is not None and self.t_ns is not None
         dt = (t_ns - self.t_ns) * 1e-9
         if dt <= 0:
             return
-        F = np.eye(6)
-        F[0:3, 3:6] = np.eye(3) * dt
-        a = self._accel_ned
-        self.x = F @ self.x + np.concatenate([0.5 * a * dt * dt, a * dt])
-        q = self.config.accel_noise_m_s2_sqrt_hz ** 2
-        Q = np.zeros((6, 6))
-        Q[0:3, 0:3] = np.eye(3) * q * dt**3 / 3
-        Q[0:3, 3:6] = Q[3:6, 0:3] = np.eye(3) * q * dt**2 / 2
-        Q[3:6, 3:6] = np.eye(3) * q * dt
-        self.P = F @ self.P @ F.T + Q
+        c = self.config
+        R = self.R
+        a = R @ self._f_body + _GRAVITY
+        x = self.x
+        x[0:3] += x[3:6] * dt + 0.5 * a * dt * dt
+        x[3:6] += a * dt
+        F = np.eye(N_ERR)
+        F[_P, _V] = _I3 * dt
+        F[_V, _TH] = -_skew(R @ self._f_body) * dt
+        F[_V, _BA] = -R * dt
+        F[_TH, _BG] = -R * dt
+        P = F @ self.P @ F.T
+        qa = c.accel_noise_m_s2_sqrt_hz**2
+        idx = np.arange(3)
+        P[idx, idx] += qa * dt**3 / 3
+        P[idx, idx + 3] += qa * dt**2 / 2
+        P[idx + 3, idx] += qa * dt**2 / 2
+        P[idx + 3, idx + 3] += qa * dt
+        P[idx + 6, idx + 6] += c.gyro_noise_rad_s_sqrt_hz**2 * dt
+        P[idx + 9, idx + 9] += c.gyro_bias_walk_rad_s_sqrt_s**2 * dt
+        P[idx + 12, idx + 12] += c.accel_bias_walk_m_s2_sqrt_s**2 * dt
+        self.P = P
         self.t_ns = t_ns
 
-    def _correct(self, H: np.ndarray, z: np.ndarray, R: np.ndarray, gate_nis: float = math.inf) -> bool:
+    def _correct(self, H: np.ndarray, innovation: np.ndarray, R_meas: np.ndarray, gate_nis: float = math.inf) -> bool:
+        """Correct with a measurement whose ``innovation`` (measured − predicted) has Jacobian ``H``; inject the
+        error into the nominal state. Refused (False, ``last_refusal`` set) when its NIS exceeds the gate."""
         assert self.x is not None
-        S = H @ self.P @ H.T + R
+        PHt = self.P @ H.T
+        S = H @ PHt + R_meas
         S_inv = np.linalg.inv(S)
-        innovation = z - H @ self.x
         nis = float(innovation @ S_inv @ innovation)
-        if not nis <= gate_nis * len(z):
-            self.last_refusal = f"innovation {np.round(innovation, 2).tolist()} m (NIS {nis:.0f}) refused"
+        if not nis <= gate_nis * len(innovation):
+            self.last_refusal = f"innovation {np.round(innovation, 2).tolist()} (NIS {nis:.0f}) refused"
             return False
-        K = self.P @ H.T @ S_inv
-        self.x = self.x + K @ innovation
-        I_KH = np.eye(6) - K @ H
-        self.P = I_KH @ self.P @ I_KH.T + K @ R @ K.T
+        K = PHt @ S_inv
+        dx = K @ innovation
+        I_KH = np.eye(N_ERR) - K @ H
+        self.P = I_KH @ self.P @ I_KH.T + K @ R_meas @ K.T
+        self.x[0:6] += dx[0:6]
+        self.R = _rotation(dx[_TH]) @ self.R
+        self.gyro_bias += dx[_BG]
+        self.accel_bias += dx[_BA]
+        self._sync_rpy()
         return True
 
     def set_home(self, lat_deg: float, lon_deg: float, alt_m: float, source: str) -> bool:
         """Anchor the NED frame at this point (alt above MSL). A home that moves the origin by more than
-        :data:`HOME_SAME_M` resets the position filter (the next fix starts it again); True when it did."""
+        :data:`HOME_SAME_M` restarts the filter at the next fix (the attitude and the gyro bias stay); True
+        when it did."""
         if not (math.isfinite(lat_deg) and math.isfinite(lon_deg) and math.isfinite(alt_m)
                 and -90 <= lat_deg <= 90 and -180 <= lon_deg <= 180):
             raise ValueError(f"home ({lat_deg}, {lon_deg}, {alt_m}) is not a point on the globe")
@@ -267,7 +375,7 @@ class GpsImuEstimator:
         if self.home is not None:
             self.home_changes += 1
         self.home, self.home_source = (float(lat_deg), float(lon_deg), float(alt_m)), source
-        self.x, self.P, self.t_ns, self._fix_ns = None, np.zeros((6, 6)), None, None
+        self.x, self.P, self.t_ns, self._fix_ns = None, np.zeros((N_ERR, N_ERR)), None, None
         return True
 
     def update_gps(self, fix: GpsFix) -> bool:
@@ -291,25 +399,22 @@ class GpsImuEstimator:
         v = np.asarray(fix.vel_ned_m_s, dtype=float)
         t = fix.stamp_ns
         if self.x is None or self.t_ns is None:
-            self.x = np.concatenate([p, np.where(np.isfinite(v), v, 0.0)])
-            self.P = np.diag([fix.eph_m**2, fix.eph_m**2, fix.epv_m**2, 1.0, 1.0, 1.0])
-            self.t_ns = max(t, self._imu_ns or t)
-            self._fix_ns = t
+            self._start(p, np.where(np.isfinite(v), v, 0.0), fix, max(t, self._imu_ns or t))
             return True
         if t > self.t_ns:
             self._predict(t)
         lag = max(0.0, (self.t_ns - fix.valid_at_ns) * 1e-9)
-        H = np.zeros((3, 6))
-        H[:, 0:3] = np.eye(3)
-        z = p + self.x[3:6] * lag
-        if not self._correct(H, z, np.diag([fix.eph_m**2, fix.eph_m**2, fix.epv_m**2]), c.gate_nis):
+        H = np.zeros((3, N_ERR))
+        H[:, _P] = _I3
+        innovation = p + self.x[3:6] * lag - self.x[0:3]  # the fix moved from its instant to the filter's
+        if not self._correct(H, innovation, np.diag([fix.eph_m**2, fix.eph_m**2, fix.epv_m**2]), c.gate_nis):
             self.gps_refused += 1
             self.last_refusal = "GPS " + self.last_refusal
             return False
         if np.all(np.isfinite(v)):
-            Hv = np.zeros((3, 6))
-            Hv[:, 3:6] = np.eye(3)
-            self._correct(Hv, v, np.eye(3) * c.gps_velocity_std_m_s**2)
+            Hv = np.zeros((3, N_ERR))
+            Hv[:, _V] = _I3
+            self._correct(Hv, v - self.x[3:6], _I3 * c.gps_velocity_std_m_s**2, c.gate_nis)
         self._fix_ns = t
         return True
 
@@ -327,7 +432,8 @@ class GpsImuEstimator:
         return wrap_pi(math.radians(c.declination_deg) - math.atan2(float(level[1]), float(level[0])))
 
     def update_magnetometer(self, s: MagnetometerSample) -> bool:
-        """Set (first reading) or correct the yaw and the z gyro bias; True when the reading was used."""
+        """Set the yaw (the first reading before the filter runs) or correct the filter with the heading;
+        True when the reading was used."""
         c = self.config
         if not c.use_magnetometer or not self._calibrated:
             return False
@@ -335,38 +441,58 @@ class GpsImuEstimator:
         if heading is None:
             self.mag_refused += 1
             return False
-        if self.yaw_P is None:
-            self.rpy[2] = heading
-            self.yaw_P = np.diag([c.mag_heading_std_rad**2, 0.003**2])
+        if self._mag_first_ns is None:
             self._mag_first_ns = s.stamp_ns
+        if not self._yaw_set:  # the first reading sets the yaw, before or after the filter started
+            self._yaw_set = True
+            self.rpy[2] = heading
+            if self.x is not None:
+                self.R = R_world_body(*self.rpy)
+                self.P[8, :] = 0.0
+                self.P[:, 8] = 0.0
+                self.P[8, 8] = c.mag_heading_std_rad**2
             self.mag_used += 1
             return True
-        innovation = wrap_pi(heading - float(self.rpy[2]))
-        S = float(self.yaw_P[0, 0]) + c.mag_heading_std_rad**2
-        settled = self._mag_first_ns is not None and (s.stamp_ns - self._mag_first_ns) * 1e-9 > 10.0
-        if settled and innovation * innovation / S > c.mag_gate_nis:
+        if self.x is None:  # before the filter: a first-order pull toward the magnetometer (the gyro between)
+            self.rpy[2] = wrap_pi(float(self.rpy[2]) + 0.1 * wrap_pi(heading - float(self.rpy[2])))
+            self.mag_used += 1
+            return True
+        if self.t_ns is not None and s.stamp_ns > self.t_ns:
+            self._predict(s.stamp_ns)
+        # in the filter, the whole field: m = Rᵀ B + noise, so ∂m/∂δθ = Rᵀ [B]× under R ← (I + [δθ]×) R (the
+        # reading's dependence on roll and pitch is in the model, not hidden in a levelled heading)
+        m = np.asarray(s.field_frd_gauss, dtype=float) - np.asarray(c.mag_hard_iron_frd_gauss)
+        B = self._field_ned
+        H = np.zeros((3, N_ERR))
+        H[:, _TH] = self.R.T @ _skew(B)
+        settled = (s.stamp_ns - self._mag_first_ns) * 1e-9 > 10.0
+        if not self._correct(H, m - self.R.T @ B, _I3 * c.mag_field_std_gauss**2,
+                             c.mag_gate_nis if settled else math.inf):
             self.mag_refused += 1
+            self.last_refusal = "magnetometer " + self.last_refusal
             return False
-        K = self.yaw_P[:, 0] / S
-        self.rpy[2] = wrap_pi(float(self.rpy[2]) + K[0] * innovation)
-        self.gyro_bias[2] += K[1] * innovation
-        self.yaw_P = self.yaw_P - np.outer(K, self.yaw_P[0, :])
-        self.yaw_P = 0.5 * (self.yaw_P + self.yaw_P.T)
         self.mag_used += 1
         return True
 
     def update_altimeter(self, s: AltimeterSample) -> bool:
+        """A range within the altimeter's span gives the height over flat ground at home; a reading closer than
+        its minimum range (``distance_m < min_distance_m``: "too close", the vehicle on or just above the
+        ground) gives a height in [0, min], taken as min/2 with σ min/2. No echo (NaN) or beyond the maximum:
+        nothing."""
         if self.x is None or self.t_ns is None or not math.isfinite(s.distance_m):
             return False
-        if not (s.min_distance_m <= s.distance_m <= s.max_distance_m):
+        if s.distance_m > s.max_distance_m:
             return False
         if s.stamp_ns > self.t_ns:
             self._predict(s.stamp_ns)
-        down = -s.distance_m * math.cos(self.rpy[0]) * math.cos(self.rpy[1])
-        H = np.zeros((1, 6))
+        H = np.zeros((1, N_ERR))
         H[0, 2] = 1.0
-        self._correct(H, np.array([down]), np.array([[self.config.altimeter_std_m**2]]))
-        return True
+        if s.distance_m < s.min_distance_m:
+            half = 0.5 * s.min_distance_m
+            self.ground_constraints += 1
+            return self._correct(H, np.array([-half - self.x[2]]), np.array([[max(half, 0.02) ** 2]]))
+        down = -s.distance_m * math.cos(self.rpy[0]) * math.cos(self.rpy[1])
+        return self._correct(H, np.array([down - self.x[2]]), np.array([[self.config.altimeter_std_m**2]]))
 
     # -- output -----------------------------------------------------------------------------------
 

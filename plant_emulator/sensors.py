@@ -193,7 +193,7 @@ class AltimeterConfig:
     noise_m: float = 0.01
     """White range noise, 1σ, m."""
     min_range_m: float = 0.2
-    """Shortest range reported; shorter readings are NaN, m."""
+    """Shortest range measured; nearer, the sensor says "too close" (a reading below this), m."""
     max_range_m: float = 7.0
     """Longest range reported; longer readings are NaN, m."""
     max_tilt_deg: float = 30.0
@@ -374,14 +374,17 @@ def _gps_into(x, x_dot, row0, stride, draws, pos, white, gm_sigma, gm_b, gm_a1, 
 @nb.njit(cache=True, error_model="numpy")
 def _altimeter_into(x, row0, stride, noise, pos, u_drop, drop_pos, noise_m, p_drop, cos_max_tilt, min_range,
                     max_range, out):  # pragma: no cover - compiled
-    """Range along body +z to the ground plane plus noise; NaN if tilted, dropped or out of range."""
+    """Range along body +z to the ground plane plus noise; NaN if tilted, dropped or beyond the maximum;
+    ``min_range / 2`` (below the minimum: "too close") when nearer than the minimum range."""
     for i in range(out.shape[0]):
         r = row0 + i * stride
         cos_tilt = math.cos(x[r, 9]) * math.cos(x[r, 10])
         distance = -x[r, 8] / cos_tilt + noise_m * noise[pos + i]
         dropped = u_drop[drop_pos + i] < p_drop
-        if cos_tilt < cos_max_tilt or dropped or not distance >= min_range or not distance <= max_range:
+        if cos_tilt < cos_max_tilt or dropped or not distance <= max_range:
             distance = math.nan
+        elif distance < min_range:
+            distance = 0.5 * min_range
         out[i] = distance
 
 

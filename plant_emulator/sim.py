@@ -174,5 +174,11 @@ class PlantSimulator:
         self.state = x[-1].copy()
         self.motor_force_body_n = traj.force_body_n[-1].copy()
         self.step_index += n_steps
-        messages = self.sensors.sample_steps(first, x_start, traj.x_dot, traj.specific_force_body_m_s2, wind)
+        sf = traj.specific_force_body_m_s2
+        on_floor = x_start[:, 8] >= 0.0
+        if on_floor.any():  # a hull held on the floor is at rest: its accelerometer reads gravity alone (level),
+            g = self.model.params.gravity_m_s2  # unless the free motion is up, off the floor (lift-off)
+            held = on_floor & (sf[:, 2] + g >= 0.0)
+            sf[held] = (0.0, 0.0, -g)
+        messages = self.sensors.sample_steps(first, x_start, traj.x_dot, sf, wind)
         return SimChunk(t_end_s, x, traj.force_body_n, wind, messages)

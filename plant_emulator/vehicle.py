@@ -854,8 +854,12 @@ class Vehicle:
             self._sent_stamp["alt"] = alt_s.stamp_ns
             min_cm, max_cm = round(alt_s.min_distance_m * 100), round(alt_s.max_distance_m * 100)
             valid = math.isfinite(alt_s.distance_m)
-            # out of range / no echo: max + 1 cm and signal quality 1 ("invalid"), as the spec allows
-            cur_cm = min(65535, round(alt_s.distance_m * 100)) if valid else max_cm + 1
+            # out of range / no echo: max + 1 cm and signal quality 1 ("invalid"), as the spec allows; nearer than
+            # the minimum ("too close", on the ground): min - 1 cm, a valid reading below the span
+            if valid and alt_s.distance_m < alt_s.min_distance_m:
+                cur_cm = max(0, min_cm - 1)
+            else:
+                cur_cm = min(65535, round(alt_s.distance_m * 100)) if valid else max_cm + 1
             return self.mav.distance_sensor_encode(
                 (alt_s.stamp_ns // 1_000_000) & 0xFFFFFFFF, min_cm, max_cm, cur_cm, M.MAV_DISTANCE_SENSOR_ULTRASOUND,
                 0, M.MAV_SENSOR_ROTATION_PITCH_270, 255, 0.0, 0.0, [0.0, 0.0, 0.0, 0.0], 100 if valid else 1)

@@ -250,7 +250,7 @@ def test_gps_without_a_fix_is_nan() -> None:
     wire.decode(wire.encode(g), wire.GpsFix)  # NaN travels as null
 
 
-def test_altimeter_round_trip_and_out_of_range_is_nan(rig: Rig) -> None:
+def test_altimeter_round_trip_out_of_range_is_nan_and_too_close_is_kept(rig: Rig) -> None:
     t = rig.vehicle_ns + 10 * MS
     rig.published.clear()
     rig.step(sensors=[wire.AltimeterSample(t, 2.37, 0.2, 7.0), wire.ImuSample(t, (0, 0, 0), (0, 0, -9.8))])
@@ -258,9 +258,13 @@ def test_altimeter_round_trip_and_out_of_range_is_nan(rig: Rig) -> None:
     t2 = rig.vehicle_ns + 10 * MS
     rig.step(sensors=[wire.AltimeterSample(t2, math.nan, 0.2, 7.0), wire.ImuSample(t2, (0, 0, 0), (0, 0, -9.8))])
     rig.run(60 * MS)
-    a, b = rig.of(wire.AltimeterSample)
+    t3 = rig.vehicle_ns + 10 * MS  # on the ground: "too close", below the minimum range, kept as such
+    rig.step(sensors=[wire.AltimeterSample(t3, 0.1, 0.2, 7.0), wire.ImuSample(t3, (0, 0, 0), (0, 0, -9.8))])
+    rig.run(60 * MS)
+    a, b, c = rig.of(wire.AltimeterSample)
     assert (a.stamp_ns, a.distance_m, a.min_distance_m, a.max_distance_m) == (t, pytest.approx(2.37), 0.2, 7.0)
     assert b.stamp_ns == t2 and math.isnan(b.distance_m)
+    assert c.stamp_ns == t3 and c.distance_m == pytest.approx(0.19) and c.distance_m < c.min_distance_m
 
 
 def test_status_carries_battery_and_statustext(rig: Rig) -> None:

@@ -173,3 +173,42 @@ def test_a_disturbed_or_vertical_field_is_refused_and_a_level_reading_gives_decl
     assert est.magnetic_heading((0.0 + off[0], 0.0 + off[1], strength + off[2])) is None
     with pytest.raises(ValueError, match="declination_deg"):
         GpsImuConfig(declination_deg=400.0).validate()
+
+
+def test_on_the_ground_the_estimate_stays_on_the_ground_and_the_biases_are_learnt() -> None:
+    """Outdoors the hull rests on the field before lift-off. The GPS's height alone (2 m white noise) put the
+    estimate 1-2 m underground, which breached the geofence at arming; the altimeter's "too close" readings
+    (nearer than its 0.2 m minimum range) hold it on the ground. In flight the one error-state filter learns the
+    IMU's biases (the emulator's truth), and its tilt, corrected through the GPS velocity and the magnetometer's
+    whole field, is better than the accelerometer-levelling it replaced (p95 1.4° there)."""
+    sim = PlantSimulator(PlantConfig(seed=11, initial_yaw_deg=40.0))
+    pid = build_controller("pid")
+    est = GpsImuEstimator(GpsImuConfig(home=HOME))
+    force = np.zeros(3)
+    ground, tilt = [], []
+    for k in range(450):  # 15 s on the ground, then 30 s up to 2 m
+        for m in sim.advance(force, 10).messages:
+            if isinstance(m, ImuSample):
+                est.update_imu(m)
+            elif isinstance(m, GpsFix):
+                est.update_gps(m)
+            elif isinstance(m, AltimeterSample):
+                est.update_altimeter(m)
+            elif isinstance(m, MagnetometerSample):
+                est.update_magnetometer(m)
+        t_s, x = (k + 1) * 0.1, sim.state
+        if t_s > 15.0:
+            force = pid.step(estimate_from_state(x), position_reference(0.0, 0.0, 2.0, yaw_rad=math.radians(40.0)),
+                             0.1).force_body_n
+        e = est.estimate_at(sim.t_ns)
+        if e is not None and 2.0 < t_s <= 15.0:
+            ground.append(e.position_ned_m[2] - x[8])
+        if e is not None and t_s > 20.0:
+            tilt.append(max(abs(e.attitude_rpy_rad[0] - x[9]), abs(e.attitude_rpy_rad[1] - x[10])))
+    assert len(ground) > 120 and est.ground_constraints > 100
+    assert max(abs(g) for g in ground) < 0.2, max(ground, key=abs)  # measured 0.09 m (GPS alone: 0.6-2 m)
+    assert np.percentile(np.degrees(tilt), 95) < 1.0  # measured 0.4°
+    imu = sim.sensors.imu
+    assert imu is not None
+    assert np.abs(est.gyro_bias - imu.gyro_bias_rad_s).max() < 0.001  # rad/s, of biases up to 0.005
+    assert abs(est.accel_bias[2] - imu.accel_bias_m_s2[2]) < 0.03  # the vertical one: GPS and altimeter see it

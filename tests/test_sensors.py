@@ -308,7 +308,9 @@ def test_altimeter_range_geometry_limits_and_tilt() -> None:
     downs = np.array([-3.0, -0.1, -0.2, -7.0, -7.5, 0.0, 1.0])
     r = alt.measure(_level_states(downs))
     np.testing.assert_allclose(r[[0, 2, 3]], [3.0, 0.2, 7.0], atol=1e-12)
-    assert np.isnan(r[[1, 4, 5, 6]]).all()
+    assert np.isnan(r[4])  # beyond the maximum: no echo
+    # nearer than the minimum (on the ground): "too close", a reading below the minimum range
+    np.testing.assert_allclose(r[[1, 5, 6]], 0.1, atol=1e-12)
     # tilted: the beam is longer by 1 / (cos roll cos pitch) until about 30 degrees
     tilted = alt.measure(_level_states(np.full(1, -3.0), math.radians(20.0), math.radians(10.0)))
     assert tilted[0] == pytest.approx(3.0 / (math.cos(math.radians(20.0)) * math.cos(math.radians(10.0))))

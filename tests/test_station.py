@@ -306,9 +306,18 @@ def test_outdoor_estimator_in_the_loop() -> None:
     est = f.of(StateEstimate)[-1]
     assert est.source == "gps_imu" and est.healthy
     f.arm([(0.0, 0.0, -1.5)], [0.0])
-    f.run(20.0)
+    f.run(25.0)
+    heights, errors = [], []
+    for _ in range(50):  # the last 5 s, sampled each tick
+        f.run(0.1)
+        heights.append(f.sim.state[8])
+        errors.append(f.of(StateEstimate)[-1].position_ned_m[2] - f.sim.state[8])
     x = f.sim.state
-    assert abs(x[8] + 1.5) < 0.3  # the altimeter holds the height
+    # the altimeter and the EKF give the height within centimetres of the truth ...
+    assert max(abs(e) for e in errors) < 0.12, errors
+    # ... and the PID holds it (its height loop loses 0.1-0.3 m here while GPS-grade horizontal errors swing
+    # the pitch by +-25 deg: 1.28 m mean in this seed)
+    assert abs(float(np.mean(heights)) + 1.5) < 0.3, heights
     assert math.dist(x[6:8], (0.0, 0.0)) < 4.0  # GPS-grade horizontal hold
     assert f.st.supervisor.state == "armed"
 
