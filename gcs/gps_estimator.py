@@ -126,6 +126,17 @@ class GpsImuConfig:
     """σ of each gyro bias after the calibration at rest, rad/s."""
     initial_accel_bias_std_m_s2: float = 0.1
     """σ of each accelerometer bias when the filter starts, m/s²."""
+    tilt_reset_deg: float = 20.0
+    """At rest (|f| within ``gravity_tolerance`` of g, |ω| < 0.1 rad/s) a gravity direction this far from the
+    estimated attitude's for ``reset_after_s`` means the attitude is lost (a jolt the gyro did not follow: a hard
+    landing, a saturated gyro): re-levelled on the accelerometer, yaw from the next magnetometer reading,
+    position, velocity and the biases reopened (the wrong attitude corrupted them), counted
+    (``resets``), degrees."""
+    reset_after_s: float = 1.0
+    """How long a disagreement must last before a reset (tilt, magnetometer), s."""
+    gps_reset_s: float = 5.0
+    """GPS fixes refused by the gate for this long: the filter restarts its position and velocity at the fix
+    (the estimate, not the GPS, was wrong), counted (``resets``), s."""
     mag_gate_nis: float = 16.0
     """A field innovation beyond this normalised square per axis (4σ) is refused (in the first 10 s of
     readings, while the filter converges, it is always taken)."""
@@ -151,7 +162,8 @@ class GpsImuConfig:
         for name in ("mag_strength_gauss", "mag_strength_tolerance", "mag_heading_std_rad", "gyro_noise_rad_s_sqrt_hz",
                      "gyro_bias_walk_rad_s_sqrt_s", "mag_gate_nis", "mag_field_std_gauss",
                      "accel_bias_walk_m_s2_sqrt_s", "initial_tilt_std_rad", "unknown_yaw_std_rad",
-                     "initial_gyro_bias_std_rad_s", "initial_accel_bias_std_m_s2"):
+                     "initial_gyro_bias_std_rad_s", "initial_accel_bias_std_m_s2", "tilt_reset_deg", "reset_after_s",
+                     "gps_reset_s"):
             v = getattr(self, name)
             require(math.isfinite(v) and v > 0, f"{name} must be finite and > 0, got {v}")
         require(math.isfinite(self.mag_inclination_deg) and -90 <= self.mag_inclination_deg <= 90,
@@ -217,6 +229,12 @@ class GpsImuEstimator:
         self._mag_first_ns: int | None = None
         self.mag_used = 0
         self.mag_refused = 0
+        self.resets: list[str] = []
+        """Why the filter reset part of its state ("tilt", "yaw", "gps"), in order."""
+        self._tilt_bad_since: int | None = None
+        self._gyro_bias_at_rest = np.zeros(3)
+        self._mag_bad_since: int | None = None
+        self._gps_good_ns: int | None = None
         self.ground_constraints = 0
         """Altimeter readings closer than its minimum range taken as "on (or just above) the ground"."""
         self.home: tuple[float, float, float] | None = None
@@ -256,6 +274,7 @@ class GpsImuEstimator:
             self._bias_n += 1
             if (s.stamp_ns - self._bias_t0) * 1e-9 >= c.bias_calibration_s:
                 self.gyro_bias = self._bias_sum / self._bias_n
+                self._gyro_bias_at_rest = self.gyro_bias.copy()
                 self._calibrated = True
         dt = 0.0 if self._imu_ns is None else (s.stamp_ns - self._imu_ns) * 1e-9
         self._imu_ns = s.stamp_ns
@@ -282,7 +301,53 @@ class GpsImuEstimator:
             self._sync_rpy()
         if self.t_ns is not None and s.stamp_ns > self.t_ns:
             self._predict(s.stamp_ns)
+        self._check_tilt(s.stamp_ns, f - self.accel_bias, w)
         return True
+
+    def _check_tilt(self, stamp_ns: int, f: np.ndarray, w: np.ndarray) -> None:
+        """Re-level when the accelerometer at rest has disagreed with the attitude for ``reset_after_s``."""
+        c = self.config
+        norm = float(np.linalg.norm(f))
+        if abs(norm - G_M_S2) > c.gravity_tolerance * G_M_S2 or float(np.linalg.norm(w)) >= 0.1:
+            self._tilt_bad_since = None
+            return
+        down_body = self.R[2, :]  # the world's down in body axes; at rest f = -g · down_body
+        cos_angle = float(-f @ down_body) / norm
+        if cos_angle >= math.cos(math.radians(c.tilt_reset_deg)):
+            self._tilt_bad_since = None
+            return
+        if self._tilt_bad_since is None:
+            self._tilt_bad_since = stamp_ns
+            return
+        if (stamp_ns - self._tilt_bad_since) * 1e-9 < c.reset_after_s:
+            return
+        self._tilt_bad_since = None
+        f = f + self.accel_bias  # the biases learnt while the attitude was wrong are wrong too: start them again
+        self.accel_bias[:] = 0.0  # (the gyro's from its calibration at rest)
+        self.gyro_bias = self._gyro_bias_at_rest.copy()
+        self.rpy[0] = math.atan2(-f[1], -f[2])
+        self.rpy[1] = math.atan2(f[0], math.hypot(f[1], f[2]))
+        self.R = R_world_body(*self.rpy)
+        self._reopen(attitude=True, yaw=True, velocity=True, position=True, biases=True)
+        self._yaw_set = False  # the next good magnetometer reading sets the yaw
+        self.resets.append("tilt")
+        self.last_refusal = f"attitude lost ({math.degrees(math.acos(max(-1.0, cos_angle))):.0f}° from the " \
+                            "accelerometer at rest): re-levelled"
+
+    def _reopen(self, attitude: bool = False, yaw: bool = False, velocity: bool = False, position: bool = False,
+                biases: bool = False) -> None:
+        """Forget what the filter knew of these states: their rows and columns zeroed, their prior σ restored."""
+        c = self.config
+        ba, bg = c.initial_accel_bias_std_m_s2, c.initial_gyro_bias_std_rad_s
+        for i, std, on in ((6, c.initial_tilt_std_rad, attitude), (7, c.initial_tilt_std_rad, attitude),
+                           (8, c.unknown_yaw_std_rad, yaw), (3, 1.0, velocity), (4, 1.0, velocity), (5, 1.0, velocity),
+                           (0, 10.0, position), (1, 10.0, position), (2, 10.0, position),
+                           (9, bg, biases), (10, bg, biases), (11, bg, biases),
+                           (12, ba, biases), (13, ba, biases), (14, ba, biases)):
+            if on:
+                self.P[i, :] = 0.0
+                self.P[:, i] = 0.0
+                self.P[i, i] = std**2
 
     def _level_from(self, f: np.ndarray, gain: float) -> None:
         norm = float(np.linalg.norm(f))
@@ -299,15 +364,21 @@ class GpsImuEstimator:
 
     # -- the error-state Kalman filter ----------------------------------------------------------
 
-    def _start(self, p: np.ndarray, v: np.ndarray, fix: GpsFix, t_ns: int) -> None:
-        """Start the filter at a fix: the attitude from the integration so far, the biases as calibrated."""
+    def _start(self, p: np.ndarray, v: np.ndarray, fix: GpsFix, t_ns: int, keep_attitude: bool = False) -> None:
+        """Start the filter at a fix: the attitude from the integration so far (``keep_attitude``: the filter's,
+        with its covariance), the biases as calibrated."""
         c = self.config
-        self.R = R_world_body(*self.rpy)
         self.x = np.concatenate([p, v])
-        yaw_std = c.mag_heading_std_rad if self._yaw_set else c.unknown_yaw_std_rad
-        self.P = np.diag([fix.eph_m**2, fix.eph_m**2, fix.epv_m**2, 1.0, 1.0, 1.0,
-                          c.initial_tilt_std_rad**2, c.initial_tilt_std_rad**2, yaw_std**2,
-                          *([c.initial_gyro_bias_std_rad_s**2] * 3), *([c.initial_accel_bias_std_m_s2**2] * 3)])
+        if keep_attitude:
+            self.P[0:6, :] = 0.0
+            self.P[:, 0:6] = 0.0
+            self.P[0:6, 0:6] = np.diag([fix.eph_m**2, fix.eph_m**2, fix.epv_m**2, 1.0, 1.0, 1.0])
+        else:
+            self.R = R_world_body(*self.rpy)
+            yaw_std = c.mag_heading_std_rad if self._yaw_set else c.unknown_yaw_std_rad
+            self.P = np.diag([fix.eph_m**2, fix.eph_m**2, fix.epv_m**2, 1.0, 1.0, 1.0,
+                              c.initial_tilt_std_rad**2, c.initial_tilt_std_rad**2, yaw_std**2,
+                              *([c.initial_gyro_bias_std_rad_s**2] * 3), *([c.initial_accel_bias_std_m_s2**2] * 3)])
         self.t_ns = t_ns
         self._fix_ns = fix.stamp_ns
 
@@ -400,6 +471,7 @@ class GpsImuEstimator:
         t = fix.stamp_ns
         if self.x is None or self.t_ns is None:
             self._start(p, np.where(np.isfinite(v), v, 0.0), fix, max(t, self._imu_ns or t))
+            self._gps_good_ns = t
             return True
         if t > self.t_ns:
             self._predict(t)
@@ -410,7 +482,14 @@ class GpsImuEstimator:
         if not self._correct(H, innovation, np.diag([fix.eph_m**2, fix.eph_m**2, fix.epv_m**2]), c.gate_nis):
             self.gps_refused += 1
             self.last_refusal = "GPS " + self.last_refusal
+            if self._gps_good_ns is not None and (t - self._gps_good_ns) * 1e-9 >= c.gps_reset_s:
+                self._start(p, np.where(np.isfinite(v), v, 0.0), fix, self.t_ns, keep_attitude=True)
+                self._gps_good_ns = t
+                self.resets.append("gps")
+                self.last_refusal += f"; {c.gps_reset_s:g} s of refused fixes: position and velocity reset to the fix"
+                return True
             return False
+        self._gps_good_ns = t
         if np.all(np.isfinite(v)):
             Hv = np.zeros((3, N_ERR))
             Hv[:, _V] = _I3
@@ -470,7 +549,16 @@ class GpsImuEstimator:
                              c.mag_gate_nis if settled else math.inf):
             self.mag_refused += 1
             self.last_refusal = "magnetometer " + self.last_refusal
+            if self._mag_bad_since is None:
+                self._mag_bad_since = s.stamp_ns
+            elif (s.stamp_ns - self._mag_bad_since) * 1e-9 >= 3.0 * c.reset_after_s:
+                # a field of the expected strength refused this long: the yaw is lost, not the reading wrong
+                self._mag_bad_since = None
+                self._yaw_set = False
+                self.resets.append("yaw")
+                self.last_refusal += f"; refused for {3.0 * c.reset_after_s:g} s: the yaw reset to the next reading"
             return False
+        self._mag_bad_since = None
         self.mag_used += 1
         return True
 

@@ -338,7 +338,9 @@ class Station:
         self._on_ground = False
         self.estimator = ViconEstimator(config.estimator)
         self.gps = GpsImuEstimator(config.gps) if config.estimator_source == "gps_imu" else None
-        self.wind = WindEstimator(params, config.wind)
+        wind = config.wind if self.gps is None else replace(  # GPS-grade velocities: noisier differences
+            config.wind, accel_noise_m_s2=config.wind.accel_noise_gps_m_s2)
+        self.wind = WindEstimator(params, wind)
         self.guidance = Guidance(config.guidance)
         self.envelope = Envelope(config.envelope, params)
         self.supervisor = Supervisor(config.supervisor)

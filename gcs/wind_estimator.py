@@ -38,6 +38,10 @@ class WindEstimatorConfig:
     """How fast the wind may change (random walk), m/s per √s."""
     accel_noise_m_s2: float = 0.1
     """Noise of the measured ground acceleration (velocity differences over one period), m/s²."""
+    accel_noise_gps_m_s2: float = 1.0
+    """The same with the GPS/IMU estimate (``estimator_source = "gps_imu"``), whose velocity is GPS-grade, m/s².
+    With the VICON figure outdoors, a hover in still air made up 2.4 m/s of wind and the PID, chasing it,
+    rolled the hull over (seed 4); with 1.0 the made-up wind stays below 0.25 m/s."""
     initial_std_m_s: float = 0.5
     """Prior uncertainty of the wind per axis, m/s."""
     max_wind_m_s: float = 20.0
@@ -51,7 +55,8 @@ class WindEstimatorConfig:
     targets RMS 5.1 m, with 0.1 s 1.57 m."""
 
     def validate(self) -> None:
-        for name in ("wind_walk_m_s_sqrt_s", "accel_noise_m_s2", "initial_std_m_s", "max_wind_m_s", "max_gap_s"):
+        for name in ("wind_walk_m_s_sqrt_s", "accel_noise_m_s2", "accel_noise_gps_m_s2", "initial_std_m_s",
+                     "max_wind_m_s", "max_gap_s"):
             value = getattr(self, name)
             require(value > 0 and math.isfinite(value), f"{name} must be finite and > 0, got {value}")
         require(self.velocity_lag_s >= 0 and math.isfinite(self.velocity_lag_s),

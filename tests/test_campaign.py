@@ -129,6 +129,8 @@ def test_two_workers_fly_the_same_flights_as_one(one_worker: tuple[Path, list[di
     assert all(r["status"] == "ok" and r["attempts"] == 1 for r in records)
     assert all(f["targets"] == 1 and f["energy_n_s"] > 10.0 and f["flight_s"] < 25.0 for f in figs)
     assert all(f["max_excursion_m"] > 0.0 and f["wind_estimate_rms_m_s"] is not None for f in figs)
+    # the VICON estimate against the truth: millimetres to centimetres, not zero (it is measured, not copied)
+    assert all(0.0 < f["estimate_error"]["position_rms_m"] < 0.1 for f in figs), [f["estimate_error"] for f in figs]
     reached = [f for f in figs if f["success"]]
     assert reached, "no tiny flight reached its target"
     assert all(0.0 < f["time_to_reach_s"][0] <= 15.0 and f["hold_rms_m"][0] < 0.5 for f in reached)
@@ -287,3 +289,5 @@ def test_an_outdoor_flight_flies_on_the_gps_imu_estimate(tmp_path: Path) -> None
     assert f["final_state"] == "armed"  # the GPS estimate stayed healthy: no failsafe
     assert f["max_excursion_m"] < 20.0  # measured 11.2 m: the PID on a GNSS-grade estimate (1 m white + 1.5 m
     # wandering per axis, 2 m vertical), not lost; outdoor flight quality is the flight-in-wind issue
+    err = f["estimate_error"]  # the EKF against the truth: GPS-grade across, the altimeter's in height
+    assert 0.3 < err["horizontal_rms_m"] < 4.0 and err["height_rms_m"] < 0.3 and err["yaw_rms_deg"] < 5.0, err

@@ -212,3 +212,45 @@ def test_on_the_ground_the_estimate_stays_on_the_ground_and_the_biases_are_learn
     assert imu is not None
     assert np.abs(est.gyro_bias - imu.gyro_bias_rad_s).max() < 0.001  # rad/s, of biases up to 0.005
     assert abs(est.accel_bias[2] - imu.accel_bias_m_s2[2]) < 0.03  # the vertical one: GPS and altimeter see it
+
+
+def test_a_lost_attitude_is_re_levelled_and_persistently_refused_fixes_reset_the_position() -> None:
+    """A jolt the gyro did not follow (the emulator's floor levels a landing hull at once; a real one saturates the
+    gyro): with the attitude 150° out, the accelerometer at rest disagreed for good and the filter ran off to
+    kilometres. It re-levels within ``reset_after_s`` and takes the yaw from the next magnetometer reading. And
+    fixes refused by the gate for ``gps_reset_s`` (the estimate was wrong, not the GPS) restart the position."""
+    import dataclasses
+
+    sim = PlantSimulator(PlantConfig(seed=12, initial_yaw_deg=-70.0))
+    est = GpsImuEstimator(GpsImuConfig(home=HOME))
+    shift = math.degrees(40.0 / 6378137.0)
+    rows: list[tuple[float, float, float, float]] = []  # t, tilt error, yaw error, north error
+    for k in range(400):  # 40 s at rest on the ground
+        t_s = (k + 1) * 0.1
+        for m in sim.advance(np.zeros(3), 10).messages:
+            if isinstance(m, ImuSample):
+                est.update_imu(m)
+            elif isinstance(m, GpsFix):
+                if m.valid_at_ns * 1e-9 >= 25.0:  # from 25 s every fix is 40 m north of the last
+                    m = dataclasses.replace(m, lat_deg=m.lat_deg + shift)
+                est.update_gps(m)
+            elif isinstance(m, AltimeterSample):
+                est.update_altimeter(m)
+            elif isinstance(m, MagnetometerSample):
+                est.update_magnetometer(m)
+        if abs(t_s - 10.0) < 1e-9:  # the jolt: the filter's attitude rolled 150° away from the truth
+            est.R = est.R @ np.array([[1.0, 0.0, 0.0], [0.0, math.cos(2.618), -math.sin(2.618)],
+                                      [0.0, math.sin(2.618), math.cos(2.618)]])
+        x, e = sim.state, est.estimate_at(sim.t_ns)
+        if e is not None:
+            rows.append((t_s, max(abs(math.remainder(e.attitude_rpy_rad[i] - x[9 + i], math.tau)) for i in (0, 1)),
+                         abs(math.remainder(e.attitude_rpy_rad[2] - x[11], math.tau)), e.position_ned_m[0] - x[6]))
+    a = np.array(rows)
+    after_jolt = a[(a[:, 0] > 12.5) & (a[:, 0] < 25.0)]
+    assert est.resets[:1] == ["tilt"]
+    assert math.degrees(after_jolt[:, 1].max()) < 2.0  # level again 2.5 s after the jolt
+    assert math.degrees(after_jolt[:, 2].max()) < 5.0  # the yaw from the magnetometer again
+    assert np.abs(after_jolt[:, 3]).max() < 4.0  # and the position never ran off
+    assert "gps" in est.resets
+    followed = a[a[:, 0] > 32.0]  # 25 s + the 5 s of refusals + margin: on the new fixes
+    assert np.abs(followed[:, 3] - 40.0).max() < 4.0

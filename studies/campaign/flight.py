@@ -235,6 +235,29 @@ def _wind_error(flown: FlownFlight) -> float | None:
     return float(np.sqrt(np.mean(np.square(errs)))) if errs else None
 
 
+def _estimate_error(flown: FlownFlight) -> dict[str, float | None]:
+    """The station's state estimate against the plant's truth over the ticks it had one: RMS and largest
+    position error, RMS horizontal and height error (m), RMS yaw error (deg). Outdoors (the GPS/IMU EKF) this
+    is the GPS-grade error a target radius must allow for; indoors (VICON) millimetres."""
+    res = flown.result
+    est = {s: m for t, m, s in flown.messages if t == StateEstimate.TOPIC}
+    rows = []
+    for k, t in enumerate(res.t_s):
+        m = est.get(round(t * 1e9))
+        if m is None or not all(math.isfinite(v) for v in m.position_ned_m):
+            continue
+        d = np.asarray(m.position_ned_m) - res.x[k, 6:9]
+        yaw = math.remainder(m.attitude_rpy_rad[2] - res.x[k, 11], math.tau)
+        rows.append((float(np.linalg.norm(d)), math.hypot(d[0], d[1]), abs(float(d[2])), abs(yaw)))
+    if not rows:
+        return {"position_rms_m": None, "position_max_m": None, "horizontal_rms_m": None, "height_rms_m": None,
+                "yaw_rms_deg": None}
+    a = np.asarray(rows)
+    rms = np.sqrt(np.mean(a * a, axis=0))
+    return {"position_rms_m": float(rms[0]), "position_max_m": float(a[:, 0].max()),
+            "horizontal_rms_m": float(rms[1]), "height_rms_m": float(rms[2]), "yaw_rms_deg": math.degrees(rms[3])}
+
+
 def _excursion(res: ScenarioResult) -> float:
     """Largest distance between the true position and guidance's reference while it was flown, m."""
     ref = np.column_stack([res.reference[:, 1], res.reference[:, 2], -res.reference[:, 3]])
@@ -263,7 +286,8 @@ def flight_figures(flown: FlownFlight) -> dict[str, Any]:
         "saturated_s": float(sat.sum() * dt), "solver_failures": len(res.failures),
         "deadline_misses": int(np.sum(res.solve_time_s[called] > dt)),
         "solve_time_p99_ms": float(np.percentile(res.solve_time_s[called], 99) * 1e3) if called.any() else None,
-        "wind_estimate_rms_m_s": _wind_error(flown), "warnings": count_warnings_summary(res.station_summary),
+        "wind_estimate_rms_m_s": _wind_error(flown), "estimate_error": _estimate_error(flown),
+        "warnings": count_warnings_summary(res.station_summary),
         "advisories": int(res.station_summary.get("advisories_raised", 0)),
         "blown_away_silently": op.blown_away, "final_state": str(res.station_summary["state"]),
         "flight_s": float(len(res.t_s) * dt), "wall_s": flown.wall_time_s,

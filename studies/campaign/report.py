@@ -94,6 +94,9 @@ def controller_summary(recs: list[Record], edges: list[float]) -> dict[str, Any]
         "solver_failures": sum(_figures_of(ok, "solver_failures")),
         "deadline_misses": sum(_figures_of(ok, "deadline_misses")),
         "wind_estimate_rms_m_s": _pct(_figures_of(ok, "wind_estimate_rms_m_s")),
+        **{f"estimate_{name}": _pct([r["figures"]["estimate_error"][name] for r in ok
+                                     if r["figures"].get("estimate_error")])
+           for name in ("position_rms_m", "position_max_m", "height_rms_m", "yaw_rms_deg")},
         "warnings": sum(_figures_of(ok, "warnings")),
         "final_states": {st: sum(1 for r in ok if r["figures"]["final_state"] == st)
                          for st in sorted({r["figures"]["final_state"] for r in ok})},
@@ -155,6 +158,10 @@ def write_report(path: Path, spec: CampaignSpec, summary: dict[str, Any], record
     row("solver failures", lambda s: str(s["solver_failures"]))
     row("deadline misses", lambda s: str(s["deadline_misses"]))
     row("wind-estimate RMS error, m/s", lambda s: _fmt(s["wind_estimate_rms_m_s"]))
+    row("state estimate vs truth: position RMS, m", lambda s: _fmt(s["estimate_position_rms_m"], digits=3))
+    row("state estimate vs truth: largest position error, m", lambda s: _fmt(s["estimate_position_max_m"], digits=3))
+    row("state estimate vs truth: height RMS, m", lambda s: _fmt(s["estimate_height_rms_m"], digits=3))
+    row("state estimate vs truth: yaw RMS, deg", lambda s: _fmt(s["estimate_yaw_rms_deg"], digits=2))
     row("station warnings", lambda s: str(s["warnings"]))
     row("blown away silently", lambda s: str(s["blown_away_silently"]))
     row("station state at the end", lambda s: ", ".join(f"{k} {v}" for k, v in s["final_states"].items()))
