@@ -422,7 +422,10 @@ class Station:
         self._mark(replay, rx_ns)
         self.stats.imu_samples += 1
         if self.gps is not None:
-            if self.gps.update_imu(msg):
+            n_resets = len(self.gps.resets)
+            ok = self.gps.update_imu(msg)
+            self._gps_resets_noted(n_resets, msg.stamp_ns)
+            if ok:
                 self._offset_ns = msg.stamp_ns - rx_ns
                 est = self.gps.estimate_at(msg.stamp_ns)
                 self._healthy = est is not None and est.healthy
@@ -436,7 +439,9 @@ class Station:
         self._mark(replay, rx_ns)
         self._gps_fix, self._gps_rx_ns = msg, rx_ns
         if self.gps is not None:
+            n_resets = len(self.gps.resets)
             self.gps.update_gps(msg)
+            self._gps_resets_noted(n_resets, msg.stamp_ns)
 
     def on_altimeter(self, msg: AltimeterSample, rx_ns: int, replay: bool = False) -> None:
         self._mark(replay, rx_ns)
@@ -446,7 +451,16 @@ class Station:
     def on_magnetometer(self, msg: MagnetometerSample, rx_ns: int, replay: bool = False) -> None:
         self._mark(replay, rx_ns)
         if self.gps is not None:
+            n_resets = len(self.gps.resets)
             self.gps.update_magnetometer(msg)
+            self._gps_resets_noted(n_resets, msg.stamp_ns)
+
+    def _gps_resets_noted(self, before: int, stamp_ns: int) -> None:
+        """The GPS/IMU EKF reset part of its state since ``before``: said (event, warning log), not hidden."""
+        assert self.gps is not None
+        if len(self.gps.resets) > before:
+            self._note(stamp_ns, f"GPS/IMU estimate reset ({', '.join(self.gps.resets[before:])}): "
+                                 f"{self.gps.last_refusal}", logging.WARNING)
 
     def on_sensor(self, msg: wire.SensorMessage, rx_ns: int, replay: bool = False) -> None:
         """Any sensor sample, to its ``on_*`` by type (VICON, IMU, GPS, altimeter, magnetometer)."""
@@ -901,6 +915,10 @@ class Station:
             "home": (None if self.gps is None or self.gps.home is None else
                      {"lat_deg": self.gps.home[0], "lon_deg": self.gps.home[1], "alt_m": self.gps.home[2],
                       "source": self.gps.home_source, "changes": self.gps.home_changes}),
+            "gps_estimator": (None if self.gps is None else
+                              {"gps_refused": self.gps.gps_refused, "mag_used": self.gps.mag_used,
+                               "mag_refused": self.gps.mag_refused, "ground_constraints": self.gps.ground_constraints,
+                               "resets": list(self.gps.resets), "rejected": self.gps.rejected}),
             "advisories_raised": self.envelope.raised, "holdable_wind_m_s": self.envelope.holdable_wind_m_s,
             "stats": self.stats.__dict__.copy(),
         }

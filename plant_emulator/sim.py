@@ -19,7 +19,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from blimp.config import require
-from blimp.frames import FloatArray
+from blimp.frames import FloatArray, R_world_body
 from blimp.model import N_STATES, AirshipModel
 from blimp.params import THESIS_BLIMP, AirshipParams
 from blimp.wire import SensorMessage
@@ -112,6 +112,19 @@ def _finish_chunk(state0, x, first_step, dt, x_start, t_end, wind):  # pragma: n
     return contact
 
 
+def _rotation_vector(R: FloatArray) -> FloatArray:
+    """log(R): the rotation vector (axis times angle, rad) of the rotation matrix ``R``."""
+    cos_a = min(1.0, max(-1.0, 0.5 * (float(np.trace(R)) - 1.0)))
+    angle = math.acos(cos_a)
+    v = np.array([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]])
+    if angle < 1e-9:
+        return 0.5 * v
+    if math.pi - angle < 1e-6:  # half a turn: the axis from the symmetric part
+        axis = np.sqrt(np.maximum(np.diag(R) + 1.0, 0.0) / 2.0)
+        return angle * axis
+    return angle / (2.0 * math.sin(angle)) * v
+
+
 def _hold_on_floor(x: FloatArray, wind_ned_m_s: FloatArray) -> None:
     """In place: ``x`` at rest over the floor (level, no rates, air-relative velocity minus the wind)."""
     c, s = math.cos(x[11]), math.sin(x[11])
@@ -174,6 +187,12 @@ class PlantSimulator:
         self.state = x[-1].copy()
         self.motor_force_body_n = traj.force_body_n[-1].copy()
         self.step_index += n_steps
+        levelled = (x[:, 8] >= 0.0) & (np.abs(x_start[:, 9:11]).max(axis=1) > 0.0)
+        for i in np.flatnonzero(levelled):  # the floor levelled a landing hull in this step: its gyro sees the
+            # rotation (start attitude -> the floor's), as a real hull's does, instead of an attitude jump it
+            # never measured (the GPS/IMU estimate then flew on a 30-70 degree tilt error)
+            dR = R_world_body(*x_start[i, 9:12]).T @ R_world_body(*x[i, 9:12])
+            x_start[i, 3:6] = _rotation_vector(dR) / self.dt_s
         sf = traj.specific_force_body_m_s2
         on_floor = x_start[:, 8] >= 0.0
         if on_floor.any():  # a hull held on the floor is at rest: its accelerometer reads gravity alone (level),

@@ -46,3 +46,29 @@ def test_hull_lifts_off_and_is_free_in_the_air() -> None:
     for _ in range(20):  # in the air the wind carries it
         sim.advance(trim, 10)
     assert sim.state[7] < -0.3  # drifting west with the wind from the east
+
+
+def test_a_landing_hull_levelled_by_the_floor_is_seen_by_its_gyro() -> None:
+    """The floor levels a tilted hull that touches down within one step; the gyro must see that rotation (as a
+    real hull's does), or an estimator integrating it carries the touch-down tilt as an error into the next
+    flight (the GPS/IMU estimate flew on 30-70 degrees of tilt error after bounces in outdoor campaigns)."""
+    from blimp.wire import ImuSample
+
+    sim = PlantSimulator(PlantConfig(seed=3))
+    sim.state[8] = -0.3  # 0.3 m up, pitched 25 deg and rolled 15 deg, sinking
+    sim.state[9], sim.state[10] = np.radians(15.0), np.radians(25.0)
+    sim.state[2] = 0.5
+    sim.ground_contact = False
+    R = R_world_body(*sim.state[9:12])
+    for _ in range(300):  # 3 s: it sinks, touches down and is levelled
+        for m in sim.advance(np.zeros(3), 1).messages:
+            if isinstance(m, ImuSample):
+                w = np.asarray(m.gyro_frd_rad_s) - sim.sensors.imu.gyro_bias_rad_s  # type: ignore[union-attr]
+                angle = float(np.linalg.norm(w)) * sim.dt_s
+                if angle > 0:
+                    k = w / np.linalg.norm(w)
+                    K = np.array([[0, -k[2], k[1]], [k[2], 0, -k[0]], [-k[1], k[0], 0]])
+                    R = R @ (np.eye(3) + np.sin(angle) * K + (1 - np.cos(angle)) * K @ K)
+    assert sim.ground_contact and sim.state[9] == 0.0 and sim.state[10] == 0.0
+    tilt = np.degrees(np.arccos(np.clip(R[2, 2], -1.0, 1.0)))
+    assert tilt < 1.0, f"the gyro integrated to {tilt:.1f} deg of tilt on a level hull"

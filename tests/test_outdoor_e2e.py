@@ -166,6 +166,9 @@ def test_outdoors_on_gps_a_latitude_longitude_target_is_reached(processes: Proce
         summary = json.loads(stats.read_text())
         assert summary["home"]["source"] == "vehicle" and summary["home"]["changes"] == 0
         assert any("home from the vehicle's HOME_POSITION" in ev["text"] for ev in summary["events"])
+        ekf = summary["gps_estimator"]  # clean: magnetometer used, resting hull on the ground, no reset
+
+        assert ekf["resets"] == [] and ekf["mag_used"] > 100 and ekf["ground_constraints"] > 10, ekf
         figures = {"true_distance_at_arrival_m": round(arrival_m, 2), "true_distance_3s_later_m": round(held_m, 2),
                    "arm_to_arrival_sim_s": round((arrived_stamp - armed_stamp) * 1e-9, 1),
                    "arm_to_arrival_wall_s": round(t_arrive - t_arm, 1),
