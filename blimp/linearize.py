@@ -19,10 +19,9 @@ from dataclasses import dataclass
 
 import numba as nb
 import numpy as np
-import scipy.linalg
-import scipy.optimize
 from numpy.typing import ArrayLike
 
+from blimp import figure_cache
 from blimp.frames import FloatArray
 from blimp.model import INPUT_NAMES, N_INPUTS, N_STATES, STATE_NAMES, AirshipModel, rhs_into
 
@@ -134,6 +133,8 @@ def discretize(lin: LinearModel, dt_s: float) -> DiscreteModel:
     aug[:n, :n] = lin.A
     aug[:n, n:n + m] = lin.B
     aug[:n, n + m] = lin.f0
+    import scipy.linalg  # here, not at import: a station of PID alone never discretises (issue 15, memory)
+
     e = scipy.linalg.expm(aug * dt_s)
     return DiscreteModel(e[:n, :n], e[:n, n:n + m], e[:n, n + m], lin.C, lin.D, float(dt_s))
 
@@ -165,7 +166,9 @@ def trim(model: AirshipModel, fixed: Mapping[str, float] | None = None, *,
     ``fixed`` names states (or ``altitude_m``) with their values, e.g. the thesis's
     ``{"u_m_s": 1.0, "east_m": 0.0, "altitude_m": 1.0}``. A fixed position is *held* (its rate is
     zero too). ``free_states`` defaults to ``v, w, roll, pitch`` minus the fixed ones; every other
-    state stays at ``x_guess`` (default zero). The forces are always free. Solved by least squares.
+    state stays at ``x_guess`` (default zero). The forces are always free. Solved by least squares
+    (``scipy.optimize.least_squares``), or read back from :mod:`blimp.figure_cache` when a process turned
+    it on and solved the same trim before (the identical result).
     """
     fixed = dict(fixed or {})
     if free_states is None:
@@ -194,13 +197,30 @@ def trim(model: AirshipModel, fixed: Mapping[str, float] | None = None, *,
         return model.f(xs, z[len(free_idx):], wind)[rows]
 
     z0 = np.concatenate([x[free_idx], u0])
+    entry = figure_cache.key("trim", {"constants": model.constants.tolist(), "x": x.tolist(),
+                                      "free": free_idx.tolist(), "z0": z0.tolist(), "wind": wind.tolist(),
+                                      "rows": rows.tolist(), "tol": float(tol)})
+    hit = figure_cache.lookup(entry)
+    if hit is not None:
+        try:
+            got = TrimResult(np.array(hit["x"], dtype=float), np.array(hit["u"], dtype=float),
+                             np.array(hit["x_dot"], dtype=float), float(hit["residual"]), bool(hit["ok"]))
+            if got.x.shape == got.x_dot.shape == (N_STATES,) and got.u.shape == (N_INPUTS,):
+                return got
+        except (KeyError, TypeError, ValueError):
+            pass  # a corrupt entry: solved again and rewritten
+    import scipy.optimize  # here, not at import: a warm figure cache never needs it (issue 15, memory)
+
     sol = scipy.optimize.least_squares(residual, z0, xtol=1e-15, ftol=1e-15, gtol=1e-15)
     xs = x.copy()
     xs[free_idx] = sol.x[: len(free_idx)]
     us = sol.x[len(free_idx):]
     xdot = model.f(xs, us, wind)
     res = float(np.max(np.abs(xdot[rows])))
-    return TrimResult(xs, us, xdot, res, bool(res < tol * 1e3 and sol.success))
+    result = TrimResult(xs, us, xdot, res, bool(res < tol * 1e3 and sol.success))
+    figure_cache.store(entry, {"x": xs.tolist(), "u": us.tolist(), "x_dot": xdot.tolist(), "residual": res,
+                               "ok": result.ok})
+    return result
 
 
 def hover_trim(model: AirshipModel, altitude_m: float = 1.0, yaw_rad: float = 0.0) -> TrimResult:

@@ -80,10 +80,12 @@ def build_config(args: argparse.Namespace) -> Any:
 
 
 def run(args: argparse.Namespace) -> int:
+    from blimp import figure_cache
     from blimp.config import ConfigError
     from gcs.process import ProcessOptions, run_gcs
 
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+    figure_cache.enable(figure_cache.default_dir())  # the airframe's trims solved once per machine, not per start
     try:
         cfg = build_config(args)
     except ConfigError as exc:

@@ -21,6 +21,7 @@ from __future__ import annotations
 import collections
 import logging
 import math
+import sys
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 
@@ -77,11 +78,9 @@ def review_verdict(name: str, controller: Controller, review: Callable[[Controll
     MPCs (``controllers.mpc.LinearMpc`` and its time-varying subclass) go through
     ``controllers.review.review``; the other laws have no design review and pass.
     """
-    try:
-        from controllers.mpc import LinearMpc
-    except ImportError:  # pragma: no cover - the MPC module is part of the product
-        return "pass"
-    if not isinstance(controller, LinearMpc):
+    # an MPC exists only once its module is imported: a station without one need not import it (and scipy)
+    mpc = sys.modules.get("controllers.mpc")
+    if mpc is None or not isinstance(controller, mpc.LinearMpc):
         return "pass"
     report: object
     if review is None:

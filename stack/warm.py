@@ -46,6 +46,9 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
 def run(args: argparse.Namespace) -> int:
     import os
 
+    from blimp import figure_cache
+
+    figure_cache.enable(figure_cache.default_dir())  # the station's trims too, as 'blimp gcs' reads them
     t0 = time.monotonic()
     warm_compiled_kernels()
     print(f"numba kernels compiled or loaded from the cache in {time.monotonic() - t0:.1f} s "  # noqa: T201

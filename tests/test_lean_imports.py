@@ -11,6 +11,7 @@ from __future__ import annotations
 import json
 import subprocess
 import sys
+from pathlib import Path
 
 import pytest
 from conftest import REPO_ROOT
@@ -64,3 +65,36 @@ def test_dispatcher_names_the_command() -> None:
     assert commands._named_command(["-vv", "log", "record"]) == "log"
     parser = commands.build_parser(only="router")
     assert parser.parse_args(["router", "--listen", "tcp/127.0.0.1:1"]).command == "router"
+
+
+STATION_PROBE = """
+import json, sys
+import commands
+from blimp import figure_cache
+from gcs.cli import build_config
+from gcs.station import make_station
+args = commands.build_parser(only="gcs").parse_args(["gcs", "--controller", "pid", "--controllers", "pid"])
+figure_cache.enable(figure_cache.default_dir())  # as gcs.cli.run does
+make_station(build_config(args))
+print(json.dumps(sorted(sys.modules)))
+"""
+
+
+def test_a_pid_station_with_its_figures_cached_needs_no_solver_and_no_mpc(tmp_path: Path) -> None:
+    """``blimp gcs --controllers pid`` builds its station (hover trim, holdable-wind scan, the PID and its
+    review) without scipy's solvers or the MPC's modules once the figure cache holds its trims: the first
+    start solves and stores them, the second reads them back. (numba itself imports the top-level scipy
+    package, and scipy.linalg once a kernel that uses LAPACK loads: not checked here.)"""
+    import os
+
+    env = dict(os.environ, BLIMP_CACHE_DIR=str(tmp_path))
+    loaded = []
+    for _ in range(2):
+        res = subprocess.run([sys.executable, "-c", STATION_PROBE], capture_output=True, text=True, timeout=120,
+                             cwd=REPO_ROOT, env=env)
+        assert res.returncode == 0, res.stderr[-2000:]
+        loaded.append(set(json.loads(res.stdout.splitlines()[-1])))
+    cold, warm = loaded
+    assert "scipy.optimize" in cold  # the probe can fail: the first start solves its trims
+    lean = {"scipy.optimize", "scipy.linalg", "controllers.mpc", "controllers.smc", "osqp", "cvxpy", "matplotlib"}
+    assert not warm & lean, f"a warm pid station imports {sorted(warm & lean)}"
