@@ -183,13 +183,14 @@ def add_parser(subparsers: Any) -> None:
         "interpreted peer. 'blimp bench controllers' measures every controller's step time on the thesis "
         "MPC size over a closed-loop run, against the same MPC through cvxpy.",
     )
-    p.add_argument("target", choices=["emulator", "controllers", "faults", "soak", "campaign", "wire"],
+    p.add_argument("target", choices=["emulator", "controllers", "faults", "soak", "campaign", "wire", "startup"],
                    help="what to benchmark "
                    "('campaign': flights per second and simulated s per wall s per core, local pool with 1 and 2 "
                    "workers and Ray; "
                    "('faults': fuzzed inputs and rejections, failsafe and recovery times through a UDP fault proxy; "
                    "'soak': the whole stack in lockstep for --sim-seconds, memory growth and latency drift; "
-                   "'wire': the wire codec against stdlib json, orjson and msgspec per message type)")
+                   "'wire': the wire codec against stdlib json, orjson and msgspec per message type; "
+                   "'startup': 'blimp demo' from launch to a served page and an armed hover, cold and warm)")
     p.add_argument("--out", type=Path, default=None, help="JSON file to write (default out/bench_TARGET.json)")
     p.add_argument("--quick", action="store_true", help="short run (CI smoke test)")
     p.add_argument("--duration-s", type=float, default=60.0, help="closed-loop run length for 'controllers', s")
@@ -201,6 +202,9 @@ def add_parser(subparsers: Any) -> None:
     p.add_argument("--profile", metavar="DIR", help="'soak': cProfile every process into DIR and print the top")
     p.add_argument("--rate-hz", type=float, default=None, help="'soak': control rate of the gcs and period of the "
                    "lockstep emulator (default 50 Hz)")
+    p.add_argument("--controller", default=None, help="'startup': the demo's controller (default mpc, as 'blimp demo')")
+    p.add_argument("--cache-dir", default=None, metavar="DIR", help="'startup': the numba and figure cache of the "
+                   "runs (default a temporary one: the first run is cold)")
     p.add_argument("--mpc250", type=int, default=None, metavar="N",
                    help="'campaign': fly N five-target MPC flights on 2 workers and give the wall time of a "
                         "200-flight campaign of 250 s MPC flights from their simulated s per wall s")
@@ -225,6 +229,10 @@ def run(args: argparse.Namespace) -> int:
         from studies import bench_wire
 
         return bench_wire.run(args)
+    if args.target == "startup":
+        from studies import bench_startup
+
+        return bench_startup.run(args)
     if args.target == "soak":
         from studies import bench_soak
 
