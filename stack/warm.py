@@ -19,7 +19,8 @@ import time
 def warm_compiled_kernels() -> None:
     """Compile what the emulator and a ground station compile on their first run: the plant's
     right-hand side and sensors, the hover trim and linearisation, every controller of the default
-    station (one step each, after its design review), and the estimators."""
+    station (one step each, after its design review), and the station's estimators fed 2 s of the emulator's
+    sensor messages."""
     from blimp.linearize import hover_trim
     from blimp.model import AirshipModel
     from controllers.base import estimate_from_state, position_reference
@@ -36,6 +37,13 @@ def warm_compiled_kernels() -> None:
     for ctrl in station.runner.controllers.values():
         ctrl.reset(None)
         ctrl.step(est, position_reference(0.0, 0.0, 1.0), 0.1)
+    # the estimators on the emulator's sensors, as a flying station sees them: without this the first flight
+    # after a warm-up still compiled the VICON filter's kernels (10-20 s before it armed, +120 MB in the gcs)
+    for _ in range(20):
+        chunk = sim.advance(h.u, 10)
+        for msg in chunk.messages:
+            station.on_sensor(msg, msg.stamp_ns)
+        station.tick(round(float(chunk.t_s[-1]) * 1e9))
 
 
 def add_parser(subparsers: argparse._SubParsersAction) -> None:
