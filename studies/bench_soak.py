@@ -56,6 +56,24 @@ def rss_mb(pid: int) -> float:
     return math.nan
 
 
+def shared_split_mb(pid: int) -> dict[str, float]:
+    """``pss_mb`` (the proportional set size: each shared page divided among the processes mapping it, from
+    ``/proc/PID/smaps_rollup``) and ``anon_mb`` (RssAnon: the process's own pages) of ``pid``, MB; NaN if gone.
+    VmRSS counts a shared library's pages in full in every process: numba's LLVM (``libllvmlite.so``, about
+    100 MB resident) in both the gcs and the emulator."""
+    out = {"pss_mb": math.nan, "anon_mb": math.nan}
+    try:
+        for line in Path(f"/proc/{pid}/smaps_rollup").read_text().splitlines():
+            if line.startswith("Pss:"):
+                out["pss_mb"] = int(line.split()[1]) / 1024.0
+        for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+            if line.startswith("RssAnon:"):
+                out["anon_mb"] = int(line.split()[1]) / 1024.0
+    except (OSError, ValueError):
+        pass
+    return out
+
+
 def slope_per_hour(t_s: list[float], y: list[float]) -> float:
     """Least-squares slope of ``y`` over ``t_s`` (seconds), per hour; NaN with fewer than 3 points."""
     pts = [(t, v) for t, v in zip(t_s, y, strict=True) if math.isfinite(v)]
@@ -130,6 +148,7 @@ def run_soak(sim_seconds: float, workdir: Path, wall_limit_s: float | None = Non
 
     op: _Operator | None = None
     samples: list[dict[str, Any]] = []
+    shared: dict[str, dict[str, float]] = {}
     t_wall0 = time.monotonic()
     try:
         blimp = blimp_argv()
@@ -195,6 +214,7 @@ def run_soak(sim_seconds: float, workdir: Path, wall_limit_s: float | None = Non
             if t_start_sim is not None and sim - t_start_sim >= sim_seconds:
                 break
             time.sleep(0.02)
+        shared = {n: shared_split_mb(p.pid or 0) for n, p in procs.items()}  # once, at the end of the flight
         t_end = time.monotonic()
         wall = t_end - t_wall0
         wall_flying = t_end - wall_armed
@@ -214,6 +234,8 @@ def run_soak(sim_seconds: float, workdir: Path, wall_limit_s: float | None = Non
         memory[name] = {"rss_first_mb": finite[0] if finite else math.nan,
                         "rss_last_mb": finite[-1] if finite else math.nan,
                         "rss_max_mb": max(finite) if finite else math.nan,
+                        "pss_last_mb": shared.get(name, {}).get("pss_mb", math.nan),
+                        "anon_last_mb": shared.get(name, {}).get("anon_mb", math.nan),
                         "growth_mb_per_sim_h": slope_per_hour(sim_t, rss),
                         "growth_mb_per_wall_h": slope_per_hour(wall_t, rss)}
     lat = [v for _, v in op.latency_ms]
@@ -246,7 +268,8 @@ def format_report(r: dict[str, Any]) -> str:
              f"start-up excluded), {r['samples']} RSS samples"]
     for name, m in r["memory"].items():
         lines.append(f"  {name:9s} RSS {m['rss_first_mb']:7.1f} -> {m['rss_last_mb']:7.1f} MB "
-                     f"(max {m['rss_max_mb']:.1f})"
+                     f"(max {m['rss_max_mb']:.1f}; at the end PSS {m.get('pss_last_mb', math.nan):6.1f}, "
+                     f"own {m.get('anon_last_mb', math.nan):6.1f})"
                      f"  growth {m['growth_mb_per_sim_h']:+8.2f} MB/sim-h  {m['growth_mb_per_wall_h']:+8.2f} MB/wall-h")
     c, s = r["command_latency_ms"], r["solve_time_ms"]
     lines.append(f"  command latency (VICON frame -> force cmd, {c['n']} cmds): median first 10 % "
