@@ -139,6 +139,10 @@ def compiled_kernels_cached() -> bool:
 
 
 def main(argv: list[str] | None = None) -> int:
+    # Small matrices everywhere (12-state models): BLAS threads only add latency on a few cores (the MPC's design
+    # at a station's start took 2.5 s with OpenBLAS's threads, 1.0 s without). ./run and the image set it too;
+    # here, before any subcommand loads numpy, for 'blimp' run directly and every process it starts.
+    os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
     parser = build_parser(only=_named_command(sys.argv[1:] if argv is None else argv))
     args = parser.parse_args(argv)
     if not getattr(args, "command", None):
