@@ -197,7 +197,8 @@ def trim(model: AirshipModel, fixed: Mapping[str, float] | None = None, *,
         return model.f(xs, z[len(free_idx):], wind)[rows]
 
     z0 = np.concatenate([x[free_idx], u0])
-    entry = figure_cache.key("trim", {"constants": model.constants.tolist(), "x": x.tolist(),
+    entry = figure_cache.key("trim", {"model": f"{type(model).__module__}.{type(model).__qualname__}",
+                                      "constants": model.constants.tolist(), "x": x.tolist(),
                                       "free": free_idx.tolist(), "z0": z0.tolist(), "wind": wind.tolist(),
                                       "rows": rows.tolist(), "tol": float(tol)})
     hit = figure_cache.lookup(entry)
