@@ -17,7 +17,6 @@ from typing import Any, Protocol
 import numpy as np
 
 from blimp.frames import FloatArray, R_body_world
-from blimp.model import N_STATES
 from blimp.params import AirshipParams
 from blimp.wire import Reference, StateEstimate
 
@@ -71,14 +70,16 @@ def check_inputs(estimate: StateEstimate, reference: Reference, dt_s: float) -> 
         return f"invalid dt_s {dt_s!r}"
     if not estimate.healthy:
         return "estimate unhealthy"
-    for name in ("position_ned_m", "velocity_ned_m_s", "attitude_rpy_rad", "rates_frd_rad_s"):
-        if not all(math.isfinite(v) for v in getattr(estimate, name)):
-            return f"invalid estimate: non-finite {name}"
+    e = estimate
+    if not all(map(math.isfinite, (*e.position_ned_m, *e.velocity_ned_m_s, *e.attitude_rpy_rad, *e.rates_frd_rad_s))):
+        for name in ("position_ned_m", "velocity_ned_m_s", "attitude_rpy_rad", "rates_frd_rad_s"):
+            if not all(math.isfinite(v) for v in getattr(estimate, name)):
+                return f"invalid estimate: non-finite {name}"
     if reference.mode == "speed":
-        if not all(math.isfinite(v) for v in (reference.u_m_s, reference.east_m, reference.altitude_m)):
+        if not all(map(math.isfinite, (reference.u_m_s, reference.east_m, reference.altitude_m))):
             return "speed reference needs finite u_m_s, east_m and altitude_m"
     elif reference.mode == "position":
-        if not all(math.isfinite(v) for v in (reference.north_m, reference.east_m, reference.altitude_m)):
+        if not all(map(math.isfinite, (reference.north_m, reference.east_m, reference.altitude_m))):
             return "position reference needs finite north_m, east_m and altitude_m"
     else:
         return f"unknown reference mode {reference.mode!r}"
@@ -87,19 +88,21 @@ def check_inputs(estimate: StateEstimate, reference: Reference, dt_s: float) -> 
 
 def wind_of(estimate: StateEstimate) -> FloatArray:
     """Estimated wind, world NED, m/s (NaN components read as still air)."""
-    w = np.asarray(estimate.wind_ned_m_s, dtype=float)
-    return np.where(np.isfinite(w), w, 0.0)
+    return np.array(_wind3(estimate.wind_ned_m_s), dtype=float)
+
+
+def _wind3(w: tuple[float, float, float]) -> tuple[float, float, float]:
+    a, b, c = w
+    return (a if math.isfinite(a) else 0.0, b if math.isfinite(b) else 0.0, c if math.isfinite(c) else 0.0)
 
 
 def model_state(estimate: StateEstimate) -> FloatArray:
     """The model's 12-state vector from an estimate (air-relative body velocity via the wind estimate)."""
-    x = np.empty(N_STATES)
     roll, pitch, yaw = estimate.attitude_rpy_rad
-    v_air_ned = np.asarray(estimate.velocity_ned_m_s) - wind_of(estimate)
-    x[0:3] = R_body_world(roll, pitch, yaw) @ v_air_ned
-    x[3:6] = estimate.rates_frd_rad_s
-    x[6:9] = estimate.position_ned_m
-    x[9:12] = estimate.attitude_rpy_rad
+    wn, we, wd = _wind3(estimate.wind_ned_m_s)
+    vn, ve, vd = estimate.velocity_ned_m_s
+    x = np.array((0.0, 0.0, 0.0, *estimate.rates_frd_rad_s, *estimate.position_ned_m, roll, pitch, yaw))
+    x[0:3] = R_body_world(roll, pitch, yaw) @ np.array((vn - wn, ve - we, vd - wd))
     return x
 
 

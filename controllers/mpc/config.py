@@ -5,6 +5,7 @@ Weights follow MATLAB's convention: the cost is ``Σ (w_y (y − r))² + (w_Δu 
 
 from __future__ import annotations
 
+import importlib.util
 import math
 from dataclasses import dataclass, field
 
@@ -34,6 +35,29 @@ class OsqpSettings:
         require(self.max_iter >= 1, f"osqp max_iter must be >= 1, got {self.max_iter}")
         require(self.check_termination >= 1, "osqp check_termination must be >= 1")
         require(self.rho > 0, f"osqp rho must be > 0, got {self.rho}")
+
+
+SOLVERS = ("osqp", "daqp")
+"""QP solvers the MPCs can use (``MpcConfig.solver``)."""
+
+
+@dataclass(frozen=True)
+class DaqpSettings:
+    """DAQP settings used by the MPC with ``solver = "daqp"`` (see darnstrom.github.io/daqp/parameters).
+
+    DAQP is a dual active-set method: it returns the exact optimum of the QP (to ``primal_tol`` on the
+    constraints), where OSQP stops at ``eps_abs``/``eps_rel``. ``eps_prox`` < 0: a proximal term is
+    added only when the Hessian turns out singular (DAQP's default)."""
+
+    primal_tol: float = 1e-6
+    dual_tol: float = 1e-12
+    iter_limit: int = 1000
+    eps_prox: float = -1e-6
+
+    def validate(self) -> None:
+        require(self.primal_tol > 0 and self.dual_tol > 0, "daqp primal_tol and dual_tol must be > 0")
+        require(self.iter_limit >= 1, f"daqp iter_limit must be >= 1, got {self.iter_limit}")
+        require(math.isfinite(self.eps_prox), f"daqp eps_prox must be finite, got {self.eps_prox}")
 
 
 @dataclass(frozen=True)
@@ -162,7 +186,12 @@ class MpcConfig:
     kf_measurement_noise: tuple[float, ...] = (1e-4,) * 6 + (1e-4,) * 3 + (1e-5,) * 3
     """Kalman filter measurement noise variance per state."""
     heading: HeadingConfig = field(default_factory=HeadingConfig)
+    solver: str = "osqp"
+    """QP solver of the condensed QP: ``osqp`` (operator splitting, the default) or ``daqp`` (dual
+    active set, exact, about 20x faster on this QP; needs the optional ``daqp`` package, extra
+    ``[daqp]``). See docs/controllers.md, "QP solver"."""
     osqp: OsqpSettings = field(default_factory=OsqpSettings)
+    daqp: DaqpSettings = field(default_factory=DaqpSettings)
 
     @staticmethod
     def thesis() -> MpcConfig:
@@ -256,7 +285,11 @@ class MpcConfig:
                 f"kf_measurement_noise needs {N_STATES} values > 0")
         require(self.kf_disturbance_noise > 0, "kf_disturbance_noise must be > 0")
         self.heading.validate()
+        require(self.solver in SOLVERS, f"solver must be one of {SOLVERS}, got {self.solver!r}")
+        require(self.solver != "daqp" or importlib.util.find_spec("daqp") is not None,
+                "solver = 'daqp' needs the daqp package (pip install daqp, or the project's [daqp] extra)")
         self.osqp.validate()
+        self.daqp.validate()
 
 
-__all__ = ["INF", "MODES", "HeadingConfig", "MpcConfig", "OsqpSettings"]
+__all__ = ["INF", "MODES", "SOLVERS", "DaqpSettings", "HeadingConfig", "MpcConfig", "OsqpSettings"]

@@ -35,11 +35,22 @@ class Frame:
     origin: FloatArray
     R: FloatArray
     """Frame → world rotation."""
+    identity: bool = False
+    """The world frame itself (speed mode): the conversions are copies."""
+
+
+WORLD_FRAME = Frame(0.0, np.zeros(3), np.eye(3), True)
+"""The speed mode's operating frame (shared: its arrays are read-only)."""
+WORLD_FRAME.origin.setflags(write=False)
+WORLD_FRAME.R.setflags(write=False)
 
 
 def to_frame(x_w: FloatArray, fr: Frame) -> FloatArray:
     """A world state expressed in the frame ``fr`` (positions and yaw; body quantities unchanged)."""
     x = x_w.copy()
+    if fr.identity:
+        x[YAW_IDX] = wrap_pi(float(x_w[YAW_IDX]))
+        return x
     x[6:9] = fr.R.T @ (x_w[6:9] - fr.origin)
     x[YAW_IDX] = wrap_pi(float(x_w[YAW_IDX]) - fr.psi)
     return x
@@ -48,6 +59,9 @@ def to_frame(x_w: FloatArray, fr: Frame) -> FloatArray:
 def from_frame(x_f: FloatArray, fr: Frame) -> FloatArray:
     """Inverse of :func:`to_frame`."""
     x = x_f.copy()
+    if fr.identity:
+        x[YAW_IDX] = wrap_pi(float(x_f[YAW_IDX]))
+        return x
     x[6:9] = fr.origin + fr.R @ x_f[6:9]
     x[YAW_IDX] = wrap_pi(float(x_f[YAW_IDX]) + fr.psi)
     return x
@@ -59,14 +73,15 @@ def cap_error(err: FloatArray, cfg: MpcConfig) -> FloatArray:
     h = float(math.hypot(err[0], err[1]))
     if h > cfg.horizontal_error_max_m:
         out[:2] *= cfg.horizontal_error_max_m / h
-    out[2] = float(np.clip(err[2], -cfg.vertical_error_max_m, cfg.vertical_error_max_m))
+    v = cfg.vertical_error_max_m
+    out[2] = min(max(float(err[2]), -v), v)
     return out
 
 
 def operating_frame(mode: str, x_w: FloatArray, ref: Reference, cfg: MpcConfig) -> Frame:
     """Speed mode: the world frame. Position mode: the heading frame at the capped target."""
     if mode == "speed":
-        return Frame(0.0, np.zeros(3), np.eye(3))
+        return WORLD_FRAME
     psi = float(x_w[YAW_IDX])
     err = np.array([ref.north_m, ref.east_m, -ref.altitude_m]) - x_w[6:9]
     return Frame(psi, x_w[6:9] + cap_error(err, cfg), rotation_z(psi))
@@ -127,6 +142,7 @@ def turn_first(h: HeadingConfig, source: str, heading_error_rad: float, turning:
 
 __all__ = [
     "MOVING_REFERENCE_MIN_M_S",
+    "WORLD_FRAME",
     "Frame",
     "cap_error",
     "choose_heading",

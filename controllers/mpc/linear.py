@@ -73,10 +73,10 @@ from controllers.mpc.observer import (
 )
 from controllers.mpc.qp import Design
 
-_OK_STATUSES = ("solved", "solved inaccurate")
-
 DESIGN_CACHE_ENTRIES = 128
 """Operating points and designs :func:`enable_design_cache` keeps by default (least recently used dropped)."""
+_ZERO3 = np.zeros(3)
+_ZERO3.setflags(write=False)
 _cache_entries = 0
 """Entries kept per process now; 0 (the default: the ground station builds its controllers once) keeps none."""
 _POINT_CACHE: OrderedDict[tuple[Any, ...], tuple[OperatingPoint, Observer, FloatArray]] = OrderedDict()
@@ -130,7 +130,9 @@ class StepModel:
 
 def deviation(x: FloatArray, u: FloatArray, sm: StepModel) -> FloatArray:
     """``[x − x_lin; u − u_lin]`` with the heading difference wrapped."""
-    xi = np.concatenate([x - sm.x_lin, u - sm.u_lin])
+    xi = np.empty(N_STATES + N_INPUTS)
+    np.subtract(x, sm.x_lin, out=xi[:N_STATES])
+    np.subtract(u, sm.u_lin, out=xi[N_STATES:])
     xi[YAW_IDX] = wrap_pi(float(xi[YAW_IDX]))
     return xi
 
@@ -200,7 +202,9 @@ class LinearMpc:
                 self._specs += [(g, float(V), wrap_pi(j * 2 * math.pi / n_yaw)) for j in range(1, n_yaw)]
         self._group = [g for g, _, _ in self._specs]
         self._group_base = [i for i, (_, _, yaw) in enumerate(self._specs) if yaw == 0.0]
-        self._group_values = np.array([self._specs[i][1] for i in self._group_base])
+        self._group_values = [self._specs[i][1] for i in self._group_base]
+        self._members = [[i for i, gi in enumerate(self._group) if gi == g] for g in range(len(self._group_base))]
+        self._neg_limit = -self.limit
         self._set_model(params)
         self.build_all()
         self.nd = self.Bdist[0].shape[1] if self.Bdist[0] is not None else 3
@@ -216,6 +220,7 @@ class LinearMpc:
         self.observers: list[Observer] = [None] * n  # type: ignore[list-item]
         self.Bdist: list[FloatArray] = [None] * n  # type: ignore[list-item]
         self.designs: dict[tuple[int, str], Design] = {}
+        self._ctxs: list[ScheduledPoint | None] = [None] * n
 
     def _point(self, i: int) -> OperatingPoint:
         """Operating point ``i`` of the current model (built on first use)."""
@@ -259,7 +264,7 @@ class LinearMpc:
             d.setup_solver()
             prev = getattr(self, "_previous_designs", {}).get((i, mode))
             if prev is not None and prev.last_solution is not None:  # continue from the superseded model's plan
-                d.solver.warm_start(x=prev.last_solution[0], y=prev.last_solution[1])
+                d.solver.warm_start(prev.last_solution[0], prev.last_solution[1])
             self.designs[(i, mode)] = d
         return d
 
@@ -301,21 +306,20 @@ class LinearMpc:
                 d.pieces = d.base_pieces
                 d.fill()
                 d.update_solver_matrices()
-            d.solver.update_settings(rho=self.config.osqp.rho)
-            d.solver.warm_start(x=np.zeros(d.layout.n_vars), y=np.zeros(d.layout.n_rows))
+            d.solver.reset(d.layout.n_vars, d.layout.n_rows)
 
     # -- helpers --------------------------------------------------------------------------------
     def _schedule(self, s: float, mode: str, yaw_rad: float, hysteresis_m_s: float | None = None) -> int:
         """Operating point for air speed ``s`` (and, in speed mode, heading), with hysteresis."""
         hyst = self.config.schedule_hysteresis_m_s if hysteresis_m_s is None else hysteresis_m_s
-        dist = np.abs(self._group_values - s)
-        best = int(np.argmin(dist))
+        dist = [abs(v - s) for v in self._group_values]
+        best = min(range(len(dist)), key=dist.__getitem__)
         cur = self._group[self.op_index] if self.op_index is not None else None
         g = best if cur is None or best == cur or dist[best] < dist[cur] - hyst else cur
         base = self._group_base[g]
         if mode != "speed":
             return base
-        members = [i for i in range(len(self._specs)) if self._group[i] == g]
+        members = self._members[g]
         if len(members) == 1:
             return base
         err = [abs(wrap_pi(yaw_rad - self._specs[i][2])) for i in members]
@@ -333,8 +337,11 @@ class LinearMpc:
         return trim_drift(op, wind_f, self.dt_s)
 
     def _ctx(self, i: int) -> ScheduledPoint:
-        op = self._point(i)
-        return ScheduledPoint(op, self.observers[i], self.Bdist[i], self._model_version)
+        pt = self._ctxs[i]
+        if pt is None:
+            op = self._point(i)
+            pt = self._ctxs[i] = ScheduledPoint(op, self.observers[i], self.Bdist[i], self._model_version)
+        return pt
 
     def _heading(self, x_w: FloatArray, wind_w: FloatArray, ref: Reference, d_w: FloatArray) -> float:
         """Heading the position mode aims for (world, rad); sets ``heading_source``."""
@@ -444,13 +451,13 @@ class LinearMpc:
             return invalid(f"dt_s {dt_s} differs from the MPC sample time {self.dt_s}")
         x_w = model_state(estimate)
         wind_w = wind_of(estimate)
-        v_ref_w = reference_velocity(reference) if mode == "position" else np.zeros(3)
+        v_ref_w = reference_velocity(reference) if mode == "position" else _ZERO3
         est = self._estimate(mode, x_w, wind_w, reference, v_ref_w)
         aim = self._aim(mode, x_w, wind_w, reference, est)
         design = self._design(est.i_op, "turn" if aim.turning else mode)
         # position mode with a moving reference: the frame moves with the reference point, so the
         # target is a steady state moving at the reference velocity (a feed-forward), not a hover
-        self._v_ref_f = est.fr.R.T @ v_ref_w
+        self._v_ref_f = _ZERO3 if v_ref_w is _ZERO3 else est.fr.R.T @ v_ref_w
         tgt = self._target(design, est, aim)
         # the prediction model of this step (scheduled trim, or the current linearisation)
         pt, d_hat, fr = est.pt, est.d_hat, est.fr
@@ -462,35 +469,32 @@ class LinearMpc:
         y_ss_abs = design.C @ tgt.x_ss_abs + aim.y_off
         res = design.solve(eps_vec, tgt.rho, tgt.u_ss_abs, y_ss_abs,
                            -v_ref_w[2] * self.dt_s if mode == "position" else None)
-        info = res.info
-        status = str(info.status)
+        status = res.status
         z = res.x
-        ok = (status in _OK_STATUSES or (status == "maximum iterations reached" and info.prim_res < 1e-2)) \
-            and z is not None and bool(np.all(np.isfinite(z)))
         diag: dict[str, Any] = {"operating_point_m_s": pt.op.airspeed_m_s, "mode": mode}
-        if not ok:  # hold the applied force; keep the estimator running with it
-            force = np.clip(self.u_applied, -self.limit, self.limit)
+        if not res.ok:  # hold the applied force; keep the estimator running with it
+            force = np.minimum(np.maximum(self.u_applied, self._neg_limit), self.limit)
             self._kf_predict(sm, dx, force, pt, d_hat, fr)
             self._kf_point = pt
-            return ControlResult(force, False, f"solver: {status}", float(info.solve_time), int(info.iter), diag)
+            return ControlResult(force, False, f"solver: {status}", res.solve_time_s, res.iterations, diag)
         c = z[: lay.nc]
         self.last_qp = {"design": design, "eps_vec": eps_vec, "rho": tgt.rho, "u_ss_abs": tgt.u_ss_abs,
                         "y_ss_abs": y_ss_abs, "c": c}
         du0 = -sm.K @ eps0 + c[:N_INPUTS]
-        force = np.clip(self.u_applied + du0, -self.limit, self.limit)
+        force = np.minimum(np.maximum(self.u_applied + du0, self._neg_limit), self.limit)
         self._kf_predict(sm, dx, force, pt, d_hat, fr)
         held = self.u_applied
         self.u_applied = force
         first = self._kf_point is None
         self._kf_point = pt
-        design.last_solution = (z.copy(), res.y.copy())
+        design.last_solution = (z, res.y)
         self._adapt_buoyancy(x_w, force, held, first)
         pred = self._predicted_path(design, tgt, pt, eps_vec, c, fr, v_ref_w)
         diag.update({
             "disturbance": self.d_w.copy(),
             "target_force_n": tgt.u_ss_abs,
             "slack": float(z[lay.nc]) if lay.n_slack else 0.0,
-            "objective": float(info.obj_val),
+            "objective": res.objective,
             "net_weight_model_n": self.model_params.net_weight_n,
         })
         if mode == "position":
@@ -498,8 +502,8 @@ class LinearMpc:
             diag["heading_source"] = self.heading_source
         if est.switched_from is not None:
             diag["switched_from_m_s"] = est.switched_from
-        return ControlResult(force, True, "ok" if status == "solved" else f"ok ({status})", float(info.solve_time),
-                             int(info.iter), diag, pred)
+        return ControlResult(force, True, "ok" if status == "solved" else f"ok ({status})", res.solve_time_s,
+                             res.iterations, diag, pred)
 
     def _estimate(self, mode: str, x_w: FloatArray, wind_w: FloatArray, reference: Reference,
                   v_ref_w: FloatArray) -> _Estimate:
@@ -508,7 +512,7 @@ class LinearMpc:
                               self.config.moving_reference_hysteresis_m_s if is_moving(v_ref_w) else None)
         fr = operating_frame(mode, x_w, reference, self.config)
         x_f = to_frame(x_w, fr)
-        wind_f = fr.R.T @ wind_w
+        wind_f = wind_w if fr.identity else fr.R.T @ wind_w
         # Kalman update in the previous point's model; transfer the estimate on a switch (or a new model)
         pt = self._ctx(i_op)
         kf = self._kf_point if self._kf_point is not None else pt
@@ -546,7 +550,7 @@ class LinearMpc:
         e_op[6:9] -= self.dt_s * self._v_ref_f
         xi0_op = np.concatenate([trim_deviation(est.x_hat_f, op), self.u_applied - op.u])
         d_op = self._target_disturbance(pt, est.x_hat_f, est.d_hat, est.wind_f)
-        r_op = aim.r_abs - design.C @ op.x
+        r_op = aim.r_abs - design.y_op
         T_op = design.T_turn if aim.turning else (design.T_free_yaw if aim.yaw_free else design.T)
         ss_op = T_op @ np.concatenate([-(Bdist @ d_op + e_op), r_op, design.W.T @ xi0_op])
         rho = design.C @ ss_op[:N_STATES] - r_op
@@ -555,16 +559,17 @@ class LinearMpc:
     def _predicted_path(self, design: Design, tgt: _Target, pt: ScheduledPoint, eps_vec: FloatArray,
                         c: FloatArray, fr: Frame, v_ref_w: FloatArray) -> FloatArray:
         """Predicted positions over the horizon (world NED, m) from the condensed pieces."""
-        pc = design.pieces
-        ny = design.ny
-        p_f = pc["SelPow"][1:, ny:ny + 3] @ eps_vec + pc["SelGam"][1:, ny:ny + 3] @ c + tgt.x_ss_abs[6:9]
+        p_f = (design.path_e @ eps_vec + design.path_c @ c).reshape(-1, 3) + tgt.x_ss_abs[6:9]
+        steps = design.steps
         if design.free:  # the uncontrolled coordinate (north in speed mode) drifts at the target's rate
             op, ss_op = pt.op, tgt.ss_op
             x_ss = ss_op[:N_STATES]
             drift = float((op.disc.Ad @ x_ss + op.disc.Bd @ ss_op[N_STATES:] + pt.Bdist @ tgt.d_op + tgt.e_op
                            - x_ss)[6])
-            p_f[:, 0] += drift * np.arange(1, p_f.shape[0] + 1)
-        return np.asarray(fr.origin + p_f @ fr.R.T + np.outer(self.dt_s * np.arange(1, p_f.shape[0] + 1), v_ref_w))
+            p_f[:, 0] += drift * steps
+        if fr.identity and v_ref_w is _ZERO3:
+            return p_f
+        return np.asarray(fr.origin + p_f @ fr.R.T + np.outer(self.dt_s * steps, v_ref_w))
 
     def memory_bytes(self) -> int:
         """Memory held by the MPC data (all designs, observers), bytes."""

@@ -21,11 +21,12 @@ from blimp.frames import FloatArray
 from blimp.linearize import output_matrix
 from blimp.model import N_INPUTS, N_STATES
 from controllers.mpc import kernels
-from controllers.mpc.config import INF, MpcConfig
+from controllers.mpc.config import INF, DaqpSettings, MpcConfig, OsqpSettings
 from controllers.mpc.design import (
     POSITION_IDX,
     POSITION_OUTPUTS,
     SPEED_OUTPUTS,
+    DesignError,
     OperatingPoint,
     conserved_directions,
     delta_u_system,
@@ -129,6 +130,135 @@ def _mask_index(pattern: NDArray[np.bool_]) -> tuple[IntArray, IntArray]:
     return rows, cols
 
 
+class QpResult:
+    """One solve: the primal ``x`` and dual ``y`` (both the caller's own copies), the solver's status and
+    whether the MPC may use ``x`` (``ok``), its iterations, its own solve time and the objective
+    ``½ xᵀPx + qᵀx``. A plain slotted class: one is made every control step."""
+
+    __slots__ = ("iterations", "objective", "ok", "solve_time_s", "status", "x", "y")
+
+    def __init__(self, x: FloatArray, y: FloatArray, status: str, ok: bool, iterations: int, solve_time_s: float,
+                 objective: float) -> None:
+        self.x, self.y, self.status, self.ok = x, y, status, ok
+        self.iterations, self.solve_time_s, self.objective = iterations, solve_time_s, objective
+
+
+_OSQP_OK = ("solved", "solved inaccurate")
+
+
+class OsqpQp:
+    """OSQP set up once; each step updates the vectors, warm-started.
+
+    The hot path calls the extension object behind ``osqp.OSQP`` (its ``update_data_vec`` and ``solve``)
+    directly: the Python wrapper's ``update`` looks a constant up through ``importlib`` and its ``solve``
+    builds a namespace of every info field, about 40 µs of a 50 µs solve. Same arithmetic: the bounds
+    are clipped to ``±OSQP_INFTY`` as the wrapper does.
+    """
+
+    name = "osqp"
+
+    def __init__(self, P: sp.csc_matrix, q: FloatArray, A: sp.csc_matrix, l: FloatArray, u: FloatArray,
+                 s: OsqpSettings) -> None:
+        self.settings = s
+        self.wrapper = osqp.OSQP()
+        self.wrapper.setup(P, q, A, l, u, eps_abs=s.eps_abs, eps_rel=s.eps_rel, max_iter=s.max_iter,
+                           polishing=s.polish, adaptive_rho=s.adaptive_rho, check_termination=s.check_termination,
+                           rho=s.rho, warm_starting=True, verbose=False)
+        self._ext = self.wrapper._solver
+        self._inf = float(osqp.constant("OSQP_INFTY"))
+
+    def update_vectors(self, q: FloatArray, l: FloatArray, u: FloatArray) -> None:
+        np.maximum(l, -self._inf, out=l)
+        np.minimum(u, self._inf, out=u)
+        self._ext.update_data_vec(q=q, l=l, u=u)
+
+    def update_matrices(self, P_dense: FloatArray, A_dense: FloatArray, lay: QpLayout) -> None:
+        self.wrapper.update(Px=P_dense[lay.P_mask], Ax=A_dense[lay.A_mask])
+
+    def solve(self) -> QpResult:
+        ext = self._ext
+        ext.solve()
+        info = ext.info
+        status = str(info.status)
+        sol = ext.solution
+        x = sol.x
+        ok = (status in _OSQP_OK or (status == "maximum iterations reached" and info.prim_res < 1e-2)) \
+            and x is not None and bool(np.all(np.isfinite(x)))
+        obj = math.nan if status == "problem non convex" else float(info.obj_val)
+        return QpResult(x, sol.y, status, ok, int(info.iter), float(info.solve_time), obj)
+
+    def warm_start(self, x: FloatArray, y: FloatArray) -> None:
+        self._ext.warm_start(x, y)
+
+    def reset(self, n_vars: int, n_rows: int) -> None:
+        """Forget the warm start (and the adapted step size ``rho``)."""
+        self.wrapper.update_settings(rho=self.settings.rho)
+        self._ext.warm_start(np.zeros(n_vars), np.zeros(n_rows))
+
+
+DAQP_STATUS = {1: "solved", 2: "solved (soft optimal)", -1: "primal infeasible", -2: "cycling",
+               -3: "unbounded", -4: "maximum iterations reached", -5: "problem non convex",
+               -6: "overdetermined initial active set", -7: "time limit reached"}
+"""DAQP's exit flags, worded like OSQP's statuses where one means the same."""
+
+
+class DaqpQp:
+    """DAQP (dual active set, dense) set up once on the condensed QP; each step updates the vectors and
+    starts from the last step's active set. ``±inf`` bounds are passed as ``±1e30`` (DAQP's infinity)."""
+
+    name = "daqp"
+
+    def __init__(self, P_dense: FloatArray, q: FloatArray, A_dense: FloatArray, l: FloatArray, u: FloatArray,
+                 s: DaqpSettings) -> None:
+        import daqp  # optional dependency: only a design that flies DAQP imports it
+
+        self.settings = s
+        self.model = daqp.Model()
+        self.model.settings = {"primal_tol": s.primal_tol, "dual_tol": s.dual_tol, "iter_limit": s.iter_limit,
+                               "eps_prox": s.eps_prox}
+        self._n_rows = A_dense.shape[0]
+        self._zero_sense = np.zeros(self._n_rows, dtype=np.int32)
+        self._setup_args = (_full_symmetric(P_dense), q.copy(), np.ascontiguousarray(A_dense),
+                            np.minimum(u, DAQP_INF), np.maximum(l, -DAQP_INF))
+        flag, _ = self.model.setup(*self._setup_args)
+        if flag < 0:
+            raise DesignError(f"DAQP could not set the condensed QP up (exit flag {flag}: "
+                              f"{DAQP_STATUS.get(flag, 'unknown')}); is the Hessian positive definite?")
+
+    def update_vectors(self, q: FloatArray, l: FloatArray, u: FloatArray) -> None:
+        np.maximum(l, -DAQP_INF, out=l)
+        np.minimum(u, DAQP_INF, out=u)
+        self.model.update(f=q, bupper=u, blower=l)
+
+    def update_matrices(self, P_dense: FloatArray, A_dense: FloatArray, lay: QpLayout) -> None:
+        self.model.update(H=_full_symmetric(P_dense), A=np.ascontiguousarray(A_dense))
+
+    def solve(self) -> QpResult:
+        x, fval, flag, info = self.model.solve()
+        ok = flag > 0 and bool(np.all(np.isfinite(x)))
+        return QpResult(x, info["lam"], DAQP_STATUS.get(flag, f"exit flag {flag}"), ok, int(info["iterations"]),
+                        float(info["solve_time"]), float(fval))
+
+    def warm_start(self, x: FloatArray, y: FloatArray) -> None:
+        """Start the next solve from the active set of the multipliers ``y`` (< 0: lower bound, > 0: upper)."""
+        sense = np.where(y > 0, 1, np.where(y < 0, 3, 0)).astype(np.int32)
+        self.model.update(sense=sense)
+
+    def reset(self, n_vars: int, n_rows: int) -> None:
+        """Forget the warm start (an empty active set)."""
+        self.model.update(sense=self._zero_sense)
+
+
+DAQP_INF = 1e30
+"""DAQP treats bounds at or beyond this as absent."""
+
+
+def _full_symmetric(P_dense: FloatArray) -> FloatArray:
+    """The full symmetric matrix of an upper-triangular-stored ``P`` (DAQP takes the dense Hessian)."""
+    U = np.triu(P_dense)
+    return np.ascontiguousarray(U + np.triu(U, 1).T)
+
+
 def _csc(dense: FloatArray, mask: tuple[IntArray, IntArray]) -> sp.csc_matrix:
     rows, cols = mask
     indptr = np.zeros(dense.shape[1] + 1, dtype=np.int64)
@@ -137,7 +267,7 @@ def _csc(dense: FloatArray, mask: tuple[IntArray, IntArray]) -> sp.csc_matrix:
 
 
 class Design:
-    """Everything fixed for one operating point and one reference mode (its own OSQP instance)."""
+    """Everything fixed for one operating point and one reference mode (its own solver instance)."""
 
     def __init__(self, cfg: MpcConfig, op: OperatingPoint, mode: str, Bdist: FloatArray) -> None:
         self.cfg = cfg
@@ -197,6 +327,8 @@ class Design:
         if mode != "speed":
             T_turn = target_operator(self.Ad, self.Bd, self.C, self.free, w_turn.tolist(), None)
             self.T_turn = np.hstack([T_turn, np.zeros((T_turn.shape[0], W.shape[1]))])
+        self.y_op = self.C @ op.x
+        self.steps = np.arange(1.0, cfg.prediction_horizon + 1.0)
         ylo, yhi = self.output_bounds()
         self.layout = build_layout(cfg, self.ny, ylo, yhi)
         self.pieces = self.condense(A_xi, B_xi)
@@ -251,6 +383,9 @@ class Design:
         self.H = pc["H"]
         self.F_e = pc["F_e"]
         self.F_r = np.concatenate([pc["Gsum_sel"][j][: self.ny].T @ self.Q_y for j in range(M)])
+        ny = self.ny
+        self.path_e = np.ascontiguousarray(pc["SelPow"][1:, ny:ny + 3]).reshape(-1, ne)
+        self.path_c = np.ascontiguousarray(pc["SelGam"][1:, ny:ny + 3]).reshape(-1, nc)
         self.P_dense[:nc, :nc] = self.H
         if lay.n_slack:
             self.P_dense[nc, nc] = self.cfg.slack_weight
@@ -270,23 +405,28 @@ class Design:
             A[-1, nc] = 1.0
 
     def setup_solver(self) -> None:
-        lay, s = self.layout, self.cfg.osqp
-        self.solver = osqp.OSQP()
+        """This design's own solver instance (``cfg.solver``), set up once on the current matrices."""
+        lay = self.layout
         q = np.zeros(lay.n_vars)
         q[lay.nc:] = self.cfg.slack_weight_linear
-        self.solver.setup(_csc(self.P_dense, lay.P_mask), q, _csc(self.A_dense, lay.A_mask), lay.l_const, lay.u_const,
-                          eps_abs=s.eps_abs, eps_rel=s.eps_rel, max_iter=s.max_iter, polishing=s.polish,
-                          adaptive_rho=s.adaptive_rho, check_termination=s.check_termination, rho=s.rho,
-                          warm_starting=True, verbose=False)
+        if self.cfg.solver == "daqp":
+            self.solver = DaqpQp(self.P_dense, q, self.A_dense, lay.l_const, lay.u_const, self.cfg.daqp)
+        else:
+            self.solver = OsqpQp(_csc(self.P_dense, lay.P_mask), q, _csc(self.A_dense, lay.A_mask), lay.l_const,
+                                 lay.u_const, self.cfg.osqp)
+        self._q = np.empty(lay.n_vars)
+        self._q[lay.nc:] = self.cfg.slack_weight_linear
+        self._l = np.empty(lay.n_rows)
+        self._u = np.empty(lay.n_rows)
+        self._alt_stage = np.where(lay.y_out == 2, lay.y_stage, 0).astype(float)
 
     def update_solver_matrices(self) -> None:
-        """Push new P and A values (same pattern) to OSQP (time-varying MPC)."""
-        lay = self.layout
-        self.solver.update(Px=self.P_dense[lay.P_mask], Ax=self.A_dense[lay.A_mask])
+        """Push new P and A values (same pattern) to the solver (time-varying MPC)."""
+        self.solver.update_matrices(self.P_dense, self.A_dense, self.layout)
 
-    def solve(self, eps_vec: FloatArray, rho: FloatArray, u_ss_abs: FloatArray, y_ss_abs: FloatArray,
-              altitude_step_m: float | None = None) -> Any:
-        """Update the QP vectors for this step and solve, warm-started (OSQP's result).
+    def qp_vectors(self, eps_vec: FloatArray, rho: FloatArray, u_ss_abs: FloatArray, y_ss_abs: FloatArray,
+                   altitude_step_m: float | None = None) -> tuple[FloatArray, FloatArray, FloatArray]:
+        """``(q, l, u)`` of this step's QP (this design's buffers, overwritten by the next call).
 
         ``eps_vec`` is the initial error ``ε0`` (with a trailing 1 when the pieces carry a drift),
         ``rho`` the target's output residual, ``u_ss_abs`` the target force and ``y_ss_abs`` the
@@ -294,18 +434,24 @@ class Design:
         altitude bound by this much per prediction step (position mode).
         """
         lay = self.layout
-        q = np.empty(lay.n_vars)
+        q = self._q
         q[: lay.nc] = self.F_e @ eps_vec + self.F_r @ rho
-        q[lay.nc:] = self.cfg.slack_weight_linear
         val = self.E_rows @ eps_vec
         val[lay.u_rows] += u_ss_abs[lay.u_axis]
         if lay.y_rows.size:
             val[lay.y_rows] += y_ss_abs[lay.y_out]
             if altitude_step_m is not None:  # the altitude of the moving origin at each constrained stage
-                val[lay.y_rows] += np.where(lay.y_out == 2, altitude_step_m * lay.y_stage, 0.0)
+                val[lay.y_rows] += altitude_step_m * self._alt_stage
             val[-1] = 0.0
-        self.solver.update(q=q, l=lay.l_const - val, u=lay.u_const - val)
-        return self.solver.solve(raise_error=False)
+        np.subtract(lay.l_const, val, out=self._l)
+        np.subtract(lay.u_const, val, out=self._u)
+        return q, self._l, self._u
+
+    def solve(self, eps_vec: FloatArray, rho: FloatArray, u_ss_abs: FloatArray, y_ss_abs: FloatArray,
+              altitude_step_m: float | None = None) -> QpResult:
+        """Update the QP vectors for this step (:meth:`qp_vectors`) and solve, warm-started."""
+        self.solver.update_vectors(*self.qp_vectors(eps_vec, rho, u_ss_abs, y_ss_abs, altitude_step_m))
+        return self.solver.solve()
 
     def unconstrained_moves(self, eps0: FloatArray, rho: FloatArray) -> FloatArray:
         """The unconstrained optimum ``c* = −H⁻¹ (F_e ε0 + F_r ρ)`` (thesis eq. (39) in this parametrisation)."""
@@ -323,4 +469,4 @@ class Design:
         return total + 40 * nnz + 200 * (self.layout.n_vars + self.layout.n_rows)
 
 
-__all__ = ["Design", "QpLayout", "build_layout"]
+__all__ = ["DAQP_STATUS", "DaqpQp", "Design", "OsqpQp", "QpLayout", "QpResult", "build_layout"]
