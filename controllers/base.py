@@ -97,13 +97,21 @@ def _wind3(w: tuple[float, float, float]) -> tuple[float, float, float]:
 
 
 def model_state(estimate: StateEstimate) -> FloatArray:
-    """The model's 12-state vector from an estimate (air-relative body velocity via the wind estimate)."""
+    """The model's 12-state vector from an estimate (air-relative body velocity via the wind estimate).
+
+    The body velocity is ``R_body_world(roll, pitch, yaw) @ (v_ned − wind)`` written out in floats (one
+    array made per call: this runs every control step)."""
     roll, pitch, yaw = estimate.attitude_rpy_rad
     wn, we, wd = _wind3(estimate.wind_ned_m_s)
     vn, ve, vd = estimate.velocity_ned_m_s
-    x = np.array((0.0, 0.0, 0.0, *estimate.rates_frd_rad_s, *estimate.position_ned_m, roll, pitch, yaw))
-    x[0:3] = R_body_world(roll, pitch, yaw) @ np.array((vn - wn, ve - we, vd - wd))
-    return x
+    a, b, c = vn - wn, ve - we, vd - wd
+    cf, sf = math.cos(roll), math.sin(roll)
+    ct, st = math.cos(pitch), math.sin(pitch)
+    cp, sp = math.cos(yaw), math.sin(yaw)
+    u = ct * cp * a + ct * sp * b - st * c
+    v = (st * cp * sf - cf * sp) * a + (st * sp * sf + cf * cp) * b + ct * sf * c
+    w = (st * cp * cf + sf * sp) * a + (st * sp * cf - sf * cp) * b + ct * cf * c
+    return np.array((u, v, w, *estimate.rates_frd_rad_s, *estimate.position_ned_m, roll, pitch, yaw))
 
 
 def estimate_from_state(x: FloatArray, stamp_ns: int = 0, wind_ned_m_s: FloatArray | None = None,

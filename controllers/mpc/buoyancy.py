@@ -8,6 +8,7 @@ with the gas density that gives the estimated net weight.
 
 from __future__ import annotations
 
+import math
 from dataclasses import replace
 
 import numpy as np
@@ -27,13 +28,17 @@ UNSATURATED_FRACTION = 0.95
 
 def hull_still(x_w: FloatArray) -> bool:
     """Rates and air speed small (the state's body velocities are relative to the air)."""
-    return float(np.max(np.abs(x_w[3:6]))) < STILL_RATE_RAD_S and float(np.linalg.norm(x_w[0:3])) < STILL_AIRSPEED_M_S
+    u, v, w, p, q, r = x_w[:6].tolist()
+    return max(abs(p), abs(q), abs(r)) < STILL_RATE_RAD_S and math.sqrt(u * u + v * v + w * w) < STILL_AIRSPEED_M_S
 
 
 def at_rest(x_w: FloatArray, force: FloatArray, last_force: FloatArray, limit: FloatArray) -> bool:
     """Still, with a steady and unsaturated force: the propellers carry the net weight alone."""
-    return (hull_still(x_w) and float(np.max(np.abs(force - last_force))) < STEADY_FORCE_STEP_N
-            and float(np.max(np.abs(force))) < UNSATURATED_FRACTION * float(np.min(limit)))
+    if not hull_still(x_w):
+        return False
+    f, g = force.tolist(), last_force.tolist()
+    return (max(abs(a - b) for a, b in zip(f, g, strict=True)) < STEADY_FORCE_STEP_N
+            and max(abs(a) for a in f) < UNSATURATED_FRACTION * min(limit.tolist()))
 
 
 def net_weight_error(x_w: FloatArray, force: FloatArray, net_weight_n: float) -> float:

@@ -69,13 +69,17 @@ def from_frame(x_f: FloatArray, fr: Frame) -> FloatArray:
 
 def cap_error(err: FloatArray, cfg: MpcConfig) -> FloatArray:
     """Position error handed to the MPC, horizontal and vertical parts capped (a carrot on a stick)."""
-    out = err.copy()
-    h = float(math.hypot(err[0], err[1]))
+    return np.array(cap_error3(float(err[0]), float(err[1]), float(err[2]), cfg))
+
+
+def cap_error3(n: float, e: float, d: float, cfg: MpcConfig) -> tuple[float, float, float]:
+    """:func:`cap_error` on floats."""
+    h = math.hypot(n, e)
     if h > cfg.horizontal_error_max_m:
-        out[:2] *= cfg.horizontal_error_max_m / h
+        k = cfg.horizontal_error_max_m / h
+        n, e = n * k, e * k
     v = cfg.vertical_error_max_m
-    out[2] = min(max(float(err[2]), -v), v)
-    return out
+    return n, e, min(max(d, -v), v)
 
 
 def operating_frame(mode: str, x_w: FloatArray, ref: Reference, cfg: MpcConfig) -> Frame:
@@ -145,6 +149,7 @@ __all__ = [
     "WORLD_FRAME",
     "Frame",
     "cap_error",
+    "cap_error3",
     "choose_heading",
     "disturbance_force_world",
     "from_frame",

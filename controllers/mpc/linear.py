@@ -51,10 +51,9 @@ from controllers.mpc.design import (
 )
 from controllers.mpc.heading import (
     Frame,
-    cap_error,
+    cap_error3,
     choose_heading,
     disturbance_force_world,
-    from_frame,
     is_moving,
     operating_frame,
     reference_velocity,
@@ -65,13 +64,20 @@ from controllers.mpc.observer import (
     ScheduledPoint,
     fit_disturbance,
     initial_disturbance,
-    measurement_update,
     rotate_disturbance,
     transfer_disturbance,
     trim_deviation,
     trim_drift,
 )
 from controllers.mpc.qp import Design
+from controllers.mpc.step_kernels import (
+    deviations_into,
+    force_into,
+    kf_predict_into,
+    kf_update_into,
+    path_into,
+    target_into,
+)
 
 DESIGN_CACHE_ENTRIES = 128
 """Operating points and designs :func:`enable_design_cache` keeps by default (least recently used dropped)."""
@@ -137,7 +143,7 @@ def deviation(x: FloatArray, u: FloatArray, sm: StepModel) -> FloatArray:
     return xi
 
 
-@dataclass
+@dataclass(slots=True)
 class _Estimate:
     """Step 1-2: the scheduled point, the operating frame and the filtered estimate in it."""
 
@@ -150,7 +156,7 @@ class _Estimate:
     switched_from: float | None
 
 
-@dataclass
+@dataclass(slots=True)
 class _Aim:
     """Step 3: the reference in the operating frame (absolute outputs) and how the target treats it."""
 
@@ -161,7 +167,7 @@ class _Aim:
     turning: bool
 
 
-@dataclass
+@dataclass(slots=True)
 class _Target:
     """Step 4: the steady-state target on the scheduled trim (``ss_op`` as deviations from it)."""
 
@@ -205,6 +211,10 @@ class LinearMpc:
         self._group_values = [self._specs[i][1] for i in self._group_base]
         self._members = [[i for i, gi in enumerate(self._group) if gi == g] for g in range(len(self._group_base))]
         self._neg_limit = -self.limit
+        self._rotate_d = cfg.disturbance_model == "generalized"
+        """Whether the disturbance has a position-rate part that rotates with the frame."""
+        self._e_step = np.zeros(N_STATES)
+        """The trim's affine term of this step (with the wind feed-forward), from the target."""
         self._set_model(params)
         self.build_all()
         self.nd = self.Bdist[0].shape[1] if self.Bdist[0] is not None else 3
@@ -352,12 +362,11 @@ class LinearMpc:
 
     # -- model of the step (overridden by the time-varying MPC) --------------------------------
     def _step_model(self, design: Design, pt: ScheduledPoint, x_hat_f: FloatArray, wind_f: FloatArray,
-                    x_ss_abs: FloatArray, u_ss_abs: FloatArray, d_hat: FloatArray
-                    ) -> tuple[StepModel, FloatArray, FloatArray]:
-        """The prediction model, ``ξ0`` and ``ξ_ss`` in its deviation coordinates (here: the trim)."""
+                    x_ss_abs: FloatArray, u_ss_abs: FloatArray, d_hat: FloatArray) -> StepModel:
+        """The prediction model of this step, in deviations from its ``(x_lin, u_lin)`` (here: the trim,
+        whose affine term with the wind feed-forward the target computed: ``self._e_step``)."""
         op = pt.op
-        sm = StepModel(op.x, op.u, design.Ad, design.Bd, self._e_trim(op, wind_f), design.K)
-        return sm, deviation(x_hat_f, self.u_applied, sm), deviation(x_ss_abs, u_ss_abs, sm)
+        return StepModel(op.x, op.u, design.Ad, design.Bd, self._e_step, design.K)
 
     def _target_disturbance(self, pt: ScheduledPoint, x_hat_f: FloatArray, d_hat: FloatArray,
                             wind_f: FloatArray) -> FloatArray:
@@ -368,12 +377,14 @@ class LinearMpc:
     def _kf_update(self, pt: ScheduledPoint, x_f: FloatArray, fr: Frame,
                    wind_f: FloatArray) -> tuple[FloatArray, FloatArray]:
         """Measurement update of the augmented Kalman filter at point ``pt`` (frame coordinates)."""
-        y = trim_deviation(x_f, pt.op)
         if self.x_prior_w is None:  # first step after reset: assume the vehicle is at rest under the applied force
+            y = trim_deviation(x_f, pt.op)
             return y, self._initial_disturbance(pt, y, x_f, wind_f)
-        xp = trim_deviation(to_frame(self.x_prior_w, fr), pt.op)
-        dp = self._rotate_dist(self.d_w, fr.R.T)
-        return measurement_update(pt.obs, y, xp, dp)
+        dx_hat = np.empty(N_STATES)
+        d_hat = np.empty(self.nd)
+        kf_update_into(x_f, self.x_prior_w, fr.origin, fr.R, fr.psi, pt.op.x, self.d_w, self._rotate_d, pt.obs.L,
+                       dx_hat, d_hat)
+        return dx_hat, d_hat
 
     def _initial_disturbance(self, pt: ScheduledPoint, dx: FloatArray, x_f: FloatArray,
                              wind_f: FloatArray) -> FloatArray:
@@ -396,9 +407,10 @@ class LinearMpc:
     def _kf_predict(self, sm: StepModel, dx: FloatArray, force: FloatArray, pt: ScheduledPoint,
                     d_hat: FloatArray, fr: Frame) -> None:
         """Kalman prediction with the force actually commanded (stored in world coordinates)."""
-        dx_next = sm.Ad @ dx + sm.Bd @ (force - sm.u_lin) + pt.Bdist @ d_hat + sm.e
-        self.x_prior_w = from_frame(sm.x_lin + dx_next, fr)
-        self.d_w = self._rotate_dist(d_hat, fr.R)
+        self.x_prior_w = np.empty(N_STATES)
+        self.d_w = np.empty(self.nd)
+        kf_predict_into(sm.Ad, sm.Bd, pt.Bdist, dx, force, sm.u_lin, d_hat, sm.e, sm.x_lin, fr.origin, fr.R, fr.psi,
+                        self._rotate_d, self.x_prior_w, self.d_w)
 
     # -- buoyancy (net weight) adaptation -------------------------------------------------------
     def _adapt_buoyancy(self, x_w: FloatArray, force: FloatArray, held: FloatArray, first: bool = False) -> None:
@@ -461,14 +473,16 @@ class LinearMpc:
         tgt = self._target(design, est, aim)
         # the prediction model of this step (scheduled trim, or the current linearisation)
         pt, d_hat, fr = est.pt, est.d_hat, est.fr
-        sm, xi0, xi_ss = self._step_model(design, pt, est.x_hat_f, est.wind_f, tgt.x_ss_abs, tgt.u_ss_abs, d_hat)
+        sm = self._step_model(design, pt, est.x_hat_f, est.wind_f, tgt.x_ss_abs, tgt.u_ss_abs, d_hat)
+        # ξ0 and ε0 = ξ0 − ξ_ss in the step model's deviations (ε with a trailing 1 for pieces with a drift)
+        xi0 = np.empty(N_STATES + N_INPUTS)
+        eps_vec = np.empty(design.F_e.shape[1])
+        deviations_into(est.x_hat_f, self.u_applied, tgt.x_ss_abs, tgt.u_ss_abs, sm.x_lin, sm.u_lin, xi0, eps_vec)
         dx = xi0[:N_STATES]
-        eps0 = xi0 - xi_ss
-        eps_vec = eps0 if design.F_e.shape[1] == eps0.size else np.append(eps0, 1.0)
         lay = design.layout
-        y_ss_abs = design.C @ tgt.x_ss_abs + aim.y_off
-        res = design.solve(eps_vec, tgt.rho, tgt.u_ss_abs, y_ss_abs,
-                           -v_ref_w[2] * self.dt_s if mode == "position" else None)
+        y_ss_abs = np.empty(design.ny)
+        res = design.solve(eps_vec, tgt.rho, tgt.u_ss_abs, tgt.x_ss_abs, aim.y_off,
+                           -float(v_ref_w[2]) * self.dt_s if mode == "position" else 0.0, y_ss_abs)
         status = res.status
         z = res.x
         diag: dict[str, Any] = {"operating_point_m_s": pt.op.airspeed_m_s, "mode": mode}
@@ -480,8 +494,8 @@ class LinearMpc:
         c = z[: lay.nc]
         self.last_qp = {"design": design, "eps_vec": eps_vec, "rho": tgt.rho, "u_ss_abs": tgt.u_ss_abs,
                         "y_ss_abs": y_ss_abs, "c": c}
-        du0 = -sm.K @ eps0 + c[:N_INPUTS]
-        force = np.minimum(np.maximum(self.u_applied + du0, self._neg_limit), self.limit)
+        force = np.empty(N_INPUTS)
+        force_into(self.u_applied, sm.K, eps_vec, c, self.limit, force)
         self._kf_predict(sm, dx, force, pt, d_hat, fr)
         held = self.u_applied
         self.u_applied = force
@@ -491,7 +505,7 @@ class LinearMpc:
         self._adapt_buoyancy(x_w, force, held, first)
         pred = self._predicted_path(design, tgt, pt, eps_vec, c, fr, v_ref_w)
         diag.update({
-            "disturbance": self.d_w.copy(),
+            "disturbance": self.d_w,
             "target_force_n": tgt.u_ss_abs,
             "slack": float(z[lay.nc]) if lay.n_slack else 0.0,
             "objective": res.objective,
@@ -530,9 +544,9 @@ class LinearMpc:
         fr = est.fr
         y_off = np.zeros(len(SPEED_OUTPUTS if mode == "speed" else POSITION_OUTPUTS))
         if mode == "speed":
-            err = np.array([0.0, reference.east_m - x_w[7], -reference.altitude_m - x_w[8]])
-            capped = x_w[6:9] + cap_error(err, self.config)
-            return _Aim(np.array([reference.u_m_s, capped[1], -capped[2]]), y_off, math.nan, False, False)
+            pe, pd = x_w[7:9].tolist()
+            _, ce, cd = cap_error3(0.0, reference.east_m - pe, -reference.altitude_m - pd, self.config)
+            return _Aim(np.array((reference.u_m_s, pe + ce, -(pd + cd))), y_off, math.nan, False, False)
         h = self.config.heading
         heading = self._heading(x_w, wind_w, reference, self._rotate_dist(est.d_hat, fr.R))
         lim = h.max_heading_error_rad
@@ -545,31 +559,26 @@ class LinearMpc:
     def _target(self, design: Design, est: _Estimate, aim: _Aim) -> _Target:
         """Steady-state target on the scheduled trim family (offset-free through ``d``)."""
         pt = est.pt
-        op, Bdist = pt.op, pt.Bdist
-        e_op = self._e_trim(op, est.wind_f)
-        e_op[6:9] -= self.dt_s * self._v_ref_f
-        xi0_op = np.concatenate([trim_deviation(est.x_hat_f, op), self.u_applied - op.u])
+        op = pt.op
+        self._e_step = e_trim = self._e_trim(op, est.wind_f)
         d_op = self._target_disturbance(pt, est.x_hat_f, est.d_hat, est.wind_f)
         r_op = aim.r_abs - design.y_op
         T_op = design.T_turn if aim.turning else (design.T_free_yaw if aim.yaw_free else design.T)
-        ss_op = T_op @ np.concatenate([-(Bdist @ d_op + e_op), r_op, design.W.T @ xi0_op])
-        rho = design.C @ ss_op[:N_STATES] - r_op
-        return _Target(ss_op, op.x + ss_op[:N_STATES], op.u + ss_op[N_STATES:], rho, d_op, e_op)
+        e_op, ss_op = np.empty(N_STATES), np.empty(N_STATES + N_INPUTS)
+        rho, x_ss_abs, u_ss_abs = np.empty(design.ny), np.empty(N_STATES), np.empty(N_INPUTS)
+        target_into(est.x_hat_f, self.u_applied, op.x, op.u, e_trim, self._v_ref_f, self.dt_s, pt.Bdist, d_op, r_op,
+                    design.W, T_op, design.C, e_op, ss_op, rho, x_ss_abs, u_ss_abs)
+        return _Target(ss_op, x_ss_abs, u_ss_abs, rho, d_op, e_op)
 
     def _predicted_path(self, design: Design, tgt: _Target, pt: ScheduledPoint, eps_vec: FloatArray,
                         c: FloatArray, fr: Frame, v_ref_w: FloatArray) -> FloatArray:
-        """Predicted positions over the horizon (world NED, m) from the condensed pieces."""
-        p_f = (design.path_e @ eps_vec + design.path_c @ c).reshape(-1, 3) + tgt.x_ss_abs[6:9]
-        steps = design.steps
-        if design.free:  # the uncontrolled coordinate (north in speed mode) drifts at the target's rate
-            op, ss_op = pt.op, tgt.ss_op
-            x_ss = ss_op[:N_STATES]
-            drift = float((op.disc.Ad @ x_ss + op.disc.Bd @ ss_op[N_STATES:] + pt.Bdist @ tgt.d_op + tgt.e_op
-                           - x_ss)[6])
-            p_f[:, 0] += drift * steps
-        if fr.identity and v_ref_w is _ZERO3:
-            return p_f
-        return np.asarray(fr.origin + p_f @ fr.R.T + np.outer(self.dt_s * steps, v_ref_w))
+        """Predicted positions over the horizon (world NED, m) from the condensed pieces; the uncontrolled
+        coordinate (north in speed mode, ``design.free``) drifts at the target's rate."""
+        out = np.empty((self.config.prediction_horizon, 3))
+        disc = pt.op.disc
+        path_into(design.path_eT, design.path_cT, eps_vec, c, tgt.x_ss_abs, bool(design.free), disc.Ad, disc.Bd,
+                  pt.Bdist, tgt.ss_op, tgt.d_op, tgt.e_op, fr.origin, fr.R, self.dt_s, v_ref_w, out)
+        return out
 
     def memory_bytes(self) -> int:
         """Memory held by the MPC data (all designs, observers), bytes."""

@@ -33,6 +33,7 @@ from controllers.mpc.design import (
     lqr_projected,
     target_operator,
 )
+from controllers.mpc.step_kernels import QP_INF, qp_vectors_into
 
 IntArray = NDArray[np.intp]
 
@@ -150,9 +151,10 @@ class OsqpQp:
     """OSQP set up once; each step updates the vectors, warm-started.
 
     The hot path calls the extension object behind ``osqp.OSQP`` (its ``update_data_vec`` and ``solve``)
-    directly: the Python wrapper's ``update`` looks a constant up through ``importlib`` and its ``solve``
-    builds a namespace of every info field, about 40 µs of a 50 µs solve. Same arithmetic: the bounds
-    are clipped to ``±OSQP_INFTY`` as the wrapper does.
+    directly: the Python wrapper's ``update`` looks a constant up through ``importlib`` and copies the
+    bounds, and its ``solve`` builds a namespace of every info field. Same arithmetic: the bounds are
+    clipped to ``±OSQP_INFTY`` as the wrapper does (by :meth:`Design.qp_vectors`, to ``QP_INF``, the
+    same 1e30).
     """
 
     name = "osqp"
@@ -166,10 +168,12 @@ class OsqpQp:
                            rho=s.rho, warm_starting=True, verbose=False)
         self._ext = self.wrapper._solver
         self._inf = float(osqp.constant("OSQP_INFTY"))
+        self._clip = self._inf < QP_INF  # Design.qp_vectors clips to QP_INF already (OSQP's own value)
 
     def update_vectors(self, q: FloatArray, l: FloatArray, u: FloatArray) -> None:
-        np.maximum(l, -self._inf, out=l)
-        np.minimum(u, self._inf, out=u)
+        if self._clip:
+            np.maximum(l, -self._inf, out=l)
+            np.minimum(u, self._inf, out=u)
         self._ext.update_data_vec(q=q, l=l, u=u)
 
     def update_matrices(self, P_dense: FloatArray, A_dense: FloatArray, lay: QpLayout) -> None:
@@ -183,7 +187,7 @@ class OsqpQp:
         sol = ext.solution
         x = sol.x
         ok = (status in _OSQP_OK or (status == "maximum iterations reached" and info.prim_res < 1e-2)) \
-            and x is not None and bool(np.all(np.isfinite(x)))
+            and x is not None and math.isfinite(x.sum())
         obj = math.nan if status == "problem non convex" else float(info.obj_val)
         return QpResult(x, sol.y, status, ok, int(info.iter), float(info.solve_time), obj)
 
@@ -226,8 +230,8 @@ class DaqpQp:
                               f"{DAQP_STATUS.get(flag, 'unknown')}); is the Hessian positive definite?")
 
     def update_vectors(self, q: FloatArray, l: FloatArray, u: FloatArray) -> None:
-        np.maximum(l, -DAQP_INF, out=l)
-        np.minimum(u, DAQP_INF, out=u)
+        """The step's vectors (DAQP keeps references to them: they must not change until :meth:`solve`;
+        :meth:`Design.qp_vectors` clipped them to ``QP_INF`` = ``DAQP_INF``)."""
         self.model.update(f=q, bupper=u, blower=l)
 
     def update_matrices(self, P_dense: FloatArray, A_dense: FloatArray, lay: QpLayout) -> None:
@@ -235,7 +239,7 @@ class DaqpQp:
 
     def solve(self) -> QpResult:
         x, fval, flag, info = self.model.solve()
-        ok = flag > 0 and bool(np.all(np.isfinite(x)))
+        ok = flag > 0 and math.isfinite(x.sum())
         return QpResult(x, info["lam"], DAQP_STATUS.get(flag, f"exit flag {flag}"), ok, int(info["iterations"]),
                         float(info["solve_time"]), float(fval))
 
@@ -249,8 +253,8 @@ class DaqpQp:
         self.model.update(sense=self._zero_sense)
 
 
-DAQP_INF = 1e30
-"""DAQP treats bounds at or beyond this as absent."""
+DAQP_INF = QP_INF
+"""DAQP treats bounds at or beyond this (1e30) as absent."""
 
 
 def _full_symmetric(P_dense: FloatArray) -> FloatArray:
@@ -384,8 +388,9 @@ class Design:
         self.F_e = pc["F_e"]
         self.F_r = np.concatenate([pc["Gsum_sel"][j][: self.ny].T @ self.Q_y for j in range(M)])
         ny = self.ny
-        self.path_e = np.ascontiguousarray(pc["SelPow"][1:, ny:ny + 3]).reshape(-1, ne)
-        self.path_c = np.ascontiguousarray(pc["SelGam"][1:, ny:ny + 3]).reshape(-1, nc)
+        # the predicted positions' pieces, transposed: (ε or c entries) x (3 per stage), for the path kernel
+        self.path_eT = np.ascontiguousarray(pc["SelPow"][1:, ny:ny + 3].reshape(-1, ne).T)
+        self.path_cT = np.ascontiguousarray(pc["SelGam"][1:, ny:ny + 3].reshape(-1, nc).T)
         self.P_dense[:nc, :nc] = self.H
         if lay.n_slack:
             self.P_dense[nc, nc] = self.cfg.slack_weight
@@ -424,33 +429,30 @@ class Design:
         """Push new P and A values (same pattern) to the solver (time-varying MPC)."""
         self.solver.update_matrices(self.P_dense, self.A_dense, self.layout)
 
-    def qp_vectors(self, eps_vec: FloatArray, rho: FloatArray, u_ss_abs: FloatArray, y_ss_abs: FloatArray,
-                   altitude_step_m: float | None = None) -> tuple[FloatArray, FloatArray, FloatArray]:
-        """``(q, l, u)`` of this step's QP (this design's buffers, overwritten by the next call).
+    def qp_vectors(self, eps_vec: FloatArray, rho: FloatArray, u_ss_abs: FloatArray, x_ss_abs: FloatArray,
+                   y_off: FloatArray, altitude_step_m: float = 0.0, y_ss_abs: FloatArray | None = None
+                   ) -> tuple[FloatArray, FloatArray, FloatArray]:
+        """``(q, l, u)`` of this step's QP (this design's buffers, overwritten by the next call; the
+        bounds clipped to ±``QP_INF``, both solvers' infinity).
 
         ``eps_vec`` is the initial error ``ε0`` (with a trailing 1 when the pieces carry a drift),
-        ``rho`` the target's output residual, ``u_ss_abs`` the target force and ``y_ss_abs`` the
-        target outputs (absolute). ``altitude_step_m``: the origin of a moving frame changes the
-        altitude bound by this much per prediction step (position mode).
+        ``rho`` the target's output residual, ``u_ss_abs`` the target force and ``x_ss_abs`` the target
+        state (absolute), whose outputs are ``C x_ss_abs + y_off`` (written to ``y_ss_abs`` when given).
+        ``altitude_step_m``: the origin of a moving frame changes the altitude bound by this much per
+        prediction step (position mode).
         """
         lay = self.layout
-        q = self._q
-        q[: lay.nc] = self.F_e @ eps_vec + self.F_r @ rho
-        val = self.E_rows @ eps_vec
-        val[lay.u_rows] += u_ss_abs[lay.u_axis]
-        if lay.y_rows.size:
-            val[lay.y_rows] += y_ss_abs[lay.y_out]
-            if altitude_step_m is not None:  # the altitude of the moving origin at each constrained stage
-                val[lay.y_rows] += altitude_step_m * self._alt_stage
-            val[-1] = 0.0
-        np.subtract(lay.l_const, val, out=self._l)
-        np.subtract(lay.u_const, val, out=self._u)
-        return q, self._l, self._u
+        y_ss = np.empty(self.ny) if y_ss_abs is None else y_ss_abs
+        qp_vectors_into(eps_vec, rho, u_ss_abs, x_ss_abs, self.C, y_off, self.F_e, self.F_r, self.E_rows,
+                        lay.u_rows, lay.u_axis, lay.y_rows, lay.y_out, self._alt_stage, float(altitude_step_m),
+                        lay.l_const, lay.u_const, y_ss, self._q, self._l, self._u)
+        return self._q, self._l, self._u
 
-    def solve(self, eps_vec: FloatArray, rho: FloatArray, u_ss_abs: FloatArray, y_ss_abs: FloatArray,
-              altitude_step_m: float | None = None) -> QpResult:
+    def solve(self, eps_vec: FloatArray, rho: FloatArray, u_ss_abs: FloatArray, x_ss_abs: FloatArray,
+              y_off: FloatArray, altitude_step_m: float = 0.0, y_ss_abs: FloatArray | None = None) -> QpResult:
         """Update the QP vectors for this step (:meth:`qp_vectors`) and solve, warm-started."""
-        self.solver.update_vectors(*self.qp_vectors(eps_vec, rho, u_ss_abs, y_ss_abs, altitude_step_m))
+        self.solver.update_vectors(*self.qp_vectors(eps_vec, rho, u_ss_abs, x_ss_abs, y_off, altitude_step_m,
+                                                    y_ss_abs))
         return self.solver.solve()
 
     def unconstrained_moves(self, eps0: FloatArray, rho: FloatArray) -> FloatArray:

@@ -54,10 +54,8 @@ class TimeVaryingMpc(LinearMpc):
         return super()._transfer_disturbance(old, new, dx_old, d_old, wind_f)
 
     def _step_model(self, design: Design, pt: ScheduledPoint, x_hat_f: FloatArray, wind_f: FloatArray,
-                    x_ss_abs: FloatArray, u_ss_abs: FloatArray, d_hat: FloatArray
-                    ) -> tuple[StepModel, FloatArray, FloatArray]:
+                    x_ss_abs: FloatArray, u_ss_abs: FloatArray, d_hat: FloatArray) -> StepModel:
         sm = self._linearise(x_hat_f, self.u_applied, wind_f)
-        xi0 = deviation(x_hat_f, self.u_applied, sm)
         xi_ss = deviation(x_ss_abs, u_ss_abs, sm)
         A_xi, B_xi = delta_u_system(sm.Ad, sm.Bd)
         # the target is an equilibrium of the trim family, not of this linearisation: carry the drift
@@ -74,7 +72,7 @@ class TimeVaryingMpc(LinearMpc):
         design.pieces = design.condense(A_xi, B_xi, drift, K, Q_N)
         design.fill()
         design.update_solver_matrices()
-        return sm, xi0, xi_ss
+        return sm
 
     def _local_gain(self, design: Design, A_xi: FloatArray, B_xi: FloatArray) -> tuple[FloatArray, FloatArray]:
         """LQR gain of the current linearisation by a few warm-started Riccati iterations."""
