@@ -1,4 +1,5 @@
-"""``blimp bench controllers``: step time of every controller in a closed loop, and the MPC's QP
+"""``blimp bench controllers``: step time of every controller in a closed loop against its own QP solve
+time, the MPCs' QPs through a second solver (DAQP against OSQP on the same QPs), and the MPC's QP
 through cvxpy (parameters, DPP, OSQP backend) as the peer a user would otherwise write.
 
 One closed-loop run on the nonlinear model (compiled RK4, 10 substeps per 0.1 s control period):
@@ -8,6 +9,15 @@ tool, so it reads the clock; the controllers do not). In the same run, after eac
 the identical QP (same operating point, same parameters) is solved by cvxpy: a sparse formulation
 with the predicted states as variables, parameterised so cvxpy compiles it once per design (DPP), and
 OSQP as its solver with the MPC's settings, warm-started. The first moves of both are compared.
+
+Step against solve: each controller's step median and p99 beside its solver's own reported time
+(OSQP's ``info.solve_time``, DAQP's ``solve_time``), and their ratio (the Python around the solver).
+Second solver: every QP the MPC and the TV-MPC solved in the loop (their vectors, and for the TV-MPC
+the matrices of that step) is replayed after the run, in order, through a fresh OSQP and a fresh DAQP
+instance per design, each warm-started from its own previous solve as in the controller; both are
+timed the same way (wall time of the update and the solve, and the solver's own time), and their
+solutions compared. With ``daqp`` installed the MPC and the TV-MPC also fly the loop with
+``solver = "daqp"`` (``mpc_daqp``, ``tvmpc_daqp``).
 
 ``run_controller_bench(...) -> dict`` and ``format_report(dict) -> str`` are the API (the emulator's
 ``bench`` subcommand can dispatch to them); ``add_parser``/``run`` make a command of it.
@@ -20,6 +30,7 @@ import contextlib
 import ctypes
 import gc
 import importlib
+import importlib.util
 import json
 import math
 import os
@@ -27,6 +38,7 @@ import platform
 import time
 import warnings
 from collections.abc import Callable, Iterator
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -38,8 +50,10 @@ from blimp.params import THESIS_BLIMP
 from blimp.wire import Reference
 from controllers.base import Controller, estimate_from_state, position_reference, speed_reference
 from controllers.mpc import Design, LinearMpc, MpcConfig, TimeVaryingMpc
+from controllers.mpc.qp import make_solver
 
-TARGETS = {"mpc_median_ms": 0.25, "mpc_p99_ms": 1.0, "peer_ratio": 40.0, "tvmpc_median_ms": 3.0}
+TARGETS = {"mpc_median_ms": 0.25, "mpc_p99_ms": 1.0, "peer_ratio": 40.0, "tvmpc_median_ms": 3.0,
+           "mpc_step_over_solve": 3.0}
 
 
 # ----------------------------------------------------------------------------------------------
@@ -211,10 +225,100 @@ def _closed_loop(ctrl: Controller, duration_s: float, on_step: Callable[[Any], N
         tr = plant.simulate(x, cmd, dt / sub, motor_force0_n=f)
         x, f = tr.x[-1], tr.force_body_n[-1]
     warm = times[5:]  # the first steps touch cold caches
-    return {"step_ms": _stats(warm), "solver_ms": _stats(solver_times[5:]),
+    step, solve = _stats(warm), _stats(solver_times[5:])
+    return {"step_ms": step, "solver_ms": solve,
+            "step_over_solve": {"median": _ratio(step["median"], solve["median"]),
+                                "p99": _ratio(step["p99"], solve["p99"])},
             "iterations": {"median": float(np.median(iters)), "max": int(max(iters))},
             "ok_fraction": ok / n, "steps": n,
             "final_state": {"north_m": float(x[6]), "east_m": float(x[7]), "altitude_m": float(-x[8])}}
+
+
+def _ratio(a: float, b: float) -> float:
+    return a / b if b > 0 else math.nan
+
+
+def daqp_available() -> bool:
+    """Whether the optional ``daqp`` package is importable (``[daqp]`` extra)."""
+    return importlib.util.find_spec("daqp") is not None
+
+
+class QpRecorder:
+    """Keeps a copy of every QP a linear or time-varying MPC solved (an ``on_step`` hook of the loop)."""
+
+    def __init__(self, mpc: LinearMpc, matrices: bool) -> None:
+        self.mpc, self.matrices = mpc, matrices
+        self.qps: list[dict[str, Any]] = []
+
+    def __call__(self, res: Any) -> None:
+        qp = self.mpc.last_qp
+        if qp is None or not res.ok:
+            return
+        d: Design = qp["design"]
+        rec: dict[str, Any] = {"design": d, "q": d._q.copy(), "l": d._l.copy(), "u": d._u.copy()}
+        if self.matrices:
+            rec["P"], rec["A"] = d.P_dense.copy(), d.A_dense.copy()
+        self.qps.append(rec)
+
+
+def compare_solvers(qps: list[dict[str, Any]], cfg: MpcConfig, names: tuple[str, ...] = ("osqp", "daqp")
+                    ) -> dict[str, Any]:
+    """Replay recorded QPs in order through a fresh instance of each solver per design (warm-started from
+    its own previous solve); wall time of update + solve and the solver's own time, and the solutions'
+    agreement (all variables, the first move, the objective) of each solver against the first."""
+    inst: dict[int, dict[str, Any]] = {}
+    wall: dict[str, list[float]] = {n: [] for n in names}
+    own: dict[str, list[float]] = {n: [] for n in names}
+    iters: dict[str, list[int]] = {n: [] for n in names}
+    not_ok = dict.fromkeys(names, 0)
+    dx: dict[str, list[float]] = {n: [] for n in names[1:]}
+    dc0: dict[str, list[float]] = {n: [] for n in names[1:]}
+    dobj: dict[str, list[float]] = {n: [] for n in names[1:]}
+    pc = time.perf_counter
+    for rec in qps:
+        d: Design = rec["design"]
+        lay = d.layout
+        P, A = rec.get("P", d.P_dense), rec.get("A", d.A_dense)
+        solvers = inst.get(id(d))
+        if solvers is None:
+            solvers = inst[id(d)] = {n: make_solver(n, cfg, P, A, lay) for n in names}
+        sols = {}
+        for n, s in solvers.items():
+            q, lo, up = rec["q"].copy(), rec["l"].copy(), rec["u"].copy()
+            t0 = pc()
+            if "P" in rec:
+                s.update_matrices(P, A, lay)
+            s.update_vectors(q, lo, up)
+            r = s.solve()
+            wall[n].append(pc() - t0)
+            own[n].append(r.solve_time_s)
+            iters[n].append(r.iterations)
+            not_ok[n] += int(not r.ok)
+            sols[n] = r
+        ref = sols[names[0]]
+        for n in names[1:]:
+            r = sols[n]
+            if ref.ok and r.ok:
+                dx[n].append(float(np.max(np.abs(r.x - ref.x))))
+                dc0[n].append(float(np.max(np.abs(r.x[:3] - ref.x[:3]))))
+                dobj[n].append(abs(r.objective - ref.objective) / max(1.0, abs(ref.objective)))
+    out: dict[str, Any] = {"qps": len(qps), "designs": len(inst), "solvers": {}}
+    for n in names:
+        w, o = _stats(wall[n]), _stats(own[n])
+        out["solvers"][n] = {"wall_ms": w, "own_ms": o, "not_ok": not_ok[n],
+                             "iterations": {"median": float(np.median(iters[n])) if iters[n] else math.nan,
+                                            "max": int(max(iters[n])) if iters[n] else 0}}
+    for n in names[1:]:
+        out["solvers"][n]["vs_" + names[0]] = {
+            "max_abs_x_difference": max(dx[n]) if dx[n] else math.nan,
+            "median_abs_x_difference": float(np.median(dx[n])) if dx[n] else math.nan,
+            "max_first_move_difference_n": max(dc0[n]) if dc0[n] else math.nan,
+            "max_relative_objective_difference": max(dobj[n]) if dobj[n] else math.nan,
+            "wall_speedup_median": _ratio(out["solvers"][names[0]]["wall_ms"]["median"],
+                                          out["solvers"][n]["wall_ms"]["median"]),
+            "wall_speedup_p99": _ratio(out["solvers"][names[0]]["wall_ms"]["p99"], out["solvers"][n]["wall_ms"]["p99"]),
+        }
+    return out
 
 
 def _optional_controller(module: str, cls: str) -> Controller | None:
@@ -247,14 +351,20 @@ def run_controller_bench(duration_s: float = 60.0, peer: bool = True, time_varyi
                               "qp_variables": d0.layout.n_vars, "qp_constraints_speed_mode": d0.layout.n_rows,
                               "designs": len(mpc.designs), "build_s": build_s}
         recorded: list[dict[str, Any]] = []
+        qps_mpc = QpRecorder(mpc, matrices=False)
 
         def record(res: Any) -> None:
+            qps_mpc(res)
             qp = mpc.last_qp
-            if qp is not None and res.ok and (peer_steps is None or len(recorded) < peer_steps):
+            if peer and qp is not None and res.ok and (peer_steps is None or len(recorded) < peer_steps):
                 recorded.append({k: (v.copy() if isinstance(v, np.ndarray) else v) for k, v in qp.items()})
 
-        result["controllers"]["mpc"] = _closed_loop(mpc, duration_s, record if peer else None)
+        result["controllers"]["mpc"] = _closed_loop(mpc, duration_s, record)
         result["controllers"]["mpc"]["build_s"] = build_s
+        has_daqp = daqp_available()
+        result["daqp_installed"] = has_daqp
+        if has_daqp:  # the same QPs through OSQP and DAQP (after the run: no interference with its timing)
+            result["qp_solvers"] = {"mpc": compare_solvers(qps_mpc.qps, mpc.config)}
         if peer:  # the same QPs, replayed through cvxpy after the run (no interference with the timing)
             peers: dict[int, CvxpyPeer] = {}
             peer_times: list[float] = []
@@ -283,8 +393,16 @@ def run_controller_bench(duration_s: float = 60.0, peer: bool = True, time_varyi
             t0 = time.perf_counter()
             tv = TimeVaryingMpc(MpcConfig.thesis())
             b = time.perf_counter() - t0
-            result["controllers"]["tvmpc"] = _closed_loop(tv, duration_s)
+            qps_tv = QpRecorder(tv, matrices=True)
+            result["controllers"]["tvmpc"] = _closed_loop(tv, duration_s, qps_tv)
             result["controllers"]["tvmpc"]["build_s"] = b
+            if has_daqp:
+                result["qp_solvers"]["tvmpc"] = compare_solvers(qps_tv.qps, tv.config)
+        if has_daqp:  # the MPCs flying DAQP
+            daqp_cfg = replace(MpcConfig.thesis(), solver="daqp")
+            result["controllers"]["mpc_daqp"] = _closed_loop(LinearMpc(daqp_cfg), duration_s)
+            if time_varying:
+                result["controllers"]["tvmpc_daqp"] = _closed_loop(TimeVaryingMpc(daqp_cfg), duration_s)
         if others:
             for name, module, cls in (("pid", "controllers.pid", "PidController"),
                                       ("smc", "controllers.smc", "SmcController")):
@@ -293,7 +411,8 @@ def run_controller_bench(duration_s: float = 60.0, peer: bool = True, time_varyi
                     result["controllers"][name] = _closed_loop(ctrl, duration_s)
     c = result["controllers"]
     targets = {"mpc_median<0.25ms": c["mpc"]["step_ms"]["median"] < TARGETS["mpc_median_ms"],
-               "mpc_p99<1ms": c["mpc"]["step_ms"]["p99"] < TARGETS["mpc_p99_ms"]}
+               "mpc_p99<1ms": c["mpc"]["step_ms"]["p99"] < TARGETS["mpc_p99_ms"],
+               "mpc_step<=3x_solve": c["mpc"]["step_over_solve"]["median"] <= TARGETS["mpc_step_over_solve"]}
     if peer:
         targets["cvxpy/mpc>=40x"] = result["cvxpy_peer"]["ratio_median"] >= TARGETS["peer_ratio"]
     if "tvmpc" in c:
@@ -311,11 +430,32 @@ def format_report(r: dict[str, Any]) -> str:
              f"MPC: N={s['prediction_horizon']}, M={s['control_horizon']}, {s['states']} states, "
              f"QP {s['qp_variables']} variables x {s['qp_constraints_speed_mode']} constraints, "
              f"{s['designs']} designs built in {s['build_s']:.2f} s",
-             f"{'controller':<12}{'median ms':>11}{'p99 ms':>9}{'max ms':>9}{'solver ms':>11}{'iter':>6}{'ok':>7}"]
+             "step: the controller's step() (wall); solve: its solver's own reported time; ratio = step / solve",
+             f"{'controller':<12}{'step med':>9}{'p99':>8}{'max':>8}{'solve med':>10}{'p99':>8}"
+             f"{'ratio med':>10}{'p99':>6}{'iter':>6}{'ok':>7}   (ms)"]
     for name, v in r["controllers"].items():
-        st = v["step_ms"]
-        lines.append(f"{name:<12}{st['median']:>11.3f}{st['p99']:>9.3f}{st['max']:>9.3f}"
-                     f"{v['solver_ms']['median']:>11.3f}{v['iterations']['median']:>6.0f}{v['ok_fraction']:>7.1%}")
+        st, so, ra = v["step_ms"], v["solver_ms"], v["step_over_solve"]
+        lines.append(f"{name:<12}{st['median']:>9.3f}{st['p99']:>8.3f}{st['max']:>8.3f}{so['median']:>10.4f}"
+                     f"{so['p99']:>8.4f}{ra['median']:>10.2f}{ra['p99']:>6.1f}{v['iterations']['median']:>6.0f}"
+                     f"{v['ok_fraction']:>7.1%}")
+    if not r.get("daqp_installed", False):
+        lines.append("DAQP: not installed (pip install daqp, or the [daqp] extra): no second-solver comparison")
+    for ctrl, cmp_ in r.get("qp_solvers", {}).items():
+        lines.append(f"QP solvers on the same {cmp_['qps']} QPs of the {ctrl} loop ({cmp_['designs']} designs): "
+                     "wall = update + solve as called by the MPC; own = the solver's reported time (ms)")
+        lines.append(f"  {'solver':<8}{'wall med':>9}{'p99':>8}{'own med':>9}{'p99':>8}{'iter med':>9}{'max':>5}"
+                     f"{'not ok':>7}")
+        for n, v in cmp_["solvers"].items():
+            w, o = v["wall_ms"], v["own_ms"]
+            lines.append(f"  {n:<8}{w['median']:>9.4f}{w['p99']:>8.4f}{o['median']:>9.4f}{o['p99']:>8.4f}"
+                         f"{v['iterations']['median']:>9.0f}{v['iterations']['max']:>5}{v['not_ok']:>7}")
+            for ref, a in ((k[3:], x) for k, x in v.items() if k.startswith("vs_")):
+                lines.append(f"  {n} vs {ref}: wall {a['wall_speedup_median']:.1f}x faster at the median, "
+                             f"{a['wall_speedup_p99']:.1f}x at p99; solutions differ by "
+                             f"{a['median_abs_x_difference']:.1e} (median), {a['max_abs_x_difference']:.1e} (max, N), "
+                             "first move "
+                             f"{a['max_first_move_difference_n']:.1e} N (max), objective "
+                             f"{a['max_relative_objective_difference']:.1e} (max, relative)")
     if "cvxpy_peer" in r:
         p = r["cvxpy_peer"]
         lines.append(f"{'cvxpy peer':<12}{p['step_ms']['median']:>11.3f}{p['step_ms']['p99']:>9.3f}"
@@ -354,4 +494,5 @@ def run(args: argparse.Namespace) -> int:
     return 0
 
 
-__all__ = ["CvxpyPeer", "add_arguments", "add_parser", "blas_threads", "format_report", "run", "run_controller_bench"]
+__all__ = ["CvxpyPeer", "QpRecorder", "add_arguments", "add_parser", "blas_threads", "compare_solvers",
+           "daqp_available", "format_report", "run", "run_controller_bench"]

@@ -40,9 +40,8 @@ class Frame:
 
 
 WORLD_FRAME = Frame(0.0, np.zeros(3), np.eye(3), True)
-"""The speed mode's operating frame (shared: its arrays are read-only)."""
-WORLD_FRAME.origin.setflags(write=False)
-WORLD_FRAME.R.setflags(write=False)
+"""The speed mode's operating frame (shared: never written. Its arrays are left writable so that the
+compiled step kernels see one array type in both modes, :mod:`controllers.mpc.step_kernels`)."""
 
 
 def to_frame(x_w: FloatArray, fr: Frame) -> FloatArray:

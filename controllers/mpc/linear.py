@@ -78,11 +78,12 @@ from controllers.mpc.step_kernels import (
     path_into,
     target_into,
 )
+from controllers.mpc.step_kernels import warm as warm_step_kernels
 
 DESIGN_CACHE_ENTRIES = 128
 """Operating points and designs :func:`enable_design_cache` keeps by default (least recently used dropped)."""
 _ZERO3 = np.zeros(3)
-_ZERO3.setflags(write=False)
+"""The speed mode's reference velocity (shared: never written; writable for the kernels' one array type)."""
 _cache_entries = 0
 """Entries kept per process now; 0 (the default: the ground station builds its controllers once) keeps none."""
 _POINT_CACHE: OrderedDict[tuple[Any, ...], tuple[OperatingPoint, Observer, FloatArray]] = OrderedDict()
@@ -217,6 +218,7 @@ class LinearMpc:
         """The trim's affine term of this step (with the wind feed-forward), from the target."""
         self._set_model(params)
         self.build_all()
+        warm_step_kernels()
         self.nd = self.Bdist[0].shape[1] if self.Bdist[0] is not None else 3
         self.reset()
 
@@ -575,8 +577,7 @@ class LinearMpc:
         """Predicted positions over the horizon (world NED, m) from the condensed pieces; the uncontrolled
         coordinate (north in speed mode, ``design.free``) drifts at the target's rate."""
         out = np.empty((self.config.prediction_horizon, 3))
-        disc = pt.op.disc
-        path_into(design.path_eT, design.path_cT, eps_vec, c, tgt.x_ss_abs, bool(design.free), disc.Ad, disc.Bd,
+        path_into(design.path_eT, design.path_cT, eps_vec, c, tgt.x_ss_abs, bool(design.free), design.Ad, design.Bd,
                   pt.Bdist, tgt.ss_op, tgt.d_op, tgt.e_op, fr.origin, fr.R, self.dt_s, v_ref_w, out)
         return out
 

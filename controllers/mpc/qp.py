@@ -202,7 +202,7 @@ class OsqpQp:
 
 DAQP_STATUS = {1: "solved", 2: "solved (soft optimal)", -1: "primal infeasible", -2: "cycling",
                -3: "unbounded", -4: "maximum iterations reached", -5: "problem non convex",
-               -6: "overdetermined initial active set", -7: "time limit reached"}
+               -6: "overdetermined initial active set", -7: "time limit reached", -8: "unsupported problem"}
 """DAQP's exit flags, worded like OSQP's statuses where one means the same."""
 
 
@@ -239,6 +239,9 @@ class DaqpQp:
 
     def solve(self) -> QpResult:
         x, fval, flag, info = self.model.solve()
+        if flag == -6:  # the warm start's active set is overdetermined: once more from an empty one
+            self.model.update(sense=self._zero_sense)
+            x, fval, flag, info = self.model.solve()
         ok = flag > 0 and math.isfinite(x.sum())
         return QpResult(x, info["lam"], DAQP_STATUS.get(flag, f"exit flag {flag}"), ok, int(info["iterations"]),
                         float(info["solve_time"]), float(fval))
@@ -270,6 +273,17 @@ def _csc(dense: FloatArray, mask: tuple[IntArray, IntArray]) -> sp.csc_matrix:
     return sp.csc_matrix((dense[rows, cols], rows.astype(np.int64), np.cumsum(indptr)), shape=dense.shape)
 
 
+def make_solver(name: str, cfg: MpcConfig, P_dense: FloatArray, A_dense: FloatArray, lay: QpLayout
+                ) -> OsqpQp | DaqpQp:
+    """A solver instance (``"osqp"`` or ``"daqp"``, settings from ``cfg``) set up on the condensed QP with
+    the dense matrices ``P_dense`` (upper triangle used) and ``A_dense`` of the layout ``lay``."""
+    q = np.zeros(lay.n_vars)
+    q[lay.nc:] = cfg.slack_weight_linear
+    if name == "daqp":
+        return DaqpQp(P_dense, q, A_dense, lay.l_const, lay.u_const, cfg.daqp)
+    return OsqpQp(_csc(P_dense, lay.P_mask), q, _csc(A_dense, lay.A_mask), lay.l_const, lay.u_const, cfg.osqp)
+
+
 class Design:
     """Everything fixed for one operating point and one reference mode (its own solver instance)."""
 
@@ -299,7 +313,7 @@ class Design:
             Q_xi[:, i] = 0.0
         self.Q_xi = Q_xi
         self.keep = [i for i in range(self.n_xi) if i not in self.free]
-        self.Ad, self.Bd = op.disc.Ad, op.disc.Bd
+        self.Ad, self.Bd = np.ascontiguousarray(op.disc.Ad), np.ascontiguousarray(op.disc.Bd)
         A_xi, B_xi = delta_u_system(self.Ad, self.Bd)
         keep = self.keep
         W = conserved_directions(A_xi[np.ix_(keep, keep)], B_xi[keep])
@@ -412,13 +426,7 @@ class Design:
     def setup_solver(self) -> None:
         """This design's own solver instance (``cfg.solver``), set up once on the current matrices."""
         lay = self.layout
-        q = np.zeros(lay.n_vars)
-        q[lay.nc:] = self.cfg.slack_weight_linear
-        if self.cfg.solver == "daqp":
-            self.solver = DaqpQp(self.P_dense, q, self.A_dense, lay.l_const, lay.u_const, self.cfg.daqp)
-        else:
-            self.solver = OsqpQp(_csc(self.P_dense, lay.P_mask), q, _csc(self.A_dense, lay.A_mask), lay.l_const,
-                                 lay.u_const, self.cfg.osqp)
+        self.solver = make_solver(self.cfg.solver, self.cfg, self.P_dense, self.A_dense, lay)
         self._q = np.empty(lay.n_vars)
         self._q[lay.nc:] = self.cfg.slack_weight_linear
         self._l = np.empty(lay.n_rows)
@@ -471,4 +479,4 @@ class Design:
         return total + 40 * nnz + 200 * (self.layout.n_vars + self.layout.n_rows)
 
 
-__all__ = ["DAQP_STATUS", "DaqpQp", "Design", "OsqpQp", "QpLayout", "QpResult", "build_layout"]
+__all__ = ["DAQP_STATUS", "DaqpQp", "Design", "OsqpQp", "QpLayout", "QpResult", "build_layout", "make_solver"]

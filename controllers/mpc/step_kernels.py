@@ -285,5 +285,28 @@ def path_into(path_eT, path_cT, eps_vec, c, x_ss_abs, free_x, Ad, Bd, Bdist, ss_
             out[k, j] = origin[j] + (R[j, 0] * p0 + R[j, 1] * p1 + R[j, 2] * p2) + dt * (k + 1) * v_ref_w[j]
 
 
+def warm() -> None:
+    """Call every kernel once on small arrays of the types the MPCs pass (C-contiguous float64, int64
+    indices), so that a controller's first step does not load them from numba's cache (milliseconds
+    each) or compile them. The MPCs call it at construction. (The kernels do not check bounds: the
+    shapes below are consistent ones.)"""
+    n, m, nd, ny, nw, nc, rows, N = 12, 3, 9, 3, 1, 6, 4, 2
+    ne = n + m
+    v = np.zeros
+    eye = np.eye(3)
+    kf_update_into(v(n), v(n), v(3), eye, 0.0, v(n), v(nd), True, v((n + nd, n)), v(n), v(nd))
+    target_into(v(n), v(m), v(n), v(m), v(n), v(3), 0.1, v((n, nd)), v(nd), v(ny), v((ne, nw)),
+                v((ne, n + ny + nw)), v((ny, n)), v(n), v(ne), v(ny), v(n), v(m))
+    deviations_into(v(n), v(m), v(n), v(m), v(n), v(m), v(ne), v(ne))
+    idx = np.zeros(1, dtype=np.int64)
+    qp_vectors_into(v(ne), v(ny), v(m), v(n), v((ny, n)), v(ny), v((nc, ne)), v((nc, ny)), v((rows, ne)), idx, idx,
+                    idx, idx, v(1), 0.0, v(rows), v(rows), v(ny), v(nc + 1), v(rows), v(rows))
+    force_into(v(m), v((m, ne)), v(ne), v(nc), np.ones(m), v(m))
+    kf_predict_into(v((n, n)), v((n, m)), v((n, nd)), v(n), v(m), v(m), v(nd), v(n), v(n), v(3), eye, 0.0, True,
+                    v(n), v(nd))
+    path_into(v((ne, 3 * N)), v((nc, 3 * N)), v(ne), v(nc), v(n), True, v((n, n)), v((n, m)), v((n, nd)), v(ne),
+              v(nd), v(n), v(3), eye, 0.1, v(3), v((N, 3)))
+
+
 __all__ = ["QP_INF", "deviations_into", "force_into", "kf_predict_into", "kf_update_into", "path_into",
-           "qp_vectors_into", "target_into"]
+           "qp_vectors_into", "target_into", "warm"]
