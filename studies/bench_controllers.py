@@ -432,11 +432,11 @@ def format_report(r: dict[str, Any]) -> str:
              f"{s['designs']} designs built in {s['build_s']:.2f} s",
              "step: the controller's step() (wall); solve: its solver's own reported time; ratio = step / solve",
              f"{'controller':<12}{'step med':>9}{'p99':>8}{'max':>8}{'solve med':>10}{'p99':>8}"
-             f"{'ratio med':>10}{'p99':>6}{'iter':>6}{'ok':>7}   (ms)"]
+             f"{'ratio med':>10}{'p99':>8}{'iter':>6}{'ok':>7}   (ms)"]
     for name, v in r["controllers"].items():
         st, so, ra = v["step_ms"], v["solver_ms"], v["step_over_solve"]
         lines.append(f"{name:<12}{st['median']:>9.3f}{st['p99']:>8.3f}{st['max']:>8.3f}{so['median']:>10.4f}"
-                     f"{so['p99']:>8.4f}{ra['median']:>10.2f}{ra['p99']:>6.1f}{v['iterations']['median']:>6.0f}"
+                     f"{so['p99']:>8.4f}{ra['median']:>10.2f}{ra['p99']:>8.1f}{v['iterations']['median']:>6.0f}"
                      f"{v['ok_fraction']:>7.1%}")
     if not r.get("daqp_installed", False):
         lines.append("DAQP: not installed (pip install daqp, or the [daqp] extra): no second-solver comparison")

@@ -383,14 +383,23 @@ class Design:
         QN = self.Q_N if Q_N is None else Q_N
         Phi = A_xi - B_xi @ K
         Q, Sel = self.Q_xi, self.Sel
-        if drift is not None:
+        if drift is not None:  # the augmented matrices written into zeros (np.block and np.pad cost ~60 µs)
             n = Phi.shape[0]
-            Phi = np.block([[Phi, drift[:, None]], [np.zeros((1, n)), np.ones((1, 1))]])
-            B_xi = np.vstack([B_xi, np.zeros((1, B_xi.shape[1]))])
-            K = np.hstack([K, np.zeros((K.shape[0], 1))])
-            Q = np.pad(Q, ((0, 1), (0, 1)))
-            QN = np.pad(QN, ((0, 1), (0, 1)))
-            Sel = np.hstack([Sel, np.zeros((Sel.shape[0], 1))])
+            Phi_a = np.zeros((n + 1, n + 1))
+            Phi_a[:n, :n] = Phi
+            Phi_a[:n, n] = drift
+            Phi_a[n, n] = 1.0
+            B_a = np.zeros((n + 1, B_xi.shape[1]))
+            B_a[:n] = B_xi
+            K_a = np.zeros((K.shape[0], n + 1))
+            K_a[:, :n] = K
+            Q_a = np.zeros((n + 1, n + 1))
+            Q_a[:n, :n] = Q
+            QN_a = np.zeros((n + 1, n + 1))
+            QN_a[:n, :n] = QN
+            Sel_a = np.zeros((Sel.shape[0], n + 1))
+            Sel_a[:, :n] = Sel
+            Phi, B_xi, K, Q, QN, Sel = Phi_a, B_a, K_a, Q_a, QN_a, Sel_a
         return kernels.condense(Phi, B_xi, K, Q, QN, self.R, Sel, cfg.prediction_horizon, cfg.control_horizon)
 
     def fill(self) -> None:

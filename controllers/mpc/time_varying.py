@@ -29,8 +29,21 @@ class TimeVaryingMpc(LinearMpc):
 
     name = "tvmpc"
     _heading_points = False
+    _last_lin: tuple[tuple[int, bytes, bytes, bytes], StepModel] | None = None
+    """The last linearisation and its key (model version, the point's bytes)."""
 
     def _linearise(self, x_f: FloatArray, u: FloatArray, wind_f: FloatArray) -> StepModel:
+        """The linearisation and ZOH at ``(x_f, u, wind_f)``; the target and the prediction of one step ask
+        for the same point, so the last one is kept (keyed on the exact values)."""
+        key = (self._model_version, x_f.tobytes(), u.tobytes(), wind_f.tobytes())
+        last = self._last_lin
+        if last is not None and last[0] == key:
+            return replace(last[1])  # its own record (the step sets its gain); the arrays are only read
+        sm = self._linearise_at(x_f, u, wind_f)
+        self._last_lin = (key, sm)
+        return replace(sm)
+
+    def _linearise_at(self, x_f: FloatArray, u: FloatArray, wind_f: FloatArray) -> StepModel:
         x_lin = x_f.copy()
         x_lin[6:9] = 0.0
         lin = linearize(self.model, x_lin, u, wind_f, outputs=())
@@ -96,6 +109,7 @@ class TimeVaryingMpc(LinearMpc):
     def reset(self, force_body_n: FloatArray | None = None) -> None:
         """See :meth:`LinearMpc.reset` (also forgets the Riccati iterates)."""
         self._riccati: dict[int, FloatArray] = {}
+        self._last_lin = None
         super().reset(force_body_n)
 
     def _target_disturbance(self, pt: ScheduledPoint, x_hat_f: FloatArray, d_hat: FloatArray,
