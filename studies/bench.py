@@ -181,7 +181,8 @@ def add_parser(subparsers: Any) -> None:
         description="Benchmarks. 'blimp bench emulator' measures the pure plant: real-time factor of one "
         "vehicle with sensors, batch throughput, and the cost of one linearisation, each against an "
         "interpreted peer. 'blimp bench controllers' measures every controller's step time on the thesis "
-        "MPC size over a closed-loop run, against the same MPC through cvxpy.",
+        "MPC size over a closed-loop run against its own QP solve time, the MPCs' QPs through DAQP against "
+        "OSQP, and the same MPC through cvxpy.",
     )
     p.add_argument("target", choices=["emulator", "controllers", "faults", "soak", "campaign", "wire"],
                    help="what to benchmark "

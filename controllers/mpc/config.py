@@ -188,8 +188,9 @@ class MpcConfig:
     heading: HeadingConfig = field(default_factory=HeadingConfig)
     solver: str = "osqp"
     """QP solver of the condensed QP: ``osqp`` (operator splitting, the default) or ``daqp`` (dual
-    active set, exact, about 20x faster on this QP; needs the optional ``daqp`` package, extra
-    ``[daqp]``). See docs/controllers.md, "QP solver"."""
+    active set: the exact optimum; on the bench's QPs about 5x faster than OSQP per update + solve for
+    the MPC, 7x for the TV-MPC, whose matrices change every step). ``daqp`` needs the optional
+    ``daqp`` package (the ``[daqp]`` extra). See docs/controllers.md, "QP solver"."""
     osqp: OsqpSettings = field(default_factory=OsqpSettings)
     daqp: DaqpSettings = field(default_factory=DaqpSettings)
 
