@@ -507,7 +507,7 @@ class LinearMpc:
         self._adapt_buoyancy(x_w, force, held, first)
         pred = self._predicted_path(design, tgt, pt, eps_vec, c, fr, v_ref_w)
         diag.update({
-            "disturbance": self.d_w,
+            "disturbance": self.d_w.copy(),
             "target_force_n": tgt.u_ss_abs,
             "slack": float(z[lay.nc]) if lay.n_slack else 0.0,
             "objective": res.objective,
