@@ -35,11 +35,21 @@ class Frame:
     origin: FloatArray
     R: FloatArray
     """Frame → world rotation."""
+    identity: bool = False
+    """The world frame itself (speed mode): the conversions are copies."""
+
+
+WORLD_FRAME = Frame(0.0, np.zeros(3), np.eye(3), True)
+"""The speed mode's operating frame (shared: never written. Its arrays are left writable so that the
+compiled step kernels see one array type in both modes, :mod:`controllers.mpc.step_kernels`)."""
 
 
 def to_frame(x_w: FloatArray, fr: Frame) -> FloatArray:
     """A world state expressed in the frame ``fr`` (positions and yaw; body quantities unchanged)."""
     x = x_w.copy()
+    if fr.identity:
+        x[YAW_IDX] = wrap_pi(float(x_w[YAW_IDX]))
+        return x
     x[6:9] = fr.R.T @ (x_w[6:9] - fr.origin)
     x[YAW_IDX] = wrap_pi(float(x_w[YAW_IDX]) - fr.psi)
     return x
@@ -48,6 +58,9 @@ def to_frame(x_w: FloatArray, fr: Frame) -> FloatArray:
 def from_frame(x_f: FloatArray, fr: Frame) -> FloatArray:
     """Inverse of :func:`to_frame`."""
     x = x_f.copy()
+    if fr.identity:
+        x[YAW_IDX] = wrap_pi(float(x_f[YAW_IDX]))
+        return x
     x[6:9] = fr.origin + fr.R @ x_f[6:9]
     x[YAW_IDX] = wrap_pi(float(x_f[YAW_IDX]) + fr.psi)
     return x
@@ -55,18 +68,23 @@ def from_frame(x_f: FloatArray, fr: Frame) -> FloatArray:
 
 def cap_error(err: FloatArray, cfg: MpcConfig) -> FloatArray:
     """Position error handed to the MPC, horizontal and vertical parts capped (a carrot on a stick)."""
-    out = err.copy()
-    h = float(math.hypot(err[0], err[1]))
+    return np.array(cap_error3(float(err[0]), float(err[1]), float(err[2]), cfg))
+
+
+def cap_error3(n: float, e: float, d: float, cfg: MpcConfig) -> tuple[float, float, float]:
+    """:func:`cap_error` on floats."""
+    h = math.hypot(n, e)
     if h > cfg.horizontal_error_max_m:
-        out[:2] *= cfg.horizontal_error_max_m / h
-    out[2] = float(np.clip(err[2], -cfg.vertical_error_max_m, cfg.vertical_error_max_m))
-    return out
+        k = cfg.horizontal_error_max_m / h
+        n, e = n * k, e * k
+    v = cfg.vertical_error_max_m
+    return n, e, min(max(d, -v), v)
 
 
 def operating_frame(mode: str, x_w: FloatArray, ref: Reference, cfg: MpcConfig) -> Frame:
     """Speed mode: the world frame. Position mode: the heading frame at the capped target."""
     if mode == "speed":
-        return Frame(0.0, np.zeros(3), np.eye(3))
+        return WORLD_FRAME
     psi = float(x_w[YAW_IDX])
     err = np.array([ref.north_m, ref.east_m, -ref.altitude_m]) - x_w[6:9]
     return Frame(psi, x_w[6:9] + cap_error(err, cfg), rotation_z(psi))
@@ -127,8 +145,10 @@ def turn_first(h: HeadingConfig, source: str, heading_error_rad: float, turning:
 
 __all__ = [
     "MOVING_REFERENCE_MIN_M_S",
+    "WORLD_FRAME",
     "Frame",
     "cap_error",
+    "cap_error3",
     "choose_heading",
     "disturbance_force_world",
     "from_frame",

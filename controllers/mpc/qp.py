@@ -21,17 +21,19 @@ from blimp.frames import FloatArray
 from blimp.linearize import output_matrix
 from blimp.model import N_INPUTS, N_STATES
 from controllers.mpc import kernels
-from controllers.mpc.config import INF, MpcConfig
+from controllers.mpc.config import INF, DaqpSettings, MpcConfig, OsqpSettings
 from controllers.mpc.design import (
     POSITION_IDX,
     POSITION_OUTPUTS,
     SPEED_OUTPUTS,
+    DesignError,
     OperatingPoint,
     conserved_directions,
     delta_u_system,
     lqr_projected,
     target_operator,
 )
+from controllers.mpc.step_kernels import QP_INF, qp_vectors_into
 
 IntArray = NDArray[np.intp]
 
@@ -129,6 +131,141 @@ def _mask_index(pattern: NDArray[np.bool_]) -> tuple[IntArray, IntArray]:
     return rows, cols
 
 
+class QpResult:
+    """One solve: the primal ``x`` and dual ``y`` (both the caller's own copies), the solver's status and
+    whether the MPC may use ``x`` (``ok``), its iterations, its own solve time and the objective
+    ``½ xᵀPx + qᵀx``. A plain slotted class: one is made every control step."""
+
+    __slots__ = ("iterations", "objective", "ok", "solve_time_s", "status", "x", "y")
+
+    def __init__(self, x: FloatArray, y: FloatArray, status: str, ok: bool, iterations: int, solve_time_s: float,
+                 objective: float) -> None:
+        self.x, self.y, self.status, self.ok = x, y, status, ok
+        self.iterations, self.solve_time_s, self.objective = iterations, solve_time_s, objective
+
+
+_OSQP_OK = ("solved", "solved inaccurate")
+
+
+class OsqpQp:
+    """OSQP set up once; each step updates the vectors, warm-started.
+
+    The hot path calls the extension object behind ``osqp.OSQP`` (its ``update_data_vec`` and ``solve``)
+    directly: the Python wrapper's ``update`` looks a constant up through ``importlib`` and copies the
+    bounds, and its ``solve`` builds a namespace of every info field. Same arithmetic: the bounds are
+    clipped to ``±OSQP_INFTY`` as the wrapper does (by :meth:`Design.qp_vectors`, to ``QP_INF``, the
+    same 1e30).
+    """
+
+    name = "osqp"
+
+    def __init__(self, P: sp.csc_matrix, q: FloatArray, A: sp.csc_matrix, l: FloatArray, u: FloatArray,
+                 s: OsqpSettings) -> None:
+        self.settings = s
+        self.wrapper = osqp.OSQP()
+        self.wrapper.setup(P, q, A, l, u, eps_abs=s.eps_abs, eps_rel=s.eps_rel, max_iter=s.max_iter,
+                           polishing=s.polish, adaptive_rho=s.adaptive_rho, check_termination=s.check_termination,
+                           rho=s.rho, warm_starting=True, verbose=False)
+        self._ext = self.wrapper._solver
+        self._inf = float(osqp.constant("OSQP_INFTY"))
+        self._clip = self._inf < QP_INF  # Design.qp_vectors clips to QP_INF already (OSQP's own value)
+
+    def update_vectors(self, q: FloatArray, l: FloatArray, u: FloatArray) -> None:
+        if self._clip:
+            np.maximum(l, -self._inf, out=l)
+            np.minimum(u, self._inf, out=u)
+        self._ext.update_data_vec(q=q, l=l, u=u)
+
+    def update_matrices(self, P_dense: FloatArray, A_dense: FloatArray, lay: QpLayout) -> None:
+        self.wrapper.update(Px=P_dense[lay.P_mask], Ax=A_dense[lay.A_mask])
+
+    def solve(self) -> QpResult:
+        ext = self._ext
+        ext.solve()
+        info = ext.info
+        status = str(info.status)
+        sol = ext.solution
+        x = sol.x
+        ok = (status in _OSQP_OK or (status == "maximum iterations reached" and info.prim_res < 1e-2)) \
+            and x is not None and math.isfinite(x.sum())
+        obj = math.nan if status == "problem non convex" else float(info.obj_val)
+        return QpResult(x, sol.y, status, ok, int(info.iter), float(info.solve_time), obj)
+
+    def warm_start(self, x: FloatArray, y: FloatArray) -> None:
+        self._ext.warm_start(x, y)
+
+    def reset(self, n_vars: int, n_rows: int) -> None:
+        """Forget the warm start (and the adapted step size ``rho``)."""
+        self.wrapper.update_settings(rho=self.settings.rho)
+        self._ext.warm_start(np.zeros(n_vars), np.zeros(n_rows))
+
+
+DAQP_STATUS = {1: "solved", 2: "solved (soft optimal)", -1: "primal infeasible", -2: "cycling",
+               -3: "unbounded", -4: "maximum iterations reached", -5: "problem non convex",
+               -6: "overdetermined initial active set", -7: "time limit reached", -8: "unsupported problem"}
+"""DAQP's exit flags, worded like OSQP's statuses where one means the same."""
+
+
+class DaqpQp:
+    """DAQP (dual active set, dense) set up once on the condensed QP; each step updates the vectors and
+    starts from the last step's active set. ``±inf`` bounds are passed as ``±1e30`` (DAQP's infinity)."""
+
+    name = "daqp"
+
+    def __init__(self, P_dense: FloatArray, q: FloatArray, A_dense: FloatArray, l: FloatArray, u: FloatArray,
+                 s: DaqpSettings) -> None:
+        import daqp  # optional dependency: only a design that flies DAQP imports it
+
+        self.settings = s
+        self.model = daqp.Model()
+        self.model.settings = {"primal_tol": s.primal_tol, "dual_tol": s.dual_tol, "iter_limit": s.iter_limit,
+                               "eps_prox": s.eps_prox}
+        self._n_rows = A_dense.shape[0]
+        self._zero_sense = np.zeros(self._n_rows, dtype=np.int32)
+        self._setup_args = (_full_symmetric(P_dense), q.copy(), np.ascontiguousarray(A_dense),
+                            np.minimum(u, DAQP_INF), np.maximum(l, -DAQP_INF))
+        flag, _ = self.model.setup(*self._setup_args)
+        if flag < 0:
+            raise DesignError(f"DAQP could not set the condensed QP up (exit flag {flag}: "
+                              f"{DAQP_STATUS.get(flag, 'unknown')}); is the Hessian positive definite?")
+
+    def update_vectors(self, q: FloatArray, l: FloatArray, u: FloatArray) -> None:
+        """The step's vectors (DAQP keeps references to them: they must not change until :meth:`solve`;
+        :meth:`Design.qp_vectors` clipped them to ``QP_INF`` = ``DAQP_INF``)."""
+        self.model.update(f=q, bupper=u, blower=l)
+
+    def update_matrices(self, P_dense: FloatArray, A_dense: FloatArray, lay: QpLayout) -> None:
+        self.model.update(H=_full_symmetric(P_dense), A=np.ascontiguousarray(A_dense))
+
+    def solve(self) -> QpResult:
+        x, fval, flag, info = self.model.solve()
+        if flag == -6:  # the warm start's active set is overdetermined: once more from an empty one
+            self.model.update(sense=self._zero_sense)
+            x, fval, flag, info = self.model.solve()
+        ok = flag > 0 and math.isfinite(x.sum())
+        return QpResult(x, info["lam"], DAQP_STATUS.get(flag, f"exit flag {flag}"), ok, int(info["iterations"]),
+                        float(info["solve_time"]), float(fval))
+
+    def warm_start(self, x: FloatArray, y: FloatArray) -> None:
+        """Start the next solve from the active set of the multipliers ``y`` (< 0: lower bound, > 0: upper)."""
+        sense = np.where(y > 0, 1, np.where(y < 0, 3, 0)).astype(np.int32)
+        self.model.update(sense=sense)
+
+    def reset(self, n_vars: int, n_rows: int) -> None:
+        """Forget the warm start (an empty active set)."""
+        self.model.update(sense=self._zero_sense)
+
+
+DAQP_INF = QP_INF
+"""DAQP treats bounds at or beyond this (1e30) as absent."""
+
+
+def _full_symmetric(P_dense: FloatArray) -> FloatArray:
+    """The full symmetric matrix of an upper-triangular-stored ``P`` (DAQP takes the dense Hessian)."""
+    U = np.triu(P_dense)
+    return np.ascontiguousarray(U + np.triu(U, 1).T)
+
+
 def _csc(dense: FloatArray, mask: tuple[IntArray, IntArray]) -> sp.csc_matrix:
     rows, cols = mask
     indptr = np.zeros(dense.shape[1] + 1, dtype=np.int64)
@@ -136,8 +273,19 @@ def _csc(dense: FloatArray, mask: tuple[IntArray, IntArray]) -> sp.csc_matrix:
     return sp.csc_matrix((dense[rows, cols], rows.astype(np.int64), np.cumsum(indptr)), shape=dense.shape)
 
 
+def make_solver(name: str, cfg: MpcConfig, P_dense: FloatArray, A_dense: FloatArray, lay: QpLayout
+                ) -> OsqpQp | DaqpQp:
+    """A solver instance (``"osqp"`` or ``"daqp"``, settings from ``cfg``) set up on the condensed QP with
+    the dense matrices ``P_dense`` (upper triangle used) and ``A_dense`` of the layout ``lay``."""
+    q = np.zeros(lay.n_vars)
+    q[lay.nc:] = cfg.slack_weight_linear
+    if name == "daqp":
+        return DaqpQp(P_dense, q, A_dense, lay.l_const, lay.u_const, cfg.daqp)
+    return OsqpQp(_csc(P_dense, lay.P_mask), q, _csc(A_dense, lay.A_mask), lay.l_const, lay.u_const, cfg.osqp)
+
+
 class Design:
-    """Everything fixed for one operating point and one reference mode (its own OSQP instance)."""
+    """Everything fixed for one operating point and one reference mode (its own solver instance)."""
 
     def __init__(self, cfg: MpcConfig, op: OperatingPoint, mode: str, Bdist: FloatArray) -> None:
         self.cfg = cfg
@@ -165,7 +313,7 @@ class Design:
             Q_xi[:, i] = 0.0
         self.Q_xi = Q_xi
         self.keep = [i for i in range(self.n_xi) if i not in self.free]
-        self.Ad, self.Bd = op.disc.Ad, op.disc.Bd
+        self.Ad, self.Bd = np.ascontiguousarray(op.disc.Ad), np.ascontiguousarray(op.disc.Bd)
         A_xi, B_xi = delta_u_system(self.Ad, self.Bd)
         keep = self.keep
         W = conserved_directions(A_xi[np.ix_(keep, keep)], B_xi[keep])
@@ -197,6 +345,8 @@ class Design:
         if mode != "speed":
             T_turn = target_operator(self.Ad, self.Bd, self.C, self.free, w_turn.tolist(), None)
             self.T_turn = np.hstack([T_turn, np.zeros((T_turn.shape[0], W.shape[1]))])
+        self.y_op = self.C @ op.x
+        self.steps = np.arange(1.0, cfg.prediction_horizon + 1.0)
         ylo, yhi = self.output_bounds()
         self.layout = build_layout(cfg, self.ny, ylo, yhi)
         self.pieces = self.condense(A_xi, B_xi)
@@ -233,14 +383,23 @@ class Design:
         QN = self.Q_N if Q_N is None else Q_N
         Phi = A_xi - B_xi @ K
         Q, Sel = self.Q_xi, self.Sel
-        if drift is not None:
+        if drift is not None:  # the augmented matrices written into zeros (np.block and np.pad cost ~60 µs)
             n = Phi.shape[0]
-            Phi = np.block([[Phi, drift[:, None]], [np.zeros((1, n)), np.ones((1, 1))]])
-            B_xi = np.vstack([B_xi, np.zeros((1, B_xi.shape[1]))])
-            K = np.hstack([K, np.zeros((K.shape[0], 1))])
-            Q = np.pad(Q, ((0, 1), (0, 1)))
-            QN = np.pad(QN, ((0, 1), (0, 1)))
-            Sel = np.hstack([Sel, np.zeros((Sel.shape[0], 1))])
+            Phi_a = np.zeros((n + 1, n + 1))
+            Phi_a[:n, :n] = Phi
+            Phi_a[:n, n] = drift
+            Phi_a[n, n] = 1.0
+            B_a = np.zeros((n + 1, B_xi.shape[1]))
+            B_a[:n] = B_xi
+            K_a = np.zeros((K.shape[0], n + 1))
+            K_a[:, :n] = K
+            Q_a = np.zeros((n + 1, n + 1))
+            Q_a[:n, :n] = Q
+            QN_a = np.zeros((n + 1, n + 1))
+            QN_a[:n, :n] = QN
+            Sel_a = np.zeros((Sel.shape[0], n + 1))
+            Sel_a[:, :n] = Sel
+            Phi, B_xi, K, Q, QN, Sel = Phi_a, B_a, K_a, Q_a, QN_a, Sel_a
         return kernels.condense(Phi, B_xi, K, Q, QN, self.R, Sel, cfg.prediction_horizon, cfg.control_horizon)
 
     def fill(self) -> None:
@@ -251,6 +410,10 @@ class Design:
         self.H = pc["H"]
         self.F_e = pc["F_e"]
         self.F_r = np.concatenate([pc["Gsum_sel"][j][: self.ny].T @ self.Q_y for j in range(M)])
+        ny = self.ny
+        # the predicted positions' pieces, transposed: (ε or c entries) x (3 per stage), for the path kernel
+        self.path_eT = np.ascontiguousarray(pc["SelPow"][1:, ny:ny + 3].reshape(-1, ne).T)
+        self.path_cT = np.ascontiguousarray(pc["SelGam"][1:, ny:ny + 3].reshape(-1, nc).T)
         self.P_dense[:nc, :nc] = self.H
         if lay.n_slack:
             self.P_dense[nc, nc] = self.cfg.slack_weight
@@ -270,42 +433,44 @@ class Design:
             A[-1, nc] = 1.0
 
     def setup_solver(self) -> None:
-        lay, s = self.layout, self.cfg.osqp
-        self.solver = osqp.OSQP()
-        q = np.zeros(lay.n_vars)
-        q[lay.nc:] = self.cfg.slack_weight_linear
-        self.solver.setup(_csc(self.P_dense, lay.P_mask), q, _csc(self.A_dense, lay.A_mask), lay.l_const, lay.u_const,
-                          eps_abs=s.eps_abs, eps_rel=s.eps_rel, max_iter=s.max_iter, polishing=s.polish,
-                          adaptive_rho=s.adaptive_rho, check_termination=s.check_termination, rho=s.rho,
-                          warm_starting=True, verbose=False)
+        """This design's own solver instance (``cfg.solver``), set up once on the current matrices."""
+        lay = self.layout
+        self.solver = make_solver(self.cfg.solver, self.cfg, self.P_dense, self.A_dense, lay)
+        self._q = np.empty(lay.n_vars)
+        self._q[lay.nc:] = self.cfg.slack_weight_linear
+        self._l = np.empty(lay.n_rows)
+        self._u = np.empty(lay.n_rows)
+        self._alt_stage = np.where(lay.y_out == 2, lay.y_stage, 0).astype(float)
 
     def update_solver_matrices(self) -> None:
-        """Push new P and A values (same pattern) to OSQP (time-varying MPC)."""
-        lay = self.layout
-        self.solver.update(Px=self.P_dense[lay.P_mask], Ax=self.A_dense[lay.A_mask])
+        """Push new P and A values (same pattern) to the solver (time-varying MPC)."""
+        self.solver.update_matrices(self.P_dense, self.A_dense, self.layout)
 
-    def solve(self, eps_vec: FloatArray, rho: FloatArray, u_ss_abs: FloatArray, y_ss_abs: FloatArray,
-              altitude_step_m: float | None = None) -> Any:
-        """Update the QP vectors for this step and solve, warm-started (OSQP's result).
+    def qp_vectors(self, eps_vec: FloatArray, rho: FloatArray, u_ss_abs: FloatArray, x_ss_abs: FloatArray,
+                   y_off: FloatArray, altitude_step_m: float = 0.0, y_ss_abs: FloatArray | None = None
+                   ) -> tuple[FloatArray, FloatArray, FloatArray]:
+        """``(q, l, u)`` of this step's QP (this design's buffers, overwritten by the next call; the
+        bounds clipped to ±``QP_INF``, both solvers' infinity).
 
         ``eps_vec`` is the initial error ``ε0`` (with a trailing 1 when the pieces carry a drift),
-        ``rho`` the target's output residual, ``u_ss_abs`` the target force and ``y_ss_abs`` the
-        target outputs (absolute). ``altitude_step_m``: the origin of a moving frame changes the
-        altitude bound by this much per prediction step (position mode).
+        ``rho`` the target's output residual, ``u_ss_abs`` the target force and ``x_ss_abs`` the target
+        state (absolute), whose outputs are ``C x_ss_abs + y_off`` (written to ``y_ss_abs`` when given).
+        ``altitude_step_m``: the origin of a moving frame changes the altitude bound by this much per
+        prediction step (position mode).
         """
         lay = self.layout
-        q = np.empty(lay.n_vars)
-        q[: lay.nc] = self.F_e @ eps_vec + self.F_r @ rho
-        q[lay.nc:] = self.cfg.slack_weight_linear
-        val = self.E_rows @ eps_vec
-        val[lay.u_rows] += u_ss_abs[lay.u_axis]
-        if lay.y_rows.size:
-            val[lay.y_rows] += y_ss_abs[lay.y_out]
-            if altitude_step_m is not None:  # the altitude of the moving origin at each constrained stage
-                val[lay.y_rows] += np.where(lay.y_out == 2, altitude_step_m * lay.y_stage, 0.0)
-            val[-1] = 0.0
-        self.solver.update(q=q, l=lay.l_const - val, u=lay.u_const - val)
-        return self.solver.solve(raise_error=False)
+        y_ss = np.empty(self.ny) if y_ss_abs is None else y_ss_abs
+        qp_vectors_into(eps_vec, rho, u_ss_abs, x_ss_abs, self.C, y_off, self.F_e, self.F_r, self.E_rows,
+                        lay.u_rows, lay.u_axis, lay.y_rows, lay.y_out, self._alt_stage, float(altitude_step_m),
+                        lay.l_const, lay.u_const, y_ss, self._q, self._l, self._u)
+        return self._q, self._l, self._u
+
+    def solve(self, eps_vec: FloatArray, rho: FloatArray, u_ss_abs: FloatArray, x_ss_abs: FloatArray,
+              y_off: FloatArray, altitude_step_m: float = 0.0, y_ss_abs: FloatArray | None = None) -> QpResult:
+        """Update the QP vectors for this step (:meth:`qp_vectors`) and solve, warm-started."""
+        self.solver.update_vectors(*self.qp_vectors(eps_vec, rho, u_ss_abs, x_ss_abs, y_off, altitude_step_m,
+                                                    y_ss_abs))
+        return self.solver.solve()
 
     def unconstrained_moves(self, eps0: FloatArray, rho: FloatArray) -> FloatArray:
         """The unconstrained optimum ``c* = −H⁻¹ (F_e ε0 + F_r ρ)`` (thesis eq. (39) in this parametrisation)."""
@@ -323,4 +488,4 @@ class Design:
         return total + 40 * nnz + 200 * (self.layout.n_vars + self.layout.n_rows)
 
 
-__all__ = ["Design", "QpLayout", "build_layout"]
+__all__ = ["DAQP_STATUS", "DaqpQp", "Design", "OsqpQp", "QpLayout", "QpResult", "build_layout", "make_solver"]

@@ -29,8 +29,21 @@ class TimeVaryingMpc(LinearMpc):
 
     name = "tvmpc"
     _heading_points = False
+    _last_lin: tuple[tuple[int, bytes, bytes, bytes], StepModel] | None = None
+    """The last linearisation and its key (model version, the point's bytes)."""
 
     def _linearise(self, x_f: FloatArray, u: FloatArray, wind_f: FloatArray) -> StepModel:
+        """The linearisation and ZOH at ``(x_f, u, wind_f)``; the target and the prediction of one step ask
+        for the same point, so the last one is kept (keyed on the exact values)."""
+        key = (self._model_version, x_f.tobytes(), u.tobytes(), wind_f.tobytes())
+        last = self._last_lin
+        if last is not None and last[0] == key:
+            return replace(last[1])  # its own record (the step sets its gain); the arrays are only read
+        sm = self._linearise_at(x_f, u, wind_f)
+        self._last_lin = (key, sm)
+        return replace(sm)
+
+    def _linearise_at(self, x_f: FloatArray, u: FloatArray, wind_f: FloatArray) -> StepModel:
         x_lin = x_f.copy()
         x_lin[6:9] = 0.0
         lin = linearize(self.model, x_lin, u, wind_f, outputs=())
@@ -54,10 +67,8 @@ class TimeVaryingMpc(LinearMpc):
         return super()._transfer_disturbance(old, new, dx_old, d_old, wind_f)
 
     def _step_model(self, design: Design, pt: ScheduledPoint, x_hat_f: FloatArray, wind_f: FloatArray,
-                    x_ss_abs: FloatArray, u_ss_abs: FloatArray, d_hat: FloatArray
-                    ) -> tuple[StepModel, FloatArray, FloatArray]:
+                    x_ss_abs: FloatArray, u_ss_abs: FloatArray, d_hat: FloatArray) -> StepModel:
         sm = self._linearise(x_hat_f, self.u_applied, wind_f)
-        xi0 = deviation(x_hat_f, self.u_applied, sm)
         xi_ss = deviation(x_ss_abs, u_ss_abs, sm)
         A_xi, B_xi = delta_u_system(sm.Ad, sm.Bd)
         # the target is an equilibrium of the trim family, not of this linearisation: carry the drift
@@ -74,7 +85,7 @@ class TimeVaryingMpc(LinearMpc):
         design.pieces = design.condense(A_xi, B_xi, drift, K, Q_N)
         design.fill()
         design.update_solver_matrices()
-        return sm, xi0, xi_ss
+        return sm
 
     def _local_gain(self, design: Design, A_xi: FloatArray, B_xi: FloatArray) -> tuple[FloatArray, FloatArray]:
         """LQR gain of the current linearisation by a few warm-started Riccati iterations."""
@@ -98,6 +109,7 @@ class TimeVaryingMpc(LinearMpc):
     def reset(self, force_body_n: FloatArray | None = None) -> None:
         """See :meth:`LinearMpc.reset` (also forgets the Riccati iterates)."""
         self._riccati: dict[int, FloatArray] = {}
+        self._last_lin = None
         super().reset(force_body_n)
 
     def _target_disturbance(self, pt: ScheduledPoint, x_hat_f: FloatArray, d_hat: FloatArray,
