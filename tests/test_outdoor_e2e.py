@@ -8,11 +8,14 @@ and ``blimp gcs`` on the GPS/IMU estimator with ``[gcs.gps] home = "vehicle"``. 
 :class:`stack.operator.OperatorClient`: it reads the station's home on ``gcs/home``, converts a latitude and
 longitude to NED with it and sends the target.
 
-Seed 5 is a typical draw of the GPS's wandering error (1.5 m per axis); in seed 4's (about 3.5 m, a 2σ draw) the
-truth at arrival is 3.3-3.9 m off and the test would measure the draw, not the stack. The flight-quality claims
-outdoors are campaigns (docs/campaigns.md), not this flight. Real time: about 75 s of flight from arming to
-arrival, 95 s of wall time (in lockstep the station's GPS estimate went stale at 191 s of simulated time and the
-supervisor failed safe: not yet understood, so this flight runs in real time).
+The station arrives on its estimate (0.3 m); the truth is then off by the GPS's wandering error (1.5 m per
+axis, the EKF's 1.9 m RMS in the outdoor campaign), so the success radius is 4 m (about 2σ). Seed 5, SMC with the
+PID as fallback, real time: 22-27 s of flight from arming to arrival, 32-37 s of wall time; the truth 2.5-2.8 m
+from the target at arrival and 3.3-3.6 m 3 s later (four runs at load 4-6: the margin is the GPS draw's). With
+the PID the height loop sagged to 0.6 m on the GPS-grade estimate in seed 4 and a geofence-floor breach made one
+run fail. The flight-quality claims outdoors are campaigns (docs/campaigns.md), not this flight. In lockstep the
+station's GPS estimate went stale at 191 s of simulated time and the supervisor failed safe: not yet
+understood, so this flight runs in real time.
 """
 
 from __future__ import annotations
@@ -87,7 +90,10 @@ def test_outdoors_on_gps_a_latitude_longitude_target_is_reached(processes: Proce
                        f"lat_deg = {HOME[0]}\nlon_deg = {HOME[1]}\nalt_m = {HOME[2]}\n"
                        "[emulator.plant.sensors.vicon]\nenabled = false\n")
     gcs_cfg = tmp_path / "gcs.toml"
-    gcs_cfg.write_text('[gcs]\nestimator_source = "gps_imu"\ncontrollers = ["pid"]\n[gcs.gps]\nhome = "vehicle"\n')
+    # SMC, the PID as its fallback: on a GPS-grade estimate the PID's height loop loses 0.1-0.9 m (min 0.61 m of
+    # 1.5 in seed 4; SMC 1.06), and a hull near the floor with a GPS-grade height breached the geofence's floor
+    gcs_cfg.write_text('[gcs]\nestimator_source = "gps_imu"\ncontrollers = ["smc", "pid"]\ncontroller = "smc"\n'
+                       '[gcs.gps]\nhome = "vehicle"\n')
     stats = tmp_path / "gcs_stats.json"
     zc = ["--vehicle-id", VID, "--connect", endpoint, "--mode", "client"]
     operator = OperatorClient(endpoint, VID, "outdoor-op")
