@@ -200,6 +200,10 @@ def add_parser(subparsers: Any) -> None:
                    help="simulated run length for 'soak', s (default 3600; --quick 120)")
     p.add_argument("--wall-limit-s", type=float, default=None, help="'soak': stop after this much wall time, s")
     p.add_argument("--web", action="store_true", help="'soak': also run the web UI and report its memory")
+    p.add_argument("--realtime", action="store_true", help="'soak': the emulator and the gcs on the wall clock "
+                   "(latency and deadline misses in real time; --sim-seconds is then wall seconds of flight)")
+    p.add_argument("--gcs-clock", choices=("sim", "realtime"), default=None, help="'soak': the gcs's loop clock "
+                   "(default sim: a tick right after the frame that ends each period; realtime: its own timer)")
     p.add_argument("--profile", metavar="DIR", help="'soak': cProfile every process into DIR and print the top")
     p.add_argument("--rate-hz", type=float, default=None, help="'soak': control rate of the gcs and period of the "
                    "lockstep emulator (default 50 Hz)")

@@ -101,6 +101,8 @@ class _Operator(OperatorClient):
         self.vicon_max_stamp = 0
         self.latency_ms: list[tuple[float, float]] = []  # (sim s, ms)
         self.solve_ms: list[tuple[float, float]] = []
+        self.deadline_misses = 0
+        """The station's count of controller steps longer than the period (its status), the largest seen."""
         super().__init__(endpoint, VEHICLE, OPERATOR)
 
     def on_message(self, msg: Any, arrived: float) -> None:
@@ -118,6 +120,7 @@ class _Operator(OperatorClient):
                 self.latency_ms.append((msg.stamp_ns * 1e-9, (now - self.vicon_arrivals[max(earlier)]) * 1e3))
         elif isinstance(msg, wire.SupervisorStatus) and msg.state == "armed" and math.isfinite(msg.solve_time_ms):
             self.solve_ms.append((msg.stamp_ns * 1e-9, msg.solve_time_ms))
+            self.deadline_misses = max(self.deadline_misses, msg.deadline_misses)
 
     def sim_s(self) -> float:
         with self.lock:
@@ -129,11 +132,16 @@ class _Operator(OperatorClient):
 
 def run_soak(sim_seconds: float, workdir: Path, wall_limit_s: float | None = None,
              progress: Callable[[str], None] | None = None, progress_period_s: float = 60.0,
-             with_web: bool = False, profile_dir: Path | None = None, rate_hz: float = 50.0) -> dict[str, Any]:
+             with_web: bool = False, profile_dir: Path | None = None, rate_hz: float = 50.0,
+             realtime: bool = False, gcs_clock: str = "sim") -> dict[str, Any]:
     """Run the soak; return the figures (see the module docstring). ``progress`` gets one line every
     ``progress_period_s`` wall seconds: simulated seconds flown, speed, supervisor state, total RSS.
     ``with_web``: also run ``blimp web`` (the operator's dashboard, a zenoh client) and report its memory.
-    ``profile_dir``: every process writes a cProfile of its main thread there (``BLIMP_PROFILE_DIR``)."""
+    ``profile_dir``: every process writes a cProfile of its main thread there (``BLIMP_PROFILE_DIR``).
+    ``realtime``: the emulator and the gcs on the wall clock instead of in lockstep (the issue's latency run:
+    VICON frame -> force command and deadline misses at the real rate; simulated = wall seconds). ``gcs_clock``:
+    the gcs's loop clock, "sim" (a tick when the sensor stamps cross each period: right after the frame that
+    ends it, in real time too) or "realtime" (its own monotonic timer, at a phase unrelated to the frames)."""
     endpoint = f"tcp/127.0.0.1:{free_port('tcp')}"
     udp = free_port("udp")
     zc = ["--connect", endpoint, "--mode", "client", "--vehicle-id", VEHICLE]
@@ -156,12 +164,14 @@ def run_soak(sim_seconds: float, workdir: Path, wall_limit_s: float | None = Non
         start("recorder", [*blimp, "log", "record", "--vehicle-id", VEHICLE, "--out", str(workdir / "soak.mcap"),
                            "--connect", endpoint, "--mode", "client"], "recording")
         start("bridge", [*blimp, "bridge", "--mavlink", f"udpin:127.0.0.1:{udp}", *zc], "bridge ready")
-        start("gcs", [*blimp, "gcs", "--clock", "sim", "--rate-hz", f"{rate_hz:g}", "--controller", "pid",
+        clock = ["--clock", gcs_clock]
+        start("gcs", [*blimp, "gcs", *clock, "--rate-hz", f"{rate_hz:g}", "--controller", "pid",
                       "--controllers", "pid", "--stats-out", str(workdir / "gcs_stats.json"), *zc], "gcs ready")
         if with_web:
             start("web", [*blimp, "web", "--port", str(free_port("tcp")), *zc], "web ready")
         op = _Operator(endpoint)
-        start("emulator", [*blimp, "emulator", "--config", str(emu_cfg), "--clock", "lockstep", "--link",
+        start("emulator", [*blimp, "emulator", "--config", str(emu_cfg), "--clock",
+                           "realtime" if realtime else "lockstep", "--link",
                            f"udpout:127.0.0.1:{udp}", "--vehicle-id", VEHICLE, "--zenoh-connect", endpoint,
                            "--zenoh-mode", "client", "--seed", "5", "--duration", str(sim_seconds + 600.0)], None)
         t_start_sim: float | None = None
@@ -245,6 +255,7 @@ def run_soak(sim_seconds: float, workdir: Path, wall_limit_s: float | None = Non
     stats_path = workdir / "gcs_stats.json"
     gcs_stats = json.loads(stats_path.read_text()) if stats_path.exists() else {}
     return {
+        "clock": "realtime" if realtime else "lockstep", "gcs_clock": gcs_clock,
         "sim_seconds_requested": sim_seconds, "rate_hz": rate_hz, "sim_seconds_flown": sim_flown, "wall_s": wall,
         "speed_x_realtime": sim_flown / wall if wall > 0 else math.nan,
         "speed_flying_x_realtime": sim_flown / wall_flying if wall_flying > 0 else math.nan,
@@ -256,6 +267,8 @@ def run_soak(sim_seconds: float, workdir: Path, wall_limit_s: float | None = Non
         "solve_time_ms": {"n": len(solve), "first_10pct_median": solve_first, "last_10pct_median": solve_last,
                           "drift": solve_last - solve_first},
         "gcs_step_time_ms": gcs_stats.get("step_time_ms"),
+        "deadline_misses": op.deadline_misses, "late_ticks": gcs_stats.get("late_ticks"),
+        "latency_over_period": sum(1 for v in lat if v > 1e3 / rate_hz),
         "exit_codes": codes,
         "rss_series": [{"sim_s": round(s["sim_s"], 2), **{k: round(v, 2) for k, v in s["rss_mb"].items()}}
                        for s in samples[:: max(1, len(samples) // 200)]],
@@ -263,7 +276,9 @@ def run_soak(sim_seconds: float, workdir: Path, wall_limit_s: float | None = Non
 
 
 def format_report(r: dict[str, Any]) -> str:
-    lines = [f"soak: {r['sim_seconds_flown']:.0f} simulated s in {r['wall_s']:.0f} wall s "
+    lines = [f"soak ({r.get('clock', 'lockstep')}, gcs clock {r.get('gcs_clock', 'sim')}, {r['rate_hz']:g} Hz): "
+             f"{r['sim_seconds_flown']:.0f} simulated s "
+             f"in {r['wall_s']:.0f} wall s "
              f"({r['speed_x_realtime']:.1f}x real time; {r['speed_flying_x_realtime']:.1f}x from the first arming, "
              f"start-up excluded), {r['samples']} RSS samples"]
     for name, m in r["memory"].items():
@@ -277,6 +292,9 @@ def format_report(r: dict[str, Any]) -> str:
                  f"(drift {c['drift']:+.2f} ms), p99 {c['p99']:.2f} ms")
     lines.append(f"  controller solve time ({s['n']} ticks): median first 10 % {s['first_10pct_median']:.3f} ms, "
                  f"last 10 % {s['last_10pct_median']:.3f} ms (drift {s['drift']:+.3f} ms)")
+    lines.append(f"  deadline misses (controller step > period) {r.get('deadline_misses')}, late ticks (the gcs "
+                 f"behind its clock) {r.get('late_ticks')}, commands later than a period after their frame "
+                 f"{r.get('latency_over_period')}")
     lines.append(f"  gcs step time: {json.dumps(r['gcs_step_time_ms'])}; exit codes {r['exit_codes']}")
     return "\n".join(lines)
 
@@ -312,7 +330,8 @@ def run(args: argparse.Namespace) -> int:
                      progress=lambda line: print(line, file=sys.stderr, flush=True),  # noqa: T201
                      progress_period_s=min(60.0, max(5.0, sim_s / 12.0)), with_web=getattr(args, "web", False),
                      profile_dir=Path(args.profile) if getattr(args, "profile", None) else None,
-                     rate_hz=getattr(args, "rate_hz", None) or 50.0)
+                     rate_hz=getattr(args, "rate_hz", None) or 50.0, realtime=getattr(args, "realtime", False),
+                     gcs_clock=getattr(args, "gcs_clock", None) or "sim")
     print(format_report(r))  # noqa: T201 - the benchmark's output
     if getattr(args, "profile", None):
         print(profile_report(Path(args.profile)))  # noqa: T201
