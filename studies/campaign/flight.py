@@ -36,6 +36,7 @@ from gcs.foxglove_view import FoxgloveView
 from gcs.recorder import McapRecorder
 from gcs.station import GcsConfig, Station
 from plant_emulator.wind import WindConfig
+from studies.campaign.blas import one_blas_thread
 from studies.campaign.missions import FlightPlan
 from studies.campaign.spec import resolve_airframe
 from studies.harness import HARNESS_OPERATOR, Mismatch, ScenarioResult, _run_one
@@ -190,10 +191,12 @@ def fly(plan: FlightPlan) -> FlownFlight:
         return build_controller(plan.controller, params, plan.settings)
 
     t0 = time.perf_counter()
-    res = _run_one(scenario_of(plan), factory, seed=plan.sensor_seed, estimator=HARNESS_ESTIMATOR[plan.estimator],
-                   plant_params=vehicle.airship, mismatch=mismatch, control_rate_hz=plan.control_rate_hz,
-                   physics_rate_hz=100.0, vicon=None, estimator_config=None, use_imu=False, wind_sensor=False,
-                   controller_name=plan.controller, operator=op, tap=tap, configure=configure)
+    with one_blas_thread():  # the same arithmetic on any machine, no threads competing with the pool's workers
+        res = _run_one(scenario_of(plan), factory, seed=plan.sensor_seed,
+                       estimator=HARNESS_ESTIMATOR[plan.estimator],
+                       plant_params=vehicle.airship, mismatch=mismatch, control_rate_hz=plan.control_rate_hz,
+                       physics_rate_hz=100.0, vicon=None, estimator_config=None, use_imu=False, wind_sensor=False,
+                       controller_name=plan.controller, operator=op, tap=tap, configure=configure)
     return FlownFlight(plan, res, op, messages, time.perf_counter() - t0)
 
 
