@@ -455,6 +455,37 @@ def _rigid_inliers_into(world, body, visible, tol, out):  # pragma: no cover - c
         out[i] = agree >= 1 and 2 * agree >= k - 1
 
 
+@nb.njit(cache=True)
+def _frame_into(world, body, tol, visible, inliers):  # pragma: no cover - compiled
+    """One frame's markers ``world`` (K, 3, the configured order): (-1, -1) if a component is infinite (a malformed
+    frame); else a marker with a NaN component is occluded (its row set to NaN), ``visible[i]``: marker i is not,
+    ``inliers[i]``: it is visible and consistent with the body geometry (``_rigid_inliers_into``; markers whose
+    distances to the others disagree by more than ``tol`` are outliers); returns (visible, inliers) counts."""
+    m = world.shape[0]
+    for i in range(m):
+        for r in range(3):
+            if np.isinf(world[i, r]):
+                return -1, -1
+    n_visible = 0
+    for i in range(m):
+        ok = np.isfinite(world[i, 0]) and np.isfinite(world[i, 1]) and np.isfinite(world[i, 2])
+        if not ok:
+            world[i, 0] = world[i, 1] = world[i, 2] = np.nan
+        else:
+            n_visible += 1
+        visible[i] = ok
+    _rigid_inliers_into(world, body, visible, tol, inliers)
+    n_in = 0
+    for i in range(m):
+        if inliers[i]:
+            n_in += 1
+    return n_visible, n_in
+
+
+_SAME_ORDER: list[int] = []
+"""``ViconEstimator._index_cache``'s value for names in the configured order (no reordering)."""
+
+
 class ViconEstimator:
     """Pose, ground velocity and body rates from VICON marker frames (see the module docstring).
 
@@ -525,13 +556,16 @@ class ViconEstimator:
         if world is None:
             self.stats.rejected_malformed += 1
             return False
+        # occluded rows to NaN, the visible and the mutually consistent markers (prediction-free), counted
+        visible = np.empty(world.shape[0], dtype=np.bool_)
+        inliers = np.empty(world.shape[0], dtype=np.bool_)
+        n_visible, n_in = _frame_into(world, self._body, self.config.rigid_tolerance_m, visible, inliers)
+        if n_visible < 0:  # an infinite coordinate: malformed
+            self.stats.rejected_malformed += 1
+            return False
         self._last_stamp_ns = stamp
-        visible: NDArray[np.bool_] = np.asarray(np.isfinite(world).all(axis=1))
-        n_visible = int(visible.sum())
         if n_visible == 0:
             self.stats.all_occluded += 1
-        inliers = self._rigid_inliers(world, visible)
-        n_in = int(inliers.sum())
         if n_in < n_visible:
             self.stats.markers_rigid_outliers += n_visible - n_in
         x = self._x
@@ -619,39 +653,32 @@ class ViconEstimator:
     # -- internals --------------------------------------------------------------------------------
 
     def _world_points(self, markers: ViconMarkers) -> FloatArray | None:
-        """Marker positions in the configured order (NaN rows: occluded), None for a malformed frame."""
-        names = tuple(markers.marker_names)
-        if len(names) != len(markers.positions_ned_m):
+        """Marker positions in the configured order (not yet checked for NaN and infinities: :func:`_frame_into`),
+        None for a malformed frame (names not matching, not three numbers a marker)."""
+        names = markers.marker_names
+        positions = markers.positions_ned_m
+        if len(names) != len(positions):
             return None
+        names = tuple(names)
         idx = self._index_cache.get(names)
         if idx is None and names not in self._index_cache:
             lookup = {n: i for i, n in enumerate(names)}
             idx = [lookup[n] for n in self._names] if all(n in lookup for n in self._names) else None
+            if idx is not None and names == self._names:
+                idx = _SAME_ORDER
             self._index_cache[names] = idx
         if idx is None:
             return None
         try:
-            pts = np.array([markers.positions_ned_m[i] for i in idx], dtype=float)
+            pts = np.array(positions if idx is _SAME_ORDER else [positions[i] for i in idx], dtype=float)
         except (TypeError, ValueError):
             return None
         if pts.shape != (len(self._names), 3):
             return None
-        finite = np.isfinite(pts)
-        if not finite.all():
-            if bool(np.isinf(pts).any()):
-                return None
-            pts[~finite.all(axis=1)] = np.nan  # a marker with any NaN component is occluded
         return pts
 
     def _lost(self, stamp_ns: int) -> bool:
         return self._last_good_ns is None or (stamp_ns - self._last_good_ns) * 1e-9 > self.config.coast_timeout_s
-
-    def _rigid_inliers(self, world: FloatArray, visible: NDArray[np.bool_]) -> NDArray[np.bool_]:
-        """Visible markers consistent with the body geometry: marker-to-marker distances agree within
-        ``rigid_tolerance_m`` with at least half of the other visible markers (prediction-free)."""
-        out = visible.copy()
-        _rigid_inliers_into(world, self._body, visible, self.config.rigid_tolerance_m, out)
-        return out
 
     def _initialise(self, stamp_ns: int, world: FloatArray, body: FloatArray) -> bool:
         fit = fit_pose(body, world)

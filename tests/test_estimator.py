@@ -228,6 +228,16 @@ def test_out_of_order_duplicate_and_malformed_frames_are_rejected_and_counted() 
                             ((9.0, 9.0, 9.0), *f.positions_ned_m[::-1]))
     e = est.update(shuffled)
     assert e is not None and np.allclose(e.position_ned_m, (0, 0, -1), atol=1e-6)
+    # a marker with one NaN component is occluded (as if all three were NaN): a two-marker update, no outlier
+    f = frame(70_000_000, (0, 0, -1), (0, 0, 0))
+    half = dataclasses.replace(f, positions_ned_m=((0.0, math.nan, 0.0), *f.positions_ned_m[1:]))
+    full, two = est.stats.updates_full, est.stats.updates_two_markers
+    e = est.update(half)
+    assert e is not None and est.stats.updates_two_markers == two + 1 and est.stats.updates_full == full
+    assert est.stats.markers_rigid_outliers == 0 and est.stats.rejected_malformed == 2
+    # not three numbers a marker: malformed
+    short = dataclasses.replace(f, stamp_ns=80_000_000, positions_ned_m=((0.0, 0.0), *f.positions_ned_m[1:]))
+    assert est.update(short) is None and est.stats.rejected_malformed == 3
 
 
 def test_a_marker_jump_of_many_sigma_is_rejected() -> None:
