@@ -33,6 +33,7 @@ from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
+from numpy.typing import NDArray
 
 from blimp import wire
 from blimp.config import require
@@ -357,6 +358,8 @@ class Station:
         self._wind_hold_until_ns = 0
         self._last_estimate: StateEstimate | None = None
         self._predicted: tuple[wire.Vec3, ...] = ()
+        self._thinning: dict[int, NDArray[np.intp]] = {}
+        """The predicted path's points shown (status, scene), per path length."""
         self._next_status_ns: int | None = None
         self._next_scene_ns: int | None = None
         self._n_transitions = 0
@@ -811,8 +814,11 @@ class Station:
             step.events.extend(self.runner.report_step_time(sw() - t0, step.controller))
         if step.predicted_ned_m is not None and self.config.predicted_points > 0:
             p = np.asarray(step.predicted_ned_m, dtype=float)
-            idx = np.unique(np.linspace(0, len(p) - 1, min(len(p), self.config.predicted_points)).round().astype(int))
-            self._predicted = tuple((float(p[i, 0]), float(p[i, 1]), float(p[i, 2])) for i in idx)
+            idx = self._thinning.get(len(p))
+            if idx is None:  # the same few horizon lengths every tick: worked out once each
+                idx = self._thinning[len(p)] = np.unique(
+                    np.linspace(0, len(p) - 1, min(len(p), self.config.predicted_points)).round().astype(int))
+            self._predicted = tuple(map(tuple, p[idx, :3].tolist()))
         else:
             self._predicted = ()
         self.supervisor.set_review_failure(self._review_failure(self.runner.active))

@@ -317,10 +317,15 @@ def write_mcap(flown: FlownFlight, path: Path, vehicle_id: str = "harness", *, f
 
 def _write_messages(rec: McapRecorder, flown: FlownFlight, vehicle_id: str) -> int:
     n = last = 0
+    keys: dict[str, str] = {}
+    encode = wire.encode
     for topic, msg, stamp in flown.messages:
         decoded = not isinstance(msg, bytes)
-        payload = wire.encode(msg) if decoded else msg
+        payload = encode(msg) if decoded else msg
         last = max(last, stamp)  # log time never goes back (samples are handed over in stamp order)
-        rec.write(wire.key(vehicle_id, topic), payload, last, message=msg if decoded else None)
+        key = keys.get(topic)
+        if key is None:
+            key = keys[topic] = wire.key(vehicle_id, topic)
+        rec.write(key, payload, last, message=msg if decoded else None)
         n += 1
     return n
