@@ -287,3 +287,30 @@ def test_an_outdoor_flight_flies_on_the_gps_imu_estimate(tmp_path: Path) -> None
     assert f["final_state"] == "armed"  # the GPS estimate stayed healthy: no failsafe
     assert f["max_excursion_m"] < 20.0  # measured 11.2 m: the PID on a GNSS-grade estimate (1 m white + 1.5 m
     # wandering per axis, 2 m vertical), not lost; outdoor flight quality is the flight-in-wind issue
+
+
+def test_a_flight_flies_on_one_blas_thread_and_puts_the_count_back(monkeypatch: pytest.MonkeyPatch) -> None:
+    """One OpenBLAS thread while a flight flies (the same arithmetic on any core count and engine; no threads
+    competing with the pool's other worker), the libraries' own counts afterwards."""
+    import numpy  # noqa: F401 - its OpenBLAS and scipy's are the ones counted
+    import scipy.linalg  # noqa: F401
+
+    from studies.campaign import flight
+    from studies.campaign.blas import blas_threads, one_blas_thread
+
+    before = blas_threads()
+    if not before:
+        pytest.skip("no OpenBLAS loaded (another BLAS): nothing to set")
+    with one_blas_thread():
+        assert blas_threads() == [1] * len(before)
+    assert blas_threads() == before
+    seen: list[list[int]] = []
+
+    def run_one(*_: Any, **__: Any) -> Any:
+        seen.append(blas_threads())
+        raise RuntimeError("stop here")
+
+    monkeypatch.setattr(flight, "_run_one", run_one)
+    with pytest.raises(RuntimeError, match="stop here"):
+        flight.fly(sample_plan(tiny(), "pid", 0))
+    assert seen == [[1] * len(before)] and blas_threads() == before
