@@ -202,8 +202,10 @@ def add_parser(subparsers: Any) -> None:
     p.add_argument("--rate-hz", type=float, default=None, help="'soak': control rate of the gcs and period of the "
                    "lockstep emulator (default 50 Hz)")
     p.add_argument("--mpc250", type=int, default=None, metavar="N",
-                   help="'campaign': fly N five-target MPC flights on 2 workers and give the wall time of a "
+                   help="'campaign': fly N five-target MPC flights on --workers (2) and give the wall time of a "
                         "200-flight campaign of 250 s MPC flights from their simulated s per wall s")
+    p.add_argument("--workers", type=int, default=2, metavar="N",
+                   help="'campaign --mpc250': the pool's workers (default 2; the 200-flight figure is for N workers)")
 
 
 def run(args: argparse.Namespace) -> int:

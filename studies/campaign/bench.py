@@ -31,9 +31,10 @@ def _measure(label: str, spec: Any, workers: int, use_ray: bool) -> tuple[dict[s
         wall = time.perf_counter() - t0
     sim_s = sum(r["figures"]["flight_s"] for r in res.records if r.get("figures"))
     n = len(res.records)
+    walls = sorted(r["figures"]["wall_s"] for r in res.records if r.get("figures"))  # not refused or error records
     return {"engine": label, "workers": workers, "flights": n, "wall_s": wall, "flights_per_s": n / wall,
             "sim_s": sim_s, "sim_s_per_wall_s_per_core": sim_s / wall / workers,
-            "flight_wall_s_median": sorted(r["figures"]["wall_s"] for r in res.records)[n // 2]}, res.records
+            "flight_wall_s_median": walls[len(walls) // 2] if walls else float("nan")}, res.records
 
 
 def run_campaign_bench(spec_path: Path = DEFAULT_SPEC, flights: int = 6, controllers: tuple[str, ...] = ("pid",),
@@ -135,7 +136,7 @@ def format_report(r: dict[str, Any]) -> str:
 def run(args: Any) -> int:
     """``blimp bench campaign`` (``--mpc250 N``: the 200-flight MPC figure from N flights)."""
     if getattr(args, "mpc250", None):
-        m = run_mpc250_bench(flights=args.mpc250)
+        m = run_mpc250_bench(flights=args.mpc250, workers=getattr(args, "workers", 2))
         print(format_mpc250(m))  # noqa: T201 - a command's output
         args.out.parent.mkdir(parents=True, exist_ok=True)
         args.out.write_text(json.dumps(m, indent=2))
