@@ -314,3 +314,15 @@ def test_a_flight_flies_on_one_blas_thread_and_puts_the_count_back(monkeypatch: 
     with pytest.raises(RuntimeError, match="stop here"):
         flight.fly(sample_plan(tiny(), "pid", 0))
     assert seen == [[1] * len(before)] and blas_threads() == before
+
+
+def test_two_records_differing_only_in_the_clock_are_the_same_flight() -> None:
+    """The solver's own timing (the MPC's p99 solve time and its deadline misses) and the wall time are the
+    machine's clock, not the flight: re-flying an MPC flight must still say "identical"."""
+    fig: dict[str, Any] = {"success": False, "energy_n_s": 1.5, "wall_s": 2.0, "solve_time_p99_ms": 0.05,
+                           "deadline_misses": 0}
+    a = {"key": "mpc-0000", "attempts": 1, "figures": fig}
+    b = {**a, "attempts": 2, "figures": {**fig, "wall_s": 3.0, "solve_time_p99_ms": 0.09, "deadline_misses": 1}}
+    assert comparable(a) == comparable(b)
+    c = {**a, "figures": {**fig, "energy_n_s": 1.6}}
+    assert comparable(a) != comparable(c)

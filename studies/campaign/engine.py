@@ -74,12 +74,17 @@ def _record(plan: FlightPlan, status: str, *, figures: dict[str, Any] | None = N
             "figures": figures, "log": log, "error": error, "plan": plan.to_dict()}
 
 
+WALL_CLOCK_FIGURES = ("wall_s", "solve_time_p99_ms", "deadline_misses")
+"""Figures measured on the machine's clock, not flown: the flight's wall time, and the solver's own timing of its
+steps (OSQP's ``solve_time``: the MPC's p99 and its steps longer than the control period)."""
+
+
 def comparable(record: Record) -> Record:
     """A record as JSON would give it back (NaN: None), without what may differ between two flights of the same
-    plan (wall time, attempts)."""
+    plan (attempts, :data:`WALL_CLOCK_FIGURES`)."""
     out = {k: v for k, v in record.items() if k != "attempts"}
     if out.get("figures"):
-        out["figures"] = {k: v for k, v in out["figures"].items() if k != "wall_s"}
+        out["figures"] = {k: v for k, v in out["figures"].items() if k not in WALL_CLOCK_FIGURES}
     result: Record = json.loads(json.dumps(_clean(out)))
     return result
 
