@@ -3,10 +3,12 @@
 numpy's and scipy's wheels each bundle an OpenBLAS that starts a thread per core and splits the larger
 products (the MPC's condensed matrices, its Riccati and trim solves) between them. In a campaign that is
 a loss twice over: the pool already runs one flight per core, so those threads only compete with the other
-workers' flights (and spin while they wait), and the split depends on the machine's core count, so the
-same plan flown on a 2-core machine and on a 64-core Ray node differed in the last bits of its figures.
+workers' flights (and spin while they wait), and the split depends on the thread count, so the same plan
+flown with 2 threads and with 1 (``OPENBLAS_NUM_THREADS=1``, or ``OMP_NUM_THREADS=1`` as a Ray worker sets
+it) differs in the last bits of the MPC's arithmetic, which a flight on the edge of control can amplify.
 One thread per flight makes a flight's arithmetic the same wherever it flies (the local pool, Ray, an
-in-process ``--flight`` re-fly) and cheaper (a 250 s MPC flight: the controller's build about 2x faster).
+in-process ``--flight`` re-fly, any core count) and cheaper (the MPC's build about 2x faster on this 2-core
+machine, more under load).
 
 The thread count is set through the libraries' own ``openblas_set_num_threads`` (found among the loaded
 shared objects, as ``threadpoolctl`` does) and put back afterwards; where there is no OpenBLAS (another
