@@ -291,3 +291,42 @@ def test_an_outdoor_flight_flies_on_the_gps_imu_estimate(tmp_path: Path) -> None
     # wandering per axis, 2 m vertical), not lost; outdoor flight quality is the flight-in-wind issue
     err = f["estimate_error"]  # the EKF against the truth: GPS-grade across, the altimeter's in height
     assert 0.3 < err["horizontal_rms_m"] < 4.0 and err["height_rms_m"] < 0.3 and err["yaw_rms_deg"] < 5.0, err
+
+
+def test_a_flight_flies_on_one_blas_thread_and_puts_the_count_back(monkeypatch: pytest.MonkeyPatch) -> None:
+    """One OpenBLAS thread while a flight flies (the same arithmetic on any core count and engine; no threads
+    competing with the pool's other worker), the libraries' own counts afterwards."""
+    import numpy  # noqa: F401 - its OpenBLAS and scipy's are the ones counted
+    import scipy.linalg  # noqa: F401
+
+    from studies.campaign import flight
+    from studies.campaign.blas import blas_threads, one_blas_thread
+
+    before = blas_threads()
+    if not before:
+        pytest.skip("no OpenBLAS loaded (another BLAS): nothing to set")
+    with one_blas_thread():
+        assert blas_threads() == [1] * len(before)
+    assert blas_threads() == before
+    seen: list[list[int]] = []
+
+    def run_one(*_: Any, **__: Any) -> Any:
+        seen.append(blas_threads())
+        raise RuntimeError("stop here")
+
+    monkeypatch.setattr(flight, "_run_one", run_one)
+    with pytest.raises(RuntimeError, match="stop here"):
+        flight.fly(sample_plan(tiny(), "pid", 0))
+    assert seen == [[1] * len(before)] and blas_threads() == before
+
+
+def test_two_records_differing_only_in_the_clock_are_the_same_flight() -> None:
+    """The solver's own timing (the MPC's p99 solve time and its deadline misses) and the wall time are the
+    machine's clock, not the flight: re-flying an MPC flight must still say "identical"."""
+    fig: dict[str, Any] = {"success": False, "energy_n_s": 1.5, "wall_s": 2.0, "solve_time_p99_ms": 0.05,
+                           "deadline_misses": 0}
+    a = {"key": "mpc-0000", "attempts": 1, "figures": fig}
+    b = {**a, "attempts": 2, "figures": {**fig, "wall_s": 3.0, "solve_time_p99_ms": 0.09, "deadline_misses": 1}}
+    assert comparable(a) == comparable(b)
+    c = {**a, "figures": {**fig, "energy_n_s": 1.6}}
+    assert comparable(a) != comparable(c)

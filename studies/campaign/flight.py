@@ -36,6 +36,7 @@ from gcs.foxglove_view import FoxgloveView
 from gcs.recorder import McapRecorder
 from gcs.station import GcsConfig, Station
 from plant_emulator.wind import WindConfig
+from studies.campaign.blas import one_blas_thread
 from studies.campaign.missions import FlightPlan
 from studies.campaign.spec import resolve_airframe
 from studies.harness import HARNESS_OPERATOR, Mismatch, ScenarioResult, _run_one
@@ -190,10 +191,12 @@ def fly(plan: FlightPlan) -> FlownFlight:
         return build_controller(plan.controller, params, plan.settings)
 
     t0 = time.perf_counter()
-    res = _run_one(scenario_of(plan), factory, seed=plan.sensor_seed, estimator=HARNESS_ESTIMATOR[plan.estimator],
-                   plant_params=vehicle.airship, mismatch=mismatch, control_rate_hz=plan.control_rate_hz,
-                   physics_rate_hz=100.0, vicon=None, estimator_config=None, use_imu=False, wind_sensor=False,
-                   controller_name=plan.controller, operator=op, tap=tap, configure=configure)
+    with one_blas_thread():  # the same arithmetic on any machine, no threads competing with the pool's workers
+        res = _run_one(scenario_of(plan), factory, seed=plan.sensor_seed,
+                       estimator=HARNESS_ESTIMATOR[plan.estimator],
+                       plant_params=vehicle.airship, mismatch=mismatch, control_rate_hz=plan.control_rate_hz,
+                       physics_rate_hz=100.0, vicon=None, estimator_config=None, use_imu=False, wind_sensor=False,
+                       controller_name=plan.controller, operator=op, tap=tap, configure=configure)
     return FlownFlight(plan, res, op, messages, time.perf_counter() - t0)
 
 
@@ -338,10 +341,15 @@ def write_mcap(flown: FlownFlight, path: Path, vehicle_id: str = "harness", *, f
 
 def _write_messages(rec: McapRecorder, flown: FlownFlight, vehicle_id: str) -> int:
     n = last = 0
+    keys: dict[str, str] = {}
+    encode = wire.encode
     for topic, msg, stamp in flown.messages:
         decoded = not isinstance(msg, bytes)
-        payload = wire.encode(msg) if decoded else msg
+        payload = encode(msg) if decoded else msg
         last = max(last, stamp)  # log time never goes back (samples are handed over in stamp order)
-        rec.write(wire.key(vehicle_id, topic), payload, last, message=msg if decoded else None)
+        key = keys.get(topic)
+        if key is None:
+            key = keys[topic] = wire.key(vehicle_id, topic)
+        rec.write(key, payload, last, message=msg if decoded else None)
         n += 1
     return n
