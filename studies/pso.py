@@ -22,6 +22,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field, fields, is_dataclass, replace
+from typing import Any
 
 import numba as nb
 import numpy as np
@@ -563,8 +564,9 @@ class PsoIteration:
 class PsoResult:
     """Outcome of :func:`tune_pid`."""
 
-    config: PidConfig
-    """The initial config with the best gains in place."""
+    config: Any
+    """The initial config with the best gains in place (a :class:`PidConfig`; :func:`pso_search`'s ``build``:
+    whatever it makes)."""
     best_cost: float
     initial_cost: float
     best_gains: dict[str, float]
@@ -675,10 +677,12 @@ def tune_pid(scenarios: Sequence[Scenario], pso: PsoConfig | None = None, initia
     return pso_search(score, base[idx], pso, initial, progress)
 
 
-def pso_search(score: Callable[[FloatArray], FloatArray], x_init: FloatArray, pso: PsoConfig, initial: PidConfig,
-               progress: Callable[[PsoIteration], None] | None = None) -> PsoResult:
+def pso_search(score: Callable[[FloatArray], FloatArray], x_init: FloatArray, pso: PsoConfig, initial: Any,
+               progress: Callable[[PsoIteration], None] | None = None,
+               build: Callable[[FloatArray], Any] | None = None) -> PsoResult:
     """The swarm over ``pso.bounds``: ``score`` maps particle positions (n, d) to costs (n); particle 0 starts at
-    ``x_init`` (clipped into the bounds). The result's config is ``initial`` with the best gains."""
+    ``x_init`` (clipped into the bounds). The result's config is ``build(best)`` or, without ``build``, the PID
+    config ``initial`` with the best gains."""
     bounds = pso.bounds
     lo = np.array([b.low for b in bounds])
     hi = np.array([b.high for b in bounds])
@@ -720,8 +724,8 @@ def pso_search(score: Callable[[FloatArray], FloatArray], x_init: FloatArray, ps
         history.append(rec)
         if progress is not None:
             progress(rec)
-    return PsoResult(config_with(initial, bounds, gbest), gbest_cost, initial_cost, gains_dict(gbest), history,
-                     evaluations)
+    best = build(gbest) if build is not None else config_with(initial, bounds, gbest)
+    return PsoResult(best, gbest_cost, initial_cost, gains_dict(gbest), history, evaluations)
 
 
 # ----------------------------------------------------------------------------------------------

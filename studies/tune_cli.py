@@ -24,7 +24,8 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
         description="Particle-swarm optimisation of the PID gains: every particle is scored by a compiled "
         "closed-loop simulation of the PID law with the nonlinear 6-DOF model, motor lag and the ±5 N "
         "saturation (10 Hz control, 100 Hz physics); the whole swarm is simulated in parallel.")
-    p.add_argument("controller", choices=["pid"], help="controller to tune")
+    p.add_argument("controller", choices=["pid", "mpc"], help="controller to tune (mpc: its weights, with --campaign "
+                   "only)")
     p.add_argument("--scenario", default="y_step_2m",
                    help="comma-separated scenario names (default: y_step_2m, the thesis's hover y-step in "
                    "position mode); see --list")
@@ -48,6 +49,9 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
                    help="robust tuning: the cost is a campaign's success, excursion and energy (each particle flies "
                    "--flights flights of SPEC with the real ground station); keep --particles/--iterations small")
     p.add_argument("--flights", type=int, default=4, help="--campaign: flights per particle (default 4)")
+    p.add_argument("--validate", type=int, default=0, metavar="N",
+                   help="--campaign: then fly N held-out flights with the initial and the best settings side by side "
+                   "(does the tuning pay off?) and write OUT.json")
     p.add_argument("--workers", type=int, default=None, help="--campaign: local pool size (default all cores)")
     p.add_argument("--ray", nargs="?", const="local", default=None, metavar="ADDRESS",
                    help="--campaign: fly the particles' flights on Ray (auto, HOST:PORT, or a local Ray)")
@@ -99,6 +103,9 @@ def load_initial(path: Path, params: Any) -> Any:
 def run(args: argparse.Namespace, out: TextIO | None = None) -> int:
     from blimp.config import ConfigError
 
+    if args.controller == "mpc" and getattr(args, "campaign", None) is None:
+        print("blimp tune: mpc is tuned on a campaign only: give --campaign SPEC", file=sys.stderr)  # noqa: T201
+        return 2
     if getattr(args, "campaign", None) is not None:
         from studies.campaign import tune as campaign_tune
         from studies.campaign.spec import SpecError

@@ -7,6 +7,7 @@ on the local pool with 1 and 2 workers and on a local Ray must give identical pe
 from __future__ import annotations
 
 import json
+import math
 import os
 from collections.abc import Iterator
 from dataclasses import replace
@@ -330,3 +331,46 @@ def test_two_records_differing_only_in_the_clock_are_the_same_flight() -> None:
     assert comparable(a) == comparable(b)
     c = {**a, "figures": {**fig, "energy_n_s": 1.6}}
     assert comparable(a) != comparable(c)
+
+
+def test_the_mpc_weights_are_tuned_on_a_campaign_and_validated_on_held_out_flights(tmp_path: Path) -> None:
+    """``blimp tune mpc --campaign``: each particle's weights fly as the MPC's settings table (the flown
+    controller's config carries them), the swarm's best is written as ``[gcs.mpc]`` that the registry reads
+    back, and ``--validate`` flies further flights (not the swarm's) with the initial and the tuned weights."""
+    import tomllib
+
+    from blimp.config import ConfigError
+    from controllers.registry import controller_config
+    from studies.campaign.tune import (
+        MPC_WEIGHTS,
+        _mpc_initial,
+        mpc_settings,
+        mpc_weight_values,
+        tune_mpc_on_campaign,
+        validate_settings,
+    )
+    from studies.pso import PsoConfig
+
+    spec = tiny(controllers=["mpc"])
+    initial = _mpc_initial(spec)
+    names = tuple(b.name for b in MPC_WEIGHTS)
+    x0 = mpc_weight_values(initial, names)
+    assert mpc_settings(initial, names, x0) == {"position_output_weights": list(initial.position_output_weights),
+                                                "move_weights": list(initial.move_weights),
+                                                "state_weights": list(initial.state_weights)}
+    table = mpc_settings(initial, names, x0 * 2.0)
+    cfg = controller_config("mpc", settings=table)
+    assert cfg.position_output_weights[0] == 2.0 * initial.position_output_weights[0]
+    assert cfg.state_weights[3] == 2.0 * initial.state_weights[3] and cfg.move_weights == tuple([2 * x0[3]] * 3)
+    with pytest.raises(ConfigError, match="move_weights"):
+        controller_config("mpc", settings={"move_weights": [1.0, 1.0]})
+    pso = PsoConfig(particles=2, iterations=1, seed=1, bounds=MPC_WEIGHTS[:2])
+    result, flown, _ = tune_mpc_on_campaign(spec, pso, 1, tmp_path / "swarm", workers=1)
+    assert flown == 4 and math.isfinite(result.best_cost) and result.best_cost <= result.initial_cost
+    assert set(result.best_gains) == {"position_horizontal", "position_vertical"}
+    written = tomllib.loads("[gcs.mpc]\n" + "\n".join(f"{k} = {v}" for k, v in result.config.items()))
+    assert controller_config("mpc", settings=written["gcs"]["mpc"]).position_output_weights[2] == pytest.approx(
+        result.best_gains["position_vertical"])
+    val = validate_settings(spec, "mpc", {"initial": None, "tuned": result.config}, 1, 2, tmp_path / "val", workers=1)
+    assert set(val) == {"initial", "tuned"} and all(v["flights"] == 2 and v["targets"] == 2 for v in val.values())
+    assert all(0.0 <= v["wilson95"][0] <= v["wilson95"][1] <= 1.0 for v in val.values())
