@@ -72,6 +72,22 @@ CONNECT_RETRY = {"period_init_ms": 100, "period_max_ms": 500, "period_increase_f
 """How often a session retries a lost connect endpoint (a restarted router): after 0.1 s, then at most 0.5 s apart."""
 
 
+def in_order(callback: Any) -> Any:
+    """``callback`` as a subscriber handler run on zenoh's receiving thread, so that the samples of all the
+    subscribers it is given to reach it in the order they arrived.
+
+    zenoh-python runs a plain callable in a thread of its own per subscriber (``indirect=True``): samples one
+    session published in order on two topics then reach their two callbacks in either order (522 swaps in
+    20000 alternating puts here). The ground station's tick relies on the bridge's order (its vehicle status
+    before the IMU sample that ends the period) and the bridge on the station's (an arm order before that
+    tick's force setpoint); a swap moved the arming by a period at random (issue 15). Only for a callback
+    that just queues the sample: it holds up zenoh's receiving thread while it runs.
+    """
+    import zenoh
+
+    return zenoh.handlers.Callback(callback, indirect=False)
+
+
 def is_replay(attachment: bytes | None) -> bool:
     """True when a sample's attachment marks it as replayed (``replay=1`` among ``;``/``&`` separated items)."""
     if not attachment:

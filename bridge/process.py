@@ -32,7 +32,7 @@ from typing import Any
 
 from blimp import wire
 from blimp.links import Link, open_link, parse_link_url
-from blimp.zenoh_session import open_session
+from blimp.zenoh_session import in_order, open_session
 from bridge.mavlink_bridge import BridgeSettings, MavlinkBridge, Output
 
 log = logging.getLogger(__name__)
@@ -67,9 +67,9 @@ class BridgeProcess:
         self._publishers = {t: session.declare_publisher(wire.key(vehicle_id, t)) for t in TELEMETRY_TOPICS}
         self._subscribers = []
         if link is not None:
-            for topic in COMMAND_TOPICS:
+            for topic in COMMAND_TOPICS:  # an arm order and a force setpoint in the station's order (in_order)
                 self._subscribers.append(session.declare_subscriber(
-                    wire.key(vehicle_id, topic), lambda sample, topic=topic: self._on_sample(topic, sample)))
+                    wire.key(vehicle_id, topic), in_order(lambda sample, topic=topic: self._on_sample(topic, sample))))
         self.zenoh_errors = 0
         self.samples_in = 0
         self.vicon: Any = None

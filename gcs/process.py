@@ -62,7 +62,7 @@ from blimp.wire import (
     VehicleStatus,
     ViconMarkers,
 )
-from blimp.zenoh_session import is_replay, open_session
+from blimp.zenoh_session import in_order, is_replay, open_session
 from gcs.station import GcsConfig, Output, Station, make_station
 
 log = logging.getLogger("gcs")
@@ -171,7 +171,9 @@ class GcsProcess:
         self._session = open_session(o.mode, o.connect, o.listen, o.zenoh_config)
         vid = self.config.vehicle_id
         for topic in INPUTS:
-            self._subscribers.append(self._session.declare_subscriber(wire.key(vid, topic), self.inbox.callback(topic)))
+            # one thread for all topics, in arrival order (blimp.zenoh_session.in_order)
+            self._subscribers.append(self._session.declare_subscriber(wire.key(vid, topic),
+                                                                      in_order(self.inbox.callback(topic))))
 
     def close(self) -> None:
         for s in [*self._subscribers, *self._publishers.values()]:
