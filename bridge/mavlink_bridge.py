@@ -23,11 +23,12 @@ I/O loop, :mod:`bridge.process`, passes ``time.monotonic_ns()`` minus its start)
   HEARTBEAT / SYS_STATUS / BATTERY_STATUS / STATUSTEXT → :class:`~blimp.wire.VehicleStatus`
   every ``status_period_s`` and at once when link, armed, failsafe or the status text change.
   Frames are the vehicle's: body FRD, world NED, SI after the unit conversions of each message.
-* **Commands**: :class:`~blimp.wire.ForceCommand` → the force setpoint of :mod:`blimp.vehicle_link`,
-  only while the link is up; samples marked as replay, ``ok=False``, NaN or out-of-range forces are refused
-  with a counted, logged reason. :class:`~blimp.wire.VehicleCommand` arm / disarm → COMMAND_LONG
-  ``MAV_CMD_COMPONENT_ARM_DISARM`` (disarm is forced, param2 21196, so it stops the motors in the air
-  too), resent every ``command_retry_s`` until a COMMAND_ACK or ``command_attempts`` tries.
+* **Commands**: :class:`~blimp.wire.ForceCommand` → the force setpoint of :mod:`blimp.vehicle_link`
+  (``time_boot_ms``: the vehicle's clock, or the command's own stamp when that is on the vehicle's clock,
+  :data:`COMMAND_ON_VEHICLE_CLOCK_NS`), only while the link is up; samples marked as replay, ``ok=False``,
+  NaN or out-of-range forces are refused with a counted, logged reason. :class:`~blimp.wire.VehicleCommand`
+  arm / disarm → COMMAND_LONG ``MAV_CMD_COMPONENT_ARM_DISARM`` (disarm is forced, param2 21196, so it
+  stops the motors in the air too), resent every ``command_retry_s`` until a COMMAND_ACK or ``command_attempts`` tries.
 * **Signing**: with a key, everything sent is signed and unsigned or wrongly signed frames are rejected
   (counted as ``unsigned`` / ``bad_signature``). Malformed datagrams are counted, never raised.
 * **Ground stations beside it** (``forward_peers``, :mod:`bridge.forwarding`): every frame accepted from the
@@ -72,6 +73,9 @@ HIGHRES_IMU at 100 Hz: the emulator's IMU samples at 100 Hz and sends each new s
 stream rate, whose default (50 Hz) would drop every other one."""
 VEHICLE_TIME_RESET_NS = 2_000_000_000
 """A vehicle time stamp this far behind the latest one means the vehicle rebooted: the clock restarts."""
+COMMAND_ON_VEHICLE_CLOCK_NS = 10_000_000_000
+"""A ForceCommand stamped within this of the vehicle's clock is on it (a ``--clock sim`` station stamps its
+tick in simulated time, which is the vehicle's): its stamp becomes the setpoint's ``time_boot_ms``."""
 REFUSAL_LOG_PERIOD_NS = 5_000_000_000
 """A refusal reason is logged at most once per this period (every one is counted)."""
 DATAGRAM_ERRORS = ("bad_prefix", "bad_crc", "bad_signature", "unsigned", "bad_length", "truncated",
@@ -356,8 +360,13 @@ class MavlinkBridge:
             self._refuse("force", "link_down", "vehicle link is down", now_ns)
         else:
             vclock = self.vehicle_clock_ns(now_ns) or 0
+            # A command stamped on the vehicle's clock (a sim-clock station's tick) keeps its stamp: a lockstep
+            # emulator tells by it a late answer to a period it already ran from the answer to the period it
+            # waits for (plant_emulator.process); the extrapolated clock would make a late one look current.
+            on_clock = cmd.stamp_ns > 0 and abs(cmd.stamp_ns - vclock) <= COMMAND_ON_VEHICLE_CLOCK_NS
+            stamp = cmd.stamp_ns if on_clock else vclock
             try:
-                msg = vl.encode_force_setpoint(self.mav, vclock // 1_000_000, self.vehicle_system,
+                msg = vl.encode_force_setpoint(self.mav, stamp // 1_000_000, self.vehicle_system,
                                                self.settings.target_component, cmd.force_body_n,
                                                self.settings.max_abs_force_n)
             except vl.ForceSetpointError as exc:

@@ -16,12 +16,12 @@ Clocks:
   If the loop falls more than 0.5 s behind, it drops the lag (counted as ``realtime_overruns``).
 * ``lockstep``: at ``t = 0`` and after every control period the emulator has sent all telemetry of
   the period, ending with a LOCAL_POSITION_NED stamped with the period's end (time_boot_ms =
-  k · period), and waits for the next force setpoint addressed to it (armed or not) or
-  ``lockstep_wall_timeout_s`` of wall time; then it holds that command for one control period of
-  physics (after a timeout: for as many periods as fit in the timeout, so a silent GCS sees about
-  real-time pacing and heartbeats). Everything the vehicle sees is stamped in simulated time, so a
-  GCS that answers every period gets identical telemetry run after run, as fast as both sides can
-  compute.
+  k · period), and waits for the next force setpoint addressed to it (armed or not; not a late answer to
+  a period it already ran on a timeout, :meth:`Emulator._new_answer`) or ``lockstep_wall_timeout_s`` of
+  wall time; then it holds that command for one control period of physics (after a timeout: for as
+  many periods as fit in the timeout, so a silent GCS sees about real-time pacing and heartbeats).
+  Everything the vehicle sees is stamped in simulated time, so a GCS that answers every period gets
+  identical telemetry run after run, as fast as both sides can compute.
 """
 
 from __future__ import annotations
@@ -76,6 +76,10 @@ def coalesce(packets: Iterable[bytes], limit: int = LOCKSTEP_DATAGRAM_BYTES) -> 
     if cur:
         out.append(bytes(cur))
     return out
+
+
+UNANSWERED_PERIODS_KEPT = 1000
+"""Lockstep: periods run on a timeout whose late answer is still recognised (20 s at 50 Hz)."""
 
 
 SILENT_TIMEOUTS_BEFORE_REALTIME = 4
@@ -143,6 +147,10 @@ class Emulator:
         self.counters: dict[str, int] = {"lockstep_timeouts": 0, "realtime_overruns": 0, "zenoh_errors": 0}
         self._publish_all = config.zenoh_publish_sensors
         self._next_status = 0.0
+        self._period_ns = round(config.steps_per_control_period * self.sim.dt_s * 1e9)
+        self._setpoints_seen = 0
+        self._unanswered: dict[int, None] = {}
+        """Lockstep: the periods (index k, from k · period) run on a timeout, no setpoint for them seen yet."""
 
     def stop(self) -> None:
         """Ask the loop to end (safe from a signal handler)."""
@@ -205,7 +213,6 @@ class Emulator:
             self._advance(end - self.sim.step_index)
 
     def _run_lockstep(self) -> None:
-        n = self.config.steps_per_control_period
         t_ns = self.sim.t_ns
         self.link.send(self.vehicle.poll(t_ns, exclude=(LOCAL_POSITION_NED_ID,))
                        + self.vehicle.emit(LOCAL_POSITION_NED_ID, t_ns))
@@ -222,21 +229,60 @@ class Emulator:
                 break
             silent = 0 if answered else silent + 1
             for _ in range(periods_on_timeout if silent > SILENT_TIMEOUTS_BEFORE_REALTIME else 1):
-                self._advance(n, period_marker=True)
+                self._run_period(answered)
                 if self._done():
                     break
             self._maybe_status()
 
+    def _run_period(self, answered: bool) -> None:
+        """Lockstep: one control period of physics, noted as run on a timeout unless ``answered``."""
+        if not answered:
+            self._unanswered[round(self.sim.t_ns / self._period_ns)] = None
+            while len(self._unanswered) > UNANSWERED_PERIODS_KEPT:
+                del self._unanswered[next(iter(self._unanswered))]
+        self._advance(self.config.steps_per_control_period, period_marker=True)
+
     def _wait_for_setpoint(self) -> bool:
-        """Serve the link until a force setpoint arrives (True) or the lockstep wall timeout (False)."""
-        before = self.vehicle.setpoint_count
+        """Serve the link until a force setpoint answers (True, :meth:`_new_answer`) or the lockstep wall
+        timeout (False)."""
+        self._new_answer()  # (nothing arrives while a period runs; what came before answered the last wait)
         deadline = self.clock() + self.config.lockstep_wall_timeout_s
-        while self.vehicle.setpoint_count == before and not self._stop:
+        while not self._stop:
+            if self._new_answer():
+                return True
             if self.clock() >= deadline:
                 self.counters["lockstep_timeouts"] += 1
                 return False
             self._service_until(deadline, stop_on_setpoint=True)
         return True
+
+    def _new_answer(self) -> bool:
+        """Lockstep: whether a setpoint that came since the last call starts the next period.
+
+        Not one stamped (``time_boot_ms``, within half a period) at the start of a period this loop ran on a
+        timeout: that is the station's late answer to that period. It is held like any setpoint, but it
+        does not start the next one. Counted, it did (issue 15): the emulator then ran a period ahead of the
+        station for the rest of the run, every command applied a period later, and how many periods it ran
+        ahead was up to the wall clock at start-up (the bridge refuses setpoints until its link is up), so
+        two lockstep runs differed. The bridge stamps a sim-clock station's command with its tick
+        (bridge.mavlink_bridge); an unstamped setpoint (0) and any setpoint without a timeout before it
+        count as before (a station one period behind, its clock on the IMU after VICON stopped, still paces).
+        """
+        v = self.vehicle
+        new = v.setpoint_count - self._setpoints_seen
+        self._setpoints_seen = v.setpoint_count
+        if new <= 0:
+            return False
+        if new > len(v.setpoint_stamps_ms):
+            return True
+        answered = False
+        for ms in list(v.setpoint_stamps_ms)[-new:]:
+            k = round(ms * 1_000_000 / self._period_ns)
+            if ms != 0 and k in self._unanswered:
+                del self._unanswered[k]
+            else:
+                answered = True
+        return answered
 
     def _service_until(self, deadline: float, stop_on_setpoint: bool = False) -> None:
         """Handle datagrams until the wall-clock deadline (or the first setpoint if asked)."""

@@ -46,7 +46,7 @@ import dataclasses
 import logging
 import math
 import struct
-from collections import Counter
+from collections import Counter, deque
 from collections.abc import Callable, Collection, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
@@ -301,6 +301,8 @@ class Vehicle:
         self._force_cmd_n = (0.0, 0.0, 0.0)
         self.setpoint_count = 0
         """Force setpoints addressed to this vehicle that passed the contract (armed or not)."""
+        self.setpoint_stamps_ms: deque[int] = deque(maxlen=256)
+        """The ``time_boot_ms`` of the latest of those, oldest first (the lockstep emulator reads them)."""
 
         self._now_ns = 0
         self._have_plant = False
@@ -520,6 +522,7 @@ class Vehicle:
                              f"{sp.target_component} (we are {self.system_id}/{self.component_id})", logging.INFO)
             return
         self.setpoint_count += 1
+        self.setpoint_stamps_ms.append(sp.time_boot_ms)
         if not self.armed:
             self._count_once("setpoint_disarmed", "ignoring force setpoints while disarmed", logging.INFO)
             return

@@ -332,6 +332,17 @@ def test_force_command_reaches_the_vehicle_in_its_frame() -> None:
     assert sp.time_boot_ms == pytest.approx(r.vehicle_ns // MS, abs=20)  # the vehicle's clock
 
 
+def test_a_force_command_stamped_on_the_vehicle_clock_keeps_its_stamp() -> None:
+    # a sim-clock station stamps its tick in simulated time: a lockstep emulator tells a late answer by it
+    r = armed_rig()
+    tick = r.vehicle_ns - 40 * MS
+    r.sample(wire.ForceCommand(tick, (1.0, 0.0, -2.0), "test", True))
+    r.sample(wire.ForceCommand(10**15, (1.0, 0.0, -2.0), "test", True))  # a wall-clock station's stamp
+    a, b = [m for m in vehicle_msgs(r.to_vehicle) if m.get_type() == "SET_POSITION_TARGET_LOCAL_NED"][-2:]
+    assert a.time_boot_ms == tick // MS
+    assert b.time_boot_ms == pytest.approx(r.vehicle_ns // MS, abs=20)  # the vehicle's clock
+
+
 def test_force_commands_at_10hz_keep_the_vehicle_out_of_failsafe_and_their_loss_shows_as_failsafe() -> None:
     r = armed_rig()
     for _ in range(20):

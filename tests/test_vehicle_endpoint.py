@@ -498,6 +498,35 @@ def test_lockstep_with_a_silent_gcs_keeps_about_real_time_pace() -> None:
     assert 1.5 < wall < 4.0  # (one period per timeout was 10 s here)
 
 
+def test_lockstep_a_late_answer_to_a_period_run_on_a_timeout_does_not_start_the_next_one() -> None:
+    # issue 15: counted, each late answer started the next period early, and the emulator stayed that many
+    # periods ahead of the station (every command applied a period later) for the rest of the run
+    emu = _emulator(clock="lockstep", control_period_s=0.02)
+    try:
+        gcs = Gcs(emu.vehicle)
+        gcs.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1, 21196)
+        emu._run_period(answered=True)  # period 0 (0-20 ms), answered
+        emu._run_period(answered=False)  # period 1 (20-40 ms), run on a timeout
+        assert emu.sim.t_ns == 40 * MS
+        gcs.now_ns = 20 * MS  # the station's answer to period 1, late
+        gcs.setpoint((1.0, 0.0, -2.0))
+        assert not emu._new_answer()
+        assert emu.vehicle.force_command_body_n(emu.sim.t_ns) == pytest.approx((1.0, 0.0, -2.0))  # still held
+        gcs.now_ns = 40 * MS  # its answer to period 2 starts it
+        gcs.setpoint((2.0, 0.0, -2.0))
+        assert emu._new_answer()
+        emu._run_period(answered=True)  # period 2 (40-60 ms)
+        gcs.now_ns = 40 * MS  # a station a period behind (its clock on the IMU once VICON stops) still paces
+        gcs.setpoint()
+        assert emu._new_answer()
+        gcs.now_ns = 0  # and so does an unstamped one
+        gcs.setpoint()
+        assert emu._new_answer()
+        assert not emu._new_answer()  # (each one once)
+    finally:
+        emu.link.close()
+
+
 def test_a_model_parameter_set_over_mavlink_rebuilds_the_plant() -> None:
     emu = _emulator(clock="lockstep")
     try:
