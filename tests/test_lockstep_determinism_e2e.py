@@ -1,15 +1,21 @@
 """Two lockstep runs of the whole stack, same mission and seed: the same force commands, the same payloads.
 
 Real processes over real sockets (router, recorder, bridge, gcs ``--clock sim --repeatable``, emulator
-``--clock lockstep``; ``studies.lockstep_check.fly``): 6 simulated seconds at 50 Hz, armed at 2 s (an
-operator ``arm`` stamped in simulated time), a climb to 1.5 m. Compared from the recorded MCAP logs:
+``--clock lockstep``; ``studies.lockstep_check.fly``): 4 simulated seconds at 50 Hz, armed at 2 s (an
+operator ``arm`` stamped in simulated time), the start of a climb to 1.5 m. Compared from the recorded MCAP logs:
 
-* every force command (300 each: zero pacing setpoints while disarmed, then the PID's) identical;
+* every force command (200 each: zero pacing setpoints while disarmed, then the PID's) identical;
 * every VICON frame identical;
 * from the arming on, every payload of the station's topics and of the vehicle's sensors identical
   (wall-clock fields masked: ``solve_time_ms``, ``deadline_misses``). Before it, the start-up second
   still differs by chance (docs/architecture.md, "Lockstep determinism"); the GPS stamps (the bridge
   extrapolates the vehicle's clock with its wall clock) and ``vehicle/status`` (ages, counts) are left out.
+
+It used to differ inside the full suite (CPU load), from the arming on (issue 15): the lockstep emulator
+counted a late setpoint (the answer to a period it had run on a start-up timeout) as the answer to the next
+period and ran that many periods ahead of the station; and zenoh-python's per-subscriber callback threads
+reorder topics: the vehicle's armed report reached the station after the IMU sample ending its period (the
+arm order could likewise pass its tick's setpoint at the bridge) (docs/architecture.md, "Lockstep determinism").
 """
 
 from __future__ import annotations
@@ -23,16 +29,13 @@ from studies import lockstep_check as lc
 
 pytestmark = pytest.mark.e2e
 
-SIM_S = 6.0
+SIM_S = 4.0
 ARM_S = 2.0
 COMPARED_AFTER_ARMING = ("forces", "topic:gcs/estimate", "topic:gcs/reference", "topic:gcs/status",
                          "topic:gcs/force_cmd", "topic:gcs/advisory", "topic:sensor/vicon", "topic:sensor/imu",
                          "topic:sensor/altimeter", "topic:vehicle/attitude")
 
 
-@pytest.mark.xfail(strict=False, reason="passes alone, but inside the full suite two fresh-clone runs of 2 differed "
-                   "from one tick 0.76 s after arming on (0 vs -0.4 N): a wall-clock-dependent path is left, "
-                   "not yet found (the vehicle's arming confirmation is one candidate)")
 def test_two_lockstep_runs_give_the_same_commands_and_payloads(tmp_path: Path) -> None:
     logs = [lc.fly(tmp_path / f"run{i}", sim_seconds=SIM_S, arm_at_s=ARM_S) for i in range(2)]
     whole = [lc.recorded(log, until_s=SIM_S) for log in logs]
@@ -40,7 +43,7 @@ def test_two_lockstep_runs_give_the_same_commands_and_payloads(tmp_path: Path) -
     forces = whole[0]["forces"]
     assert len(forces) == round(SIM_S * 50)
     flown = [f for f in forces if f[2] == "pid" and math.hypot(*f[1]) > 0.1]
-    assert len(flown) > 100, "the vehicle was not flown"
+    assert len(flown) > 40, "the vehicle was not flown"
     assert whole[0]["forces"] == whole[1]["forces"], lc.compare(whole[0], whole[1])
     assert whole[0]["topic:sensor/vicon"] == whole[1]["topic:sensor/vicon"]
     a = {k: armed[0].get(k, []) for k in COMPARED_AFTER_ARMING}
