@@ -9,12 +9,14 @@ Clocks:
   So a silent VICON ages the estimate by wall time (the watchdog is the pacing itself).
 * ``sim`` (lockstep runs): the station clock is the sensors' simulated time. It follows the VICON
   stamps plus one frame interval (a period's frames are stamped from its start to its end minus one
-  frame, so its last frame completes it), and, one control period behind, the IMU stamps (so that it
-  keeps moving when VICON stops but the vehicle still talks); the loop ticks each time it crosses
-  the next multiple of the control period, which the lockstep emulator waits for (the force
-  command of that period). If no
-  sensor sample arrives for ``sim_watchdog_s`` of wall time, the clock follows the wall clock, so the
-  stale-estimate failsafe still fires. The vehicle status is re-fed every tick while it is younger
+  frame, so its last frame completes it), and the IMU stamps (outdoors, and so that it keeps moving when
+  VICON stops but the vehicle still talks): one control period behind them while VICON is at most a period
+  behind the IMU (the IMU must not tick a period before its frames came), else plus one sample interval
+  (like VICON), so that a tick's stamp is the period it answers (a lockstep emulator tells late answers by
+  it). The loop ticks each time it crosses the next multiple of the control period, which the lockstep
+  emulator waits for (the force command of that period). If no sensor sample arrives for
+  ``sim_watchdog_s`` of wall time, the clock follows the wall clock, so the stale-estimate failsafe still
+  fires. The vehicle status is re-fed every tick while it is younger
   than ``link_timeout_s`` of wall time (the bridge reports at about 2 Hz of wall time, which is many
   simulated seconds when lockstep runs fast). An operator message stamped in simulated time ahead of the
   clock (a stamp below :data:`SIM_STAMP_LIMIT_NS`; an operator's UNIX stamps are far above it) waits
@@ -153,6 +155,8 @@ class GcsProcess:
         self._status_wall = -math.inf
         self.late_ticks = 0
         self._imu_stamp_ns = -1
+        self._vicon_clock_ns = -1
+        """Clock "sim": the latest VICON stamp plus its lead (where VICON has brought the clock)."""
         self._imu_interval_ns = 0
         self._imu_wall = -math.inf
         self._gate_since: float | None = None
@@ -216,13 +220,20 @@ class GcsProcess:
             if sim:
                 if isinstance(msg, ViconMarkers):
                     shift = self._vicon_lead_ns
-                else:  # IMU: the clock outdoors; one period behind when VICON drives it
-                    shift = 0 if self.config.estimator_source == "gps_imu" else -self.period_ns
+                    self._vicon_clock_ns = max(self._vicon_clock_ns, msg.stamp_ns + shift)
+                else:  # IMU (module docstring): one period behind while VICON drives the clock, else one
+                    # sample interval ahead, so the period's last sample completes it; behind (outdoors and once
+                    # VICON stopped, before issue 15), a tick answering the emulator's period k+1 was stamped k,
+                    # a period the emulator may have run on a timeout: taken for a late answer to it, the
+                    # emulator waited out its timeout every period (plant_emulator.process, _new_answer)
                     if msg.stamp_ns > self._imu_stamp_ns:
                         if self._imu_stamp_ns >= 0:
                             self._imu_interval_ns = msg.stamp_ns - self._imu_stamp_ns
                         self._imu_stamp_ns = msg.stamp_ns
                     self._imu_wall = time.monotonic()
+                    drives = (self.config.estimator_source != "gps_imu"
+                              and self._vicon_clock_ns >= msg.stamp_ns - self.period_ns)
+                    shift = -self.period_ns if drives else min(self._imu_interval_ns, self.period_ns)
                 self._advance_clock(msg.stamp_ns + shift)
                 self._last_sensor_wall = time.monotonic()
             rx = msg.stamp_ns if sim else rx_mono_ns

@@ -268,7 +268,8 @@ def test_config_file_and_errors(tmp_path: Path) -> None:
 
 def test_process_sim_clock_ticks_on_vicon_stamps_and_watchdog() -> None:
     """The process loop's lockstep clock, driven without zenoh: ticks when VICON stamps cross each period,
-    IMU stamps move it one period behind, and the wall-clock watchdog takes over when every sensor stops."""
+    IMU stamps move it (one period behind while VICON drives it, a sample ahead once VICON is a period behind),
+    and the wall-clock watchdog takes over when every sensor stops."""
     from blimp import wire
     from gcs.process import GcsProcess, ProcessOptions
 
@@ -290,8 +291,10 @@ def test_process_sim_clock_ticks_on_vicon_stamps_and_watchdog() -> None:
     # each period's last frame (stamped 90 ms into it) completes the period: its tick fires at once
     assert ticks == [1 * T, 2 * T, 3 * T, 4 * T, 5 * T]
     n = station.stats.ticks
-    feed(3, vicon=False, imu=True)  # VICON gone, the vehicle still talks: the clock follows the IMU, one period late
-    assert station.stats.ticks == n + 1 and 6 * T <= proc._now_ns() < 7 * T
+    feed(3, vicon=False, imu=True)  # VICON gone, the vehicle still talks: the clock follows the IMU, at first a
+    # period behind, then a sample ahead (each period's last sample completes it) once VICON is more than a period
+    # behind (a lockstep emulator reads a tick's stamp as the period it answers: plant_emulator.process)
+    assert station.stats.ticks == n + 3 and 8 * T <= proc._now_ns() < 9 * T
     # everything silent: after sim_watchdog_s of wall time the clock follows the wall clock
     proc._last_sensor_wall -= cfg.sim_watchdog_s + 1.0
     proc._sim_step()
