@@ -266,7 +266,7 @@ class Emulator:
         ahead was up to the wall clock at start-up (the bridge refuses setpoints until its link is up), so
         two lockstep runs differed. The bridge stamps a sim-clock station's command with its tick
         (bridge.mavlink_bridge); an unstamped setpoint (0) and any setpoint without a timeout before it
-        count as before (a station one period behind, its clock on the IMU after VICON stopped, still paces).
+        count as before (so a station a period behind still paces it: the sim-clock station once was, on the IMU).
         """
         v = self.vehicle
         new = v.setpoint_count - self._setpoints_seen

@@ -516,7 +516,7 @@ def test_lockstep_a_late_answer_to_a_period_run_on_a_timeout_does_not_start_the_
         gcs.setpoint((2.0, 0.0, -2.0))
         assert emu._new_answer()
         emu._run_period(answered=True)  # period 2 (40-60 ms)
-        gcs.now_ns = 40 * MS  # a station a period behind (its clock on the IMU once VICON stops) still paces
+        gcs.now_ns = 40 * MS  # a station a period behind (answering period 3 with period 2's stamp) still paces
         gcs.setpoint()
         assert emu._new_answer()
         gcs.now_ns = 0  # and so does an unstamped one
