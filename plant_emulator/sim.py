@@ -119,9 +119,13 @@ def _rotation_vector(R: FloatArray) -> FloatArray:
     v = np.array([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]])
     if angle < 1e-9:
         return 0.5 * v
-    if math.pi - angle < 1e-6:  # half a turn: the axis from the symmetric part
-        axis = np.sqrt(np.maximum(np.diag(R) + 1.0, 0.0) / 2.0)
-        return angle * axis
+    if math.pi - angle < 1e-3:  # about half a turn: the axis from the symmetric part (R + I)/2 ≈ a aᵀ
+        B = 0.5 * (R + np.eye(3))
+        i = int(np.argmax(np.diag(B)))
+        axis = B[:, i] / math.sqrt(max(B[i, i], 1e-12))
+        if float(axis @ v) < 0.0:  # the skew part's sign, where there is one
+            axis = -axis
+        return angle * axis / float(np.linalg.norm(axis))
     return angle / (2.0 * math.sin(angle)) * v
 
 
