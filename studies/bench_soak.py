@@ -212,7 +212,7 @@ def run_soak(sim_seconds: float, workdir: Path, wall_limit_s: float | None = Non
                     op.target(LOOP_NED_M[k])
             if now >= next_sample:
                 next_sample = now + 1.0
-                samples.append({"wall_s": now - t_wall0, "sim_s": sim,
+                samples.append({"wall_s": now - t_wall0, "sim_s": sim, "flying": t_start_sim is not None,
                                 "rss_mb": {n: rss_mb(p.pid or 0) for n, p in procs.items()}})
             if progress is not None and now >= next_progress and samples:
                 next_progress = now + progress_period_s
@@ -234,7 +234,10 @@ def run_soak(sim_seconds: float, workdir: Path, wall_limit_s: float | None = Non
             op.close()
         codes = launcher.stop_all()  # emulator, gcs, bridge, recorder, router: the last started first
     assert op is not None
-    warm = samples[len(samples) // 10:]
+    # growth from the flight's samples after their first 10 %: before the first arming a process may still be
+    # starting (a loaded machine once caught the emulator at 1.1 MB, just forked, inside the old first-10 % cut)
+    flying = [s for s in samples if s["flying"]] or samples
+    warm = flying[len(flying) // 10:]
     memory = {}
     for name in procs:
         sim_t = [s["sim_s"] for s in warm]

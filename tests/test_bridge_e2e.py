@@ -136,7 +136,8 @@ def test_telemetry_arm_fly_failsafe_link_loss_and_replay_refusal(processes: Proc
     assert gps.lat_deg == pytest.approx(HOME[0], abs=5e-5) and gps.lon_deg == pytest.approx(HOME[1], abs=5e-5)
     assert gps.alt_m == pytest.approx(HOME[2], abs=10.0)
     alt = window[wire.AltimeterSample][-1][1]
-    assert (alt.min_distance_m, alt.max_distance_m) == (0.2, 7.0) and math.isnan(alt.distance_m)  # on the ground
+    # on the ground: "too close" (DISTANCE_SENSOR min - 1 cm, valid), not "no reading"
+    assert (alt.min_distance_m, alt.max_distance_m) == (0.2, 7.0) and alt.distance_m == pytest.approx(0.19)
     # VICON (the emulator's) and the IMU (via the bridge) share one time base: the vehicle's simulated time
     vicon = window[wire.ViconMarkers][-1][1]
     assert abs(vicon.stamp_ns - imus[-1].stamp_ns) < 300_000_000

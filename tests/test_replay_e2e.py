@@ -117,7 +117,15 @@ def test_record_info_and_replay_byte_for_byte(processes: Processes, tmp_path: Pa
                                  name="replay")
         assert replay.wait(timeout=30) == 0, processes.log_text(replay)
         # a deadline, not a sleep: 5 s timed out twice inside the full suite (alone it takes well under 1 s)
-        wait_for(lambda: len(received) >= len(recorded), 30.0, f"{len(recorded)} replayed samples")
+        try:
+            wait_for(lambda: len(received) >= len(recorded), 30.0, f"{len(recorded)} replayed samples")
+        except AssertionError:  # which ones are missing: the tail (lost at the replay's close) or scattered
+            with lock:
+                seen = {(k, d) for k, d, _ in received}
+            missing = [i for i, (k, d, _) in enumerate(recorded) if (k, d) not in seen]
+            raise AssertionError(f"{len(received)} of {len(recorded)} replayed samples arrived in 30 s; missing "
+                                 f"indices {missing[:10]}...{missing[-5:]} ({len(missing)}); replay log: "
+                                 f"{processes.log_text(replay)[-1500:]}") from None
         sub.undeclare()
         with lock:
             got = list(received)

@@ -56,7 +56,10 @@ def _hover(op: Operator, timeout_s: float = 60.0, radius_m: float = 0.4) -> floa
     op.arm_until_armed(25.0)
     op.targets(HOVER)
     while op.distance_to(HOVER) >= radius_m:
-        assert time.monotonic() - t0 < timeout_s, (op.distance_to(HOVER), op.states[-4:])
+        if time.monotonic() - t0 >= timeout_s:  # say what the station and the vehicle were doing
+            st, vs = op.get(wire.SupervisorStatus), op.get(wire.VehicleStatus)
+            raise AssertionError(f"not at the hover after {timeout_s:.0f} s: {op.distance_to(HOVER):.2f} m away at "
+                                 f"{op.position()}; states {op.states[-4:]}; supervisor {st}; vehicle {vs}")
         if op.state() in ("failsafe", "disarmed"):
             REARMS.append(op.get(wire.SupervisorStatus).reason)
             op.arm_until_armed(25.0)

@@ -5,6 +5,7 @@ from __future__ import annotations
 import time
 
 import pytest
+import zenoh
 
 from blimp.zenoh_session import in_order, open_session
 from stack.launcher import free_port
@@ -24,7 +25,9 @@ def test_in_order_hands_two_subscribers_their_samples_in_arrival_order() -> None
     try:
         subs = [sub.declare_subscriber(f"order/{k}", in_order(lambda s: got.append(int(s.payload.to_bytes()))))
                 for k in "ab"]
-        pubs = [pub.declare_publisher(f"order/{k}") for k in "ab"]
+        # blocking congestion control: under load (the full suite) the default drops samples (3241 of 4000
+        # arrived once), and this test is about their order, not about a burst the network may shed
+        pubs = [pub.declare_publisher(f"order/{k}", congestion_control=zenoh.CongestionControl.BLOCK) for k in "ab"]
         time.sleep(0.5)  # the subscriptions reach the router
         n = 4000
         for i in range(n):
