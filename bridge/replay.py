@@ -41,6 +41,8 @@ from blimp.flightlog import (
 from blimp.zenoh_session import REPLAY_ATTACHMENT, open_session
 
 log = logging.getLogger(__name__)
+DRAIN_S = 0.5
+"""After the last put, wait this long before closing the session (zenoh has no flush), s."""
 
 LogReadError = FlightLogError
 """The log cannot be replayed (missing, not MCAP, truncated, damaged, foreign); the text says what to do."""
@@ -162,6 +164,9 @@ def run_replay(path: str | Path, *, speed: float = 1.0, mode: str = "peer", conn
             if wake > now:
                 stop.wait(min(wake - now, 0.5))
     finally:
+        if sent:  # let zenoh's queues drain: a close right after the last put dropped the tail of a fast replay
+            # (229 of 762 samples inside the full test suite: the last ones, all of them)
+            time.sleep(DRAIN_S)
         session.close()
         for s, h in old_handlers.items():
             signal.signal(s, h)

@@ -10,12 +10,13 @@ longitude to NED with it and sends the target.
 
 The station arrives on its estimate (0.3 m); the truth is then off by the GPS's wandering error (1.5 m per
 axis, the EKF's 1.9 m RMS in the outdoor campaign), so the success radius is 4 m (about 2σ). Seed 5, SMC with the
-PID as fallback, real time: 22-27 s of flight from arming to arrival, 32-37 s of wall time; the truth 2.5-2.8 m
-from the target at arrival and 3.3-3.6 m 3 s later (four runs at load 4-6: the margin is the GPS draw's). With
-the PID the height loop sagged to 0.6 m on the GPS-grade estimate in seed 4 and a geofence-floor breach made one
-run fail. The flight-quality claims outdoors are campaigns (docs/campaigns.md), not this flight. In lockstep the
-station's GPS estimate went stale at 191 s of simulated time and the supervisor failed safe: not yet
-understood, so this flight runs in real time.
+PID as fallback, target 3 m up, real time, two runs beside a busy loop: 38-62 s from arming to arrival, 45-68 s
+of wall time; the truth 1.1-1.5 m from the target at arrival and 1.6-1.8 m 3 s later. At 1.5 m up four runs
+passed and one failed: a GPS-grade height 1 m off (the hull pitched beyond the altimeter's 30°) breached the
+geofence's floor, and the return point (on the floor) landed the hull and replaced the target. With the PID
+the height loop sagged to 0.6 m on the GPS-grade estimate in seed 4. The flight-quality claims outdoors are
+campaigns (docs/campaigns.md), not this flight. In lockstep the station's GPS estimate went stale at 191 s of
+simulated time and the supervisor failed safe: not yet understood, so this flight runs in real time.
 """
 
 from __future__ import annotations
@@ -42,6 +43,8 @@ pytestmark = [pytest.mark.e2e]
 log = logging.getLogger(__name__)
 VID = "outdoor"
 HOME = (-33.8567844, 151.2152967, 12.0)  # the vehicle's home (the emulator's): the Sydney Opera House forecourt
+ALT_M = 3.0
+"""The target's height above home, m."""
 GPS_SUCCESS_RADIUS_M = 4.0
 """Arrival outdoors: the GPS's 1 m white and 1.5 m wandering error per axis make 0.3 m meaningless."""
 
@@ -117,10 +120,13 @@ def test_outdoors_on_gps_a_latitude_longitude_target_is_reached(processes: Proce
         assert (home.lat_deg, home.lon_deg, home.alt_m) == pytest.approx(HOME, abs=1e-6)
         assert isinstance(operator.get(wire.HomePosition), wire.HomePosition)
 
-        # the operator's target, given as latitude and longitude, 1.5 m up: 8 m north of home (along the hull,
+        # the operator's target, given as latitude and longitude, 3 m up (outdoors no one flies on GPS a metre
+        # over the field: one run's GPS-grade height, 1 m off while the hull pitched beyond the altimeter's 30°,
+        # breached the geofence's floor, and the return landed it; the outdoor campaign flies 3-12 m): 8 m north
+        # of home (along the hull,
         # twice the success radius away)
         target_lat, target_lon, _ = ned_to_geodetic(8.0, 0.0, 0.0, *HOME)
-        n, e, d = geodetic_to_ned(target_lat, target_lon, home.alt_m + 1.5, home.lat_deg, home.lon_deg, home.alt_m)
+        n, e, d = geodetic_to_ned(target_lat, target_lon, home.alt_m + ALT_M, home.lat_deg, home.lon_deg, home.alt_m)
         def asked(action: str, done: Callable[[wire.SupervisorStatus], bool]) -> bool:
             st = operator.get(wire.SupervisorStatus)
             if st is not None and done(st):
@@ -142,7 +148,7 @@ def test_outdoors_on_gps_a_latitude_longitude_target_is_reached(processes: Proce
             if truth.latest is None:
                 return math.inf
             lat, lon, alt = truth.latest
-            tn, te, td = geodetic_to_ned(lat, lon, alt, target_lat, target_lon, HOME[2] + 1.5)
+            tn, te, td = geodetic_to_ned(lat, lon, alt, target_lat, target_lon, HOME[2] + ALT_M)
             return math.hypot(tn, te, td)
 
         # the station arrives on its estimate (its 0.3 m arrival radius); the truth must then be within the
