@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from typing import Any
 
 import numpy as np
 import pytest
@@ -236,7 +237,8 @@ def test_out_of_order_duplicate_and_malformed_frames_are_rejected_and_counted() 
     assert e is not None and est.stats.updates_two_markers == two + 1 and est.stats.updates_full == full
     assert est.stats.markers_rigid_outliers == 0 and est.stats.rejected_malformed == 2
     # not three numbers a marker: malformed
-    short = dataclasses.replace(f, stamp_ns=80_000_000, positions_ned_m=((0.0, 0.0), *f.positions_ned_m[1:]))
+    two_numbers: Any = (0.0, 0.0)  # deliberately not a Vec3
+    short = dataclasses.replace(f, stamp_ns=80_000_000, positions_ned_m=(two_numbers, *f.positions_ned_m[1:]))
     assert est.update(short) is None and est.stats.rejected_malformed == 3
 
 
