@@ -112,7 +112,7 @@ def run_once(cache_dir: Path | None, workdir: Path, controller: str, timeout_s: 
         env = {"NUMBA_CACHE_DIR": str(cache_dir), "BLIMP_CACHE_DIR": str(cache_dir / "blimp-figures")}
     port = free_port("tcp")
     log_dir = workdir / "demo"
-    launcher = Launcher(workdir, env=env, stop_grace_s=30.0)
+    launcher = Launcher(workdir, env=env, stop_grace_s=60.0)  # the demo stops six processes in turn
     watch = DemoWatch()
     page_s = armed_s = hover_s = math.nan
     rss: dict[str, float] = {}
@@ -140,10 +140,15 @@ def run_once(cache_dir: Path | None, workdir: Path, controller: str, timeout_s: 
                 break
             time.sleep(0.05)
     finally:
+        t_stop = time.monotonic()
         codes = launcher.stop_all()
+        stop_s = time.monotonic() - t_stop
+    if codes.get("demo") != 0 and not failure:  # a demo killed at the end of its grace: say what it was doing
+        failure = (f"the demo did not exit cleanly ({codes.get('demo')}) {stop_s:.1f} s after SIGTERM:\n"
+                   f"{demo.tail(3000)}")
     return {"cold": cold, "controller": controller, "compile_notice": watch.compile_notice,
             "process_ready_s": watch.ready_s, "page_served_s": page_s, "armed_s": armed_s, "hover_s": hover_s,
-            "rss_at_hover_mb": rss, "demo_exit_code": codes.get("demo"), "failure": failure,
+            "rss_at_hover_mb": rss, "demo_exit_code": codes.get("demo"), "demo_stop_s": stop_s, "failure": failure,
             "load_average_before": list(load_before), "load_average_after": list(os.getloadavg())}
 
 

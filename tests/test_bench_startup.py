@@ -61,7 +61,7 @@ def test_a_warm_start_serves_the_page_and_hovers(tmp_path: Path) -> None:
     assert res.returncode == 0, res.stdout[-3000:] + res.stderr[-3000:]
     r = json.loads(out.read_text())
     (run,) = r["runs"]
-    assert not run["failure"] and run["demo_exit_code"] == 0
+    assert not run["failure"] and run["demo_exit_code"] == 0, run["failure"]
     assert 0 < run["page_served_s"] < run["hover_s"] and run["armed_s"] < run["hover_s"]
     assert {"router", "emulator", "bridge", "gcs", "web"} <= set(run["process_ready_s"])
     assert run["rss_at_hover_mb"]["gcs"] > 0  # speed is not asserted: the machine is shared
