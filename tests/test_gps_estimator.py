@@ -19,6 +19,18 @@ HOME = (47.397742, 8.545594, 488.0)
 """The emulator's home (plant_emulator.sensors.HomeConfig), pinned as the NED origin."""
 
 
+def _feed(est: GpsImuEstimator, m: object) -> None:
+    """One emulator message to the estimator's update for its sensor (VICON and the rest: ignored)."""
+    if isinstance(m, ImuSample):
+        est.update_imu(m)
+    elif isinstance(m, GpsFix):
+        est.update_gps(m)
+    elif isinstance(m, AltimeterSample):
+        est.update_altimeter(m)
+    elif isinstance(m, MagnetometerSample):
+        est.update_magnetometer(m)
+
+
 def test_tracks_a_flight_from_gps_imu_and_altimeter() -> None:
     sim = PlantSimulator(PlantConfig(seed=5))
     pid = build_controller("pid")
@@ -122,14 +134,7 @@ def _fly_heading(yaw_deg: float, config: GpsImuConfig, seconds: float = 40.0, se
     errs = []
     for k in range(round(seconds * 10)):
         for m in sim.advance(force, 10).messages:
-            if isinstance(m, ImuSample):
-                est.update_imu(m)
-            elif isinstance(m, GpsFix):
-                est.update_gps(m)
-            elif isinstance(m, AltimeterSample):
-                est.update_altimeter(m)
-            elif isinstance(m, MagnetometerSample):
-                est.update_magnetometer(m)
+            _feed(est, m)
         t_s = (k + 1) * 0.1
         x = sim.state
         if t_s > 2.0:
@@ -188,14 +193,7 @@ def test_on_the_ground_the_estimate_stays_on_the_ground_and_the_biases_are_learn
     ground, tilt = [], []
     for k in range(450):  # 15 s on the ground, then 30 s up to 2 m
         for m in sim.advance(force, 10).messages:
-            if isinstance(m, ImuSample):
-                est.update_imu(m)
-            elif isinstance(m, GpsFix):
-                est.update_gps(m)
-            elif isinstance(m, AltimeterSample):
-                est.update_altimeter(m)
-            elif isinstance(m, MagnetometerSample):
-                est.update_magnetometer(m)
+            _feed(est, m)
         t_s, x = (k + 1) * 0.1, sim.state
         if t_s > 15.0:
             force = pid.step(estimate_from_state(x), position_reference(0.0, 0.0, 2.0, yaw_rad=math.radians(40.0)),
@@ -228,16 +226,9 @@ def test_a_lost_attitude_is_re_levelled_and_persistently_refused_fixes_reset_the
     for k in range(400):  # 40 s at rest on the ground
         t_s = (k + 1) * 0.1
         for m in sim.advance(np.zeros(3), 10).messages:
-            if isinstance(m, ImuSample):
-                est.update_imu(m)
-            elif isinstance(m, GpsFix):
-                if m.valid_at_ns * 1e-9 >= 25.0:  # from 25 s every fix is 40 m north of the last
-                    m = dataclasses.replace(m, lat_deg=m.lat_deg + shift)
-                est.update_gps(m)
-            elif isinstance(m, AltimeterSample):
-                est.update_altimeter(m)
-            elif isinstance(m, MagnetometerSample):
-                est.update_magnetometer(m)
+            if isinstance(m, GpsFix) and m.valid_at_ns * 1e-9 >= 25.0:  # from 25 s every fix 40 m north of the last
+                m = dataclasses.replace(m, lat_deg=m.lat_deg + shift)
+            _feed(est, m)
         if abs(t_s - 10.0) < 1e-9:  # the jolt: the filter's attitude rolled 150° away from the truth
             est.R = est.R @ np.array([[1.0, 0.0, 0.0], [0.0, math.cos(2.618), -math.sin(2.618)],
                                       [0.0, math.sin(2.618), math.cos(2.618)]])
