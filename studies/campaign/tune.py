@@ -23,6 +23,7 @@ import sys
 import tempfile
 import time
 import tomllib
+from collections.abc import Callable
 from dataclasses import replace
 from pathlib import Path
 from typing import Any
@@ -111,6 +112,15 @@ def _plans(spec: CampaignSpec, flights: int, settings: list[dict[str, Any]], tag
              for i in range(first, first + flights)] for j, st in enumerate(settings)]
 
 
+def _fly_groups(spec: CampaignSpec, groups: list[list[FlightPlan]], out_dir: Path, workers: int | None,
+                ray: str | None) -> tuple[list[list[Record]], int]:
+    """Fly every group's plans as one batch on the engine; each group's records, and the flights flown."""
+    res = run_campaign(spec, out_dir, workers=workers, use_ray=ray is not None, ray_address=ray,
+                       plans=[p for g in groups for p in g], progress=_Quiet(0))
+    by_key = {r["key"]: r for r in res.records}
+    return [[by_key[p.key] for p in g] for g in groups], res.flown
+
+
 def tune_mpc_on_campaign(spec: CampaignSpec, pso: PsoConfig, flights: int, out_dir: Path, *,
                          workers: int | None = None, ray: str | None = None, progress: Any = None,
                          ) -> tuple[Any, int, Any]:
@@ -124,11 +134,9 @@ def tune_mpc_on_campaign(spec: CampaignSpec, pso: PsoConfig, flights: int, out_d
     def score(P: FloatArray) -> FloatArray:
         groups = _plans(spec, flights, [mpc_settings(initial, names, p) for p in P], f"i{calls[0]}", "mpc")
         calls[0] += 1
-        res = run_campaign(spec, out_dir, workers=workers, use_ray=ray is not None, ray_address=ray,
-                           plans=[p for g in groups for p in g], progress=_Quiet(0))
-        flown[0] += res.flown
-        by_key = {r["key"]: r for r in res.records}
-        return np.array([campaign_cost([by_key[p.key] for p in g]) for g in groups])
+        records, n = _fly_groups(spec, groups, out_dir, workers, ray)
+        flown[0] += n
+        return np.array([campaign_cost(r) for r in records])
 
     x0 = mpc_weight_values(initial, names)
     result = pso_search(score, x0, pso, initial, progress, build=lambda v: mpc_settings(initial, names, v))
@@ -144,12 +152,9 @@ def validate_settings(spec: CampaignSpec, controller: str, candidates: dict[str,
 
     names = list(candidates)
     groups = _plans(spec, flights, [candidates[n] or {} for n in names], "v", controller, first)
-    res = run_campaign(spec, out_dir, workers=workers, use_ray=ray is not None, ray_address=ray,
-                       plans=[p for g in groups for p in g], progress=_Quiet(0))
-    by_key = {r["key"]: r for r in res.records}
+    records, _ = _fly_groups(spec, groups, out_dir, workers, ray)
     out = {}
-    for name, g in zip(names, groups, strict=True):
-        recs = [by_key[p.key] for p in g]
+    for name, recs in zip(names, records, strict=True):
         ok = sum(bool(r["success"]) for r in recs)
         figs = [r["figures"] for r in recs if r.get("figures")]
         out[name] = {"successes": ok, "flights": len(recs), "wilson95": wilson(ok, len(recs)),
@@ -172,11 +177,9 @@ def tune_on_campaign(spec: CampaignSpec, pso: PsoConfig, flights: int, out_dir: 
         configs = [config_with(initial, bounds, p) for p in P]
         groups = _plans(spec, flights, [settings_of(c) for c in configs], f"i{calls[0]}")
         calls[0] += 1
-        res = run_campaign(spec, out_dir, workers=workers, use_ray=ray is not None, ray_address=ray,
-                           plans=[p for g in groups for p in g], progress=_Quiet(0))
-        flown[0] += res.flown
-        by_key = {r["key"]: r for r in res.records}
-        return np.array([campaign_cost([by_key[p.key] for p in g]) for g in groups])
+        records, n = _fly_groups(spec, groups, out_dir, workers, ray)
+        flown[0] += n
+        return np.array([campaign_cost(r) for r in records])
 
     x0 = np.array([gain_value(initial, b.name) for b in bounds])
     return pso_search(score, x0, pso, initial, progress), flown[0]
@@ -192,6 +195,19 @@ class _Quiet(Progress):
 def _say(text: str) -> None:
     sys.stdout.write(text + "\n")
     sys.stdout.flush()
+
+
+def _announce(what: str, spec: CampaignSpec, pso: PsoConfig, flights: int) -> Callable[[PsoIteration], None]:
+    """Say what the swarm will fly; return its per-iteration line (best and mean cost, gains, ETA)."""
+    _say(f"tuning {len(pso.bounds)} {what} on campaign {spec.name}: {pso.particles} particles × {pso.iterations} "
+         f"iterations × {flights} flights each ({pso.particles * (pso.iterations + 1) * flights} flights)")
+    eta = ProgressLine(pso.iterations)
+
+    def progress(rec: PsoIteration) -> None:
+        gains = ", ".join(f"{k}={v:.3g}" for k, v in rec.best_gains.items())
+        _say(f"iter {rec.iteration}/{pso.iterations}  best cost {rec.best_cost:.3f}  mean {rec.mean_cost:.3f}  {gains}"
+             f"  ({eta.timing(rec.iteration)})")
+    return progress
 
 
 def _toml_table(table: str, settings: dict[str, Any], header: list[str]) -> str:
@@ -225,14 +241,7 @@ def run_mpc(args: argparse.Namespace, spec: CampaignSpec) -> int:
             raise ValueError(f"--gains: bounds of {b.name} must satisfy 0 <= low < high, got {b.low}, {b.high}")
     pso = PsoConfig(particles=args.particles, iterations=args.iterations, seed=args.seed, bounds=bounds)
     flights = args.flights
-    _say(f"tuning {len(bounds)} MPC weights on campaign {spec.name}: {pso.particles} particles × {pso.iterations} "
-         f"iterations × {flights} flights each ({pso.particles * (pso.iterations + 1) * flights} flights)")
-    eta = ProgressLine(pso.iterations)
-
-    def progress(rec: PsoIteration) -> None:
-        gains = ", ".join(f"{k}={v:.3g}" for k, v in rec.best_gains.items())
-        _say(f"iter {rec.iteration}/{pso.iterations}  best cost {rec.best_cost:.3f}  mean {rec.mean_cost:.3f}  {gains}"
-             f"  ({eta.timing(rec.iteration)})")
+    progress = _announce("MPC weights", spec, pso, flights)
 
     t0 = time.perf_counter()
     with tempfile.TemporaryDirectory(prefix="tune-campaign-") as tmp:
@@ -274,15 +283,7 @@ def run(args: argparse.Namespace) -> int:
     pso = PsoConfig(particles=args.particles, iterations=args.iterations, seed=args.seed, bounds=bounds)
     pso.validate()
     flights = args.flights
-    _say(f"tuning {len(bounds)} PID gains on campaign {spec.name}: {pso.particles} particles × {pso.iterations} "
-         f"iterations × {flights} flights each ({pso.particles * (pso.iterations + 1) * flights} flights)")
-
-    eta = ProgressLine(pso.iterations)
-
-    def progress(rec: PsoIteration) -> None:
-        gains = ", ".join(f"{k}={v:.3g}" for k, v in rec.best_gains.items())
-        _say(f"iter {rec.iteration}/{pso.iterations}  best cost {rec.best_cost:.3f}  mean {rec.mean_cost:.3f}  {gains}"
-             f"  ({eta.timing(rec.iteration)})")
+    progress = _announce("PID gains", spec, pso, flights)
 
     t0 = time.perf_counter()
     with tempfile.TemporaryDirectory(prefix="tune-campaign-") as tmp:
