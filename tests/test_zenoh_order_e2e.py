@@ -2,10 +2,9 @@
 
 from __future__ import annotations
 
-import time
-
 import pytest
 import zenoh
+from conftest import wait_for
 
 from blimp.zenoh_session import in_order, open_session
 from stack.launcher import free_port
@@ -28,13 +27,11 @@ def test_in_order_hands_two_subscribers_their_samples_in_arrival_order() -> None
         # blocking congestion control: under load (the full suite) the default drops samples (3241 of 4000
         # arrived once), and this test is about their order, not about a burst the network may shed
         pubs = [pub.declare_publisher(f"order/{k}", congestion_control=zenoh.CongestionControl.BLOCK) for k in "ab"]
-        time.sleep(0.5)  # the subscriptions reach the router
+        wait_for(lambda: all(p.matching_status.matching for p in pubs), 10.0, "both subscriptions at the router")
         n = 4000
         for i in range(n):
             pubs[i % 2].put(str(i))
-        deadline = time.monotonic() + 10.0
-        while len(got) < n and time.monotonic() < deadline:
-            time.sleep(0.05)
+        wait_for(lambda: len(got) >= n, 10.0, f"{n} samples", poll_s=0.05)
         assert got == list(range(n))
         for s in subs:
             s.undeclare()
