@@ -212,7 +212,7 @@ class SmcConfig:
                        zeta_heading_1_s=1.0, lambda_heading_1_s=0.4,
                        roll_damping_n_s_rad=10.0, pitch_damping_n_s_rad=5.0, wind_filter_s=3.0,
                        rate_filter_s=0.1, steering=replace(_PID_STEERING_NOSE_FIRST, into_wind_min_m_s=0.6,
-                                                           wind_before_track=True))
+                                                           wind_before_track=True, max_heading_error_deg=30.0))
 
     @staticmethod
     def thesis_wind() -> SmcConfig:
@@ -315,6 +315,9 @@ class SmcController:
         self._steer_out = np.zeros(6)
         self._pending: FloatArray | None = None
         self._offset = np.zeros(3)
+        self._last_output: FloatArray | None = None
+        """The last force sent and its heading mode: a bumpless offset is re-based when the mode changes."""
+        self._last_hmode = -1
         self._zero3 = np.zeros(3)
         self._designs: OrderedDict[tuple[float, ...], _Design | str] = OrderedDict()
         self._integral = np.zeros(3)
@@ -330,6 +333,8 @@ class SmcController:
         self._steer_state[:] = (-1.0, 0.0)
         self._offset[:] = 0.0
         self._pending = None
+        self._last_output = None
+        self._last_hmode = -1
         self._integral[:] = 0.0
         self._integral_mode = -1
         self._wind_lp = None
@@ -422,6 +427,13 @@ class SmcController:
         if tau_out > 0.0 and self._law_lp is not None:
             law = self._law_lp + dt_s / (tau_out + dt_s) * (law - self._law_lp)
         offset = self._pending - law if self._pending is not None else self._offset
+        if (self._pending is None and self._last_output is not None and hmode != self._last_hmode
+                and np.any(np.abs(offset) > 1e-3)):
+            # the heading mode changed while a reset's offset still decays: that offset was taken against
+            # the other mode's law (tens of newtons apart when one mixes heading and lateral surfaces, e.g.
+            # the arming heading hold, then the operator's first target a step later); re-base it on this
+            # law so the output stays continuous instead of saturating for the rest of the window
+            offset = self._last_output - law
         want = law + offset
         saturated = bool(np.any(np.abs(want) > self._limit))
         if saturated:
@@ -437,6 +449,8 @@ class SmcController:
         if not np.all(np.isfinite(force)):
             return invalid("smc: non-finite output")
         self._pending = None
+        self._last_output = force.copy()
+        self._last_hmode = hmode
         self._law_lp = law.copy()
         self._offset = offset * math.exp(-dt_s / self.config.bumpless_time_s)
         self._steer_state = steer_state
@@ -499,9 +513,10 @@ class SmcController:
         a[2] = -acc0[2] + lam * r_z
         G[2] = -acc_b[2]
         # heading surface
-        e_psi = float(wrap_pi(yaw - yaw_d))
+        # bounded like the LQR surface's (steering.max_heading_error_deg): a large turn goes at a bounded rate
+        e_psi, r_psi = _bounded(float(wrap_pi(yaw - yaw_d)), yaw_rate, float(self._steer_vec[S_MAX_HEAD_ERR]))
         s_psi = yaw_rate + cfg.lambda_heading_1_s * e_psi
-        a_psi = yaw_acc0 + cfg.lambda_heading_1_s * yaw_rate
+        a_psi = yaw_acc0 + cfg.lambda_heading_1_s * r_psi
         if mode == MODE_SPEED:
             s[0] = cfg.c_speed * (x[0] - ref[0])
             a[0] = cfg.c_speed * f0[0]

@@ -8,7 +8,10 @@ reference approaches the target as ``1 - exp(-t/tau)`` (``tau_horizontal_s`` for
 arrives without overshoot. Far from the target that would ask for a large speed, so the reference's
 speed is limited (``max_speed_m_s`` horizontally, ``max_climb_rate_m_s`` vertically): far away the
 reference moves along the straight line at the limit, near the target it is exponential. The
-reference carries its own rate of change as the velocity feed-forward.
+reference's rate changes by at most ``max_accel_m_s2`` (so it starts from rest instead of stepping to the
+speed limit when a target becomes active), and the reference carries that rate as the velocity
+feed-forward. While the hull rests on the floor the station pins the reference's north/east over it
+(:meth:`Guidance.pin_horizontal`): it lifts off straight up.
 
 Arrival: the *measured* position within ``arrival_radius_m`` of the active target for ``dwell_s``
 → the next target becomes active. After the last one guidance keeps station on it. Takeoff is the
@@ -52,6 +55,13 @@ class GuidanceConfig:
     """Horizontal speed limit of the reference, m/s (inf: pure exponential)."""
     max_climb_rate_m_s: float = 0.4
     """Vertical speed limit of the reference, m/s (inf: pure exponential)."""
+    max_accel_m_s2: float = 0.15
+    """Acceleration limit of the reference, horizontally and vertically, m/s² (inf: none). Without it the
+    demand program's rate jumps from rest to the speed limit when a target becomes active, and every
+    controller answers that step with saturated forces that swing the hull's roll pendulum (the tail hangs
+    0.56 m below the centre of volume). 0.15 exceeds the program's own deceleration near a target
+    (``max_speed_m_s / tau_horizontal_s``, ``max_climb_rate_m_s / tau_vertical_s``), so only starts and turns
+    are shaped, and the arrival stays without overshoot."""
     arrival_radius_m: float = 0.3
     """A target is reached when the measured position is this close to it, m..."""
     dwell_s: float = 1.0
@@ -68,7 +78,7 @@ class GuidanceConfig:
         for name in ("tau_horizontal_s", "tau_vertical_s", "arrival_radius_m"):
             v = getattr(self, name)
             require(math.isfinite(v) and v > 0, f"{name} must be finite and > 0, got {v}")
-        for name in ("max_speed_m_s", "max_climb_rate_m_s"):
+        for name in ("max_speed_m_s", "max_climb_rate_m_s", "max_accel_m_s2"):
             v = getattr(self, name)
             require(v > 0, f"{name} must be > 0 (inf: no limit), got {v}")
         require(math.isfinite(self.dwell_s) and self.dwell_s >= 0, f"dwell_s must be >= 0, got {self.dwell_s}")
@@ -234,6 +244,18 @@ class Guidance:
             self._activated_ns = stamp_ns
             self._inside_since_ns = None
 
+    def pin_horizontal(self, position_ned_m: Vec3 | FloatArray) -> None:
+        """Keep the reference's north/east on the vehicle's while it rests on the floor and cannot follow: it
+        lifts off straight up, and the transit starts from where it is once airborne (from rest, within the
+        acceleration limit), not from wherever the reference ran to meanwhile. Targets, their activation
+        times and the climb are unchanged."""
+        if self._ref is None or self._program is not None:
+            return
+        p = np.asarray(position_ned_m, dtype=float).reshape(3)
+        if np.all(np.isfinite(p[0:2])):
+            self._ref[0:2] = p[0:2]
+            self._ref_vel[0:2] = 0.0
+
     def step(self, stamp_ns: int, position_ned_m: Vec3 | FloatArray) -> Reference:
         """Advance the reference to ``stamp_ns`` and run the arrival test on the measured position."""
         if self._ref is None or self._t_ns is None:
@@ -253,14 +275,26 @@ class Guidance:
                 delta[0:2] *= c.max_speed_m_s * dt / h
             if abs(delta[2]) > c.max_climb_rate_m_s * dt:
                 delta[2] = math.copysign(c.max_climb_rate_m_s * dt, delta[2])
-            self._ref = self._ref + delta
-            # feed-forward: the program's rate at the new reference, within the same limits
-            vel = (goal - self._ref) / self._tau
-            hv = math.hypot(vel[0], vel[1])
-            if hv > c.max_speed_m_s:
-                vel[0:2] *= c.max_speed_m_s / hv
-            vel[2] = max(-c.max_climb_rate_m_s, min(c.max_climb_rate_m_s, vel[2]))
-            self._ref_vel = vel
+            if math.isfinite(c.max_accel_m_s2):
+                # the reference's own rate changes by at most max_accel_m_s2 · dt (horizontal as a vector)
+                step = delta / dt - self._ref_vel
+                lim = c.max_accel_m_s2 * dt
+                hs = math.hypot(step[0], step[1])
+                if hs > lim:
+                    step[0:2] *= lim / hs
+                step[2] = max(-lim, min(lim, step[2]))
+                vel = self._ref_vel + step
+                self._ref = self._ref + vel * dt
+                self._ref_vel = vel
+            else:
+                self._ref = self._ref + delta
+                # feed-forward: the program's rate at the new reference, within the same limits
+                vel = (goal - self._ref) / self._tau
+                hv = math.hypot(vel[0], vel[1])
+                if hv > c.max_speed_m_s:
+                    vel[0:2] *= c.max_speed_m_s / hv
+                vel[2] = max(-c.max_climb_rate_m_s, min(c.max_climb_rate_m_s, vel[2]))
+                self._ref_vel = vel
         elif target is None:
             self._ref_vel = np.zeros(3)
         self._arrival(stamp_ns, np.asarray(position_ned_m, dtype=float))

@@ -81,6 +81,11 @@ WIND_FLOOR_MARGIN_M = 0.1
 reaction, and the lift-off law's force, are not in its model), m."""
 WIND_LIFT_OFF_SETTLE_S = 2.0
 """... and for this long after it left that height (the lift-off transient made up 0.5-1 m/s of wind), s."""
+LIFT_OFF_RAMP_AFTER_S = 1.0
+"""A lift-off still on the floor after this long has its force raised (``lift_off_ramp_n_s``), s..."""
+LIFT_OFF_CLIMB_M_S = 0.05
+"""... while the hull climbs slower than this (estimated), m/s; a reference climbing faster than this lifts
+the hull off (guidance's reference starts its climb from rest), m/s."""
 PREFLIGHT_PERIOD_S = 1.0
 """The preflight report (``gcs/preflight``) is published this often, and on every change, s."""
 Output = tuple[str, Any]
@@ -123,6 +128,9 @@ class GcsConfig:
     """Lift-off: straight-up force beyond the hover trim's magnitude while the hull rests on the floor and
     the reference climbs (slew-limited like every command), N. The emulated floor holds the hull until
     about 2.5 N (0.65 N beyond the net weight): the pitching pendulum presses it down."""
+    lift_off_ramp_n_s: float = 0.5
+    """... growing at this rate while the hull stays on the floor, not climbing, after ``LIFT_OFF_RAMP_AFTER_S``
+    (a hull heavier than its model, a floor that holds it), up to the force limit, N/s."""
     predicted_points: int = 20
     """MPC predicted positions published in the status (subsampled from the horizon)."""
     vehicle: VehicleDescription = THESIS_VEHICLE
@@ -160,6 +168,8 @@ class GcsConfig:
                 f"ground_contact_m must be in [0, 1], got {self.ground_contact_m}")
         require(math.isfinite(self.lift_off_margin_n) and 0 <= self.lift_off_margin_n <= 2,
                 f"lift_off_margin_n must be in [0, 2] N, got {self.lift_off_margin_n}")
+        require(math.isfinite(self.lift_off_ramp_n_s) and 0 <= self.lift_off_ramp_n_s <= 10,
+                f"lift_off_ramp_n_s must be in [0, 10] N/s, got {self.lift_off_ramp_n_s}")
         require(self.estimator_source in ("vicon", "gps_imu"),
                 f"estimator_source must be vicon or gps_imu, got {self.estimator_source!r}")
         require(self.clock in CLOCKS, f"clock must be one of {', '.join(CLOCKS)}, got {self.clock!r}")
@@ -337,6 +347,9 @@ class Station:
         self.runner = runner
         self.trim_force_body_n = np.asarray(trim_force_body_n, dtype=float).reshape(3)
         self._on_ground = False
+        self._lift_off_since_ns: int | None = None
+        self._lift_off_tick_ns = 0
+        self._lift_off_ramp_n = 0.0
         self.estimator = ViconEstimator(config.estimator)
         self.gps = GpsImuEstimator(config.gps) if config.estimator_source == "gps_imu" else None
         wind = config.wind if self.gps is None else replace(  # GPS-grade velocities: noisier differences
@@ -753,13 +766,19 @@ class Station:
                 if flying and ground - est.position_ned_m[2] < self.config.ground_contact_m:
                     # resting on the floor the plant cannot follow the controller's model, and an integrator
                     # or disturbance observer learning from it launches the hull at full thrust when it lifts
-                    # off: sit still, or lift off on the trim force plus a margin when the reference climbs
-                    # (a reference below twice the contact height is a landing: sit down, do not bounce)
+                    # off: sit still, or lift off on the trim force plus a margin when the reference climbs or is
+                    # above twice the contact height (a lower one that does not climb is a landing: sit down, do
+                    # not bounce)
                     self._on_ground = True
-                    if ref.altitude_m - (-ground) > 2.0 * self.config.ground_contact_m:
-                        lift_n = float(np.linalg.norm(self.trim_force_body_n)) + self.config.lift_off_margin_n
+                    self.guidance.pin_horizontal(est.position_ned_m)
+                    climbing = ref.velocity_ned_m_s[2] < -LIFT_OFF_CLIMB_M_S  # (a descending one is landing)
+                    if climbing or ref.altitude_m - (-ground) > 2.0 * self.config.ground_contact_m:
+                        lift_n = min(float(np.linalg.norm(self.trim_force_body_n)) + self.config.lift_off_margin_n
+                                     + self._lift_off_extra(now_ns, est), float(self.runner.config.force_limit_n[2]))
                         return ForceSource.LIFT_OFF, np.array([0.0, 0.0, -lift_n]), True
+                    self._lift_off_since_ns, self._lift_off_ramp_n = None, 0.0
                     return ForceSource.SIT, np.zeros(3), True
+                self._lift_off_since_ns, self._lift_off_ramp_n = None, 0.0
                 if self._on_ground:
                     self._on_ground = False
                     self.runner.start(applied)  # airborne: the controller takes over bumplessly
@@ -773,6 +792,19 @@ class Station:
         if mode == "trim":
             source, wanted = ForceSource.TRIM, self.trim_force_body_n
         return source, wanted, ok
+
+    def _lift_off_extra(self, now_ns: int, est: StateEstimate) -> float:
+        """The lift-off force beyond trim and margin, N: it grows at ``lift_off_ramp_n_s`` while the hull has
+        been on the floor longer than ``LIFT_OFF_RAMP_AFTER_S`` and is not climbing, and holds once it climbs
+        (a hull rising through the contact height on the margin alone must not be launched)."""
+        if self._lift_off_since_ns is None:
+            self._lift_off_since_ns, self._lift_off_ramp_n, self._lift_off_tick_ns = now_ns, 0.0, now_ns
+        dt = (now_ns - self._lift_off_tick_ns) * 1e-9
+        self._lift_off_tick_ns = now_ns
+        climbing = -float(est.velocity_ned_m_s[2]) > LIFT_OFF_CLIMB_M_S
+        if not climbing and (now_ns - self._lift_off_since_ns) * 1e-9 > LIFT_OFF_RAMP_AFTER_S:
+            self._lift_off_ramp_n += self.config.lift_off_ramp_n_s * dt
+        return self._lift_off_ramp_n
 
     def _send(self, stamp: int, force: FloatArray | None, ok: bool, mode: str, out: list[Output]) -> None:
         if force is None:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 import math
 
 import pytest
@@ -20,7 +21,8 @@ def targets(points: list[tuple[float, float, float]], action: str = "replace", y
 
 
 def unlimited(**kw: float) -> GuidanceConfig:
-    return GuidanceConfig(max_speed_m_s=math.inf, max_climb_rate_m_s=math.inf, **kw)  # type: ignore[arg-type]
+    return GuidanceConfig(max_speed_m_s=math.inf, max_climb_rate_m_s=math.inf, max_accel_m_s2=math.inf,
+                          **kw)  # type: ignore[arg-type]
 
 
 def test_exponential_demand_program_per_axis() -> None:
@@ -42,7 +44,8 @@ def test_exponential_demand_program_per_axis() -> None:
 
 
 def test_speed_limited_path_then_exponential() -> None:
-    g = Guidance(GuidanceConfig(max_speed_m_s=0.5, max_climb_rate_m_s=0.2, tau_horizontal_s=2.0, tau_vertical_s=2.0))
+    g = Guidance(GuidanceConfig(max_speed_m_s=0.5, max_climb_rate_m_s=0.2, tau_horizontal_s=2.0, tau_vertical_s=2.0,
+                                max_accel_m_s2=math.inf))
     g.reset((0.0, 0.0, 0.0), 0)
     g.edit(targets([(6.0, 8.0, -4.0)]))
     for k in range(1, 41):
@@ -58,6 +61,30 @@ def test_speed_limited_path_then_exponential() -> None:
     assert (ref.north_m, ref.east_m, ref.altitude_m) == pytest.approx((6.0, 8.0, 4.0), abs=1e-3)
     # speed never exceeded, reference continuous
     assert math.hypot(ref.velocity_ned_m_s[0], ref.velocity_ned_m_s[1]) < 0.01
+
+
+def test_acceleration_limit_starts_from_rest_and_arrives_without_overshoot() -> None:
+    """The default reference accelerates at most max_accel_m_s2 (no velocity step at a target's activation,
+    which saturated every controller's forces), cruises at the speed limit, and stops on the target."""
+    c = GuidanceConfig()
+    g = Guidance(c)
+    g.reset((0.0, 0.0, -1.0), 0)
+    g.edit(targets([(6.0, 0.0, -2.0)]))
+    prev = (0.0, 0.0, 0.0)
+    north, speeds = [], []
+    for k in range(1, 601):
+        ref = g.step(k * S // 10, (0.0, 0.0, -1.0))
+        v = ref.velocity_ned_m_s
+        assert math.hypot(v[0] - prev[0], v[1] - prev[1]) <= c.max_accel_m_s2 * 0.1 + 1e-12
+        assert abs(v[2] - prev[2]) <= c.max_accel_m_s2 * 0.1 + 1e-12
+        prev = v
+        north.append(ref.north_m)
+        speeds.append(math.hypot(v[0], v[1]))
+    assert speeds[0] == pytest.approx(0.015)  # 0.15 m/s² for 0.1 s, not the 0.5 m/s limit at once
+    assert max(speeds) == pytest.approx(c.max_speed_m_s, abs=1e-9)
+    assert speeds.index(max(speeds)) >= round(c.max_speed_m_s / c.max_accel_m_s2 / 0.1) - 1
+    assert max(north) <= 6.0 + 1e-9 and north[-1] == pytest.approx(6.0, abs=1e-3)  # no overshoot
+    assert all(b >= a - 1e-12 for a, b in itertools.pairwise(north))  # monotonic approach
 
 
 def test_arrival_after_dwell_then_next_then_station_keeping() -> None:

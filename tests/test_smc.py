@@ -125,6 +125,25 @@ def test_bumpless_reset(model: AirshipModel) -> None:
             assert offsets[-1] < 0.06 * offsets[0]  # the transfer offset decays (1 s time constant)
 
 
+def test_bumpless_offset_is_rebased_when_the_heading_mode_changes(model: AirshipModel) -> None:
+    """Found in the indoor campaign: the station arms holding the present heading (the reference's yaw set),
+    and the operator's first target (yaw free) arrives a step later. The reset's offset, taken against the
+    heading hold's law, was 12 N on the tail axis against the hold's law, and the tail force jumped by 4.6 N
+    and saturated for the rest of the bumpless window, swinging the roll pendulum. The output now stays
+    continuous across the mode change."""
+    h = hover_trim(model)
+    x = h.x.copy()
+    x[8], x[11], x[1] = -1.0, math.radians(138.0), 0.11  # drifting sideways at 0.11 m/s
+    c = SmcController(SmcConfig.tuned())
+    c.reset(h.u)
+    first = c.step(estimate_from_state(x, stamp_ns=0), position_reference(0.0, 0.0, 1.0, yaw_rad=x[11]), 0.1)
+    assert first.diagnostics["heading_mode"] == "reference"
+    np.testing.assert_allclose(first.force_body_n, h.u, atol=1e-9, rtol=0)
+    second = c.step(estimate_from_state(x, stamp_ns=100_000_000), position_reference(0.0, 0.0, 1.0), 0.1)
+    assert second.diagnostics["heading_mode"] == "hold"
+    np.testing.assert_allclose(second.force_body_n, first.force_body_n, atol=1e-9, rtol=0)
+
+
 def test_invalid_inputs_give_ok_false(model: AirshipModel) -> None:
     h = hover_trim(model)
     good = estimate_from_state(h.x)

@@ -119,7 +119,8 @@ def test_arming_flight_arrival(flown: Flight) -> None:
     arrivals = f.st.guidance.arrivals
     assert [a.target.position_ned_m for a in arrivals] == [(0.0, 0.0, -1.5), (1.5, 0.0, -1.5)]
     assert all(a.error_m <= 0.3 for a in arrivals)
-    assert (arrivals[0].reached_ns - arrivals[0].activated_ns) * 1e-9 < 20.0
+    # 18.7 s before guidance's acceleration limit, 19.6 s with it (its climb starts from rest)
+    assert (arrivals[0].reached_ns - arrivals[0].activated_ns) * 1e-9 < 22.0
     x = f.sim.state
     assert np.linalg.norm(x[6:9] - [1.5, 0.0, -1.5]) < 0.3
     s = f.status()
@@ -336,7 +337,9 @@ def test_outdoors_from_a_start_heading_the_magnetometer_gives_the_yaw_and_the_ta
     f.run(40.0)
     x = f.sim.state
     est = f.of(StateEstimate)[-1]
-    assert math.dist(est.position_ned_m[:2], (3.0, 3.0)) < 0.7  # where the station believes it is
+    # where the station believes it is: holding on a GPS-grade estimate that jumps with each fix (0.53-0.91 m
+    # from 25 to 60 s in this seed)
+    assert math.dist(est.position_ned_m[:2], (3.0, 3.0)) < 1.0
     # GPS-grade: 1 m white and 1.5 m wandering error per axis (2.2 m in this seed); a yaw wrong by the
     # start heading would have put the leg 7.7 m off
     assert math.dist(x[6:8], (3.0, 3.0)) < 4.0
@@ -375,6 +378,32 @@ def test_mpc_lifts_off_the_floor_without_winding_up() -> None:
     assert max(heights) < 1.9 and abs(heights[-1] - 1.5) < 0.2, (max(heights), heights[-1])
     assert max(norths) < 0.5
     assert f.st.guidance.arrivals and f.st.guidance.arrivals[0].target.position_ned_m == (0.0, 0.0, -1.5)
+
+
+def test_a_heavier_hull_held_by_the_floor_lifts_off_on_a_growing_force_straight_up() -> None:
+    """Found in the indoor campaign: a hull 1 % heavier than the model (0.39 N, the campaign's mass mismatch)
+    sat on the floor for the rest of the flight on the trim force plus the fixed margin (the floor holds it
+    to about 2.5 N), while guidance's reference ran on to the target 4 m away; when it did lift off, the
+    controller met a 4 m error at 0.2 m height and put it back down. The lift force now grows until the hull
+    lifts, and the reference stays over the hull until it is airborne."""
+    from dataclasses import replace as dc_replace
+
+    from blimp.params import THESIS_BLIMP
+
+    f = Flight(("smc", "pid"))  # the PID reaches the target too, then pitches nose-down past 60° on the heavy hull
+    f.sim = PlantSimulator(PlantConfig(seed=2), dc_replace(THESIS_BLIMP, mass_kg=THESIS_BLIMP.mass_kg * 1.01))
+    f.arm([(4.0, 0.0, -1.5)], [math.nan])
+    lifted_at, north_ref_on_floor = None, []
+    for k in range(600):
+        f.run(0.1)
+        if lifted_at is None:
+            if -f.sim.state[8] > f.st.config.ground_contact_m:
+                lifted_at = k
+            elif f.st.guidance.reference_ned_m is not None:
+                north_ref_on_floor.append(f.st.guidance.reference_ned_m[0] - f.sim.state[6])
+    assert lifted_at is not None and lifted_at < 100, lifted_at  # within 10 s of arming
+    assert max(abs(v) for v in north_ref_on_floor) < 0.05  # the transit did not start on the floor
+    assert math.dist(f.sim.state[6:9], (4.0, 0.0, -1.5)) < 0.5
 
 
 def test_armed_on_the_floor_without_a_climb_it_sits_still() -> None:
