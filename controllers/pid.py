@@ -48,8 +48,9 @@ Reference modes (``blimp.wire.Reference``):
   held only loosely (``hold_heading_share`` of the heading loop's P and I, the full yaw-rate damping)
   until the target is again farther than ``far_radius_m`` (hysteresis down to ``near_radius_m``).
 
-The heading error can be limited (``steering.max_heading_error_deg``; the PID's default has no
-limit). Heading management lives in :func:`steer`, shared with the sliding-mode controller.
+The heading error is limited (``steering.max_heading_error_deg``, 30° by default: a large turn goes at a
+bounded rate instead of a saturated tail force that rolls the hull). Heading management lives in
+:func:`steer`, shared with the sliding-mode controller.
 
 Wind: no trim holds a fixed heading in a crosswind (the tail force that balances the side drag also
 yaws the hull), so any wind above ``into_wind_min_m_s`` turns the hull's axis into it (tail first by
@@ -554,8 +555,10 @@ class SteeringConfig:
     max_heading_error_deg: float = 180.0
     """Heading error the heading loop (and the sliding surface) acts on is limited to this, degrees:
     a large turn (into a wind from behind) then goes at a bounded rate instead of a saturated tail
-    force, which would roll the hull (the tail hangs below the centre of volume). 180: no limit (the
-    PID's default; its gains were tuned without one); the sliding-mode controller uses 20."""
+    force, which would roll the hull (the tail hangs below the centre of volume). 180: no limit. The PID
+    and the tuned sliding-mode controller fly 30 (``blimp campaign config/campaigns/indoor.toml --flights
+    100 --controllers pid``: 66/100 flights against 33/100 unbounded; SMC, 200 flights: 170 against 161), the
+    LQR surface 20."""
 
     def validate(self) -> None:
         require(math.isfinite(self.track_yaw_deg), f"track_yaw_deg must be finite, got {self.track_yaw_deg!r}")
@@ -629,7 +632,7 @@ class PidConfig:
     """Also stop integrating an error that drives a saturated axis further into saturation."""
     force_limit_n: tuple[float, float, float] = (5.0, 5.0, 5.0)
     """Output saturation per body axis, ±N."""
-    steering: SteeringConfig = field(default_factory=lambda: SteeringConfig())
+    steering: SteeringConfig = field(default_factory=lambda: SteeringConfig(max_heading_error_deg=30.0))
     """Heading management (cascade: which heading to hold, how the tail force is shared)."""
     integrator_limit_n: float = 5.0
     """Bound on each integral term (force loops N; the heading loop ×|x_tail|, N m)."""
