@@ -9,7 +9,7 @@ import math
 import numpy as np
 import pytest
 
-from controllers.pid import LoopGains, PidConfig, PidController, gains_vector
+from controllers.pid import LoopGains, PidConfig, PidController, SteeringConfig, gains_vector
 from gcs.station import build_runner, load_config
 from studies import tune_cli
 from studies.pso import (
@@ -28,7 +28,10 @@ from studies.pso import (
 )
 
 SHORT = Scenario("y_step_short", duration_s=25.0, steps=((0.0, 0.0, 0.0, 1.0), (2.0, 0.0, 2.0, 1.0)))
-POOR = dataclasses.replace(PidConfig(), lateral=LoopGains(kp=0.8, ki=0.0, kd=1.0), roll_damping_n_s_rad=0.0)
+# poor lateral gains, and the heading error unbounded as when the figures below were measured (the default
+# bounds it at 30° since; the swarm then gains less on the 2 m step: 201 against 249)
+POOR = dataclasses.replace(PidConfig(), lateral=LoopGains(kp=0.8, ki=0.0, kd=1.0), roll_damping_n_s_rad=0.0,
+                           steering=SteeringConfig())
 SMALL_BOUNDS = (GainBound("lateral.kp", 0.1, 8.0), GainBound("lateral.kd", 0.0, 20.0),
                 GainBound("roll_damping_n_s_rad", 0.0, 15.0))
 
@@ -43,8 +46,10 @@ def test_compiled_and_python_pid_agree_step_by_step(sc: Scenario) -> None:
     cfg = PidConfig()
     compiled = simulate_compiled(gains_vector(cfg), sc)
     python = simulate_controller(PidController(cfg), sc)
-    np.testing.assert_allclose(compiled.force_cmd_body_n, python.force_cmd_body_n, atol=1e-9, rtol=0)
-    np.testing.assert_allclose(compiled.x, python.x, atol=1e-9, rtol=0)
+    # the same arithmetic in another order: rounding differences (1e-15) grow to 2e-9 N over the 2 m y step's
+    # 60 s since the default bounds the heading error (30°)
+    np.testing.assert_allclose(compiled.force_cmd_body_n, python.force_cmd_body_n, atol=1e-8, rtol=0)
+    np.testing.assert_allclose(compiled.x, python.x, atol=1e-8, rtol=0)
     assert run_cost(compiled, sc) == pytest.approx(run_cost(python, sc), rel=1e-9)
 
 
