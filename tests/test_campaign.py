@@ -213,6 +213,23 @@ def test_a_failed_flight_leaves_an_mcap_with_the_live_schemas(tmp_path: Path) ->
     assert len(load_log(viewed)) == info.messages  # the wire channels as they were
 
 
+def test_the_figures_of_a_campaign_that_reached_no_target(one_worker: tuple[Path, list[dict[str, Any]]],
+                                                         tmp_path: Path) -> None:
+    """Found on the finned airframe at 4-6 m/s: no flight reached a target, and the time-to-reach histogram of
+    NaNs raised ("autodetected range of [nan, nan]") before results.json was written."""
+    import copy
+
+    from studies.campaign.report import plot_all
+
+    _, records = one_worker
+    nothing = copy.deepcopy(records)
+    for r in nothing:
+        r["figures"]["time_to_reach_s"] = []
+    names = plot_all(tmp_path, tiny(), summarize(tiny(), nothing), nothing)
+    assert "time_to_reach.png" in [Path(n).name for n in names]
+    assert (tmp_path / "time_to_reach.png").stat().st_size > 500
+
+
 def test_the_cli_reports_and_reflies_one_flight_exactly(one_worker: tuple[Path, list[dict[str, Any]]],
                                                         tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     out, _ = one_worker

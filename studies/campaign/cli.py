@@ -80,8 +80,8 @@ def run_and_report(spec: Any, out: Path, *, workers: int | None = None, ray: str
         return 0
     summary = summarize(spec, res.records)
     info = {"engine": res.engine, "flown": res.flown, "wall_s": res.wall_s, "workers": workers or os.cpu_count()}
+    write_results(out / "results.json", spec, res.records, summary, info)  # first: a figure that fails loses nothing
     figures = plot_all(out, spec, summary, res.records)
-    write_results(out / "results.json", spec, res.records, summary, info)
     write_report(out / "report.md", spec, summary, res.records, figures, info)
     for c, s in summary.items():
         lo, hi = s["wilson95"]

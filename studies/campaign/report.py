@@ -248,9 +248,13 @@ def plot_all(out: Path, spec: CampaignSpec, summary: dict[str, Any], records: li
     names.append(_save(fig, out / "success_vs_relative_wind.png"))
     fig, ax = plt.subplots(figsize=(7, 4))
     data = [_flat([r for r in records if r["controller"] == c and r.get("figures")], "time_to_reach_s") for c in cs]
-    ax.hist([d if d else [np.nan] for d in data], bins=20, label=cs)
+    reached = [(c, d) for c, d in zip(cs, data, strict=True) if d]
+    if reached:  # (a controller that reached nothing has no bar; all NaN had no range to bin and raised)
+        ax.hist([d for _, d in reached], bins=20, label=[c for c, _ in reached])
+        ax.legend()
+    else:
+        ax.text(0.5, 0.5, "no target was reached", ha="center", va="center", transform=ax.transAxes)
     ax.set(xlabel="time to reach a target, s", ylabel="targets", title=f"{spec.name}: time to reach")
-    ax.legend()
     names.append(_save(fig, out / "time_to_reach.png"))
     names.append(_plot_worst(plt, out / "worst_tracks.png", records))
     return names
