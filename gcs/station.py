@@ -70,7 +70,18 @@ from gcs.preflight import PreflightInputs, PreflightItem
 from gcs.preflight import evaluate as evaluate_preflight
 from gcs.preflight import report as preflight_report
 from gcs.runner import ControllerRunner, RunnerConfig, RunnerStep, review_verdict
-from gcs.supervisor import ARMED, FAILSAFE, FLYING, HOLD, Decision, Inputs, Supervisor, SupervisorConfig
+from gcs.supervisor import (
+    ARMED,
+    DISARMED,
+    ESTOP,
+    FAILSAFE,
+    FLYING,
+    HOLD,
+    Decision,
+    Inputs,
+    Supervisor,
+    SupervisorConfig,
+)
 from gcs.wind_estimator import WindEstimator, WindEstimatorConfig
 
 log = logging.getLogger(__name__)
@@ -348,6 +359,7 @@ class Station:
         self.trim_force_body_n = np.asarray(trim_force_body_n, dtype=float).reshape(3)
         self._on_ground = False
         self._lift_off_since_ns: int | None = None
+        self._wind_near_floor = True  # (a hull that starts on the floor has nothing to forget)
         self._lift_off_tick_ns = 0
         self._lift_off_ramp_n = 0.0
         self.estimator = ViconEstimator(config.estimator)
@@ -696,9 +708,18 @@ class Station:
         est = self.estimate(now_ns)
         if est is None:
             return None
-        if (self.guidance.config.ground_down_m - est.position_ned_m[2]
-                < self.config.ground_contact_m + WIND_FLOOR_MARGIN_M):
+        near_floor = (self.guidance.config.ground_down_m - est.position_ned_m[2]
+                      < self.config.ground_contact_m + WIND_FLOOR_MARGIN_M)
+        if near_floor:
+            if not self._wind_near_floor and self.supervisor.state in (FAILSAFE, ESTOP, DISARMED):
+                # it came down outside the station's control (the vehicle's failsafe, an e-stop, a disarm in
+                # the air): the observer's last seconds came from forces the vehicle did not apply (2.2-2.7 m/s
+                # of phantom wind in the restart test), and held on the floor they refused every re-arm
+                self.wind.reset()
+                self._note(now_ns, "wind estimate reset to its prior: the hull came down without the station "
+                                   f"flying it ({self.supervisor.state})")
             self._wind_hold_until_ns = now_ns + round(WIND_LIFT_OFF_SETTLE_S * 1e9)
+        self._wind_near_floor = near_floor
         est = self.wind.update(est, self._sent_force, frozen=now_ns < self._wind_hold_until_ns)
         self._last_estimate = est
         out.append((StateEstimate.TOPIC, est))
