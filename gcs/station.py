@@ -797,9 +797,9 @@ class Station:
                         lift_n = min(float(np.linalg.norm(self.trim_force_body_n)) + self.config.lift_off_margin_n
                                      + self._lift_off_extra(now_ns, est), float(self.runner.config.force_limit_n[2]))
                         return ForceSource.LIFT_OFF, np.array([0.0, 0.0, -lift_n]), True
-                    self._lift_off_since_ns, self._lift_off_ramp_n = None, 0.0
+                    self._lift_off_since_ns = None  # the next lift-off starts its ramp afresh
                     return ForceSource.SIT, np.zeros(3), True
-                self._lift_off_since_ns, self._lift_off_ramp_n = None, 0.0
+                self._lift_off_since_ns = None  # the next lift-off starts its ramp afresh
                 if self._on_ground:
                     self._on_ground = False
                     self.runner.start(applied)  # airborne: the controller takes over bumplessly

@@ -19,15 +19,16 @@ HOME = (47.397742, 8.545594, 488.0)
 """The emulator's home (plant_emulator.sensors.HomeConfig), pinned as the NED origin."""
 
 
-def _feed(est: GpsImuEstimator, m: object) -> None:
-    """One emulator message to the estimator's update for its sensor (VICON and the rest: ignored)."""
+def _feed(est: GpsImuEstimator, m: object, magnetometer: bool = True) -> None:
+    """One emulator message to the estimator's update for its sensor (VICON and the rest: ignored; the
+    magnetometer too with ``magnetometer=False``)."""
     if isinstance(m, ImuSample):
         est.update_imu(m)
     elif isinstance(m, GpsFix):
         est.update_gps(m)
     elif isinstance(m, AltimeterSample):
         est.update_altimeter(m)
-    elif isinstance(m, MagnetometerSample):
+    elif isinstance(m, MagnetometerSample) and magnetometer:
         est.update_magnetometer(m)
 
 
@@ -40,12 +41,7 @@ def test_tracks_a_flight_from_gps_imu_and_altimeter() -> None:
     for k in range(600):  # 60 s: 2 s on the ground, then up to 2 m and 4 m north
         chunk = sim.advance(force, 10)
         for m in chunk.messages:
-            if isinstance(m, ImuSample):
-                est.update_imu(m)
-            elif isinstance(m, GpsFix):
-                est.update_gps(m)
-            elif isinstance(m, AltimeterSample):
-                est.update_altimeter(m)
+            _feed(est, m, magnetometer=False)
         x = sim.state
         t_s = (k + 1) * 0.1
         if t_s > 2.0:

@@ -123,8 +123,7 @@ def test_outdoors_on_gps_a_latitude_longitude_target_is_reached(processes: Proce
         # the operator's target, given as latitude and longitude, 3 m up (outdoors no one flies on GPS a metre
         # over the field: one run's GPS-grade height, 1 m off while the hull pitched beyond the altimeter's 30°,
         # breached the geofence's floor, and the return landed it; the outdoor campaign flies 3-12 m): 8 m north
-        # of home (along the hull,
-        # twice the success radius away)
+        # of home (along the hull, twice the success radius away)
         target_lat, target_lon, _ = ned_to_geodetic(8.0, 0.0, 0.0, *HOME)
         n, e, d = geodetic_to_ned(target_lat, target_lon, home.alt_m + ALT_M, home.lat_deg, home.lon_deg, home.alt_m)
         def asked(action: str, done: Callable[[wire.SupervisorStatus], bool]) -> bool:
