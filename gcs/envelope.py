@@ -11,8 +11,11 @@ with that figure and the vehicle's position with where guidance wants it, and ra
   a target is missed, not after;
 * ``off_reference``: armed and farther than ``off_reference_m`` from guidance's reference point: the
   vehicle is being blown away (or cannot follow), and the station says so long before it is 5 m off;
-* ``off_target``: armed and farther from the active target than ``off_target_m`` and than it was when the
-  target became active (plus ``off_target_slack_m``): it is being carried away from where it was sent.
+* ``off_target``: armed, farther from the active target than ``off_target_m``, and either farther than it
+  was when the target became active (plus ``off_target_slack_m``) or moving away from it faster than
+  ``off_target_drift_m_s``: it is being carried away from where it was sent. The speed matters for a hull
+  that is already drifting when a target is given: its distance at activation is no reference, and the
+  distance alone would say so only once it has gone another ``off_target_slack_m``.
 
 An advisory is raised at once and cleared only after its condition has been false for ``clear_after_s``
 (no flicker at the threshold). :class:`Envelope` returns a message on its first view (all clear or
@@ -48,7 +51,9 @@ class EnvelopeConfig:
     off_target_m: float = 4.5
     """``off_target`` only farther than this from the active target, m..."""
     off_target_slack_m: float = 0.3
-    """... and farther than it was when the target became active by this much, m."""
+    """... and farther than it was when the target became active by this much, m (or:)"""
+    off_target_drift_m_s: float = 0.5
+    """... moving away from the target faster than this, m/s."""
     clear_after_s: float = 3.0
     """An advisory clears after its condition has been false this long, s."""
     repeat_s: float = 1.0
@@ -59,7 +64,8 @@ class EnvelopeConfig:
         require(math.isnan(h) or (math.isfinite(h) and h >= 0.0),
                 f"holdable_wind_m_s must be >= 0 or NaN (from the airframe), got {h}")
         require(0.0 < self.wind_margin <= 1.0, f"wind_margin must be in (0, 1], got {self.wind_margin}")
-        for name in ("off_reference_m", "off_target_m", "off_target_slack_m", "clear_after_s", "repeat_s"):
+        for name in ("off_reference_m", "off_target_m", "off_target_slack_m", "off_target_drift_m_s",
+                     "clear_after_s", "repeat_s"):
             v = getattr(self, name)
             require(math.isfinite(v) and v > 0.0, f"{name} must be finite and > 0, got {v}")
 
@@ -114,6 +120,7 @@ class Envelope:
         self._target: tuple[float, float, float] | None = None
         self._start_m = math.nan
         self.off_target_m = math.nan
+        self.receding_m_s = math.nan
 
     def _target_distance(self, position: Vec3 | FloatArray | None, target: Vec3 | None, armed: bool) -> float:
         """Distance to the active target (NaN: none, or not flying); notes where a new target started from."""
@@ -126,12 +133,23 @@ class Envelope:
             self._target, self._start_m = t, d
         return d
 
+    @staticmethod
+    def _receding_m_s(position: Vec3 | FloatArray | None, velocity: Vec3 | FloatArray | None,
+                      target: Vec3 | None) -> float:
+        """The speed away from the target (negative: towards it; NaN: unknown), m/s."""
+        if position is None or velocity is None or target is None:
+            return math.nan
+        away = np.asarray(position, dtype=float) - np.asarray(target, dtype=float)
+        d = float(np.linalg.norm(away))
+        return float(np.dot(np.asarray(velocity, dtype=float), away) / d) if d > 0.0 else math.nan
+
     def update(self, stamp_ns: int, wind_ned_m_s: Vec3 | FloatArray | None, position_ned_m: Vec3 | FloatArray | None,
-               reference_ned_m: Vec3 | FloatArray | None, armed: bool, target_ned_m: Vec3 | None = None
-               ) -> Advisory | None:
+               reference_ned_m: Vec3 | FloatArray | None, armed: bool, target_ned_m: Vec3 | None = None,
+               velocity_ned_m_s: Vec3 | FloatArray | None = None) -> Advisory | None:
         """This tick's view; the advisory message when it changed or is due again, else None."""
         c = self.config
         self.off_target_m = to_target = self._target_distance(position_ned_m, target_ned_m, armed)
+        self.receding_m_s = receding = self._receding_m_s(position_ned_m, velocity_ned_m_s, target_ned_m)
         w = np.asarray(wind_ned_m_s if wind_ned_m_s is not None else (math.nan,) * 3, dtype=float)
         self.wind_m_s = float(math.hypot(w[0], w[1]))
         off = math.nan
@@ -143,7 +161,8 @@ class Envelope:
                and self.wind_m_s >= c.wind_margin * self.holdable_wind_m_s,
                AdvisoryCode.OFF_REFERENCE: math.isfinite(off) and off > c.off_reference_m,
                AdvisoryCode.OFF_TARGET: math.isfinite(to_target)
-               and to_target > max(c.off_target_m, self._start_m + c.off_target_slack_m)}
+               and to_target > c.off_target_m
+               and (to_target > self._start_m + c.off_target_slack_m or receding > c.off_target_drift_m_s)}
         active = []
         for code, cond in now.items():
             if cond:
@@ -179,7 +198,9 @@ class Envelope:
         if AdvisoryCode.OFF_REFERENCE in self.active:
             parts.append(f"blown off: {self._peak_off_m:.1f} m from the reference")
         if AdvisoryCode.OFF_TARGET in self.active:
+            drift = (f", moving away at {self.receding_m_s:.1f} m/s"
+                     if self.receding_m_s > self.config.off_target_drift_m_s else "")
             parts.append(f"carried away from the target: {self.off_target_m:.1f} m off "
-                         f"(started {self._start_m:.1f} m away)" if math.isfinite(self.off_target_m)
+                         f"(started {self._start_m:.1f} m away{drift})" if math.isfinite(self.off_target_m)
                          else "was carried away from the target")
         return "; ".join(parts)

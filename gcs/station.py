@@ -845,7 +845,8 @@ class Station:
         msg = self.envelope.update(stamp, est.wind_ned_m_s if est is not None else None,
                                    est.position_ned_m if est is not None else None,
                                    self.guidance.reference_ned_m if flying else None, flying,
-                                   target.position_ned_m if target is not None else None)
+                                   target.position_ned_m if target is not None else None,
+                                   est.velocity_ned_m_s if est is not None else None)
         if msg is None:
             return
         out.append((Advisory.TOPIC, msg))

@@ -98,3 +98,23 @@ def test_carried_away_from_the_target_is_said_before_5_m() -> None:
     assert env2.update(0, None, (6.0, 0.0, -2.0), (6.0, 0.0, -2.0), True, target).active == ()  # type: ignore[union-attr]
     assert env2.update(S, None, (6.2, 0.0, -2.0), (6.2, 0.0, -2.0), True, target) is None
     assert env2.update(2 * S, None, (6.4, 0.0, -2.0), (6.2, 0.0, -2.0), True, target) is not None
+
+
+def test_a_hull_drifting_away_when_its_target_is_given_is_said_at_once() -> None:
+    """A hull already carried downwind when its target becomes active: its distance at activation is no
+    reference (the leg's slack would wait 0.3 m more), its speed away from the target is."""
+    env = Envelope(EnvelopeConfig(holdable_wind_m_s=2.0), THESIS_BLIMP)
+    target = (0.0, 0.0, -2.0)
+    # 5.1 m off, drifting away at 2.3 m/s: said on the first tick with the target
+    msg = env.update(0, None, (5.1, 0.0, -2.0), (5.1, 0.0, -2.0), True, target, (2.3, 0.0, 0.0))
+    assert msg is not None and msg.active == ("off_target",)
+    assert "5.1 m off" in msg.text and "moving away at 2.3 m/s" in msg.text
+    # the same place, coming back towards the target (or drifting slower than 0.5 m/s): nothing to say
+    for v in ((-1.0, 0.0, 0.0), (0.4, 0.0, 0.0), (0.0, 2.0, 0.0)):
+        quiet = Envelope(EnvelopeConfig(holdable_wind_m_s=2.0), THESIS_BLIMP)
+        first = quiet.update(0, None, (5.1, 0.0, -2.0), (5.1, 0.0, -2.0), True, target, v)
+        assert first is not None and first.active == (), v
+    # within off_target_m a drift is the flight's business (guidance's reference and off_reference watch it)
+    near = Envelope(EnvelopeConfig(holdable_wind_m_s=2.0), THESIS_BLIMP)
+    first = near.update(0, None, (4.0, 0.0, -2.0), (4.0, 0.0, -2.0), True, target, (2.3, 0.0, 0.0))
+    assert first is not None and first.active == ()
