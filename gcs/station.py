@@ -62,6 +62,7 @@ from blimp.wire import (
 from controllers.base import Controller
 from gcs import foxglove
 from gcs.arbitration import ForceSource, arbitrate
+from gcs.attitude_guard import AttitudeGuard, AttitudeGuardConfig
 from gcs.envelope import Envelope, EnvelopeConfig
 from gcs.estimator import ViconEstimator, ViconEstimatorConfig
 from gcs.gps_estimator import GpsImuConfig, GpsImuEstimator
@@ -154,6 +155,8 @@ class GcsConfig:
     guidance: GuidanceConfig = field(default_factory=GuidanceConfig)
     envelope: EnvelopeConfig = field(default_factory=EnvelopeConfig)
     """When the station warns that the wind or the vehicle's position says a target may not be held."""
+    attitude_guard: AttitudeGuardConfig = field(default_factory=AttitudeGuardConfig)
+    """The controllers' side force may not pump the roll pendulum past its limit (``gcs.attitude_guard``)."""
     runner: RunnerConfig = field(default_factory=RunnerConfig)
     supervisor: SupervisorConfig = field(default_factory=SupervisorConfig)
     estimator: ViconEstimatorConfig = field(default_factory=ViconEstimatorConfig)
@@ -369,6 +372,7 @@ class Station:
         self.wind = WindEstimator(params, wind)
         self.guidance = Guidance(config.guidance)
         self.envelope = Envelope(config.envelope, params)
+        self.attitude_guard = AttitudeGuard(config.attitude_guard, params)
         self.supervisor = Supervisor(config.supervisor)
         self.supervisor.set_review_failure(self._review_failure(runner.active))
         self.stopwatch = stopwatch
@@ -807,7 +811,8 @@ class Station:
                 for e in step.events:
                     self._note(now_ns, e)
                 if flying:
-                    source, wanted, ok = ForceSource.CONTROLLER, step.force_body_n, step.ok
+                    wanted = self.attitude_guard.apply(step.force_body_n, est.attitude_rpy_rad, est.rates_frd_rad_s)
+                    source, ok = ForceSource.CONTROLLER, step.ok
             elif flying:
                 source, wanted, ok = ForceSource.COAST, applied.copy(), False
         if mode == "trim":
