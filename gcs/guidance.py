@@ -62,6 +62,11 @@ class GuidanceConfig:
     0.56 m below the centre of volume). 0.15 exceeds the program's own deceleration near a target
     (``max_speed_m_s / tau_horizontal_s``, ``max_climb_rate_m_s / tau_vertical_s``), so only starts and turns
     are shaped, and the arrival stays without overshoot."""
+    max_lead_m: float = 2.0
+    """The reference waits for the hull: its horizontal speed limit falls linearly from ``max_speed_m_s`` at
+    half this lead (the horizontal distance from the measured position to the reference) to 0 at it, m
+    (inf: it never waits). Without it a hull that turns before it moves falls behind a reference running on
+    at full speed, and the growing error saturates the forces through the turn."""
     arrival_radius_m: float = 0.3
     """A target is reached when the measured position is this close to it, m..."""
     dwell_s: float = 1.0
@@ -78,7 +83,7 @@ class GuidanceConfig:
         for name in ("tau_horizontal_s", "tau_vertical_s", "arrival_radius_m"):
             v = getattr(self, name)
             require(math.isfinite(v) and v > 0, f"{name} must be finite and > 0, got {v}")
-        for name in ("max_speed_m_s", "max_climb_rate_m_s", "max_accel_m_s2"):
+        for name in ("max_speed_m_s", "max_climb_rate_m_s", "max_accel_m_s2", "max_lead_m"):
             v = getattr(self, name)
             require(v > 0, f"{name} must be > 0 (inf: no limit), got {v}")
         require(math.isfinite(self.dwell_s) and self.dwell_s >= 0, f"dwell_s must be >= 0, got {self.dwell_s}")
@@ -270,9 +275,10 @@ class Guidance:
             goal = np.asarray(target.position_ned_m, dtype=float)
             delta = (goal - self._ref) * (1.0 - np.exp(-dt / self._tau))
             c = self.config
+            speed = self._speed_limit(np.asarray(position_ned_m, dtype=float))
             h = math.hypot(delta[0], delta[1])
-            if h > c.max_speed_m_s * dt:
-                delta[0:2] *= c.max_speed_m_s * dt / h
+            if h > speed * dt:
+                delta[0:2] *= speed * dt / h
             if abs(delta[2]) > c.max_climb_rate_m_s * dt:
                 delta[2] = math.copysign(c.max_climb_rate_m_s * dt, delta[2])
             if math.isfinite(c.max_accel_m_s2):
@@ -291,8 +297,8 @@ class Guidance:
                 # feed-forward: the program's rate at the new reference, within the same limits
                 vel = (goal - self._ref) / self._tau
                 hv = math.hypot(vel[0], vel[1])
-                if hv > c.max_speed_m_s:
-                    vel[0:2] *= c.max_speed_m_s / hv
+                if hv > speed:
+                    vel[0:2] *= speed / hv
                 vel[2] = max(-c.max_climb_rate_m_s, min(c.max_climb_rate_m_s, vel[2]))
                 self._ref_vel = vel
         elif target is None:
@@ -301,6 +307,15 @@ class Guidance:
         r, v = self._ref, self._ref_vel
         return Reference(stamp_ns, "position", math.nan, float(r[0]), float(r[1]), float(-r[2]), self._ref_yaw,
                          (float(v[0]), float(v[1]), float(v[2])))
+
+    def _speed_limit(self, position: FloatArray) -> float:
+        """The reference's horizontal speed limit this step: ``max_speed_m_s``, less while the hull lags
+        (``GuidanceConfig.max_lead_m``)."""
+        c = self.config
+        if not math.isfinite(c.max_lead_m) or self._ref is None or not np.all(np.isfinite(position[0:2])):
+            return c.max_speed_m_s
+        lag = math.hypot(self._ref[0] - position[0], self._ref[1] - position[1])
+        return c.max_speed_m_s * min(1.0, max(0.0, 2.0 * (1.0 - lag / c.max_lead_m)))
 
     def _program_step(self, stamp_ns: int, position: FloatArray) -> Reference:
         assert self._program is not None

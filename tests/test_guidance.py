@@ -22,7 +22,7 @@ def targets(points: list[tuple[float, float, float]], action: str = "replace", y
 
 def unlimited(**kw: float) -> GuidanceConfig:
     return GuidanceConfig(max_speed_m_s=math.inf, max_climb_rate_m_s=math.inf, max_accel_m_s2=math.inf,
-                          **kw)  # type: ignore[arg-type]
+                          max_lead_m=math.inf, **kw)  # type: ignore[arg-type]
 
 
 def test_exponential_demand_program_per_axis() -> None:
@@ -45,7 +45,7 @@ def test_exponential_demand_program_per_axis() -> None:
 
 def test_speed_limited_path_then_exponential() -> None:
     g = Guidance(GuidanceConfig(max_speed_m_s=0.5, max_climb_rate_m_s=0.2, tau_horizontal_s=2.0, tau_vertical_s=2.0,
-                                max_accel_m_s2=math.inf))
+                                max_accel_m_s2=math.inf, max_lead_m=math.inf))  # (the hull stays home)
     g.reset((0.0, 0.0, 0.0), 0)
     g.edit(targets([(6.0, 8.0, -4.0)]))
     for k in range(1, 41):
@@ -65,8 +65,9 @@ def test_speed_limited_path_then_exponential() -> None:
 
 def test_acceleration_limit_starts_from_rest_and_arrives_without_overshoot() -> None:
     """The default reference accelerates at most max_accel_m_s2 (no velocity step at a target's activation,
-    which saturated every controller's forces), cruises at the speed limit, and stops on the target."""
-    c = GuidanceConfig()
+    which saturated every controller's forces), cruises at the speed limit, and stops on the target. (The
+    hull stays home here, so the reference is not made to wait for it.)"""
+    c = GuidanceConfig(max_lead_m=math.inf)
     g = Guidance(c)
     g.reset((0.0, 0.0, -1.0), 0)
     g.edit(targets([(6.0, 0.0, -2.0)]))
@@ -85,6 +86,27 @@ def test_acceleration_limit_starts_from_rest_and_arrives_without_overshoot() -> 
     assert speeds.index(max(speeds)) >= round(c.max_speed_m_s / c.max_accel_m_s2 / 0.1) - 1
     assert max(north) <= 6.0 + 1e-9 and north[-1] == pytest.approx(6.0, abs=1e-3)  # no overshoot
     assert all(b >= a - 1e-12 for a, b in itertools.pairwise(north))  # monotonic approach
+
+
+def test_the_reference_waits_for_a_hull_that_lags() -> None:
+    """``max_lead_m``: the horizontal speed limit falls from full at half the lead to 0 at the lead, so a hull
+    that turns before it moves is not left behind a reference running on at 0.5 m/s; it goes on once the hull
+    catches up. The vertical program does not wait."""
+    c = GuidanceConfig()
+    assert c.max_lead_m == 2.0
+    g = Guidance(c)
+    g.reset((0.0, 0.0, -1.0), 0)
+    g.edit(targets([(8.0, 0.0, -2.0)]))
+    lead = []
+    for k in range(1, 601):  # the hull does not move for 60 s
+        ref = g.step(k * S // 10, (0.0, 0.0, -1.0))
+        lead.append(ref.north_m)
+    assert max(lead) < c.max_lead_m  # it stopped short of the lead (decelerating at the accel limit)
+    assert lead[-1] > 1.0 and abs(lead[-1] - lead[-2]) < 1e-6  # and waits there
+    assert ref.altitude_m == pytest.approx(2.0, abs=1e-3)  # the climb went on
+    for k in range(601, 1801):  # the hull follows 0.5 m behind: the reference runs on to the target
+        ref = g.step(k * S // 10, (max(0.0, ref.north_m - 0.5), 0.0, -2.0))
+    assert ref.north_m == pytest.approx(8.0, abs=1e-3)
 
 
 def test_arrival_after_dwell_then_next_then_station_keeping() -> None:
