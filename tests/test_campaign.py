@@ -395,3 +395,24 @@ def test_the_mpc_weights_are_tuned_on_a_campaign_and_validated_on_held_out_fligh
     val = validate_settings(spec, "mpc", {"initial": None, "tuned": result.config}, 1, 2, tmp_path / "val", workers=1)
     assert set(val) == {"initial", "tuned"} and all(v["flights"] == 2 and v["targets"] == 2 for v in val.values())
     assert all(0.0 <= v["wilson95"][0] <= v["wilson95"][1] <= 1.0 for v in val.values())
+
+
+def test_tune_pid_on_a_campaign_validates_on_held_out_flights(tmp_path: Path,
+                                                              capsys: pytest.CaptureFixture[str]) -> None:
+    """``blimp tune pid --campaign SPEC --validate N`` flies N held-out flights with the initial and the tuned
+    gains and writes ``OUT.json`` beside the ``[gcs.pid]`` table (it was silently ignored for the PID)."""
+    import tomllib
+
+    spec = tmp_path / "tiny.toml"
+    spec.write_text(_toml({"campaign": {**TINY["campaign"], "controllers": ["pid"]}}))
+    out = tmp_path / "pid.toml"
+    assert main(["tune", "pid", "--campaign", str(spec), "--particles", "2", "--iterations", "1", "--flights", "1",
+                 "--gains", "lateral.kp=1:8", "--validate", "2", "--workers", "1", "--out", str(out)]) == 0
+    said = capsys.readouterr().out
+    assert "held-out flights 1-2, initial: success" in said and "held-out flights 1-2, tuned: success" in said
+    table = tomllib.loads(out.read_text())["gcs"]["pid"]
+    assert 1.0 <= table["lateral"]["kp"] <= 8.0
+    assert "# held-out initial: " in out.read_text()
+    report = json.loads(out.with_suffix(".json").read_text())
+    assert set(report["validation"]) == {"initial", "tuned"}
+    assert all(v["flights"] == 2 for v in report["validation"].values())

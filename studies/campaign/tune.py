@@ -226,8 +226,6 @@ def _say_validation(val: dict[str, dict[str, Any]], first: int) -> None:
 
 def run_mpc(args: argparse.Namespace, spec: CampaignSpec) -> int:
     """``blimp tune mpc --campaign SPEC``: the MPC's weights; write the best as ``[gcs.mpc]``; ``--validate N``."""
-    import json
-
     bounds: tuple[GainBound, ...] = MPC_WEIGHTS
     if args.gains:
         from studies.tune_cli import _parse_bounds
@@ -263,15 +261,23 @@ def run_mpc(args: argparse.Namespace, spec: CampaignSpec) -> int:
     args.out.write_text(_toml_table("gcs.mpc", result.config, header))
     _say(f"wrote {args.out}")
     if val is not None:
-        report = args.out.with_suffix(".json")
-        report.write_text(json.dumps({"best_gains": result.best_gains, "best_cost": result.best_cost,
-                                      "initial_cost": result.initial_cost, "validation": val}, indent=1))
-        _say(f"wrote {report}")
+        _write_validation(args.out, result, val)
     return 0
 
 
+def _write_validation(out: Path, result: Any, val: dict[str, dict[str, Any]]) -> None:
+    """``OUT.json``: the best gains and costs beside the held-out flights' figures."""
+    import json
+
+    report = out.with_suffix(".json")
+    report.write_text(json.dumps({"best_gains": result.best_gains, "best_cost": result.best_cost,
+                                  "initial_cost": result.initial_cost, "validation": val}, indent=1))
+    _say(f"wrote {report}")
+
+
 def run(args: argparse.Namespace) -> int:
-    """``blimp tune pid --campaign SPEC``: print one line per iteration, write the best gains as ``[gcs.pid]``."""
+    """``blimp tune pid --campaign SPEC``: print one line per iteration, write the best gains as ``[gcs.pid]``;
+    ``--validate N``."""
     spec = load_spec(args.campaign)
     if getattr(args, "controller", "pid") == "mpc":
         return run_mpc(args, spec)
@@ -289,11 +295,20 @@ def run(args: argparse.Namespace) -> int:
     with tempfile.TemporaryDirectory(prefix="tune-campaign-") as tmp:
         result, flown = tune_on_campaign(spec, pso, flights, Path(tmp), workers=args.workers, ray=args.ray,
                                          progress=progress)
-    wall = time.perf_counter() - t0
-    _say(f"{flown} flights in {wall:.0f} s; cost initial {result.initial_cost:.3f} → best {result.best_cost:.3f}")
+        _say(f"{flown} flights in {time.perf_counter() - t0:.0f} s; cost initial {result.initial_cost:.3f} → best "
+             f"{result.best_cost:.3f}")
+        val = None
+        if args.validate:
+            val = validate_settings(spec, "pid", {"initial": None, "tuned": settings_of(result.config)}, flights,
+                                    args.validate, Path(tmp) / "validate", workers=args.workers, ray=args.ray)
+            _say_validation(val, flights)
     header = [f"PID gains tuned by `blimp tune pid --campaign {args.campaign}` (PSO {pso.particles}×{pso.iterations}, "
               f"{flights} flights per particle, seed {pso.seed}); cost {result.best_cost:.4g} "
               f"(initial {result.initial_cost:.4g})"]
+    if val is not None:
+        header += [f"held-out {name}: {v['successes']}/{v['flights']} flights" for name, v in val.items()]
     args.out.write_text(pid_config_toml(result.config, header, table="gcs.pid"))
     _say(f"wrote {args.out}")
+    if val is not None:
+        _write_validation(args.out, result, val)
     return 0
