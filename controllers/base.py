@@ -45,6 +45,8 @@ class Controller(Protocol):
     """The interface every controller implements."""
 
     name: str
+    # Optional: ``caps_horizontal_error = True`` on a controller that caps the horizontal error it acts on
+    # itself (the MPCs): the station then does not make guidance's reference wait for a lagging hull.
 
     def step(self, estimate: StateEstimate, reference: Reference, dt_s: float) -> ControlResult:
         """One control period: the force to apply until the next call."""

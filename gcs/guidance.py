@@ -261,8 +261,10 @@ class Guidance:
             self._ref[0:2] = p[0:2]
             self._ref_vel[0:2] = 0.0
 
-    def step(self, stamp_ns: int, position_ned_m: Vec3 | FloatArray) -> Reference:
-        """Advance the reference to ``stamp_ns`` and run the arrival test on the measured position."""
+    def step(self, stamp_ns: int, position_ned_m: Vec3 | FloatArray, *, wait: bool = True) -> Reference:
+        """Advance the reference to ``stamp_ns`` and run the arrival test on the measured position; ``wait``:
+        the reference waits for a lagging hull (``GuidanceConfig.max_lead_m``; False for a controller that
+        flies towards a capped error of its own)."""
         if self._ref is None or self._t_ns is None:
             self.reset(position_ned_m, stamp_ns)
         assert self._ref is not None and self._t_ns is not None
@@ -275,7 +277,7 @@ class Guidance:
             goal = np.asarray(target.position_ned_m, dtype=float)
             delta = (goal - self._ref) * (1.0 - np.exp(-dt / self._tau))
             c = self.config
-            speed = self._speed_limit(np.asarray(position_ned_m, dtype=float))
+            speed = self._speed_limit(np.asarray(position_ned_m, dtype=float)) if wait else c.max_speed_m_s
             h = math.hypot(delta[0], delta[1])
             if h > speed * dt:
                 delta[0:2] *= speed * dt / h

@@ -784,7 +784,9 @@ class Station:
                     self._started_while_arming = True
                 elif self.guidance.home_ned_m is None:
                     self.guidance.reset(est.position_ned_m, now_ns, est.attitude_rpy_rad[2])
-                ref = self.guidance.step(now_ns, est.position_ned_m)
+                active = self.runner.controllers.get(self.runner.active)
+                ref = self.guidance.step(now_ns, est.position_ned_m,
+                                         wait=not getattr(active, "caps_horizontal_error", False))
                 if flying:
                     out.append((wire.Reference.TOPIC, replace(ref, stamp_ns=stamp)))
                 ground = self.guidance.config.ground_down_m

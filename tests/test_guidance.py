@@ -107,6 +107,13 @@ def test_the_reference_waits_for_a_hull_that_lags() -> None:
     for k in range(601, 1801):  # the hull follows 0.5 m behind: the reference runs on to the target
         ref = g.step(k * S // 10, (max(0.0, ref.north_m - 0.5), 0.0, -2.0))
     assert ref.north_m == pytest.approx(8.0, abs=1e-3)
+    # a controller with a carrot of its own (the MPC) gets the reference that does not wait
+    free = Guidance(c)
+    free.reset((0.0, 0.0, -1.0), 0)
+    free.edit(targets([(8.0, 0.0, -2.0)]))
+    for k in range(1, 201):
+        ref = free.step(k * S // 10, (0.0, 0.0, -1.0), wait=False)
+    assert ref.north_m > 5.0
 
 
 def test_arrival_after_dwell_then_next_then_station_keeping() -> None:

@@ -188,6 +188,10 @@ class LinearMpc:
     """
 
     name = "mpc"
+    caps_horizontal_error = True
+    """It flies towards a carrot of its own (the horizontal error capped at ``horizontal_error_max_m``), so
+    the station does not make guidance's reference wait for the hull (``GuidanceConfig.max_lead_m``): a
+    waiting reference took the outdoor MPC from 13 to 2 targets' flights of 20."""
     _heading_points = True
     """Build the heading-scheduled points of the speed mode (the time-varying MPC linearises at the
     current heading itself and does not need them)."""
