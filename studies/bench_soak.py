@@ -42,6 +42,11 @@ and the station fail safe; in-process this loop flew 600 s × 3 seeds without a 
 LOOP_YAW_RAD = 0.0
 TARGET_DWELL_SIM_S = 60.0
 OPERATOR = "soak"
+OPERATOR_TOPICS = (wire.ViconMarkers.TOPIC, wire.ForceCommand.TOPIC, wire.SupervisorStatus.TOPIC,
+                   wire.StateEstimate.TOPIC)
+"""What the bench's operator reads (latency, state, the loop's arrivals). Not ``**``: the stack's every message
+decoded once more in this process, and sent once more by the router, cost the 2-core machine about 0.35 ms of
+CPU per 50 Hz period (an eighth of the stack's), which the stack under test then did not have."""
 VEHICLE = "soak"
 
 
@@ -103,7 +108,7 @@ class _Operator(OperatorClient):
         self.solve_ms: list[tuple[float, float]] = []
         self.deadline_misses = 0
         """The station's count of controller steps longer than the period (its status), the largest seen."""
-        super().__init__(endpoint, VEHICLE, OPERATOR)
+        super().__init__(endpoint, VEHICLE, OPERATOR, topics=OPERATOR_TOPICS)
 
     def on_message(self, msg: Any, arrived: float) -> None:
         now = time.monotonic()
