@@ -204,9 +204,11 @@ def add_parser(subparsers: Any) -> None:
                    "(latency and deadline misses in real time; --sim-seconds is then wall seconds of flight)")
     p.add_argument("--gcs-clock", choices=("sim", "realtime"), default=None, help="'soak': the gcs's loop clock "
                    "(default sim: a tick right after the frame that ends each period; realtime: its own timer)")
+    p.add_argument("--repeatable", action="store_true", help="'soak': the gcs with --repeatable (the IMU gate and "
+                   "pacing setpoints of a lockstep run that repeats exactly, as the determinism test flies it)")
     p.add_argument("--profile", metavar="DIR", help="'soak': cProfile every process into DIR and print the top")
     p.add_argument("--rate-hz", type=float, default=None, help="'soak': control rate of the gcs and period of the "
-                   "lockstep emulator (default 50 Hz)")
+                   "lockstep emulator (default 50 Hz; issue 15's targets are for 10 and 50 Hz)")
     p.add_argument("--controller", default=None, help="'startup': the demo's controller (default mpc, as 'blimp demo')")
     p.add_argument("--cache-dir", default=None, metavar="DIR", help="'startup': the numba and figure cache of the "
                    "runs (default a temporary one: the first run is cold)")

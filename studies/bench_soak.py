@@ -138,7 +138,7 @@ class _Operator(OperatorClient):
 def run_soak(sim_seconds: float, workdir: Path, wall_limit_s: float | None = None,
              progress: Callable[[str], None] | None = None, progress_period_s: float = 60.0,
              with_web: bool = False, profile_dir: Path | None = None, rate_hz: float = 50.0,
-             realtime: bool = False, gcs_clock: str = "sim") -> dict[str, Any]:
+             realtime: bool = False, gcs_clock: str = "sim", repeatable: bool = False) -> dict[str, Any]:
     """Run the soak; return the figures (see the module docstring). ``progress`` gets one line every
     ``progress_period_s`` wall seconds: simulated seconds flown, speed, supervisor state, total RSS.
     ``with_web``: also run ``blimp web`` (the operator's dashboard, a zenoh client) and report its memory.
@@ -146,7 +146,9 @@ def run_soak(sim_seconds: float, workdir: Path, wall_limit_s: float | None = Non
     ``realtime``: the emulator and the gcs on the wall clock instead of in lockstep (the issue's latency run:
     VICON frame -> force command and deadline misses at the real rate; simulated = wall seconds). ``gcs_clock``:
     the gcs's loop clock, "sim" (a tick when the sensor stamps cross each period: right after the frame that
-    ends it, in real time too) or "realtime" (its own monotonic timer, at a phase unrelated to the frames)."""
+    ends it, in real time too) or "realtime" (its own monotonic timer, at a phase unrelated to the frames).
+    ``repeatable``: ``blimp gcs --repeatable`` (the IMU gate and the pacing setpoints that make a lockstep run
+    repeat exactly: the configuration tests/test_lockstep_determinism_e2e.py flies)."""
     endpoint = f"tcp/127.0.0.1:{free_port('tcp')}"
     udp = free_port("udp")
     zc = ["--connect", endpoint, "--mode", "client", "--vehicle-id", VEHICLE]
@@ -169,7 +171,7 @@ def run_soak(sim_seconds: float, workdir: Path, wall_limit_s: float | None = Non
         start("recorder", [*blimp, "log", "record", "--vehicle-id", VEHICLE, "--out", str(workdir / "soak.mcap"),
                            "--connect", endpoint, "--mode", "client"], "recording")
         start("bridge", [*blimp, "bridge", "--mavlink", f"udpin:127.0.0.1:{udp}", *zc], "bridge ready")
-        clock = ["--clock", gcs_clock]
+        clock = ["--clock", gcs_clock, *(["--repeatable"] if repeatable else [])]
         start("gcs", [*blimp, "gcs", *clock, "--rate-hz", f"{rate_hz:g}", "--controller", "pid",
                       "--controllers", "pid", "--stats-out", str(workdir / "gcs_stats.json"), *zc], "gcs ready")
         if with_web:
@@ -263,7 +265,7 @@ def run_soak(sim_seconds: float, workdir: Path, wall_limit_s: float | None = Non
     stats_path = workdir / "gcs_stats.json"
     gcs_stats = json.loads(stats_path.read_text()) if stats_path.exists() else {}
     return {
-        "clock": "realtime" if realtime else "lockstep", "gcs_clock": gcs_clock,
+        "clock": "realtime" if realtime else "lockstep", "gcs_clock": gcs_clock, "repeatable": repeatable,
         "sim_seconds_requested": sim_seconds, "rate_hz": rate_hz, "sim_seconds_flown": sim_flown, "wall_s": wall,
         "speed_x_realtime": sim_flown / wall if wall > 0 else math.nan,
         "speed_flying_x_realtime": sim_flown / wall_flying if wall_flying > 0 else math.nan,
@@ -284,7 +286,8 @@ def run_soak(sim_seconds: float, workdir: Path, wall_limit_s: float | None = Non
 
 
 def format_report(r: dict[str, Any]) -> str:
-    lines = [f"soak ({r.get('clock', 'lockstep')}, gcs clock {r.get('gcs_clock', 'sim')}, {r['rate_hz']:g} Hz): "
+    lines = [f"soak ({r.get('clock', 'lockstep')}, gcs clock {r.get('gcs_clock', 'sim')}"
+             f"{', repeatable' if r.get('repeatable') else ''}, {r['rate_hz']:g} Hz): "
              f"{r['sim_seconds_flown']:.0f} simulated s "
              f"in {r['wall_s']:.0f} wall s "
              f"({r['speed_x_realtime']:.1f}x real time; {r['speed_flying_x_realtime']:.1f}x from the first arming, "
@@ -339,7 +342,8 @@ def run(args: argparse.Namespace) -> int:
                      progress_period_s=min(60.0, max(5.0, sim_s / 12.0)), with_web=getattr(args, "web", False),
                      profile_dir=Path(args.profile) if getattr(args, "profile", None) else None,
                      rate_hz=getattr(args, "rate_hz", None) or 50.0, realtime=getattr(args, "realtime", False),
-                     gcs_clock=getattr(args, "gcs_clock", None) or "sim")
+                     gcs_clock=getattr(args, "gcs_clock", None) or "sim",
+                     repeatable=getattr(args, "repeatable", False))
     print(format_report(r))  # noqa: T201 - the benchmark's output
     if getattr(args, "profile", None):
         print(profile_report(Path(args.profile)))  # noqa: T201
