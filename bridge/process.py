@@ -65,18 +65,16 @@ class BridgeProcess:
         self._wake_r.setblocking(False)
         self._wake_w.setblocking(False)
         self._publishers = {t: session.declare_publisher(wire.key(vehicle_id, t)) for t in TELEMETRY_TOPICS}
-        self.zenoh_errors = 0
-        self.samples_in = 0
-        self.vicon: Any = None
-        """The :class:`bridge.vicon.ViconSource` publishing through this process, if any (for the status line)."""
-        self._publish_lock = threading.Lock()
-        self._core_lock = threading.Lock()
-        """Held while the core runs: by the loop, or by zenoh's thread serving a sample while the loop is idle."""
         self._subscribers = []
         if link is not None:
             for topic in COMMAND_TOPICS:  # an arm order and a force setpoint in the station's order (in_order)
                 self._subscribers.append(session.declare_subscriber(
                     wire.key(vehicle_id, topic), in_order(lambda sample, topic=topic: self._on_sample(topic, sample))))
+        self.zenoh_errors = 0
+        self.samples_in = 0
+        self.vicon: Any = None
+        """The :class:`bridge.vicon.ViconSource` publishing through this process, if any (for the status line)."""
+        self._publish_lock = threading.Lock()
 
     def now_ns(self) -> int:
         """The bridge's clock: monotonic ns since the process started."""
@@ -96,28 +94,9 @@ class BridgeProcess:
 
     def _on_sample(self, topic: str, sample: Any) -> None:  # zenoh's thread
         attachment = sample.attachment
-        item = (topic, sample.payload.to_bytes(), None if attachment is None else attachment.to_bytes())
-        # The loop idle in select (the lockstep case: it waits for this very setpoint): serve the sample here, on
-        # zenoh's receiving thread, instead of waking the loop through the socket pair to do it; that hop was a
-        # thread wake-up and a scheduling delay on every control period's path from the station to the vehicle
-        # (issue 15). What the loop queued first goes first, so the station's order is kept.
-        if not self._stop and self._core_lock.acquire(blocking=False):
-            try:
-                self._inbox.append(item)
-                self._serve_inbox()
-            finally:
-                self._core_lock.release()
-            return
-        self._inbox.append(item)
+        self._inbox.append((topic, sample.payload.to_bytes(), None if attachment is None else attachment.to_bytes()))
         with contextlib.suppress(OSError):
             self._wake_w.send(b"\x00")
-
-    def _serve_inbox(self) -> None:
-        """The queued zenoh samples through the core, in order (under ``_core_lock``)."""
-        while self._inbox:
-            topic, payload, attachment = self._inbox.popleft()
-            self.samples_in += 1
-            self._apply(self.core.handle_sample(topic, payload, attachment, self.now_ns()))
 
     def publish(self, msg: Any) -> None:
         try:
@@ -150,22 +129,22 @@ class BridgeProcess:
                 with contextlib.suppress(BlockingIOError):
                     while self._wake_r.recv(4096):
                         pass
-            with self._core_lock:
-                if self.link is not None:
-                    for datagram in self.link.receive_all():
-                        self._apply(self.core.receive(datagram, self.now_ns()))
-                for peer, f in enumerate(self.forward):
-                    for datagram in f.receive_all():
-                        self._apply(self.core.receive_peer(peer, datagram, self.now_ns()))
-                self._serve_inbox()
-                if self.link is not None:
-                    self._apply(self.core.poll(self.now_ns()))
+            if self.link is not None:
+                for datagram in self.link.receive_all():
+                    self._apply(self.core.receive(datagram, self.now_ns()))
+            for peer, f in enumerate(self.forward):
+                for datagram in f.receive_all():
+                    self._apply(self.core.receive_peer(peer, datagram, self.now_ns()))
+            while self._inbox:
+                topic, payload, attachment = self._inbox.popleft()
+                self.samples_in += 1
+                self._apply(self.core.handle_sample(topic, payload, attachment, self.now_ns()))
+            if self.link is not None:
+                self._apply(self.core.poll(self.now_ns()))
             if time.monotonic() >= next_status:
                 next_status += self.status_period_s
-                with self._core_lock:
-                    self._status_line()
-        with self._core_lock:
-            self._status_line()
+                self._status_line()
+        self._status_line()
         return 0
 
     def _status_line(self) -> None:
