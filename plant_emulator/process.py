@@ -317,7 +317,6 @@ class Emulator:
         msgs = chunk.messages
         j = 0
         out: list[bytes] = []
-        lockstep = self.config.clock == "lockstep"
         for i in range(n_steps):
             t_ns = round((k0 + i + 1) * dt * 1e9)
             start = j
@@ -333,17 +332,8 @@ class Emulator:
                 out.extend(self.vehicle.emit(LOCAL_POSITION_NED_ID, t_ns))
             else:
                 out.extend(self.vehicle.poll(t_ns))
-            if not lockstep:
-                self._publish(step_msgs)
-        if lockstep:
-            # the MAVLink telemetry first, then the VICON frames: the bridge parses and forwards the period
-            # while this process publishes its frames (each put about 10 us of CPU but, on a loaded 2-core
-            # machine, 100-200 us of wall time before this process runs again; 10 frames a period at 10 Hz
-            # control), so the station's two inputs travel side by side instead of one after the other
-            self.link.send(coalesce(out))
-            self._publish(msgs)
-        else:
-            self.link.send(out)
+            self._publish(step_msgs)
+        self.link.send(coalesce(out) if self.config.clock == "lockstep" else out)
 
     def _publish(self, msgs: Iterable[Any]) -> None:
         if self.publisher is None:
