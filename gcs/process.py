@@ -323,7 +323,14 @@ class GcsProcess:
         """Clock "sim": whether tick ``t_ns`` should still wait for the bridge's IMU sample ending its period."""
         live = (self.options.repeatable and wall - self._imu_wall <= self.config.sim_watchdog_s
                 and self._imu_interval_ns > 0)
-        if not live or self._imu_stamp_ns > t_ns - self._imu_interval_ns:
+        imu, interval = self._imu_stamp_ns, self._imu_interval_ns
+        # The period's last sample is stamped one interval before the period's end when samples come faster than
+        # the periods: the plant stamps an IMU sample at the start of its physics step (100 Hz samples at 10 Hz
+        # control: k·P + 10 ... k·P + 90 ms reach the station). The strict test alone waited for the next
+        # period's first sample, which comes only after the lockstep emulator's 0.25 s timeout: a repeatable
+        # 10 Hz soak ran at 0.78x real time, every other period timed out (issue 15). One sample a period or
+        # fewer (50 Hz control): the strict test, as before.
+        if not live or imu > t_ns - interval or (interval < self.period_ns and imu >= t_ns - interval):
             self._gate_since = None
             return False
         if self._gate_since is None:

@@ -9,7 +9,6 @@ lockstep run repeat (issue 15, determinism; the end-to-end check is test_lockste
 
 from __future__ import annotations
 
-import dataclasses
 from typing import Any
 
 import numpy as np
@@ -33,15 +32,13 @@ def _process(repeatable: bool = True) -> tuple[GcsProcess, PlantSimulator]:
 
 def _messages(sim: PlantSimulator, n_periods: int) -> list[Any]:
     """VICON frames as the emulator publishes them (a period's frames from its start); IMU samples as the
-    bridge forwards the vehicle's HIGHRES_IMU, stamped at the end of each physics step (the last one at the
-    period's end)."""
+    bridge forwards the vehicle's HIGHRES_IMU: stamped at the start of their physics step, as the plant
+    stamps them, so the period's last one is a sample interval before its end."""
     out: list[Any] = []
     for _ in range(n_periods):
         for m in sim.advance(np.zeros(3), 10).messages:
-            if isinstance(m, ViconMarkers):
+            if isinstance(m, ViconMarkers | ImuSample):
                 out.append(m)
-            elif isinstance(m, ImuSample):
-                out.append(dataclasses.replace(m, stamp_ns=m.stamp_ns + 10_000_000))
     return out
 
 
