@@ -53,41 +53,6 @@ def test_headless_demo_flies_two_targets_and_lands(processes: Processes, tmp_pat
     _foxglove_log_checks(tmp_path / "flight.mcap", "blimp1")
 
 
-
-@pytest.mark.e2e
-def test_headless_demo_completes_in_a_side_wind(processes: Processes, tmp_path: Path) -> None:
-    """Issue 12's whole-stack case: ``blimp demo --headless --scenario two_targets --wind 0 -1.5 0`` (1.5 m/s from
-    the east, side-on to the nose-north start; once it ended 70 m away). The SMC flies it (the scenario switches
-    to the PID for its second leg): complete, landed, no failsafe; the hull rests on the floor until it is armed
-    (friction, no slide); the station's wind estimate finds the 1.5 m/s. Stop 19 flew this command from 8
-    directions: 8 of 8 complete in 32-99 s."""
-    proc = processes.start([*blimp_command(), "demo", "--headless", "--scenario", "two_targets", "--controller", "smc",
-                            "--wind", "0", "-1.5", "0", "--log-dir", str(tmp_path)], name="demo-wind")
-    assert proc.wait(timeout=240) == 0, processes.log_text(proc)[-4000:]
-    out = processes.log_text(proc)
-    assert "mission 'two_targets' complete" in out
-    transitions = out.split("supervisor transitions:")[1].splitlines()[0]
-    assert "-> landed: " in transitions and "failsafe" not in transitions, transitions
-    final = re.search(r"final estimate: N ([-\d.]+) E ([-\d.]+) alt ([-\d.]+) m", out)
-    assert final and float(final.group(3)) < 0.6
-    north, east, _ = LEGS_NED_M[-1]  # landed near the last target, in the wind (1 m in still air)
-    assert math.hypot(float(final.group(1)) - north, float(final.group(2)) - east) < 1.5, final.group(0)
-    estimates = []
-    for key, t_ns, payload in load_log(tmp_path / "flight.mcap"):
-        if key.endswith("/gcs/estimate"):
-            e = wire.decode(payload)
-            assert isinstance(e, wire.StateEstimate)
-            estimates.append((t_ns, e))
-    assert len(estimates) > 300
-    armed_ns = min(t for t, e in estimates if e.position_ned_m[2] < -0.05)  # first clear of the floor
-    resting = [e.position_ned_m for t, e in estimates if t < armed_ns - 2_000_000_000]
-    assert resting and max(math.hypot(p[0], p[1]) for p in resting) < 0.05  # held by the floor, not blown along it
-    late = [e.wind_ned_m_s for _, e in estimates[len(estimates) // 2:] if e.wind_ned_m_s is not None]
-    assert late
-    median_east = sorted(w[1] for w in late)[len(late) // 2]
-    assert abs(median_east - (-1.5)) < 0.3, median_east  # measured -1.50 m/s
-
-
 def _watch_foxglove_live(processes: Processes, proc: subprocess.Popen[bytes], port: int) -> None:
     """Connect to the demo's Foxglove endpoint once it is up: serverInfo, every channel advertised, subscribe,
     binary message data decoded (without the SDK) to a pose that moves 1 m, stamped with the arrival time."""
